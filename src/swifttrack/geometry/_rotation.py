@@ -1,0 +1,140 @@
+"""Rotations: the Cayley transform used by SwiftTrack's rotation head, and small
+random rotations for jitter augmentation.
+
+All functions are batch-first torch functions; angles are in radians.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def skew(v: torch.Tensor) -> torch.Tensor:
+    """Skew-symmetric (cross-product) matrices of vectors.
+
+    Args:
+        v: (..., 3) vectors.
+
+    Returns:
+        (..., 3, 3) matrices ``[v]_x`` with ``[v]_x @ u == cross(v, u)``.
+    """
+    x, y, z = v.unbind(-1)
+    o = torch.zeros_like(x)
+    return torch.stack([o, -z, y, z, o, -x, -y, x, o], dim=-1).reshape(*v.shape[:-1], 3, 3)
+
+
+def cayley(A: torch.Tensor) -> torch.Tensor:
+    """Cayley transform ``A^C = (I - A)(I + A)^-1`` (thesis eq. 2.6).
+
+    The transform is its own inverse; it maps skew-symmetric matrices to rotations
+    (excluding rotations by pi) and rotations back to skew-symmetric matrices.
+
+    Args:
+        A: (..., 3, 3) matrices with ``I + A`` invertible.
+
+    Returns:
+        (..., 3, 3) transformed matrices.
+    """
+    eye = torch.eye(3, dtype=A.dtype, device=A.device).expand_as(A)
+    # (I - A)(I + A)^-1: I - A and (I + A)^-1 commute, so solve (I + A) X = (I - A).
+    return torch.linalg.solve(eye + A, eye - A)
+
+
+def rotation_from_raw(raw: torch.Tensor) -> torch.Tensor:
+    """The rotation head's 9 raw outputs as a proper rotation (thesis 2.2.3).
+
+    The 9 values are read row-major as a 3x3 matrix ``M``; its skew-symmetric part
+    ``A = (M - M^T) / 2`` is mapped to a rotation by the Cayley transform
+    ``R = (I - A)(I + A)^-1``. ``I + A`` is always invertible for skew-symmetric ``A``
+    (its eigenvalues are ``1`` and ``1 +- i|a|``), so every output of the head is a
+    rotation, differentiable everywhere, with ``raw = 0`` giving the identity.
+
+    Args:
+        raw: (B, 9) raw head outputs.
+
+    Returns:
+        (B, 3, 3) rotations with det +1.
+    """
+    M = raw.reshape(-1, 3, 3)
+    A = 0.5 * (M - M.transpose(-1, -2))
+    return cayley(A)
+
+
+def raw_from_rotation(R: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`rotation_from_raw` for rotations with angle below pi.
+
+    Args:
+        R: (B, 3, 3) rotations.
+
+    Returns:
+        (B, 9) skew-symmetric matrices ``cayley(R)`` flattened row-major; feeding them
+        to :func:`rotation_from_raw` returns ``R``.
+    """
+    return cayley(R).reshape(-1, 9)
+
+
+def axis_angle_to_rotation(axis_angle: torch.Tensor) -> torch.Tensor:
+    """Rodrigues' formula.
+
+    Args:
+        axis_angle: (..., 3) rotation vectors, angle in radians as the norm.
+
+    Returns:
+        (..., 3, 3) rotations.
+    """
+    theta = axis_angle.norm(dim=-1, keepdim=True).unsqueeze(-1)  # (..., 1, 1)
+    K = skew(axis_angle)
+    eye = torch.eye(3, dtype=axis_angle.dtype, device=axis_angle.device).expand_as(K)
+    small = theta < 1e-8
+    theta_safe = torch.where(small, torch.ones_like(theta), theta)
+    a = torch.where(small, 1.0 - theta**2 / 6.0, torch.sin(theta_safe) / theta_safe)
+    b = torch.where(small, 0.5 - theta**2 / 24.0, (1.0 - torch.cos(theta_safe)) / theta_safe**2)
+    return eye + a * K + b * (K @ K)
+
+
+def rotation_angle(R: torch.Tensor) -> torch.Tensor:
+    """Rotation angle of rotation matrices.
+
+    Args:
+        R: (..., 3, 3) rotations.
+
+    Returns:
+        (...,) angles in radians, in [0, pi].
+    """
+    tr = R.diagonal(dim1=-2, dim2=-1).sum(-1)
+    return torch.arccos(((tr - 1.0) / 2.0).clamp(-1.0, 1.0))
+
+
+def random_rotation_small(
+    n: int, max_angle_rad: float, generator: torch.Generator | None = None, dtype=torch.float64
+) -> torch.Tensor:
+    """Random rotations about uniformly random axes with angle ``U(0, max_angle_rad)``.
+
+    This is the jitter of thesis eq. 4.12 done as a proper rotation (not noise added to
+    matrix entries).
+
+    Args:
+        n: number of rotations B.
+        max_angle_rad: largest angle, radians.
+        generator: torch RNG for reproducibility.
+
+    Returns:
+        (B, 3, 3) rotations.
+    """
+    axis = torch.randn(n, 3, generator=generator, dtype=dtype)
+    axis = axis / axis.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    angle = torch.rand(n, 1, generator=generator, dtype=dtype) * max_angle_rad
+    return axis_angle_to_rotation(axis * angle)
+
+
+def relative_rotation(R_prev: torch.Tensor, R_cur: torch.Tensor) -> torch.Tensor:
+    """``R_delta = R_cur R_prev^T`` so that ``R_cur = R_delta R_prev`` (thesis eq. 2.2).
+
+    Args:
+        R_prev: (B, 3, 3) rotation model to camera at t-k.
+        R_cur: (B, 3, 3) rotation model to camera at t.
+
+    Returns:
+        (B, 3, 3) relative rotation in camera-parallel axes.
+    """
+    return R_cur @ R_prev.transpose(-1, -2)
