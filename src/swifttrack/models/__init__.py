@@ -1,0 +1,50 @@
+"""Backbone registry (timm-like), backbones, and the SwiftTrack network.
+
+Registered backbones: ``flownets`` (FlowNetSimple conv1..conv6_1), ``lightflow``
+(Light Flow encoder), ``vgg16`` (VGG16's 13 convs). See ``_registry`` for the feature
+contract (``num_chs``, ``reduction``, ``min_input_size``, ``out_spatial``).
+"""
+
+from swifttrack.models._registry import (
+    create_backbone,
+    list_backbones,
+    register_backbone,
+    scale_channels,
+)
+from swifttrack.models.flownets import (
+    FlowNetSEncoder,
+    FlowNetSFull,
+    flownets_full_parameter_count,
+    load_flownets_checkpoint,
+)
+from swifttrack.models.lightflow import LightFlowEncoder
+from swifttrack.models.swifttrack import (
+    EXPORT_MODES,
+    HEADS,
+    SwiftTrack,
+    count_macs,
+    export_inference,
+    model_preset,
+    model_summary,
+)
+from swifttrack.models.vgg16 import VGG16Features
+
+__all__ = [
+    "EXPORT_MODES",
+    "HEADS",
+    "FlowNetSEncoder",
+    "FlowNetSFull",
+    "LightFlowEncoder",
+    "SwiftTrack",
+    "VGG16Features",
+    "count_macs",
+    "create_backbone",
+    "export_inference",
+    "flownets_full_parameter_count",
+    "list_backbones",
+    "load_flownets_checkpoint",
+    "model_preset",
+    "model_summary",
+    "register_backbone",
+    "scale_channels",
+]

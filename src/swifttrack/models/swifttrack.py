@@ -1,0 +1,313 @@
+"""The SwiftTrack network (thesis 2.2.2, Figure 2.3): a backbone on the 6-channel crop
+pair, two fully connected layers, and four heads (centre 2, size 2, translation 3,
+rotation 9) whose targets are defined in docs/DESIGN.md.
+
+Also: width/fc presets, a model summary (parameters, bytes, MACs) and an inference
+export (eager, bf16 + channels_last, torch.compile) for speed work.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+from collections.abc import Callable
+from typing import Any
+
+import torch
+from torch import nn
+
+from swifttrack.geometry import rotation_from_raw
+from swifttrack.models._registry import create_backbone
+from swifttrack.models.flownets import load_flownets_checkpoint
+
+log = logging.getLogger(__name__)
+
+# Head name -> output width; the order of the concatenated raw head vector (B, 16).
+HEADS: dict[str, int] = {"centre": 2, "size": 2, "trans": 3, "rot_raw": 9}
+
+# FlowNetPytorch's input normalisation: images in [0, 1] minus this per-channel mean
+# (std 1), the statistics the public FlowNetS weights were trained with.
+FLOWNET_RGB_MEAN: tuple[float, float, float] = (0.45, 0.432, 0.411)
+
+_PRESETS: dict[str, dict[str, float | int]] = {
+    # Thesis widths: FlowNetS@64 has ~24.9 M parameters with the head.
+    "full": {"width": 1.0, "fc_dim": 512},
+    # Quarter width: ~1.9 M parameters for FlowNetS@64; trains in minutes on 2 CPU cores.
+    "compact": {"width": 0.25, "fc_dim": 512},
+}
+
+
+def model_preset(name: str) -> dict[str, float | int]:
+    """Width and fc size of a named preset.
+
+    Args:
+        name: ``"full"`` (width 1.0, fc 512; the thesis network) or ``"compact"``
+            (width 0.25, fc 512).
+
+    Returns:
+        ``{"width": ..., "fc_dim": ...}``, to splat into :class:`SwiftTrack`.
+
+    Raises:
+        ValueError: unknown preset (the message lists the presets).
+    """
+    if name not in _PRESETS:
+        raise ValueError(f"Unknown model preset {name!r}; presets: {sorted(_PRESETS)}.")
+    return dict(_PRESETS[name])
+
+
+class SwiftTrack(nn.Module):
+    """Backbone -> flatten -> FC(fc_dim) -> FC(fc_dim) -> heads centre/size/trans/rot.
+
+    Input normalisation is fixed (no learned parameters): the caller passes both crops
+    as float in [0, 1] (previous crop in channels 0-2, current in 3-5) and the model
+    subtracts FlowNetPytorch's RGB mean (0.45, 0.432, 0.411) from each crop, std 1, as
+    the public FlowNetS weights expect; for ``in_chs != 6`` it subtracts 0.5.
+
+    The heads' last layers start with tiny weights (std 1e-3) and zero biases, so the
+    initial prediction is close to "no motion" (centre 0, size 0, trans 0, R_delta = I),
+    the identity-tracker baseline, while gradients still reach the backbone.
+
+    Args:
+        backbone: registry key (see :func:`swifttrack.models.list_backbones`).
+        input_size: crop side S, px (64 or 128 in the thesis); must suit the backbone.
+        width: backbone channel multiplier.
+        fc_dim: width of the two fully connected layers (512 in the thesis).
+        in_chs: input channels (6: two RGB crops).
+        dropout: dropout probability after each fully connected layer (0 = none).
+        flownets_checkpoint: path of a FlowNetPytorch checkpoint to initialise a
+            ``flownets`` backbone (thesis 4.3), or None.
+        **backbone_kw: extra backbone options (e.g. ``batchnorm=True``).
+
+    Raises:
+        ValueError: the input size does not suit the backbone (the message names the
+            backbone and the accepted sizes), or a checkpoint is given for another backbone.
+    """
+
+    def __init__(
+        self,
+        backbone: str,
+        input_size: int,
+        width: float = 1.0,
+        fc_dim: int = 512,
+        in_chs: int = 6,
+        dropout: float = 0.0,
+        flownets_checkpoint: str | None = None,
+        **backbone_kw: Any,
+    ) -> None:
+        super().__init__()
+        self.config = {
+            "backbone": backbone,
+            "input_size": input_size,
+            "width": width,
+            "fc_dim": fc_dim,
+            "in_chs": in_chs,
+            "dropout": dropout,
+            **backbone_kw,
+        }
+        self.backbone_name = backbone
+        self.input_size = input_size
+        self.in_chs = in_chs
+        self.backbone = create_backbone(backbone, in_chs=in_chs, width=width, **backbone_kw)
+        side = self.backbone.out_spatial(input_size)
+        self.feat_dim = self.backbone.num_chs * side * side
+        if flownets_checkpoint is not None:
+            if backbone != "flownets":
+                raise ValueError(
+                    f"flownets_checkpoint is only valid for backbone 'flownets', "
+                    f"but got {backbone=}."
+                )
+            load_flownets_checkpoint(self.backbone, flownets_checkpoint)
+
+        mean = FLOWNET_RGB_MEAN * 2 if in_chs == 6 else (0.5,) * in_chs
+        self.register_buffer(
+            "input_mean", torch.tensor(mean).reshape(1, in_chs, 1, 1), persistent=False
+        )
+        self.fc = nn.Sequential(
+            nn.Flatten(1),
+            nn.Linear(self.feat_dim, fc_dim),
+            nn.LeakyReLU(0.1, inplace=True),
+            nn.Dropout(dropout),
+            nn.Linear(fc_dim, fc_dim),
+            nn.LeakyReLU(0.1, inplace=True),
+            nn.Dropout(dropout),
+        )
+        self.heads = nn.ModuleDict({k: nn.Linear(fc_dim, n) for k, n in HEADS.items()})
+        for head in self.heads.values():
+            nn.init.normal_(head.weight, std=1e-3)
+            nn.init.zeros_(head.bias)
+
+    def forward_heads(self, x: torch.Tensor) -> torch.Tensor:
+        """Raw head outputs.
+
+        Args:
+            x: (B, in_chs, S, S) crop pair, float in [0, 1].
+
+        Returns:
+            (B, 16) concatenated ``centre (2) | size (2) | trans (3) | rot_raw (9)``.
+        """
+        S = self.input_size
+        if x.dim() != 4 or tuple(x.shape[1:]) != (self.in_chs, S, S):
+            raise ValueError(
+                f"SwiftTrack({self.backbone_name!r}, input_size={S}) expects input "
+                f"(B, {self.in_chs}, {S}, {S}), but got shape {tuple(x.shape)}."
+            )
+        f = self.backbone(x - self.input_mean)  # (B, C, S/r, S/r)
+        h = self.fc(f)  # (B, fc_dim)
+        return torch.cat([head(h) for head in self.heads.values()], dim=1)  # (B, 16)
+
+    @staticmethod
+    def outputs_from_heads(raw: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Split the raw head vector and map the rotation head to a rotation.
+
+        Args:
+            raw: (B, 16) from :meth:`forward_heads`.
+
+        Returns:
+            ``centre`` (B, 2), ``size`` (B, 2), ``trans`` (B, 3), ``rot_raw`` (B, 9) and
+            ``R_delta`` (B, 3, 3) = ``rotation_from_raw(rot_raw)``; meanings in DESIGN.md.
+        """
+        out = dict(zip(HEADS, raw.split(list(HEADS.values()), dim=1), strict=True))
+        out["R_delta"] = rotation_from_raw(out["rot_raw"])
+        return out
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Predict the relative motion between the two crops.
+
+        Args:
+            x: (B, in_chs, S, S) crop pair, float in [0, 1], previous crop first.
+
+        Returns:
+            dict with ``centre`` (B, 2), ``size`` (B, 2), ``trans`` (B, 3),
+            ``rot_raw`` (B, 9), ``R_delta`` (B, 3, 3).
+        """
+        return self.outputs_from_heads(self.forward_heads(x))
+
+    def num_parameters(self) -> int:
+        """Number of parameters (all trainable)."""
+        return sum(p.numel() for p in self.parameters())
+
+    def parameter_bytes(self) -> int:
+        """Bytes taken by the parameters at their current dtypes."""
+        return sum(p.numel() * p.element_size() for p in self.parameters())
+
+
+def count_macs(model: nn.Module, x: torch.Tensor) -> int:
+    """Multiply-accumulates of one forward pass, from ``FlopCounterMode`` (FLOPs / 2).
+
+    Counts convolutions, matmuls and linears (the cost of BN, activations and the 3x3
+    Cayley solve is negligible and not counted).
+
+    Args:
+        model: the module; run under ``torch.no_grad``.
+        x: an example input.
+
+    Returns:
+        MACs for this input (scale with the batch size).
+    """
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+        model(x)
+    return counter.get_total_flops() // 2
+
+
+def model_summary(model: SwiftTrack) -> dict[str, Any]:
+    """Size and cost of a SwiftTrack network at its input size.
+
+    Returns:
+        dict with ``backbone``, ``input_size``, ``params``, ``params_backbone``,
+        ``bytes``, ``mb`` (bytes / 1e6) and ``macs`` (per sample, batch 1).
+    """
+    was_training = model.training
+    model.eval()
+    p = next(model.parameters())
+    x = torch.rand(1, model.in_chs, model.input_size, model.input_size, dtype=p.dtype)
+    try:
+        macs = count_macs(model, x.to(p.device))
+    finally:
+        model.train(was_training)
+    nbytes = model.parameter_bytes()
+    return {
+        "backbone": model.backbone_name,
+        "input_size": model.input_size,
+        "params": model.num_parameters(),
+        "params_backbone": sum(q.numel() for q in model.backbone.parameters()),
+        "bytes": nbytes,
+        "mb": nbytes / 1e6,
+        "macs": macs,
+    }
+
+
+InferenceFn = Callable[[torch.Tensor], dict[str, torch.Tensor]]
+
+EXPORT_MODES: tuple[str, ...] = ("eager", "bf16", "compile")
+
+
+def export_inference(model: SwiftTrack, mode: str) -> InferenceFn:
+    """An inference callable for a trained network; the model itself is left unchanged.
+
+    Modes:
+        ``eager``: the model in eval mode under ``torch.no_grad``.
+        ``bf16``: a copy with weights in bfloat16 and channels_last; the input is cast
+            once; the head outputs are cast back to float32 before the Cayley map, so
+            ``R_delta`` is an exact float32 rotation. Outputs match fp32 to about 1e-2
+            relative (bf16 has an 8-bit mantissa).
+        ``compile``: ``torch.compile`` (inductor) of an eval copy, with
+            ``torch._inductor.config.freezing = True`` and ``torch.no_grad``; compiled on
+            a warm-up call at export time, so failures surface here.
+
+    Args:
+        model: the network.
+        mode: one of ``EXPORT_MODES``.
+
+    Returns:
+        ``fn(x: (B, in_chs, S, S) float32 in [0, 1]) -> dict`` as :meth:`SwiftTrack.forward`.
+
+    Raises:
+        ValueError: unknown mode.
+        RuntimeError: ``compile`` is unavailable or compilation fails.
+    """
+    if mode not in EXPORT_MODES:
+        raise ValueError(f"Unknown export mode {mode!r}; modes: {list(EXPORT_MODES)}.")
+    if mode == "eager":
+        model.eval()
+
+        def eager_fn(x: torch.Tensor) -> dict[str, torch.Tensor]:
+            with torch.no_grad():
+                return model(x)
+
+        return eager_fn
+
+    m = copy.deepcopy(model).eval()
+    if mode == "bf16":
+        m = m.to(dtype=torch.bfloat16, memory_format=torch.channels_last)
+
+        def bf16_fn(x: torch.Tensor) -> dict[str, torch.Tensor]:
+            with torch.no_grad():
+                xb = x.to(dtype=torch.bfloat16, memory_format=torch.channels_last)
+                raw = m.forward_heads(xb).float()  # (B, 16)
+                return m.outputs_from_heads(raw)
+
+        return bf16_fn
+
+    # mode == "compile"
+    try:
+        import torch._inductor.config as inductor_config
+
+        compiled = torch.compile(m, backend="inductor")
+    except Exception as err:  # noqa: BLE001 - re-raised with context
+        raise RuntimeError(f"torch.compile (inductor) is unavailable: {err}") from err
+
+    def compiled_fn(x: torch.Tensor) -> dict[str, torch.Tensor]:
+        with torch.no_grad(), inductor_config.patch(freezing=True):
+            return compiled(x)
+
+    p = next(m.parameters())
+    example = torch.rand(1, m.in_chs, m.input_size, m.input_size, device=p.device)
+    try:
+        compiled_fn(example)
+    except Exception as err:  # noqa: BLE001 - re-raised with context
+        raise RuntimeError(
+            f"torch.compile (inductor) failed for {m.backbone_name!r}@{m.input_size}: {err}"
+        ) from err
+    return compiled_fn
