@@ -1,0 +1,218 @@
+"""Job side of the Optuna sweep channel: report per-epoch values, get pruned.
+
+A sweep run by the ``swifttrack_optuna`` Hydra sweeper appends these overrides to every job::
+
+    ++optuna_trial.storage=<storage URL, empty for a non-shareable storage>
+    ++optuna_trial.study_name=<study>
+    ++optuna_trial.trial_id=<storage-wide trial id>
+    ++optuna_trial.number=<trial number within the study>
+    ++optuna_trial.mlflow_parent_run_id=<MLflow run id, empty when disabled>
+
+The job opens the study storage itself (it may run in another process or on another
+machine), reports intermediate values there, and tells the sweeper its outcome through
+its return value (the objective) or its exception (``optuna.TrialPruned``).
+
+Example:
+    >>> reporter = TrialReporter.from_config(cfg)  # None outside a sweep
+    >>> for epoch in range(n_epochs):
+    ...     val = validate()
+    ...     if reporter is not None:
+    ...         reporter.report(val, step=epoch)  # raises optuna.TrialPruned
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import optuna
+
+log = logging.getLogger(__name__)
+
+#: URL prefix for a JournalStorage on a local file (``journal:///abs/path/optuna.log``).
+JOURNAL_URL_PREFIX = "journal://"
+#: Study user attr holding the pruner's ``_target_`` config, set by the sweeper.
+PRUNER_ATTR = "swifttrack_pruner"
+#: Seconds an SQLite writer waits for the database lock before raising 'database is locked'.
+SQLITE_BUSY_TIMEOUT_S = 60
+
+
+def open_storage(
+    url: str,
+    *,
+    heartbeat_interval: int | None = None,
+    grace_period: int | None = None,
+) -> optuna.storages.BaseStorage:
+    """Open an Optuna storage from a URL shared between the sweeper and its jobs.
+
+    Args:
+        url: An SQLAlchemy URL (``sqlite:///...``, ``postgresql+psycopg://...``) or
+            ``journal:///abs/path`` for a JournalStorage on a local file.
+        heartbeat_interval: Seconds between heartbeats (RDB only); None disables them.
+            Only the sweeper process passes it; a job never records heartbeats.
+        grace_period: Seconds without heartbeat after which a RUNNING trial is stale (RDB only).
+
+    Returns:
+        The storage. SQLite gets a busy timeout of ``SQLITE_BUSY_TIMEOUT_S`` seconds so that
+        parallel processes wait for the lock instead of failing with 'database is locked'.
+
+    Raises:
+        ValueError: If ``url`` is empty.
+    """
+    if not url:
+        raise ValueError(f"An Optuna storage URL is needed to share a study, but got {url=}.")
+    if url.startswith(JOURNAL_URL_PREFIX):
+        from optuna.storages.journal import JournalFileBackend, JournalStorage
+
+        path = url[len(JOURNAL_URL_PREFIX) :]
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        return JournalStorage(JournalFileBackend(path))
+    engine_kwargs: dict[str, Any] = {}
+    if url.startswith("sqlite"):
+        engine_kwargs["connect_args"] = {"timeout": SQLITE_BUSY_TIMEOUT_S}
+    return optuna.storages.RDBStorage(
+        url,
+        engine_kwargs=engine_kwargs,
+        heartbeat_interval=heartbeat_interval,
+        grace_period=grace_period,
+    )
+
+
+def instantiate_pruner(pruner_cfg: Any) -> optuna.pruners.BasePruner:
+    """Build a pruner from a ``_target_`` config (a dict or DictConfig).
+
+    Args:
+        pruner_cfg: ``{"_target_": "optuna.pruners.MedianPruner", ...}``, or None for no pruning.
+
+    Returns:
+        The pruner; ``NopPruner`` when ``pruner_cfg`` is None.
+    """
+    if pruner_cfg is None:
+        return optuna.pruners.NopPruner()
+    from hydra.utils import instantiate
+
+    return instantiate(pruner_cfg)
+
+
+class TrialReporter:
+    """Handle on the running Optuna trial of this job, opened through the study storage.
+
+    Args:
+        study: The study, loaded from the shared storage with the sweep's pruner.
+        trial_id: Storage-wide id of the trial (not its number).
+        mlflow_parent_run_id: MLflow run id of the study's parent run, or None.
+    """
+
+    def __init__(
+        self,
+        study: optuna.Study,
+        trial_id: int,
+        mlflow_parent_run_id: str | None = None,
+    ) -> None:
+        self._study = study
+        self._trial = optuna.trial.Trial(study, trial_id)
+        self._mlflow_parent_run_id = mlflow_parent_run_id or None
+
+    @classmethod
+    def from_config(cls, cfg: Any) -> TrialReporter | None:
+        """Open the reporter for the trial named by ``cfg.optuna_trial``.
+
+        Args:
+            cfg: The job's composed config (DictConfig or mapping).
+
+        Returns:
+            The reporter, or None when the job does not run inside a ``swifttrack_optuna`` sweep
+            (no ``optuna_trial`` node) or the sweep's storage cannot be shared (empty URL).
+
+        Raises:
+            ValueError: If ``optuna_trial`` is present but lacks ``study_name`` or ``trial_id``.
+        """
+        node = cfg.get("optuna_trial") if cfg is not None else None
+        if node is None:
+            return None
+        storage_url = node.get("storage") or ""
+        if not storage_url:
+            log.warning("optuna_trial.storage is empty (in-memory study): no pruning channel.")
+            return None
+        study_name = node.get("study_name")
+        trial_id = node.get("trial_id")
+        if not study_name or trial_id is None or trial_id == "":
+            raise ValueError(
+                f"optuna_trial needs study_name and trial_id, but got {study_name=}, {trial_id=}."
+            )
+        storage = open_storage(str(storage_url))
+        pruner_cfg = storage.get_study_user_attrs(
+            storage.get_study_id_from_name(str(study_name))
+        ).get(PRUNER_ATTR)
+        study = optuna.load_study(
+            study_name=str(study_name),
+            storage=storage,
+            sampler=optuna.samplers.RandomSampler(),
+            pruner=instantiate_pruner(pruner_cfg),
+        )
+        parent = node.get("mlflow_parent_run_id") or None
+        return cls(study, int(trial_id), mlflow_parent_run_id=str(parent) if parent else None)
+
+    @property
+    def number(self) -> int:
+        """Trial number within the study (0-based, unique across cooperating sweeps)."""
+        return self._trial.number
+
+    @property
+    def trial_id(self) -> int:
+        """Storage-wide trial id."""
+        return self._trial._trial_id
+
+    @property
+    def study_name(self) -> str:
+        """Name of the study this trial belongs to."""
+        return self._study.study_name
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """The parameters the sweeper sampled for this trial."""
+        return dict(self._trial.params)
+
+    @property
+    def mlflow_parent_run_id(self) -> str | None:
+        """MLflow run id of the sweep's parent run (tag children with ``mlflow.parentRunId``)."""
+        return self._mlflow_parent_run_id
+
+    def report(self, value: float, step: int) -> None:
+        """Report an intermediate objective value and stop the job if the pruner says so.
+
+        Args:
+            value: The validation objective at ``step`` (same direction as the study).
+            step: The epoch (or any monotonically increasing step), >= 0.
+
+        Raises:
+            optuna.TrialPruned: If the study's pruner decides to prune this trial; let it
+                propagate out of the task function so the sweeper marks the trial PRUNED.
+            ValueError: If ``step`` is negative.
+        """
+        if step < 0:
+            raise ValueError(f"Intermediate values need a step >= 0, but got {step=}.")
+        if len(self._study.directions) > 1:
+            # Optuna neither stores intermediate values nor prunes multi-objective trials.
+            log.debug("Multi-objective trial %d: report(%s, %d) ignored.", self.number, value, step)
+            return
+        value = float(value)
+        if not math.isfinite(value):
+            log.warning(
+                "Trial %d: non-finite intermediate value %s at step %d.", self.number, value, step
+            )
+        self._trial.report(value, step)
+        if self._trial.should_prune():
+            log.info("Trial %d pruned at step %d (value %s).", self.number, step, value)
+            raise optuna.TrialPruned(f"Trial {self.number} pruned at step {step} ({value=}).")
+
+    def set_user_attr(self, key: str, value: Any) -> None:
+        """Store a JSON-serializable user attribute on the trial (e.g. ``mlflow_run_id``).
+
+        Args:
+            key: Attribute name.
+            value: JSON-serializable value.
+        """
+        self._trial.set_user_attr(key, value)
