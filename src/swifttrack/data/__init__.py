@@ -1,0 +1,53 @@
+"""BOP data: reader/writer, the YCB-Video objects, the synthetic YCB-like generator."""
+
+from swifttrack.data.bop import (
+    BopDataset,
+    BopFormatError,
+    BopScene,
+    ObjectModel,
+    PlyMesh,
+    SceneWriter,
+    load_json,
+    load_models,
+    load_scene,
+    read_ply,
+    save_json,
+    write_camera,
+    write_models,
+    write_ply,
+)
+from swifttrack.data.ycbv import (
+    YCBV_HEIGHT,
+    YCBV_K,
+    YCBV_K_CAM2,
+    YCBV_OBJECTS,
+    YCBV_VIDEO_OBJECTS,
+    YCBV_WIDTH,
+    YcbvObject,
+    ycbv_object,
+)
+
+__all__ = [
+    "YCBV_HEIGHT",
+    "YCBV_K",
+    "YCBV_K_CAM2",
+    "YCBV_OBJECTS",
+    "YCBV_VIDEO_OBJECTS",
+    "YCBV_WIDTH",
+    "BopDataset",
+    "BopFormatError",
+    "BopScene",
+    "ObjectModel",
+    "PlyMesh",
+    "SceneWriter",
+    "YcbvObject",
+    "load_json",
+    "load_models",
+    "load_scene",
+    "read_ply",
+    "save_json",
+    "write_camera",
+    "write_models",
+    "write_ply",
+    "ycbv_object",
+]
