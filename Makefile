@@ -1,0 +1,27 @@
+# SwiftTrack: `make run` (main job on the embedded synthetic dataset), `make test`.
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+
+.PHONY: install run test lint clean
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+
+install: $(BIN)/python
+	# torch is pinned below 2.14 so pip takes the CPU wheel (see README for CUDA builds).
+	$(BIN)/pip install -q -e ".[dev]"
+
+run: install
+	$(BIN)/python src/main.py
+
+test: install
+	$(BIN)/python -m pytest -q
+
+lint: install
+	$(BIN)/ruff check src tests benchmarks reports hydra_plugins
+	$(BIN)/ruff format --check src tests benchmarks reports hydra_plugins
+
+clean:
+	rm -rf outputs multirun .pytest_cache
