@@ -4,8 +4,8 @@ Importing this package registers the sweeper config in Hydra's ConfigStore; Hydr
 the ``Sweeper`` and ``SearchPathPlugin`` classes by scanning ``hydra_plugins``.
 """
 
-from hydra_plugins.swifttrack_sweeper._config import SwiftTrackOptunaSweeperConf
-from hydra_plugins.swifttrack_sweeper._search_space import (
+from hydra_plugins.swifttrack_sweeper.config import SwiftTrackOptunaSweeperConf
+from hydra_plugins.swifttrack_sweeper.search_space import (
     SearchSpace,
     SearchSpaceError,
     parse_search_space,

@@ -41,7 +41,7 @@ class SwiftTrackOptunaSweeperConf:
         mlflow_tracking_uri: Used when ``MLFLOW_TRACKING_URI`` is unset.
     """
 
-    _target_: str = "hydra_plugins.swifttrack_sweeper._sweeper.SwiftTrackOptunaSweeper"
+    _target_: str = "hydra_plugins.swifttrack_sweeper.sweeper.SwiftTrackOptunaSweeper"
     # Nested `_target_` configs (sampler, pruner, storage) are built by the sweeper itself.
     _recursive_: bool = False
     sampler: Any = field(

@@ -11,6 +11,7 @@ import math
 import os
 import threading
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,7 @@ from hydra.core.utils import JobReturn, JobStatus
 from hydra.plugins.launcher import Launcher
 from hydra.plugins.sweeper import Sweeper
 from hydra.types import HydraContext, TaskFunction
-from hydra_plugins.swifttrack_sweeper._search_space import (
+from hydra_plugins.swifttrack_sweeper.search_space import (
     SearchSpace,
     SearchSpaceError,
     format_override_value,
@@ -273,9 +274,11 @@ class SwiftTrackOptunaSweeper(Sweeper):
             url = _absolute_sqlite_url(cfg)
             if url.startswith(JOURNAL_URL_PREFIX):
                 return open_storage(url), url
-            storage = open_storage(
-                url, heartbeat_interval=self.heartbeat_interval, grace_period=self.grace_period
-            )
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                storage = open_storage(
+                    url, heartbeat_interval=self.heartbeat_interval, grace_period=self.grace_period
+                )
             return storage, url
         from hydra.utils import instantiate
 
@@ -564,7 +567,10 @@ class SwiftTrackOptunaSweeper(Sweeper):
 
             batch: list[tuple[optuna.trial.Trial, list[str]]] = []
             for _ in range(slots):
-                trial = study.ask(fixed_distributions=space.distributions)
+                with warnings.catch_warnings():
+                    # We run our own heartbeat thread around ask/tell, not Study.optimize.
+                    warnings.filterwarnings("ignore", message="Heartbeat of storage")
+                    trial = study.ask(fixed_distributions=space.distributions)
                 heartbeat.add(trial._trial_id)
                 if self._is_surplus(study, trial):
                     heartbeat.remove(trial._trial_id)

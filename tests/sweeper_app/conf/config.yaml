@@ -1,0 +1,31 @@
+defaults:
+  - override hydra/sweeper: swifttrack_optuna
+  - _self_
+
+x: 0.0
+y: 0.0
+epochs: 3
+sleep_s: 0.02
+slow_on: -1
+slow_s: 30.0
+terrible_on: -1
+nan_on: -1
+raise_on: -1
+multi: false
+
+hydra:
+  sweeper:
+    study_name: toy
+    n_trials: 4
+    n_jobs: 1
+    max_failure_rate: 0.5
+    heartbeat_interval: 1
+    grace_period: 2
+    poll_interval: 0.5
+    mlflow_parent: false
+    sampler:
+      _target_: optuna.samplers.RandomSampler
+      seed: 0
+    params:
+      x: interval(-5, 5)
+      y: choice(-1, 0, 1)
