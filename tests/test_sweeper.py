@@ -1,0 +1,364 @@
+"""Tests of the ``swifttrack_optuna`` Hydra sweeper and the job-side TrialReporter."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import optuna
+import pytest
+from hydra.core.config_search_path import ConfigSearchPath
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra_plugins.swifttrack_sweeper import SearchSpaceError, parse_search_space
+from hydra_plugins.swifttrack_sweeper.searchpath import PROJECT_ROOT, SwiftTrackSearchPathPlugin
+from hydra_plugins.swifttrack_sweeper.sweeper import (
+    FAIL_REASON_ATTR,
+    REQUEUED_FROM_ATTR,
+    STALE_ATTR,
+    Tally,
+)
+from omegaconf import OmegaConf
+from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
+from optuna.trial import TrialState
+
+from swifttrack.training.trial import TrialReporter
+
+APP = Path(__file__).parent / "sweeper_app" / "app.py"
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _sweep_cmd(tmp_path: Path, *overrides: str) -> list[str]:
+    return [
+        sys.executable,
+        str(APP),
+        "-m",
+        f"hydra.sweeper.storage='sqlite:///{tmp_path}/optuna.db'",
+        f"hydra.sweep.dir={tmp_path}/multirun",
+        *overrides,
+    ]
+
+
+def _run_sweep(tmp_path: Path, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
+    proc = subprocess.run(
+        _sweep_cmd(tmp_path, *overrides), capture_output=True, text=True, timeout=120
+    )
+    if check and proc.returncode != 0:
+        raise AssertionError(f"sweep failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def _load(tmp_path: Path, name: str = "toy") -> optuna.Study:
+    return optuna.load_study(study_name=name, storage=f"sqlite:///{tmp_path}/optuna.db")
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+# ----------------------------------------------------------------------------- grammar
+
+
+def _space(**params: object):
+    return parse_search_space(params, parser=OverridesParser.create())
+
+
+def test_grammar_interval_is_float() -> None:
+    assert _space(x="interval(-1, 2.5)").distributions["x"] == FloatDistribution(-1.0, 2.5)
+
+
+def test_grammar_int_interval_is_int() -> None:
+    assert _space(n="int(interval(1, 8))").distributions["n"] == IntDistribution(1, 8)
+
+
+def test_grammar_log_interval() -> None:
+    dist = _space(lr="tag(log, interval(1e-4, 1e-1))").distributions["lr"]
+    assert dist == FloatDistribution(1e-4, 1e-1, log=True)
+
+
+def test_grammar_choice_and_comma_list() -> None:
+    space = _space(opt="choice(adam, sgd)", bs="16,32,64", flag=[True, False])
+    assert space.distributions["opt"] == CategoricalDistribution(["adam", "sgd"])
+    assert space.distributions["bs"] == CategoricalDistribution([16, 32, 64])
+    assert space.distributions["flag"] == CategoricalDistribution([True, False])
+
+
+def test_grammar_range_is_half_open_with_step() -> None:
+    space = _space(k="range(1, 10, 3)", f="range(0.0, 1.0, 0.25)")
+    assert space.distributions["k"] == IntDistribution(1, 7, step=3)
+    assert space.distributions["f"] == FloatDistribution(0.0, 0.75, step=0.25)
+
+
+def test_grammar_fixed_value_passes_through_and_cli_overrides_params() -> None:
+    space = parse_search_space(
+        {"a": 0.5, "b": "interval(0, 1)"}, ["b=3", "c=choice(1,2)"], OverridesParser.create()
+    )
+    assert space.fixed == ["a=0.5", "b=3"]
+    assert set(space.distributions) == {"c"}
+
+
+@pytest.mark.parametrize(
+    ("value", "needle"),
+    [
+        ("interval(2, 1)", "start <= end"),
+        ("tag(log, interval(0, 1))", "start > 0"),
+        ("tag(log, range(1, 4))", "not supported on range"),
+        ("choice([1, 2], [3])", "lists or dicts"),
+        ("interval(0", "Cannot parse"),
+    ],
+)
+def test_grammar_errors_name_param_and_value(value: str, needle: str) -> None:
+    with pytest.raises(SearchSpaceError, match=needle) as info:
+        _space(bad=value)
+    assert "bad" in str(info.value)
+
+
+def test_distributions_ask_tell_without_objective() -> None:
+    space = _space(
+        x="interval(-1, 1)",
+        n="int(interval(1, 4))",
+        lr="tag(log, interval(1e-3, 1))",
+        c="choice(a, b)",
+        k="range(0, 10, 5)",
+    )
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1))
+    for _ in range(10):
+        trial = study.ask(fixed_distributions=space.distributions)
+        assert -1 <= trial.params["x"] <= 1
+        assert trial.params["n"] in {1, 2, 3, 4}
+        assert 1e-3 <= trial.params["lr"] <= 1
+        assert trial.params["c"] in {"a", "b"}
+        assert trial.params["k"] in {0, 5}
+        study.tell(trial, trial.params["x"] ** 2)
+    assert len(study.get_trials(states=(TrialState.COMPLETE,))) == 10
+
+
+# ----------------------------------------------------------------------------- job side
+
+
+def test_trial_reporter_outside_sweep_is_none() -> None:
+    assert TrialReporter.from_config(OmegaConf.create({"x": 1})) is None
+
+
+def test_trial_reporter_reports_and_prunes(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path}/r.db"
+    study = optuna.create_study(study_name="r", storage=url)
+    study.set_user_attr(
+        "swifttrack_pruner", {"_target_": "optuna.pruners.ThresholdPruner", "upper": 10.0}
+    )
+    trial = study.ask()
+    cfg = OmegaConf.create(
+        {
+            "optuna_trial": {
+                "storage": url,
+                "study_name": "r",
+                "trial_id": trial._trial_id,
+                "number": trial.number,
+                "mlflow_parent_run_id": "abc",
+            }
+        }
+    )
+    reporter = TrialReporter.from_config(cfg)
+    assert reporter is not None
+    assert (reporter.number, reporter.study_name, reporter.mlflow_parent_run_id) == (0, "r", "abc")
+    reporter.report(1.0, step=0)
+    reporter.set_user_attr("mlflow_run_id", "child")
+    with pytest.raises(optuna.TrialPruned):
+        reporter.report(100.0, step=1)
+    frozen = study.get_trials()[0]
+    assert frozen.intermediate_values == {0: 1.0, 1: 100.0}
+    assert frozen.user_attrs["mlflow_run_id"] == "child"
+
+
+def test_search_path_plugin_adds_project_root() -> None:
+    from hydra._internal.config_search_path_impl import ConfigSearchPathImpl
+
+    search_path: ConfigSearchPath = ConfigSearchPathImpl()
+    SwiftTrackSearchPathPlugin().manipulate_search_path(search_path)
+    paths = [e.path for e in search_path.get_path()]
+    assert (f"file://{PROJECT_ROOT}" in paths) == (PROJECT_ROOT / "sweeps").is_dir()
+    assert (PROJECT_ROOT / "hydra_plugins").is_dir()
+
+
+# ----------------------------------------------------------------------------- sweeps
+
+
+@pytest.mark.slow
+def test_sweep_complete_pruned_fail_with_joblib(tmp_path: Path) -> None:
+    """COMPLETE, one PRUNED (huge reports), one FAIL (NaN); jobs in joblib processes."""
+    _run_sweep(
+        tmp_path,
+        "hydra/launcher=joblib",
+        "hydra.sweeper.n_jobs=2",
+        "hydra.sweeper.n_trials=5",
+        "+hydra.sweeper.pruner.upper=100.0",
+        "hydra.sweeper.pruner._target_=optuna.pruners.ThresholdPruner",
+        "terrible_on=1",
+        "nan_on=2",
+    )
+    trials = _load(tmp_path).get_trials()
+    states = {t.number: t.state for t in trials}
+    assert states == {
+        0: TrialState.COMPLETE,
+        1: TrialState.PRUNED,
+        2: TrialState.FAIL,
+        3: TrialState.COMPLETE,
+        4: TrialState.COMPLETE,
+    }
+    assert "non-finite" in trials[2].user_attrs[FAIL_REASON_ATTR]
+    # Jobs ran in other processes and reported through the storage.
+    assert trials[0].user_attrs["job_pid"] != os.getpid()
+    assert trials[1].intermediate_values == {0: 1e6}
+    sweep_dir = tmp_path / "multirun" / "toy"
+    assert {p.name for p in sweep_dir.glob("trial_*")} == {f"trial_{i}" for i in range(5)}
+    best = OmegaConf.load(sweep_dir / "best.yaml")
+    assert best.value == min(t.value for t in trials if t.state == TrialState.COMPLETE)
+    # Re-running the same command runs nothing more: n_trials is the study total.
+    _run_sweep(tmp_path, "hydra.sweeper.n_trials=5", "nan_on=2")
+    assert len(_load(tmp_path).get_trials()) == 5
+
+
+@pytest.mark.slow
+def test_raise_counts_as_fail_and_failure_rate_stops_sweep(tmp_path: Path) -> None:
+    proc = _run_sweep(
+        tmp_path,
+        "hydra.sweeper.n_trials=6",
+        "hydra.sweeper.max_failure_rate=0.3",
+        "raise_on=0",
+        "nan_on=1",
+        check=False,
+    )
+    assert proc.returncode != 0
+    assert "max_failure_rate=0.3" in proc.stderr
+    trials = _load(tmp_path).get_trials()
+    assert len(trials) < 6
+    assert trials[0].state == TrialState.FAIL
+    assert "RuntimeError: injected failure in trial 0" in trials[0].user_attrs[FAIL_REASON_ATTR]
+    assert not [t for t in trials if t.state == TrialState.RUNNING]
+
+
+@pytest.mark.slow
+def test_resume_after_sigkill_requeues_stale_trial(tmp_path: Path) -> None:
+    overrides = ("hydra.sweeper.n_trials=4", "slow_on=1")
+    proc = subprocess.Popen(
+        _sweep_cmd(tmp_path, *overrides), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline:
+            time.sleep(0.3)
+            try:
+                running = _load(tmp_path).get_trials(states=(TrialState.RUNNING,))
+            except (KeyError, Exception):
+                continue
+            if [t for t in running if t.number == 1]:
+                break
+        else:
+            raise AssertionError("trial 1 never started")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    killed = _load(tmp_path).get_trials()[1]
+    assert killed.state == TrialState.RUNNING
+
+    _run_sweep(tmp_path, *overrides)
+
+    trials = _load(tmp_path).get_trials()
+    assert not [t for t in trials if t.state == TrialState.RUNNING]
+    stale = trials[1]
+    assert stale.state == TrialState.FAIL and stale.user_attrs[STALE_ATTR] is True
+    rerun = [t for t in trials if t.user_attrs.get(REQUEUED_FROM_ATTR) == 1]
+    assert len(rerun) == 1 and rerun[0].params == stale.params
+    assert rerun[0].state == TrialState.COMPLETE
+    tally = Tally(trials)
+    assert tally.finished == 4 and tally.by_state[TrialState.COMPLETE] == 4
+
+
+@pytest.mark.slow
+def test_two_concurrent_sweeps_share_one_study(tmp_path: Path) -> None:
+    overrides = ("hydra.sweeper.n_trials=6", "sleep_s=0.1")
+    procs = [
+        subprocess.Popen(
+            _sweep_cmd(tmp_path, *overrides),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(2)
+    ]
+    for proc in procs:
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, err
+    trials = _load(tmp_path).get_trials()
+    numbers = [t.number for t in trials]
+    assert len(numbers) == len(set(numbers))
+    tally = Tally(trials)
+    assert tally.finished == 6 and tally.running == 0 and tally.waiting == 0
+    dirs = [t.user_attrs["output_dir"] for t in tally.counted]
+    assert len(set(dirs)) == 6
+    assert len({t.user_attrs["job_pid"] for t in tally.counted}) == 2
+
+
+@pytest.mark.slow
+def test_multi_objective_writes_pareto_front(tmp_path: Path) -> None:
+    _run_sweep(
+        tmp_path,
+        "hydra.sweeper.n_trials=3",
+        "multi=true",
+        "epochs=1",
+        "hydra.sweeper.direction=[minimize,maximize]",
+    )
+    study = _load(tmp_path)
+    assert len(study.directions) == 2
+    front = OmegaConf.load(tmp_path / "multirun" / "toy" / "pareto_front.yaml")
+    assert {r.number for r in front.trials} == {t.number for t in study.best_trials}
+
+
+@pytest.mark.slow
+def test_optuna_dashboard_lists_study(tmp_path: Path) -> None:
+    _run_sweep(tmp_path, "hydra.sweeper.n_trials=2", "epochs=1")
+    port = _free_port()
+    dashboard = subprocess.Popen(
+        [
+            str(Path(sys.executable).parent / "optuna-dashboard"),
+            f"sqlite:///{tmp_path}/optuna.db",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        base = f"http://127.0.0.1:{port}"
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                with urllib.request.urlopen(f"{base}/api/studies", timeout=2) as resp:
+                    studies = json.load(resp)["study_summaries"]
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.3)
+        (study,) = [s for s in studies if s["study_name"] == "toy"]
+        with urllib.request.urlopen(f"{base}/api/studies/{study['study_id']}", timeout=5) as resp:
+            detail = json.load(resp)
+        assert [t["number"] for t in detail["trials"]] == [0, 1]
+        assert all(t["state"] == "Complete" for t in detail["trials"])
+        assert all(math.isfinite(t["values"][0]) for t in detail["trials"])
+    finally:
+        dashboard.terminate()
+        dashboard.wait(timeout=10)
