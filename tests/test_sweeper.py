@@ -37,6 +37,11 @@ APP = Path(__file__).parent / "sweeper_app" / "app.py"
 # ----------------------------------------------------------------------------- helpers
 
 
+def _env() -> dict[str, str]:
+    """The test's environment without an MLflow server of the developer's."""
+    return {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+
+
 def _sweep_cmd(tmp_path: Path, *overrides: str) -> list[str]:
     return [
         sys.executable,
@@ -50,7 +55,7 @@ def _sweep_cmd(tmp_path: Path, *overrides: str) -> list[str]:
 
 def _run_sweep(tmp_path: Path, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
     proc = subprocess.run(
-        _sweep_cmd(tmp_path, *overrides), capture_output=True, text=True, timeout=120
+        _sweep_cmd(tmp_path, *overrides), capture_output=True, text=True, timeout=120, env=_env()
     )
     if check and proc.returncode != 0:
         raise AssertionError(f"sweep failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
@@ -294,6 +299,7 @@ def test_two_concurrent_sweeps_share_one_study(tmp_path: Path) -> None:
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
+            env=_env(),
         )
         for _ in range(2)
     ]
@@ -362,3 +368,29 @@ def test_optuna_dashboard_lists_study(tmp_path: Path) -> None:
     finally:
         dashboard.terminate()
         dashboard.wait(timeout=10)
+
+
+@pytest.mark.slow
+def test_mlflow_parent_run_created_once_and_passed_to_jobs(tmp_path: Path) -> None:
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    mlflow_overrides = (
+        "hydra.sweeper.mlflow_parent=true",
+        f"hydra.sweeper.mlflow_tracking_uri='{uri}'",
+        "hydra.sweeper.mlflow_experiment=toy_exp",
+        "epochs=1",
+    )
+    _run_sweep(tmp_path, "hydra.sweeper.n_trials=2", *mlflow_overrides)
+    study = _load(tmp_path)
+    run_id = study.user_attrs["mlflow_parent_run_id"]
+    assert [t.user_attrs["seen_parent"] for t in study.trials] == [run_id, run_id]
+    client = MlflowClient(tracking_uri=uri)
+    run = client.get_run(run_id)
+    assert run.info.run_name == "toy"
+    assert client.get_experiment(run.info.experiment_id).name == "toy_exp"
+    # A resumed (bigger) study reuses the parent run.
+    _run_sweep(tmp_path, "hydra.sweeper.n_trials=3", *mlflow_overrides)
+    study = _load(tmp_path)
+    assert study.user_attrs["mlflow_parent_run_id"] == run_id
+    assert study.trials[2].user_attrs["seen_parent"] == run_id

@@ -531,6 +531,12 @@ class SwiftTrackOptunaSweeper(Sweeper):
         heartbeat.start()
         try:
             self._run(study, space, custom_fn, storage_url, sweep_dir, mlflow, heartbeat)
+            if mlflow[0]:
+                from mlflow.tracking import MlflowClient
+
+                # The study total is reached: close the parent run (a resume reopens nothing,
+                # MLflow accepts children of a finished parent).
+                MlflowClient(tracking_uri=mlflow[1]).set_terminated(mlflow[0], "FINISHED")
         finally:
             heartbeat.stop()
             self._write_results(study, sweep_dir)
