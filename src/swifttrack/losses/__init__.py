@@ -26,6 +26,7 @@ from swifttrack.losses._decode import decode_prediction, encode_targets
 from swifttrack.losses.balancers import (
     Balancer,
     ScipyCAGradWeighting,
+    ScipyDualConeProjector,
     create_balancer,
     list_balancers,
 )
@@ -40,6 +41,7 @@ __all__ = [
     "MultifacetedLoss",
     "PairLoss",
     "ScipyCAGradWeighting",
+    "ScipyDualConeProjector",
     "batch_targets",
     "check_batch",
     "create_balancer",

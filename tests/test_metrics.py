@@ -1,0 +1,123 @@
+"""Metrics: ADD / ADD-S against a numpy transcription of bop_toolkit, IoU, accuracy, AUC."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from swifttrack.geometry import axis_angle_to_rotation, box_corners_3d, random_rotation_small
+from swifttrack.metrics import accuracy_within, add, add_sym, adi, auc, iou
+
+
+def _poses(B: int, seed: int = 0) -> tuple[torch.Tensor, ...]:
+    g = torch.Generator().manual_seed(seed)
+    R_gt = random_rotation_small(B, math.pi, generator=g)
+    R_est = random_rotation_small(B, 0.3, generator=g) @ R_gt
+    t_gt = torch.randn(B, 3, generator=g, dtype=torch.float64) * 50 + torch.tensor([0, 0, 800.0])
+    t_est = t_gt + torch.randn(B, 3, generator=g, dtype=torch.float64) * 10
+    return R_est, t_est, R_gt, t_gt
+
+
+def _np_add(R_e, t_e, R_g, t_g, pts):  # bop_toolkit pose_error.add
+    pe = (R_e @ pts.T + t_e.reshape(3, 1)).T
+    pg = (R_g @ pts.T + t_g.reshape(3, 1)).T
+    return np.linalg.norm(pe - pg, axis=1).mean()
+
+
+def _np_adi(R_e, t_e, R_g, t_g, pts):  # bop_toolkit pose_error.adi (KD-tree -> brute force)
+    pe = (R_e @ pts.T + t_e.reshape(3, 1)).T
+    pg = (R_g @ pts.T + t_g.reshape(3, 1)).T
+    d = np.linalg.norm(pg[:, None, :] - pe[None, :, :], axis=-1)
+    return d.min(axis=1).mean()
+
+
+def test_add_zero_for_identical_poses() -> None:
+    R, t, _, _ = _poses(5)
+    pts = torch.randn(30, 3, dtype=torch.float64) * 40
+    assert torch.allclose(add(R, t, R, t, pts), torch.zeros(5, dtype=torch.float64))
+    assert torch.allclose(adi(R, t, R, t, pts), torch.zeros(5, dtype=torch.float64))
+
+
+def test_add_of_pure_translation_offset_is_its_norm() -> None:
+    R, t, _, _ = _poses(3)
+    d = torch.tensor([3.0, -4.0, 12.0], dtype=torch.float64)  # |d| = 13 mm
+    pts = torch.randn(10, 3, dtype=torch.float64) * 40
+    assert torch.allclose(add(R, t + d, R, t, pts), torch.full((3,), 13.0, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("batched_pts", [False, True])
+def test_add_adi_match_numpy_bop_reference(batched_pts: bool) -> None:
+    B, P = 6, 40
+    R_e, t_e, R_g, t_g = _poses(B, seed=1)
+    pts = torch.randn(B, P, 3, dtype=torch.float64) * 60 if batched_pts else (
+        torch.randn(P, 3, dtype=torch.float64) * 60
+    )
+    e_add, e_adi = add(R_e, t_e, R_g, t_g, pts), adi(R_e, t_e, R_g, t_g, pts)
+    for b in range(B):
+        p = (pts[b] if batched_pts else pts).numpy()
+        args = (R_e[b].numpy(), t_e[b].numpy(), R_g[b].numpy(), t_g[b].numpy(), p)
+        assert e_add[b].item() == pytest.approx(_np_add(*args), rel=1e-10)
+        assert e_adi[b].item() == pytest.approx(_np_adi(*args), rel=1e-10)
+    assert bool((e_adi <= e_add + 1e-9).all())
+
+
+def test_numpy_inputs_and_unbatched_call() -> None:
+    R_e, t_e, R_g, t_g = (a[0].numpy() for a in _poses(1, seed=2))
+    pts = np.random.default_rng(0).normal(size=(20, 3)) * 30
+    e = add(R_e, t_e, R_g, t_g, pts)
+    assert e.dim() == 0 and e.item() == pytest.approx(_np_add(R_e, t_e, R_g, t_g, pts))
+    assert adi(R_e, t_e, R_g, t_g, pts).item() == pytest.approx(_np_adi(R_e, t_e, R_g, t_g, pts))
+
+
+def test_adi_invariant_to_box_symmetry_and_add_sym() -> None:
+    corners = box_corners_3d(
+        torch.tensor([[-30.0, -20.0, -50.0]], dtype=torch.float64),
+        torch.tensor([[60.0, 40.0, 100.0]], dtype=torch.float64),
+    )[0]  # (8, 3), centred box: symmetric under 180 deg about z
+    _, _, R_gt, t_gt = _poses(2, seed=3)
+    flip = axis_angle_to_rotation(torch.tensor([0.0, 0.0, math.pi], dtype=torch.float64))
+    R_est = R_gt @ flip  # same box, different correspondences
+    e_adi = adi(R_est, t_gt, R_gt, t_gt, corners)
+    e_add = add(R_est, t_gt, R_gt, t_gt, corners)
+    assert torch.allclose(e_adi, torch.zeros(2, dtype=torch.float64), atol=1e-9)
+    assert bool((e_add > 10).all())
+    sym = torch.tensor([True, False])
+    e = add_sym(R_est, t_gt, R_gt, t_gt, corners, sym)
+    assert e[0].item() == pytest.approx(e_adi[0].item(), abs=1e-9)
+    assert e[1].item() == pytest.approx(e_add[1].item())
+
+
+def test_iou() -> None:
+    a = torch.tensor([[0.0, 0.0, 10.0, 10.0], [0.0, 0.0, 10.0, 10.0], [0.0, 0.0, 10.0, 10.0]])
+    b = torch.tensor([[0.0, 0.0, 10.0, 10.0], [20.0, 20.0, 30.0, 30.0], [5.0, 0.0, 15.0, 10.0]])
+    out = iou(a, b)
+    assert out.tolist() == pytest.approx([1.0, 0.0, 50.0 / 150.0])
+    assert iou(np.array([0.0, 0.0, 2.0, 2.0]), np.array([1.0, 1.0, 3.0, 3.0])).item() == (
+        pytest.approx(1.0 / 7.0)
+    )
+    assert iou(torch.zeros(1, 4), torch.zeros(1, 4)).item() == 0.0  # empty union
+
+
+def test_accuracy_within() -> None:
+    e = torch.tensor([1.0, 9.9, 10.0, 50.0])
+    assert accuracy_within(e, 100.0) == pytest.approx(0.5)
+    assert accuracy_within(e, torch.tensor([100.0, 100.0, 200.0, 1000.0])) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="frac"):
+        accuracy_within(e, 100.0, frac=0.0)
+
+
+def test_auc() -> None:
+    assert auc(torch.zeros(10)) == pytest.approx(1.0)
+    assert auc(torch.zeros(10), n_steps=1000) == pytest.approx(1.0)
+    assert auc(torch.full((10,), 100.5)) == 0.0
+    assert auc(torch.full((10,), 250.0), n_steps=1000) == 0.0
+    rng = np.random.default_rng(0)
+    e = rng.uniform(0, 150, size=2000)
+    exact = np.mean(np.clip(100.0 - e, 0, None)) / 100.0  # area of the empirical curve
+    assert auc(e) == pytest.approx(exact, abs=1.0 / len(e))
+    assert auc(e, n_steps=1000) == pytest.approx(exact, abs=2e-3)
+    with pytest.raises(ValueError, match="max_threshold_mm"):
+        auc(e, max_threshold_mm=0.0)
