@@ -46,12 +46,17 @@ def _batch(B: int = 4, seed: int = 0) -> dict:
     crop = crop_box_from_box(box_prev, 0.5)
     corners = box_corners_3d(-(rn(B, 3).abs() * 20 + 30), rn(B, 3).abs() * 40 + 60)
     batch = dict(
-        box_prev=box_prev, box_cur=box_cur, R_prev=R_prev, t_prev=t_prev, R_cur=R_cur,
-        t_cur=t_cur, K=K, crop=crop, corners=corners,
+        box_prev=box_prev,
+        box_cur=box_cur,
+        R_prev=R_prev,
+        t_prev=t_prev,
+        R_cur=R_cur,
+        t_cur=t_cur,
+        K=K,
+        crop=crop,
+        corners=corners,
     )
-    batch["targets"] = encode_targets(
-        box_prev, box_cur, R_prev, R_cur, t_prev, t_cur, K, crop
-    )
+    batch["targets"] = encode_targets(box_prev, box_cur, R_prev, R_cur, t_prev, t_cur, K, crop)
     return batch
 
 
@@ -125,8 +130,10 @@ def test_essential_components_and_validation() -> None:
 def test_losses_backpropagate_through_the_heads() -> None:
     b = _batch()
     raw = torch.zeros(4, 9, dtype=torch.float64, requires_grad=True)
-    heads = {k: torch.zeros(4, n, dtype=torch.float64, requires_grad=True)
-             for k, n in (("centre", 2), ("size", 2), ("trans", 3))}
+    heads = {
+        k: torch.zeros(4, n, dtype=torch.float64, requires_grad=True)
+        for k, n in (("centre", 2), ("size", 2), ("trans", 3))
+    }
     out = {**heads, "rot_raw": raw, "R_delta": rotation_from_raw(raw)}
     for loss in (EssentialLoss(0.3), MultifacetedLoss()):
         total = loss.weighted_sum(loss(out, b))
@@ -171,7 +178,7 @@ def test_every_balancer_backward(name: str, n_tasks: int, use_features: bool) ->
             assert p.grad is not None and torch.isfinite(p.grad).all()
         assert any(p.grad.abs().sum() > 0 for p in shared)
         bal.epoch_end()
-    if not name == "nashmtl":
+    if name != "nashmtl":
         assert all(math.isfinite(w) for w in used.values())
 
 
@@ -228,9 +235,7 @@ def test_cagrad_backends_agree_and_validation() -> None:
     if _has_cvxpy():
         from torchjd.aggregation import CAGradWeighting
 
-        assert torch.allclose(
-            ScipyCAGradWeighting(c=0.4)(G), CAGradWeighting(c=0.4)(G), atol=1e-4
-        )
+        assert torch.allclose(ScipyCAGradWeighting(c=0.4)(G), CAGradWeighting(c=0.4)(G), atol=1e-4)
     with pytest.raises(ValueError, match=r"balancer\.c must be >= 0"):
         create_balancer("cagrad", 2, c=-1.0)
     with pytest.raises(ValueError, match="balancer name"):
@@ -247,8 +252,7 @@ def test_essential_loss_with_cagrad_end_to_end() -> None:
     torch.manual_seed(0)
     backbone = nn.Sequential(nn.Linear(5, 16), nn.Tanh()).double()
     heads = nn.ModuleDict(
-        {k: nn.Linear(16, n) for k, n in (("centre", 2), ("size", 2), ("trans", 3),
-                                          ("rot_raw", 9))}
+        {k: nn.Linear(16, n) for k, n in (("centre", 2), ("size", 2), ("trans", 3), ("rot_raw", 9))}
     ).double()
     feat = backbone(torch.randn(4, 5, dtype=torch.float64))
     out = {k: h(feat) for k, h in heads.items()}
@@ -259,3 +263,16 @@ def test_essential_loss_with_cagrad_end_to_end() -> None:
     assert set(used) == {"bbox", "pose"}
     for p in [*backbone.parameters(), *heads.parameters()]:
         assert p.grad is not None and torch.isfinite(p.grad).all()
+
+
+def test_scipy_projector_upgrad_matches_torchjd_example_and_removes_conflict() -> None:
+    from torchjd.aggregation import UPGrad
+
+    from swifttrack.losses import ScipyDualConeProjector
+
+    agg = UPGrad(projector=ScipyDualConeProjector())
+    J = torch.tensor([[-1.0, 1.0], [2.0, 4.0]])  # torchjd's jac_to_grad doc example
+    assert agg(J).tolist() == pytest.approx([0.5, 2.5], abs=1e-4)
+    J = torch.tensor([[1.0, 0.0], [-0.9, 0.3]], dtype=torch.float64)  # conflicting rows
+    g = agg(J)
+    assert bool((J @ g >= -1e-6).all())  # no task is made worse to first order

@@ -52,8 +52,10 @@ def test_add_of_pure_translation_offset_is_its_norm() -> None:
 def test_add_adi_match_numpy_bop_reference(batched_pts: bool) -> None:
     B, P = 6, 40
     R_e, t_e, R_g, t_g = _poses(B, seed=1)
-    pts = torch.randn(B, P, 3, dtype=torch.float64) * 60 if batched_pts else (
-        torch.randn(P, 3, dtype=torch.float64) * 60
+    pts = (
+        torch.randn(B, P, 3, dtype=torch.float64) * 60
+        if batched_pts
+        else (torch.randn(P, 3, dtype=torch.float64) * 60)
     )
     e_add, e_adi = add(R_e, t_e, R_g, t_g, pts), adi(R_e, t_e, R_g, t_g, pts)
     for b in range(B):

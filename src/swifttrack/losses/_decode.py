@@ -78,9 +78,7 @@ def encode_targets(
     """
     centre, size = encode_box(box_prev_cxcywh, box_cur_cxcywh, crop_cxcywh)
     v = encode_translation(t_prev, t_cur, K)  # (B, 3): vx px, vy px, vz
-    trans = torch.stack(
-        [v[:, 0] / crop_cxcywh[:, 2], v[:, 1] / crop_cxcywh[:, 3], v[:, 2]], dim=-1
-    )
+    trans = torch.stack([v[:, 0] / crop_cxcywh[:, 2], v[:, 1] / crop_cxcywh[:, 3], v[:, 2]], dim=-1)
     R_delta = relative_rotation(R_prev, R_cur)
     return {
         "centre": centre,

@@ -322,10 +322,8 @@ class ScipyCAGradWeighting(aggregation.Weighting):
         )
         w = np.clip(res.x, 0.0, None)
         g_w_norm = math.sqrt(max(float(w @ G @ w), 0.0))
-        if g_w_norm >= self.norm_eps:
-            out = ones + (sqrt_phi / g_w_norm) * w
-        else:
-            out = np.zeros(m)
+        # on the Pareto front (g_w ~ 0) there is no descent direction: zero weights
+        out = ones + (sqrt_phi / g_w_norm) * w if g_w_norm >= self.norm_eps else np.zeros(m)
         return torch.from_numpy(out).to(device=gramian.device, dtype=gramian.dtype)
 
 
@@ -350,7 +348,8 @@ class ScipyDualConeProjector(DualConeProjector):
         Gn = G.detach().cpu().double().numpy()
         m = Gn.shape[0]
         trace = float(np.trace(Gn))
-        Gn = (Gn / trace if trace >= self.norm_eps else np.zeros_like(Gn)) + self.reg_eps * np.eye(m)
+        Gn = Gn / trace if trace >= self.norm_eps else np.zeros_like(Gn)
+        Gn = Gn + self.reg_eps * np.eye(m)
         U_ = U.detach().cpu().double().numpy()
 
         def project(u: np.ndarray) -> np.ndarray:
@@ -426,10 +425,8 @@ class _AggregatorBalancer(Balancer):
                 )
             jd_backward(tasks, inputs=shared)
         agg_w = jac_to_grad(shared, self.aggregator)
-        if agg_w is None:  # aggregator without a weighting: no per-task weights to report
-            eff = torch.full_like(own, float("nan"))
-        else:
-            eff = agg_w.detach().to(own) * own
+        # an aggregator without a weighting has no per-task weights to report: NaN
+        eff = torch.full_like(own, math.nan) if agg_w is None else agg_w.detach().to(own) * own
         return self._record(losses, eff)
 
 

@@ -44,7 +44,9 @@ def _batch_pose(
             f"{tuple(R_gt.shape)}"
         )
     if t_est.shape[0] != B or t_gt.shape[0] != B:
-        raise ValueError(f"t_est and t_gt must be (B, 3) with B={B}, got {t_est.shape}, {t_gt.shape}")
+        raise ValueError(
+            f"t_est and t_gt must be (B, 3) with B={B}, got {t_est.shape}, {t_gt.shape}"
+        )
     if pts.dim() == 2:
         pts = pts[None].expand(B, -1, -1)
     if pts.dim() != 3 or pts.shape[-1] != 3 or pts.shape[0] != B:
@@ -180,9 +182,7 @@ def accuracy_within(
     return float((e < frac * d).to(torch.float64).mean())
 
 
-def auc(
-    errors_mm: ArrayLike, max_threshold_mm: float = 100.0, n_steps: int | None = None
-) -> float:
+def auc(errors_mm: ArrayLike, max_threshold_mm: float = 100.0, n_steps: int | None = None) -> float:
     """Area under the accuracy-threshold curve from 0 to ``max_threshold_mm``, in [0, 1].
 
     The PoseCNN / YCB-Video "AUC of ADD(-S)" (thresholds up to 10 cm).
