@@ -257,7 +257,10 @@ def test_raise_counts_as_fail_and_failure_rate_stops_sweep(tmp_path: Path) -> No
 def test_resume_after_sigkill_requeues_stale_trial(tmp_path: Path) -> None:
     overrides = ("hydra.sweeper.n_trials=4", "slow_on=1")
     proc = subprocess.Popen(
-        _sweep_cmd(tmp_path, *overrides), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        _sweep_cmd(tmp_path, *overrides),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=_env(),
     )
     deadline = time.monotonic() + 60
     try:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,7 @@ JOURNAL_URL_PREFIX = "journal://"
 PRUNER_ATTR = "swifttrack_pruner"
 #: Seconds an SQLite writer waits for the database lock before raising 'database is locked'.
 SQLITE_BUSY_TIMEOUT_S = 60
+_OPEN_ATTEMPTS = 5
 
 
 def open_storage(
@@ -72,12 +74,24 @@ def open_storage(
     engine_kwargs: dict[str, Any] = {}
     if url.startswith("sqlite"):
         engine_kwargs["connect_args"] = {"timeout": SQLITE_BUSY_TIMEOUT_S}
-    return optuna.storages.RDBStorage(
-        url,
-        engine_kwargs=engine_kwargs,
-        heartbeat_interval=heartbeat_interval,
-        grace_period=grace_period,
-    )
+    from sqlalchemy.exc import IntegrityError, OperationalError
+
+    for attempt in range(_OPEN_ATTEMPTS):
+        try:
+            return optuna.storages.RDBStorage(
+                url,
+                engine_kwargs=engine_kwargs,
+                heartbeat_interval=heartbeat_interval,
+                grace_period=grace_period,
+            )
+        except (IntegrityError, OperationalError):
+            # Two processes creating the tables of a fresh database at once: one wins the
+            # schema (alembic_version) insert, the other retries and finds the tables.
+            if attempt == _OPEN_ATTEMPTS - 1:
+                raise
+            log.info("Storage %s busy being created elsewhere; retrying.", url)
+            time.sleep(0.5 * (attempt + 1))
+    raise AssertionError("unreachable")
 
 
 def instantiate_pruner(pruner_cfg: Any) -> optuna.pruners.BasePruner:
