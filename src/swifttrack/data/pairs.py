@@ -106,7 +106,9 @@ class PairSet:
     corners: np.ndarray  # (N, 8, 3) mm
     diameter: np.ndarray  # (N,) mm
     symmetric: np.ndarray  # (N,) bool
-    keys: list[tuple[int, int, int, int]] = field(default_factory=list)  # scene_id, im_id prev, cur, obj
+    keys: list[tuple[int, int, int, int]] = field(
+        default_factory=list
+    )  # scene_id, im_id prev, cur, obj
 
     def __len__(self) -> int:
         return int(self.obj_id.shape[0])
@@ -152,7 +154,9 @@ def build_pairs(
         try:
             rows = json.loads(manifest.read_text())["pairs"]
         except (json.JSONDecodeError, KeyError) as err:
-            raise ValueError(f"{manifest}: field 'pairs' expected a list of 4-tuples ({err})") from err
+            raise ValueError(
+                f"{manifest}: field 'pairs' expected a list of 4-tuples ({err})"
+            ) from err
         chosen = {tuple(int(v) for v in r) for r in rows}
 
     rng = np.random.default_rng(seed)
@@ -193,8 +197,13 @@ def build_pairs(
             cols["ic_inst"].append(m)
             keys.append(key)
     if n_low_visib:
-        log.info("gap %d: skipped %d candidate pairs below min_visib=%.2f or min_box_px=%.0f",
-                 gap, n_low_visib, min_visib, min_box_px)
+        log.info(
+            "gap %d: skipped %d candidate pairs below min_visib=%.2f or min_box_px=%.0f",
+            gap,
+            n_low_visib,
+            min_visib,
+            min_box_px,
+        )
     if not keys:
         raise ValueError(
             f"{dataset.root}/{dataset.split}: no pairs at gap {gap} with visib_fract >= {min_visib}"
@@ -205,11 +214,16 @@ def build_pairs(
         tmp.write_text(json.dumps({"gap": gap, "pairs": keys}))
         os.replace(tmp, manifest)
     elif chosen is not None and len(keys) != len(chosen):
-        log.warning("%s: %d of %d manifest pairs found in the dataset", manifest, len(keys), len(chosen))
+        log.warning(
+            "%s: %d of %d manifest pairs found in the dataset", manifest, len(keys), len(chosen)
+        )
 
     def gather(attr: str, inst_col: str) -> np.ndarray:
         return np.stack(
-            [np.asarray(getattr(dataset.scenes[s], attr)[i]) for s, i in zip(cols["si"], cols[inst_col])]
+            [
+                np.asarray(getattr(dataset.scenes[s], attr)[i])
+                for s, i in zip(cols["si"], cols[inst_col])
+            ]
         )
 
     box_attr = "bbox_obj" if box == "obj" else "bbox_visib"
@@ -288,12 +302,17 @@ class ContextCache:
             needs.setdefault((int(pairs.scene_index[i]), int(pairs.im_cur[i])), []).append((i, 1))
         S = resolution
         for (si, fi), uses in tqdm(
-            sorted(needs.items()), desc=f"context crops gap {pairs.gap}", disable=not progress,
-            unit="frame", leave=False,
+            sorted(needs.items()),
+            desc=f"context crops gap {pairs.gap}",
+            disable=not progress,
+            unit="frame",
+            leave=False,
         ):
             pyramid = [dataset.scenes[si].load_rgb(fi)]
             for i, side in uses:
-                data[i, 3 * side : 3 * side + 3] = _cut_context(pyramid, region[i], S).transpose(2, 0, 1)
+                data[i, 3 * side : 3 * side + 3] = _cut_context(pyramid, region[i], S).transpose(
+                    2, 0, 1
+                )
         if path is not None:
             data.flush()
             del data
@@ -323,8 +342,12 @@ def _cut_context(pyramid: list[np.ndarray], region: np.ndarray, S: int) -> np.nd
     # src_0 = (src_L + 0.5) f - 0.5
     M = np.concatenate([A * f, (b + A @ np.full(2, 0.5 * (f - 1)))[:, None]], axis=1)
     return cv2.warpAffine(
-        pyramid[level], M, (S, S), flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0),
+        pyramid[level],
+        M,
+        (S, S),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=(0, 0, 0),
     )
 
 
@@ -380,7 +403,9 @@ def sample_crops(
     """
     B = context.shape[0]
     scale = (crop[:, 2:] / context_region[:, 2:]).to(context.dtype)  # (B, 2)
-    shift = ((crop[:, :2] - context_region[:, :2]) / (0.5 * context_region[:, 2:])).to(context.dtype)
+    shift = ((crop[:, :2] - context_region[:, :2]) / (0.5 * context_region[:, 2:])).to(
+        context.dtype
+    )
     # Output pixel centres in normalised coordinates (align_corners=False).
     lin = (torch.arange(size, dtype=context.dtype) * 2 + 1) / size - 1  # (S,)
     gx = shift[:, 0:1] + scale[:, 0:1] * lin  # (B, S)
@@ -391,7 +416,9 @@ def sample_crops(
     return F.grid_sample(context, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 
-def _color_jitter(img: torch.Tensor, jitter: JitterConfig, generator: torch.Generator) -> torch.Tensor:
+def _color_jitter(
+    img: torch.Tensor, jitter: JitterConfig, generator: torch.Generator
+) -> torch.Tensor:
     """Brightness and saturation jitter, the same factors on both crops of a pair.
 
     Args:

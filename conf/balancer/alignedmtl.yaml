@@ -1,0 +1,2 @@
+# torchjd aggregator alignedmtl (gradient-space method).
+name: alignedmtl

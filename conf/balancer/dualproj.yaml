@@ -1,0 +1,2 @@
+# torchjd aggregator dualproj (gradient-space method).
+name: dualproj

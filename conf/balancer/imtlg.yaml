@@ -1,0 +1,2 @@
+# torchjd aggregator imtlg (gradient-space method).
+name: imtlg

@@ -1,0 +1,2 @@
+# torchjd aggregator pcgrad (gradient-space method).
+name: pcgrad

@@ -1,0 +1,2 @@
+# torchjd aggregator upgrad (gradient-space method).
+name: upgrad

@@ -1,0 +1,17 @@
+# A real BOP dataset (ycbv, lm, ...) at a path, read unchanged.
+name: bop
+preset: null
+seed: 0
+video_frames: null
+root: ???                # e.g. /datasets/bop/ycbv
+train_split: train_real
+val_split: test
+test_split: test
+train_gap: 10
+min_visib: 0.3
+min_box_px: 12
+box: obj
+max_pairs_per_scene: 200
+val_max_pairs_per_scene: 200
+enlarge: 0.5
+context_scale: 1.9

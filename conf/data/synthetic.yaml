@@ -1,0 +1,19 @@
+# The embedded default: a synthetic YCB-like video dataset rendered by the project in the
+# BOP format, generated on first use and cached under data_dir (a changed setting makes a
+# new cache).
+name: synthetic
+preset: default          # tiny | default
+seed: 0
+video_frames: null       # test-video length override (up to 1000); null = the preset's
+root: null               # generated; set to reuse a dataset written elsewhere
+train_split: train
+val_split: val
+test_split: test
+train_gap: 10            # training pairs (t-10, t), thesis 4.1.1
+min_visib: 0.3           # both frames of a pair need visib_fract >= min_visib
+min_box_px: 12
+box: obj                 # obj (bbox_obj, projection of the model) | visib
+max_pairs_per_scene: null
+val_max_pairs_per_scene: 400
+enlarge: 0.5             # crop = t-1 box enlarged by 50% (thesis 2.2.1)
+context_scale: 1.9       # cached context around the box (> 1 + enlarge, leaves room for jitter)

@@ -1,0 +1,5 @@
+# The thesis's widths (FlowNetS@64: about 24.9 M parameters with the head).
+name: full
+width: 1.0
+fc_dim: 512
+dropout: 0.0

@@ -1,0 +1,39 @@
+# SwiftTrack training. Defaults follow the thesis's best setting (flownets, essential,
+# rlw, jitter, 64x64, training pairs at a 10-frame gap; thesis 4.1.1, 4.3, 4.4).
+defaults:
+  - paths: default
+  - data: synthetic
+  - backbone: flownets
+  - model: compact
+  - loss: essential
+  - balancer: rlw
+  - augmentation: jitter
+  - input_size: "64"
+  - trainer: default
+  - logger: mlflow
+  - evaluation: default
+  - experiment: null
+  - sweeps: null
+  - debug: null
+  - _self_
+  - override hydra/job_logging: default
+
+task_name: train
+seed: 0
+# Metrics train.py returns to a sweeper: one name, or a list for multi-objective studies.
+# Names as logged in MLflow: <set>/<metric>, set in ssf, dsf, s10f, d10f; metric in iou, add,
+# adds; or val_loss (the S-10F validation loss, the early-stopping monitor).
+objective: d10f/add
+# Free-form tags added to the MLflow run (the table sweeps set table and row).
+tags: {}
+# Set by the swifttrack_optuna sweeper for each trial; null outside a sweep.
+optuna_trial: null
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S}_${oc.env:HOSTNAME,local}_${swifttrack_pid:}
+  sweep:
+    dir: ${paths.output_dir}/multirun/${now:%Y-%m-%d_%H-%M-%S}_${swifttrack_pid:}
+    subdir: ${hydra.job.num}

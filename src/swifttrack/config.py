@@ -1,0 +1,170 @@
+"""Config helpers: OmegaConf resolvers, early validation, flattening for MLflow.
+
+Validation runs before any data is generated or any model trained, and every message
+names the config key, the accepted range and the value it got.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+VAL_SETS = ("ssf", "dsf", "s10f", "d10f")
+METRICS = ("iou", "add", "adds")
+PRECISIONS = ("fp32", "bf16")
+
+
+def project_root() -> Path:
+    """The checkout's root (holding ``conf/``), or the working directory when installed."""
+    here = Path(__file__).resolve().parents[2]
+    return here if (here / "conf").is_dir() else Path.cwd()
+
+
+def register_resolvers() -> None:
+    """Register ``${swifttrack_root:}`` and ``${swifttrack_pid:}`` (idempotent)."""
+    if not OmegaConf.has_resolver("swifttrack_root"):
+        OmegaConf.register_new_resolver("swifttrack_root", lambda: str(project_root()))
+    if not OmegaConf.has_resolver("swifttrack_pid"):
+        # Part of output folder names: two processes started in the same second differ.
+        OmegaConf.register_new_resolver("swifttrack_pid", lambda: str(os.getpid()), use_cache=True)
+
+
+register_resolvers()
+
+_SECRET_URL = re.compile(r"(?P<scheme>[a-zA-Z][\w+.-]*://)(?P<user>[^:/@\s]+):(?P<pw>[^@/\s]+)@")
+
+
+def mask_secrets(text: str) -> str:
+    """Mask passwords in URLs (``postgresql://u:secret@h/db`` -> ``postgresql://u:***@h/db``)."""
+    return _SECRET_URL.sub(lambda m: f"{m['scheme']}{m['user']}:***@", text)
+
+
+def flatten(cfg: DictConfig | dict, prefix: str = "") -> dict[str, str]:
+    """Flatten a resolved config into ``{"a.b.c": "value"}`` strings, secrets masked."""
+    container = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
+    out: dict[str, str] = {}
+
+    def walk(node: Any, key: str) -> None:
+        if isinstance(node, dict):
+            if not node and key:
+                out[key] = "{}"
+            for k, v in node.items():
+                walk(v, f"{key}.{k}" if key else str(k))
+        else:
+            out[key] = mask_secrets(str(node))[:6000]
+
+    walk(container, prefix)
+    return out
+
+
+def objective_names(cfg: DictConfig) -> list[str]:
+    """The metric names ``train`` returns, as a list."""
+    obj = cfg.objective
+    names = list(obj) if isinstance(obj, ListConfig | list | tuple) else [obj]
+    return [str(n) for n in names]
+
+
+def _check(cond: bool, key: str, expected: str, value: Any) -> None:
+    if not cond:
+        raise ValueError(f"config key '{key}' must be {expected}, got {value!r}")
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def validate(cfg: DictConfig) -> None:
+    """Fail early on impossible values, naming the key and the accepted range.
+
+    Raises:
+        ValueError: on the first impossible value.
+    """
+    loss = cfg.loss
+    if loss.name == "multifaceted":
+        for k in ("alpha", "beta", "gamma", "delta"):
+            _check(_number(loss[k]) and loss[k] >= 0, f"loss.{k}", "a number >= 0", loss[k])
+    elif loss.name == "essential":
+        t = loss.theta
+        _check(_number(t) and 0 <= t <= 1, "loss.theta", "a number in [0, 1]", t)
+    aug = cfg.augmentation
+    for k in ("a_m", "b_deg", "c_px", "extra_m", "brightness", "saturation"):
+        _check(_number(aug[k]) and aug[k] >= 0, f"augmentation.{k}", "a number >= 0", aug[k])
+    _check(aug.b_deg < 180, "augmentation.b_deg", "below 180 (degrees)", aug.b_deg)
+    _check(aug.a_m < 1, "augmentation.a_m", "in metres, below 1", aug.a_m)
+    _check(
+        isinstance(cfg.input_size, int) and cfg.input_size >= 16,
+        "input_size",
+        "an integer crop side (64 or 128)",
+        cfg.input_size,
+    )
+    d = cfg.data
+    _check(_number(d.enlarge) and d.enlarge >= 0, "data.enlarge", "a number >= 0", d.enlarge)
+    _check(
+        _number(d.context_scale) and d.context_scale > 1 + d.enlarge,
+        "data.context_scale",
+        f"a number > 1 + data.enlarge = {1 + d.enlarge}",
+        d.context_scale,
+    )
+    _check(
+        _number(d.min_visib) and 0 <= d.min_visib <= 1, "data.min_visib", "in [0, 1]", d.min_visib
+    )
+    _check(
+        isinstance(d.train_gap, int) and d.train_gap >= 1,
+        "data.train_gap",
+        "an int >= 1",
+        d.train_gap,
+    )
+    _check(d.box in ("obj", "visib"), "data.box", "'obj' or 'visib'", d.box)
+    if d.name == "bop":
+        root = d.root
+        _check(root not in (None, "???"), "data.root", "the path of a BOP dataset", root)
+        _check(Path(root).is_dir(), "data.root", "an existing BOP dataset folder", root)
+        _check(
+            (Path(root) / d.train_split).is_dir(),
+            "data.train_split",
+            f"a split folder under {root}",
+            d.train_split,
+        )
+    elif d.name == "synthetic":
+        _check(d.preset in ("tiny", "default"), "data.preset", "'tiny' or 'default'", d.preset)
+    tr = cfg.trainer
+    for k in ("max_epochs", "batch_size", "val_batch_size"):
+        _check(isinstance(tr[k], int) and tr[k] >= 1, f"trainer.{k}", "an int >= 1", tr[k])
+    _check(_number(tr.lr) and tr.lr > 0, "trainer.lr", "a number > 0", tr.lr)
+    _check(
+        isinstance(tr.patience, int) and tr.patience >= 0,
+        "trainer.patience",
+        "an int >= 0",
+        tr.patience,
+    )
+    _check(tr.precision in PRECISIONS, "trainer.precision", f"one of {PRECISIONS}", tr.precision)
+    if tr.max_time_min is not None:
+        _check(
+            _number(tr.max_time_min) and tr.max_time_min > 0,
+            "trainer.max_time_min",
+            "a number of minutes > 0 or null",
+            tr.max_time_min,
+        )
+    ev = cfg.evaluation
+    for s in ev.val_sets:
+        _check(
+            s in VAL_SETS, "evaluation.val_sets", f"a list drawn from {VAL_SETS}", list(ev.val_sets)
+        )
+    _check(
+        isinstance(ev.period, int) and ev.period >= 1, "evaluation.period", "an int >= 1", ev.period
+    )
+    m = cfg.model
+    _check(_number(m.width) and m.width > 0, "model.width", "a number > 0", m.width)
+    valid = {f"{s}/{k}" for s in VAL_SETS for k in METRICS} | {"val_loss"}
+    for name in objective_names(cfg):
+        _check(
+            name in valid,
+            "objective",
+            f"a metric name such as d10f/add (one of {sorted(valid)})",
+            name,
+        )

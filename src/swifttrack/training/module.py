@@ -1,0 +1,143 @@
+"""The Lightning module: manual optimisation so every balancer (loss-space or
+gradient-space, torchjd) owns the backward pass.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import lightning.pytorch as pl
+import numpy as np
+import torch
+
+from swifttrack.losses import decode_prediction
+from swifttrack.training.evaluate import pose_box_errors
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A training loss became NaN or infinite."""
+
+
+class SwiftTrackModule(pl.LightningModule):
+    """SwiftTrack + loss + balancer, trained with Adam.
+
+    Args:
+        model: the :class:`swifttrack.models.SwiftTrack` network.
+        loss: a pair loss returning named components.
+        balancer: a :class:`swifttrack.losses.Balancer` (a module: its learnable
+            parameters, e.g. uncertainty's log-variances, join the optimizer).
+        val_names: names of the validation dataloaders, in order (``ssf``, ...).
+        lr: Adam learning rate; weight_decay: Adam weight decay.
+        channels_last: feed channels-last inputs (with bf16 precision).
+    """
+
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        loss: torch.nn.Module,
+        balancer: torch.nn.Module,
+        val_names: Sequence[str],
+        lr: float = 1e-4,
+        weight_decay: float = 0.0,
+        channels_last: bool = False,
+    ):
+        super().__init__()
+        self.automatic_optimization = False
+        self.model = model
+        self.loss = loss
+        self.balancer = balancer
+        self.val_names = list(val_names)
+        self.lr = lr
+        self.weight_decay = weight_decay
+        self.channels_last = channels_last
+        self.shared_params = list(model.backbone.parameters()) + list(model.fc.parameters())
+        self.task_params = list(model.heads.parameters())
+        self._train_sums: dict[str, float] = {}
+        self._train_n = 0
+        self._val: dict[str, dict[str, list]] = {}
+        self.epoch_metrics: dict[str, float] = {}
+
+    def configure_optimizers(self):
+        params = list(self.model.parameters()) + list(self.balancer.parameters())
+        return torch.optim.Adam(params, lr=self.lr, weight_decay=self.weight_decay)
+
+    def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
+        if self.channels_last:
+            image = image.contiguous(memory_format=torch.channels_last)
+        return self.model(image)
+
+    def training_step(self, batch, batch_idx):
+        opt = self.optimizers()
+        opt.zero_grad(set_to_none=True)
+        out = self(batch["image"])
+        out = {k: v.float() for k, v in out.items()}
+        losses = self.loss(out, batch)
+        values = {k: float(v.detach()) for k, v in losses.items()}
+        if not all(math.isfinite(v) for v in values.values()):
+            raise NonFiniteLossError(
+                f"non-finite training loss at epoch {self.current_epoch}, step "
+                f"{self.global_step}: {values}"
+            )
+        weights = self.balancer.backward(
+            losses, shared_params=self.shared_params, task_params=self.task_params
+        )
+        opt.step()
+        total = float(self.balancer.total({k: v.detach() for k, v in losses.items()}))
+        B = batch["image"].shape[0]
+        for k, v in values.items():
+            self._train_sums[f"train/{k}"] = self._train_sums.get(f"train/{k}", 0.0) + v * B
+        for k, w in weights.items():
+            self._train_sums[f"train/weight_{k}"] = (
+                self._train_sums.get(f"train/weight_{k}", 0.0) + float(w) * B
+            )
+        self._train_sums["train/total"] = self._train_sums.get("train/total", 0.0) + total * B
+        self._train_n += B
+        self.log("loss", total, prog_bar=True, on_step=True, on_epoch=False, batch_size=B)
+
+    def on_train_epoch_start(self) -> None:
+        self._train_sums, self._train_n = {}, 0
+
+    def on_train_epoch_end(self) -> None:
+        if self._train_n:
+            self.epoch_metrics.update({k: v / self._train_n for k, v in self._train_sums.items()})
+        epoch_end = getattr(self.balancer, "epoch_end", None)
+        if callable(epoch_end):
+            epoch_end()
+
+    def on_validation_epoch_start(self) -> None:
+        self._val = {name: {} for name in self.val_names}
+
+    def validation_step(self, batch, batch_idx, dataloader_idx: int = 0):
+        name = self.val_names[dataloader_idx]
+        out = self(batch["image"])
+        out = {k: v.float() for k, v in out.items()}
+        losses = self.loss(out, batch)
+        # The validation loss uses the loss's own weights (fixed), comparable across balancers.
+        own = self.loss.weights
+        loss = sum(float(own[k]) * float(v) for k, v in losses.items())
+        dec = decode_prediction(
+            out, batch["box_prev"], batch["R_prev"], batch["t_prev"], batch["K"], batch["crop"]
+        )
+        err = pose_box_errors(dec["box_cxcywh"], dec["R"], dec["t"], batch)
+        acc = self._val[name]
+        B = batch["image"].shape[0]
+        acc.setdefault("loss", []).append(loss * B)
+        acc.setdefault("n", []).append(B)
+        for k, v in err.items():
+            acc.setdefault(k, []).append(v.detach().cpu().numpy())
+
+    def on_validation_epoch_end(self) -> None:
+        for name, acc in self._val.items():
+            if not acc:
+                continue
+            n = float(np.sum(acc["n"]))
+            self.epoch_metrics[f"val/{name}_loss"] = float(np.sum(acc["loss"]) / n)
+            self.epoch_metrics[f"epoch/{name}/iou"] = 100.0 * float(
+                np.mean(np.concatenate(acc["iou"]))
+            )
+            self.epoch_metrics[f"epoch/{name}/add"] = float(np.mean(np.concatenate(acc["add"])))
+            self.epoch_metrics[f"epoch/{name}/adds"] = float(np.mean(np.concatenate(acc["adds"])))
+        if "val/s10f_loss" in self.epoch_metrics:
+            self.epoch_metrics["val_loss"] = self.epoch_metrics["val/s10f_loss"]
+            self.log("val_loss", self.epoch_metrics["val_loss"], prog_bar=True)

@@ -1,0 +1,399 @@
+"""One training run from a composed Hydra config: data, model, Lightning fit, final
+evaluation, MLflow logging. :func:`train` is what ``src/train.py`` calls.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import subprocess
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from swifttrack.config import flatten, mask_secrets, objective_names, project_root, validate
+from swifttrack.data.bop import BopDataset
+from swifttrack.data.pairs import (
+    VALIDATION_SETS,
+    ContextCache,
+    JitterConfig,
+    PairBatches,
+    PairSampler,
+    build_pairs,
+    cache_key,
+)
+
+log = logging.getLogger(__name__)
+
+TAG_KEYS = ("backbone", "loss", "balancer", "augmentation", "input_size", "model")
+
+
+class RunKilled(RuntimeError):
+    """The run received SIGTERM."""
+
+
+@dataclass
+class TrainData:
+    """Everything the loop and the final evaluation read."""
+
+    root: Path
+    train: PairSampler
+    val: dict[str, PairSampler]
+    models: dict
+    test_dataset: BopDataset | None
+
+
+def dataset_root(cfg: DictConfig, progress: bool = True) -> Path:
+    """The dataset folder: the configured BOP root, or the cached synthetic dataset."""
+    d = cfg.data
+    if d.name == "bop" or d.root:
+        return Path(d.root)
+    from swifttrack.data.synthetic import PRESETS, ensure_dataset
+
+    overrides: dict[str, Any] = {"seed": int(d.seed)}
+    if d.video_frames:
+        overrides["test_frames"] = int(d.video_frames)
+    syn = PRESETS[d.preset](**overrides)
+    return ensure_dataset(Path(cfg.paths.data_dir), syn, progress=progress)
+
+
+def build_data(cfg: DictConfig, progress: bool = True) -> TrainData:
+    """Open the dataset, select pairs (manifests), build or reuse the context caches."""
+    d = cfg.data
+    root = dataset_root(cfg, progress)
+    S = int(cfg.input_size)
+    resolution = int(round(S * d.context_scale / (1 + d.enlarge)))
+    cache_dir = Path(cfg.paths.cache_dir) / f"{root.name}_{cache_key(str(root.resolve()))}"
+
+    def pairs_and_cache(split: str, gap: int, max_pairs: int | None, seed: int):
+        ds = BopDataset.open(root, split)
+        sel = dict(
+            split=split,
+            gap=gap,
+            min_visib=d.min_visib,
+            min_box_px=d.min_box_px,
+            box=d.box,
+            max_pairs=max_pairs,
+            seed=seed,
+        )
+        key = cache_key(sel)
+        pairs = build_pairs(
+            ds,
+            gap,
+            min_visib=d.min_visib,
+            min_box_px=d.min_box_px,
+            box=d.box,
+            max_pairs_per_scene=max_pairs,
+            seed=seed,
+            manifest=cache_dir / "manifests" / f"{split}_gap{gap}_{key}.json",
+        )
+        cache = ContextCache.build(
+            ds,
+            pairs,
+            context_scale=d.context_scale,
+            resolution=resolution,
+            path=cache_dir / f"context_{split}_gap{gap}_{key}_{resolution}_{d.context_scale}.npy",
+            progress=progress,
+        )
+        log.info("%s gap %d: %d pairs", split, gap, len(pairs))
+        return ds, pairs, cache
+
+    aug = cfg.augmentation
+    jitter = JitterConfig(aug.a_m, aug.b_deg, aug.c_px, aug.extra_m, aug.brightness, aug.saturation)
+    train_ds, tp, tc = pairs_and_cache(d.train_split, int(d.train_gap), d.max_pairs_per_scene, 0)
+    train = PairSampler(tp, tc, S, d.enlarge, jitter)
+    val: dict[str, PairSampler] = {}
+    by_gap: dict[int, tuple] = {}
+    # Validation jitter: the thesis bounds (DSF, D-10F are defined with them), fixed seeds.
+    val_jitter = JitterConfig(0.003, 2.0, 5.0, 0.001)
+    for i, (name, (gap, jit)) in enumerate(VALIDATION_SETS.items()):
+        if gap not in by_gap:
+            by_gap[gap] = pairs_and_cache(d.val_split, gap, d.val_max_pairs_per_scene, 1)
+        _, vp, vc = by_gap[gap]
+        val[name] = PairSampler(
+            vp,
+            vc,
+            S,
+            d.enlarge,
+            val_jitter if jit else None,
+            fixed_seed=int(cfg.evaluation.val_seed) + i,
+        )
+    return TrainData(root=root, train=train, val=val, models=train_ds.models, test_dataset=None)
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=project_root(),
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _build_model(cfg: DictConfig):
+    from swifttrack.models import SwiftTrack
+
+    return SwiftTrack(
+        cfg.backbone.name,
+        int(cfg.input_size),
+        width=float(cfg.model.width),
+        fc_dim=int(cfg.model.fc_dim),
+        dropout=float(cfg.model.dropout),
+        flownets_checkpoint=cfg.backbone.get("checkpoint"),
+    )
+
+
+def _loss_and_balancer(cfg: DictConfig):
+    from swifttrack.losses import create_balancer, create_loss
+
+    params = {k: v for k, v in OmegaConf.to_container(cfg.loss).items() if k != "name"}
+    loss = create_loss(cfg.loss.name, **params)
+    bparams = {k: v for k, v in OmegaConf.to_container(cfg.balancer).items() if k != "name"}
+    balancer = create_balancer(cfg.balancer.name, len(loss.weights), loss.weights, **bparams)
+    return loss, balancer
+
+
+def _output_dir(cfg: DictConfig) -> Path:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return Path(HydraConfig.get().runtime.output_dir)
+    except (ValueError, ImportError):
+        out = Path(cfg.paths.output_dir) / "runs" / time.strftime("%Y-%m-%d_%H-%M-%S")
+        out = out.with_name(f"{out.name}_{os.getpid()}")
+        out.mkdir(parents=True, exist_ok=True)
+        return out
+
+
+def _on_sigterm(signum, frame):  # pragma: no cover - exercised by the soak benchmark
+    raise RunKilled(f"received signal {signum}")
+
+
+def train(cfg: DictConfig) -> float | list[float]:
+    """Train SwiftTrack as configured; return the configured objective(s).
+
+    The MLflow run is FINISHED on success, KILLED when pruned or terminated and FAILED with
+    a ``failure_reason`` tag when anything raises (a NaN loss included); whatever it logged
+    before stays.
+
+    Raises:
+        ValueError: an impossible config value (before anything is generated or trained).
+        optuna.TrialPruned: the sweeper's pruner stopped this trial.
+    """
+    import lightning.pytorch as pl
+    from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
+
+    from swifttrack.models import model_summary
+    from swifttrack.training.callbacks import MlflowEpochLogger
+    from swifttrack.training.module import SwiftTrackModule
+    from swifttrack.training.tracking_store import RunLogger, init_store
+    from swifttrack.training.trial import TrialReporter
+
+    validate(cfg)
+    objectives = objective_names(cfg)
+    torch.set_num_threads(int(cfg.trainer.num_threads or os.cpu_count() or 1))
+    pl.seed_everything(int(cfg.seed), workers=True, verbose=False)
+    # Build what can fail on config before the data: the network checks the input size.
+    model = _build_model(cfg)
+    loss, balancer = _loss_and_balancer(cfg)
+    out_dir = _output_dir(cfg)
+    reporter = TrialReporter.from_config(cfg)
+
+    client, exp_id = init_store(cfg.logger.tracking_uri, cfg.logger.experiment)
+    tags = {k: str(cfg[k].name) if k != "input_size" else str(cfg.input_size) for k in TAG_KEYS}
+    tags.update(
+        seed=str(cfg.seed),
+        git_commit=_git_commit(),
+        dataset=str(cfg.data.name),
+        output_dir=str(out_dir),
+    )
+    tags.update({str(k): str(v) for k, v in (cfg.get("tags") or {}).items()})
+    if reporter is not None:
+        tags.update(optuna_study=reporter.study_name, optuna_trial=str(reporter.number))
+    run = RunLogger.start(
+        client,
+        exp_id,
+        cfg.logger.run_name,
+        tags,
+        parent_run_id=reporter.mlflow_parent_run_id if reporter else None,
+    )
+    if reporter is not None:
+        reporter.set_user_attr("mlflow_run_id", run.run_id)
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    status, reason = "FAILED", None
+    try:
+        resolved = OmegaConf.to_container(cfg, resolve=True)
+        run.log_params(flatten(cfg))
+        (out_dir / "config_resolved.yaml").write_text(mask_secrets(OmegaConf.to_yaml(resolved)))
+        run.log_artifact(out_dir / "config_resolved.yaml")
+        summary = model_summary(model)
+        run.log_metrics(
+            {
+                "model/parameters": summary["params"],
+                "model/bytes": summary["bytes"],
+                "model/macs": summary.get("macs", 0),
+            }
+        )
+        run.set_tags({"model_parameters_M": f"{summary['params'] / 1e6:.3f}"})
+
+        data = build_data(cfg, progress=bool(cfg.trainer.progress))
+        run.set_tags({"dataset_root": str(data.root), "train_pairs": str(len(data.train))})
+        val_names = list(data.val)
+        module = SwiftTrackModule(
+            model,
+            loss,
+            balancer,
+            val_names,
+            lr=float(cfg.trainer.lr),
+            weight_decay=float(cfg.trainer.weight_decay),
+            channels_last=cfg.trainer.precision == "bf16",
+        )
+        loaders = _loaders(cfg, data)
+        ckpt = ModelCheckpoint(
+            dirpath=out_dir / "checkpoints",
+            filename="best",
+            monitor="val_loss",
+            mode="min",
+            save_top_k=1,
+            save_last=True,
+        )
+        callbacks = [
+            EarlyStopping(monitor="val_loss", mode="min", patience=int(cfg.trainer.patience)),
+            ckpt,
+            MlflowEpochLogger(run, reporter, objectives[0] if len(objectives) == 1 else None),
+        ]
+        trainer = pl.Trainer(
+            max_epochs=int(cfg.trainer.max_epochs),
+            max_time={"minutes": float(cfg.trainer.max_time_min)}
+            if cfg.trainer.max_time_min
+            else None,
+            accelerator=cfg.trainer.accelerator,
+            devices=1,
+            precision="bf16-mixed" if cfg.trainer.precision == "bf16" else "32-true",
+            logger=False,
+            callbacks=callbacks,
+            enable_progress_bar=bool(cfg.trainer.progress),
+            enable_model_summary=False,
+            num_sanity_val_steps=0,
+            limit_train_batches=cfg.trainer.limit_train_batches or 1.0,
+            default_root_dir=str(out_dir),
+        )
+        trainer.fit(module, train_dataloaders=loaders["train"], val_dataloaders=loaders["val"])
+        if trainer.interrupted:
+            raise RunKilled("training interrupted")
+        best = ckpt.best_model_path
+        if best:
+            state = torch.load(best, map_location="cpu", weights_only=False)["state_dict"]
+            module.load_state_dict(state)
+        final = final_evaluation(cfg, module.model.cpu().eval(), data)
+        run.log_metrics(final, step=trainer.current_epoch)
+        weights_path = out_dir / "model.pt"
+        torch.save(
+            {
+                "config": module.model.config,
+                "state_dict": module.model.state_dict(),
+                "input_size": int(cfg.input_size),
+                "enlarge": float(cfg.data.enlarge),
+            },
+            weights_path,
+        )
+        if cfg.logger.log_checkpoint:
+            run.log_artifact(weights_path, "model")
+            if best:
+                run.log_artifact(Path(best), "checkpoints")
+        if cfg.evaluation.propagation:
+            final.update(_propagation(cfg, module.model, data, run, out_dir))
+        values = [
+            final[name] if name in final else module.epoch_metrics.get(name, float("nan"))
+            for name in objectives
+        ]
+        (out_dir / "metrics.json").write_text(json.dumps(final, indent=1))
+        status = "FINISHED"
+        log.info(
+            "run %s finished: %s",
+            run.run_id,
+            ", ".join(
+                f"{k}={final[k]:.3f}" for k in sorted(final) if "/" in k and k.count("/") == 1
+            ),
+        )
+        return values[0] if len(values) == 1 else values
+    except BaseException as err:
+        import optuna
+
+        if isinstance(err, optuna.TrialPruned):
+            status, reason = "KILLED", f"pruned by the sweeper: {err}"
+        elif isinstance(err, RunKilled | KeyboardInterrupt):
+            status, reason = "KILLED", f"{type(err).__name__}: {err}"
+        else:
+            reason = f"{type(err).__name__}: {err}"
+        run.set_tags(
+            {"failure_reason": reason[:4000], "traceback": traceback.format_exc()[-4000:]}
+            if status == "FAILED"
+            else {"end_reason": reason[:4000]}
+        )
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        try:
+            run.end(status)
+        except Exception as err:  # noqa: BLE001 - never mask the run's own error
+            log.error("could not mark MLflow run %s %s: %s", run.run_id, status, err)
+
+
+def _loaders(cfg: DictConfig, data: TrainData) -> dict:
+    from torch.utils.data import DataLoader
+
+    train = DataLoader(
+        PairBatches(data.train, int(cfg.trainer.batch_size), shuffle=True, seed=int(cfg.seed)),
+        batch_size=None,
+        num_workers=0,
+    )
+    val = [
+        DataLoader(PairBatches(s, int(cfg.trainer.val_batch_size), shuffle=False), batch_size=None)
+        for s in data.val.values()
+    ]
+    return {"train": train, "val": val}
+
+
+def final_evaluation(cfg: DictConfig, model: torch.nn.Module, data: TrainData) -> dict[str, float]:
+    """IoU / ADD / ADD-S on the four validation sets, and the identity tracker beside them."""
+    from swifttrack.training.evaluate import evaluate_sampler
+
+    points = {}
+    have = [m for m in data.models.values() if m.points_mm is not None and len(m.points_mm)]
+    if len(have) == len(data.models):
+        # A fixed subsample of P points per model (the same P for all) keeps ADD cheap.
+        P = min(500, *(len(m.points_mm) for m in have))
+        for m in have:
+            pts = np.asarray(m.points_mm, dtype=np.float32)
+            pick = np.random.default_rng(m.obj_id).choice(len(pts), P, replace=False)
+            points[m.obj_id] = torch.from_numpy(pts[np.sort(pick)])
+    res: dict[str, float] = {}
+    for name in cfg.evaluation.val_sets:
+        ours, ident = evaluate_sampler(model, data.val[name], batch_size=256, points=points or None)
+        res.update({f"{name}/{k}": v for k, v in ours.items()})
+        res.update({f"{name}/identity_{k}": v for k, v in ident.items()})
+    return res
+
+
+def _propagation(cfg, model, data, run, out_dir) -> dict[str, float]:
+    """Video protocol after training (issue 5); absent until the tracking package exists."""
+    try:
+        from swifttrack.tracking.propagation import evaluate_videos
+    except ImportError:
+        log.info("propagation evaluation not available: skipped")
+        return {}
+    return evaluate_videos(cfg, model, data.root, run, out_dir)

@@ -1,0 +1,150 @@
+"""MLflow tracking: one-time store initialisation, explicit experiment ids, run lifecycle.
+
+Parallel processes that create the same experiment at once can misfile runs into the
+Default experiment or race on a fresh SQLite schema, so the store is initialised under a
+file lock and every run is started with an explicit experiment id.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import logging
+import math
+import time
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+
+from swifttrack.config import mask_secrets
+
+log = logging.getLogger(__name__)
+
+
+def _sqlite_path(uri: str) -> Path | None:
+    if uri.startswith("sqlite:///"):
+        return Path(uri[len("sqlite:///") :])
+    return None
+
+
+@contextlib.contextmanager
+def _store_lock(uri: str) -> Iterator[None]:
+    """Exclusive lock beside a SQLite store (no-op for servers, which serialise themselves)."""
+    path = _sqlite_path(uri)
+    if path is None:
+        yield
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def init_store(tracking_uri: str, experiment: str):
+    """Create the store (once) and the experiment; return ``(client, experiment_id)``.
+
+    Args:
+        tracking_uri: MLflow tracking URI (``sqlite:///...``, ``http://...``, a folder).
+        experiment: experiment name.
+    """
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    with _store_lock(tracking_uri):
+        mlflow.set_tracking_uri(tracking_uri)
+        client = MlflowClient(tracking_uri=tracking_uri)
+        exp = client.get_experiment_by_name(experiment)
+        if exp is None:
+            try:
+                exp_id = client.create_experiment(experiment)
+            except Exception:  # created meanwhile by another host on a server store
+                exp = client.get_experiment_by_name(experiment)
+                if exp is None:
+                    raise
+                exp_id = exp.experiment_id
+        else:
+            exp_id = exp.experiment_id
+    log.info(
+        "MLflow store %s, experiment %r (id %s)", mask_secrets(tracking_uri), experiment, exp_id
+    )
+    return client, exp_id
+
+
+class RunLogger:
+    """A started MLflow run; metrics are sent in batches (``log_batch``), never one by one.
+
+    Args:
+        client: ``MlflowClient``.
+        run_id: the run's id.
+    """
+
+    def __init__(self, client, run_id: str):
+        self.client = client
+        self.run_id = run_id
+
+    @classmethod
+    def start(
+        cls,
+        client,
+        experiment_id: str,
+        run_name: str | None,
+        tags: Mapping[str, str],
+        parent_run_id: str | None = None,
+    ) -> RunLogger:
+        all_tags = {k: mask_secrets(str(v)) for k, v in tags.items()}
+        if parent_run_id:
+            all_tags["mlflow.parentRunId"] = parent_run_id
+        run = client.create_run(experiment_id, tags=all_tags, run_name=run_name)
+        return cls(client, run.info.run_id)
+
+    def _retry(self, fn, *args, **kwargs):
+        """Retry a call a few times (a tracking server restarting), then raise."""
+        delay = 1.0
+        for attempt in range(6):
+            try:
+                return fn(*args, **kwargs)
+            except Exception as err:  # noqa: BLE001 - any transport error
+                if attempt == 5:
+                    raise
+                log.warning(
+                    "MLflow call %s failed (%s); retrying in %.0f s", fn.__name__, err, delay
+                )
+                time.sleep(delay)
+                delay = min(delay * 2, 10.0)
+        return None
+
+    def log_params(self, params: Mapping[str, str]) -> None:
+        from mlflow.entities import Param
+
+        items = [Param(k[:250], str(v)[:6000]) for k, v in params.items()]
+        for i in range(0, len(items), 100):
+            self._retry(self.client.log_batch, self.run_id, params=items[i : i + 100])
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int = 0) -> None:
+        """Log finite metrics in one batch; non-finite values are skipped with a warning."""
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        items = []
+        for k, v in metrics.items():
+            v = float(v)
+            if not math.isfinite(v):
+                log.warning("metric %s=%r is not finite: not logged", k, v)
+                continue
+            items.append(Metric(k, v, now, step))
+        for i in range(0, len(items), 500):
+            self._retry(self.client.log_batch, self.run_id, metrics=items[i : i + 500])
+
+    def set_tags(self, tags: Mapping[str, str]) -> None:
+        from mlflow.entities import RunTag
+
+        items = [RunTag(k, mask_secrets(str(v))[:5000]) for k, v in tags.items()]
+        self._retry(self.client.log_batch, self.run_id, tags=items)
+
+    def log_artifact(self, path: Path, artifact_path: str | None = None) -> None:
+        self._retry(self.client.log_artifact, self.run_id, str(path), artifact_path)
+
+    def end(self, status: str = "FINISHED") -> None:
+        self._retry(self.client.set_terminated, self.run_id, status)

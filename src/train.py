@@ -1,0 +1,24 @@
+"""Train SwiftTrack: ``python src/train.py [group=option ...]`` or ``-m`` for sweeps.
+
+A thin Hydra entry: compose the config, call :func:`swifttrack.training.run.train`, return
+the configured objective (what the swifttrack_optuna sweeper optimises).
+"""
+
+import logging
+
+import hydra
+from omegaconf import DictConfig
+
+import swifttrack.config  # noqa: F401  (registers the ${swifttrack_*:} resolvers)
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="train")
+def main(cfg: DictConfig) -> float | list[float]:
+    from swifttrack.training.run import train
+
+    logging.getLogger("swifttrack").setLevel(logging.INFO)
+    return train(cfg)
+
+
+if __name__ == "__main__":
+    main()
