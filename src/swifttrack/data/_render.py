@@ -23,7 +23,7 @@ from swifttrack.data.ycbv import YcbvObject, ycbv_object
 __all__ = ["ObjectAsset", "RenderOutput", "build_asset", "make_texture", "render_frame"]
 
 #: Sides of the N-gon prisms standing in for cylinders (a multiple of 4 keeps the box exact).
-PRISM_SIDES = 20
+PRISM_SIDES = 16
 #: Texture resolution, px per mm of surface.
 TEXTURE_PX_PER_MM = 2.0
 #: Mesh vertex spacing for the PLY models, mm.
@@ -472,8 +472,6 @@ def render_frame(
                 mask, (uv16[a.face_poly[f]] - off).astype(np.int32), 1, cv2.LINE_8, _SHIFT
             )
             m = mask.view(bool)
-            if not m.any():
-                continue
             Hm = cv2.getPerspectiveTransform(
                 a.face_src[f], (uv[a.face_anchor[f]] - (x0, y0)).astype(np.float32)
             )
@@ -485,8 +483,8 @@ def render_frame(
                 borderMode=cv2.BORDER_REFLECT,
             )
             warp = cv2.convertScaleAbs(warp, alpha=float(shade[f]))
-            img[y0:y1, x0:x1][m] = warp[m]
-            ids[y0:y1, x0:x1][m] = k + 1
+            np.copyto(img[y0:y1, x0:x1], warp, where=m[..., None])
+            np.copyto(ids[y0:y1, x0:x1], np.uint8(k + 1), where=m)
     bbox_visib = np.full((N, 4), -1, np.int64)
     px_vis = np.zeros(N, np.int64)
     for k in range(N):
