@@ -397,3 +397,16 @@ def test_mlflow_parent_run_created_once_and_passed_to_jobs(tmp_path: Path) -> No
     study = _load(tmp_path)
     assert study.user_attrs["mlflow_parent_run_id"] == run_id
     assert study.trials[2].user_attrs["seen_parent"] == run_id
+
+
+def test_hydra_discovers_search_path_plugin(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, str(APP), "--info", "searchpath"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+        env=_env(),
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert ("swifttrack-sweeps" in proc.stdout) == (PROJECT_ROOT / "sweeps").is_dir()

@@ -608,10 +608,15 @@ class SwiftTrackOptunaSweeper(Sweeper):
             self.job_idx += len(batch)
             for (trial, _), ret in zip(batch, returns, strict=True):
                 heartbeat.remove(trial._trial_id)
-                if isinstance(ret, BaseException):
-                    self._fail(study, trial, f"launcher error {type(ret).__name__}: {ret}")
-                else:
-                    self._tell(study, trial, ret)
+                try:
+                    if isinstance(ret, BaseException):
+                        self._fail(study, trial, f"launcher error {type(ret).__name__}: {ret}")
+                    else:
+                        self._tell(study, trial, ret)
+                except (UpdateFinishedTrialError, ValueError) as exc:
+                    # Another process judged the trial stale (missed heartbeats) and
+                    # re-enqueued it; its outcome here is dropped.
+                    log.warning("Trial %d already finished elsewhere: %s", trial.number, exc)
 
     def _write_results(self, study: optuna.Study, sweep_dir: Path) -> None:
         tally = Tally(study.get_trials(deepcopy=False))
