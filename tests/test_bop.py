@@ -1,0 +1,282 @@
+"""BOP reader/writer: round trips, bop_toolkit-like JSON, and every bad-input message."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from swifttrack.data.bop import (
+    BopDataset,
+    BopFormatError,
+    PlyMesh,
+    SceneWriter,
+    load_models,
+    load_scene,
+    read_ply,
+    save_json,
+    write_camera,
+    write_models,
+    write_ply,
+)
+from swifttrack.data.ycbv import YCBV_K, YCBV_OBJECTS, ycbv_object
+
+_CUBE = np.array([[x, y, z] for x in (-20, 20) for y in (-30, 30) for z in (-10, 10)], np.float32)
+
+
+def _make_dataset(root: Path, ext: str = ".png", frames: int = 2) -> Path:
+    """A minimal valid BOP dataset: 1 model (a 40 x 60 x 20 mm box), 1 scene."""
+    info = {
+        1: {
+            "diameter": float(np.linalg.norm([40, 60, 20])),
+            "min_x": -20.0,
+            "min_y": -30.0,
+            "min_z": -10.0,
+            "size_x": 40.0,
+            "size_y": 60.0,
+            "size_z": 20.0,
+        }
+    }
+    write_models(root, info, {1: PlyMesh(_CUBE, np.array([[0, 1, 2], [1, 3, 2]]))})
+    write_camera(root, YCBV_K, 640, 480)
+    w = SceneWriter(root / "test" / "000001", image_ext=ext)
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    rgb[..., 0] = 200
+    for f in range(frames):
+        w.add_frame(
+            im_id=f,
+            rgb=rgb,
+            K=YCBV_K,
+            obj_ids=np.array([1]),
+            R_m2c=np.eye(3)[None],
+            t_m2c=np.array([[10.0 * f, 0.0, 800.0]]),
+            bbox_obj=np.array([[290, 200, 53, 80]]),
+            bbox_visib=np.array([[290, 200, 53, 80]]),
+            px_count_all=np.array([4000]),
+            px_count_visib=np.array([3000]),
+        )
+    w.close()
+    return root
+
+
+@pytest.fixture()
+def ds_root(tmp_path: Path) -> Path:
+    return _make_dataset(tmp_path / "ds")
+
+
+def _scene_dir(root: Path) -> Path:
+    return root / "test" / "000001"
+
+
+def _edit_json(path: Path, fn) -> None:
+    content = json.loads(path.read_text())
+    fn(content)
+    path.write_text(json.dumps(content))
+
+
+def test_round_trip(ds_root: Path):
+    ds = BopDataset.open(ds_root, "test")
+    assert ds.root == ds_root and ds.split == "test"
+    s = ds.scenes[0]
+    assert s.scene_id == 1 and s.num_frames == 2 and s.num_instances == 2
+    assert (s.width, s.height) == (640, 480)
+    np.testing.assert_allclose(s.K[0], YCBV_K)
+    np.testing.assert_allclose(s.t_m2c[1], [10.0, 0.0, 800.0])
+    np.testing.assert_allclose(s.R_m2c, np.broadcast_to(np.eye(3), (2, 3, 3)))
+    np.testing.assert_array_equal(s.bbox_obj[0], [290, 200, 53, 80])
+    assert s.visib_fract[0] == pytest.approx(0.75)
+    assert s.px_count_visib[0] == 3000
+    rgb = s.load_rgb(0)
+    assert rgb.shape == (480, 640, 3) and rgb[0, 0, 0] == 200 and rgb[0, 0, 2] == 0  # RGB order
+    m = ds.models[1]
+    assert m.name == "obj_000001" and not m.symmetric
+    assert m.points_mm.shape == (8, 3) and m.points_mm.dtype == np.float32
+    np.testing.assert_allclose(np.sort(m.corners_mm, 0), np.sort(_CUBE, 0))
+    assert ds.scene(1) is s
+
+
+def test_jpg_and_image_size_from_header(tmp_path: Path):
+    root = _make_dataset(tmp_path / "ds", ext=".jpg")
+    (root / "camera.json").unlink()
+    s = BopDataset.open(root, "test").scenes[0]
+    assert s.rgb_paths[0].suffix == ".jpg" and (s.width, s.height) == (640, 480)
+
+
+def test_json_is_bop_toolkit_like(tmp_path: Path):
+    path = tmp_path / "x.json"
+    save_json(path, {10: [{"b": 1, "a": [1.5, 2]}], 2: []})
+    text = path.read_text()
+    assert text == '{\n  "2": [],\n  "10": [{"a": [1.5, 2], "b": 1}]\n}'
+    assert json.loads(text) == {"2": [], "10": [{"a": [1.5, 2], "b": 1}]}
+    assert not list(tmp_path.glob(".*tmp"))
+
+
+@pytest.mark.parametrize("binary", [True, False])
+def test_ply_round_trip(tmp_path: Path, binary: bool):
+    colors = np.arange(24, dtype=np.uint8).reshape(8, 3)
+    mesh = PlyMesh(_CUBE, np.array([[0, 1, 2], [1, 3, 2]], np.int32), colors)
+    write_ply(tmp_path / "m.ply", mesh, binary=binary)
+    back = read_ply(tmp_path / "m.ply")
+    np.testing.assert_array_equal(back.vertices_mm, _CUBE)
+    np.testing.assert_array_equal(back.faces, mesh.faces)
+    np.testing.assert_array_equal(back.colors, colors)
+
+
+def test_model_names_and_symmetry(ds_root: Path):
+    info_path = ds_root / "models" / "models_info.json"
+    _edit_json(info_path, lambda c: c["1"].update(symmetries_continuous=[{"axis": [0, 0, 1]}]))
+    save_json(ds_root / "models" / "models_names.json", {1: "box"})
+    m = load_models(ds_root)[1]
+    assert m.symmetric and m.name == "box"
+    _edit_json(info_path, lambda c: c["1"].update(name="from_info"))
+    assert load_models(ds_root, load_points=False)[1].name == "from_info"
+
+
+def test_missing_scene_gt_info_falls_back_to_projection(ds_root: Path, caplog):
+    (_scene_dir(ds_root) / "scene_gt_info.json").unlink()
+    with caplog.at_level(logging.WARNING):
+        s = BopDataset.open(ds_root, "test").scenes[0]
+    assert "scene_gt_info.json absent" in caplog.text
+    np.testing.assert_allclose(s.visib_fract, 1.0)
+    u = YCBV_K[0, 0] * 20 / 790 + YCBV_K[0, 2]  # right edge of the near box face
+    assert s.bbox_obj[0, 0] + s.bbox_obj[0, 2] == pytest.approx(u, abs=1e-6)
+
+
+# ---- bad inputs: each message names the file, the field and the expectation ----------
+
+
+def _open_error(root: Path) -> str:
+    with pytest.raises(BopFormatError) as e:
+        BopDataset.open(root, "test")
+    return str(e.value)
+
+
+def test_malformed_json(ds_root: Path):
+    p = _scene_dir(ds_root) / "scene_gt.json"
+    p.write_text(p.read_text()[:-5])
+    msg = _open_error(ds_root)
+    assert "scene_gt.json" in msg and "malformed JSON" in msg and "line" in msg
+
+
+def test_missing_json_file(ds_root: Path):
+    (_scene_dir(ds_root) / "scene_camera.json").unlink()
+    msg = _open_error(ds_root)
+    assert "scene_camera.json" in msg and "not found" in msg
+
+
+def test_missing_field(ds_root: Path):
+    _edit_json(_scene_dir(ds_root) / "scene_gt.json", lambda c: c["1"][0].pop("cam_t_m2c"))
+    msg = _open_error(ds_root)
+    assert 'scene_gt.json["1"][0]' in msg and "cam_t_m2c" in msg and "expected 3 numbers" in msg
+
+
+@pytest.mark.parametrize(
+    ("file", "key", "value", "n"),
+    [
+        ("scene_gt.json", "cam_R_m2c", [1, 0, 0, 0, 1, 0], 9),
+        ("scene_gt.json", "cam_t_m2c", [1, 2], 3),
+        ("scene_gt_info.json", "bbox_obj", [1, 2, 3], 4),
+    ],
+)
+def test_wrong_length(ds_root: Path, file: str, key: str, value: list, n: int):
+    _edit_json(_scene_dir(ds_root) / file, lambda c: c["0"][0].update({key: value}))
+    msg = _open_error(ds_root)
+    assert f'{file}["0"][0]["{key}"]' in msg and f"{n} numbers" in msg and f"{len(value)}" in msg
+
+
+def test_wrong_cam_k_length(ds_root: Path):
+    _edit_json(_scene_dir(ds_root) / "scene_camera.json", lambda c: c["1"].update(cam_K=[1, 2]))
+    msg = _open_error(ds_root)
+    assert 'scene_camera.json["1"]["cam_K"]' in msg and "9 numbers" in msg
+
+
+def test_non_orthonormal_rotation(ds_root: Path):
+    bad = [1, 0, 0, 0, 1.1, 0, 0, 0, 1]
+    _edit_json(_scene_dir(ds_root) / "scene_gt.json", lambda c: c["1"][0].update(cam_R_m2c=bad))
+    msg = _open_error(ds_root)
+    assert 'scene_gt.json["1"][0]["cam_R_m2c"]' in msg and "expected a rotation" in msg
+
+
+def test_reflection_rejected(ds_root: Path):
+    bad = [-1, 0, 0, 0, 1, 0, 0, 0, 1]  # orthonormal, det -1
+    _edit_json(_scene_dir(ds_root) / "scene_gt.json", lambda c: c["0"][0].update(cam_R_m2c=bad))
+    assert "det = -1" in _open_error(ds_root)
+
+
+def test_unknown_obj_id(ds_root: Path):
+    _edit_json(_scene_dir(ds_root) / "scene_gt.json", lambda c: c["0"][0].update(obj_id=99))
+    msg = _open_error(ds_root)
+    assert 'scene_gt.json["0"][0]["obj_id"]' in msg and "99" in msg and "models_info" in msg
+
+
+def test_empty_scene(ds_root: Path):
+    (_scene_dir(ds_root) / "scene_camera.json").write_text("{}")
+    msg = _open_error(ds_root)
+    assert "scene_camera.json" in msg and "empty scene" in msg
+
+
+def test_missing_split_and_no_scenes(ds_root: Path):
+    with pytest.raises(BopFormatError, match="split directory not found"):
+        BopDataset.open(ds_root, "train")
+    (ds_root / "val").mkdir()
+    with pytest.raises(BopFormatError, match="no scene directories"):
+        BopDataset.open(ds_root, "val")
+    with pytest.raises(BopFormatError, match="000007: scene directory not found"):
+        BopDataset.open(ds_root, "test", scene_ids=[7])
+
+
+def test_missing_image(ds_root: Path):
+    (_scene_dir(ds_root) / "rgb" / "000001.png").unlink()
+    msg = _open_error(ds_root)
+    assert "000001.png" in msg and "image missing" in msg and "im_id 1" in msg
+
+
+def test_unreadable_image(ds_root: Path):
+    s = BopDataset.open(ds_root, "test").scenes[0]
+    s.rgb_paths[1].write_bytes(b"not an image at all")
+    with pytest.raises(BopFormatError) as e:
+        s.load_rgb(1)
+    assert "000001.png" in str(e.value) and "unreadable image" in str(e.value)
+    s.rgb_paths[1].unlink()
+    with pytest.raises(BopFormatError, match="image missing"):
+        s.load_rgb(1)
+
+
+def test_gt_info_length_mismatch(ds_root: Path):
+    _edit_json(_scene_dir(ds_root) / "scene_gt_info.json", lambda c: c["1"].append(c["1"][0]))
+    msg = _open_error(ds_root)
+    assert 'scene_gt_info.json["1"]' in msg and "1 entries aligned" in msg and "got 2" in msg
+
+
+def test_gt_im_id_not_in_camera(ds_root: Path):
+    _edit_json(_scene_dir(ds_root) / "scene_gt.json", lambda c: c.update({"5": []}))
+    msg = _open_error(ds_root)
+    assert 'scene_gt.json["5"]' in msg and "scene_camera.json" in msg
+
+
+def test_models_info_missing_field(ds_root: Path):
+    _edit_json(ds_root / "models" / "models_info.json", lambda c: c["1"].pop("size_y"))
+    with pytest.raises(BopFormatError) as e:
+        load_models(ds_root)
+    assert 'models_info.json["1"]' in str(e.value) and "size_y" in str(e.value)
+
+
+def test_load_scene_directly(ds_root: Path):
+    models = load_models(ds_root, load_points=False)
+    s = load_scene(_scene_dir(ds_root), models)
+    assert s.num_frames == 2 and (s.width, s.height) == (640, 480)
+
+
+def test_ycbv_table():
+    assert len(YCBV_OBJECTS) == 21
+    assert [o.obj_id for o in YCBV_OBJECTS] == list(range(1, 22))
+    assert ycbv_object("004_sugar_box").obj_id == 3 == ycbv_object("sugar_box").obj_id
+    assert ycbv_object(15).name == "035_power_drill"
+    assert sum(o.symmetric for o in YCBV_OBJECTS) == 8
+    with pytest.raises(KeyError):
+        ycbv_object(22)
+    assert YCBV_K[0, 0] == 1066.778 and cv2 is not None
