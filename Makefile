@@ -14,7 +14,7 @@ install: $(BIN)/python
 	$(BIN)/pip install -q -e ".[dev]"
 
 run: install
-	$(BIN)/python src/main.py
+	$(BIN)/python src/train.py
 
 test: install
 	$(BIN)/python -m pytest -q
