@@ -244,15 +244,15 @@ EXPORT_MODES: tuple[str, ...] = ("eager", "bf16", "compile")
 
 
 def export_inference(model: SwiftTrack, mode: str) -> InferenceFn:
-    """An inference callable for a trained network; the model itself is left unchanged.
+    """An inference callable for a trained network.
 
     Modes:
-        ``eager``: the model in eval mode under ``torch.no_grad``.
+        ``eager``: the model itself, put in eval mode, under ``torch.no_grad``.
         ``bf16``: a copy with weights in bfloat16 and channels_last; the input is cast
             once; the head outputs are cast back to float32 before the Cayley map, so
             ``R_delta`` is an exact float32 rotation. Outputs match fp32 to about 1e-2
             relative (bf16 has an 8-bit mantissa).
-        ``compile``: ``torch.compile`` (inductor) of an eval copy, with
+        ``compile``: ``torch.compile`` (inductor) of an fp32 eval copy, with
             ``torch._inductor.config.freezing = True`` and ``torch.no_grad``; compiled on
             a warm-up call at export time, so failures surface here.
 
@@ -295,7 +295,7 @@ def export_inference(model: SwiftTrack, mode: str) -> InferenceFn:
         import torch._inductor.config as inductor_config
 
         compiled = torch.compile(m, backend="inductor")
-    except Exception as err:  # noqa: BLE001 - re-raised with context
+    except Exception as err:
         raise RuntimeError(f"torch.compile (inductor) is unavailable: {err}") from err
 
     def compiled_fn(x: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -306,7 +306,7 @@ def export_inference(model: SwiftTrack, mode: str) -> InferenceFn:
     example = torch.rand(1, m.in_chs, m.input_size, m.input_size, device=p.device)
     try:
         compiled_fn(example)
-    except Exception as err:  # noqa: BLE001 - re-raised with context
+    except Exception as err:
         raise RuntimeError(
             f"torch.compile (inductor) failed for {m.backbone_name!r}@{m.input_size}: {err}"
         ) from err
