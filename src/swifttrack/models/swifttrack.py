@@ -250,8 +250,8 @@ def export_inference(model: SwiftTrack, mode: str) -> InferenceFn:
         ``eager``: the model itself, put in eval mode, under ``torch.no_grad``.
         ``bf16``: a copy with weights in bfloat16 and channels_last; the input is cast
             once; the head outputs are cast back to float32 before the Cayley map, so
-            ``R_delta`` is an exact float32 rotation. Outputs match fp32 to about 1e-2
-            relative (bf16 has an 8-bit mantissa).
+            ``R_delta`` is an exact float32 rotation. Head outputs differ from fp32 by up
+            to ~1.5% of their scale (bf16 has an 8-bit mantissa; the test allows 5%).
         ``compile``: ``torch.compile`` (inductor) of an fp32 eval copy, with
             ``torch._inductor.config.freezing = True`` and ``torch.no_grad``; compiled on
             a warm-up call at export time, so failures surface here.
