@@ -28,6 +28,7 @@ PRISM_SIDES = 16
 TEXTURE_PX_PER_MM = 2.0
 #: Mesh vertex spacing for the PLY models, mm.
 MESH_STEP_MM = 8.0
+_PAD = 2  # replicated border of face textures, px
 _SHIFT = 4  # sub-pixel bits for cv2.fillConvexPoly
 _ONE = 1 << _SHIFT
 
@@ -164,7 +165,8 @@ class ObjectAsset:
         face_tex: (Fc,) int texture index of each face.
         face_normal: (Fc, 3) float64 outward unit normals, model frame.
         face_centre: (Fc, 3) float64 face centroids, model frame, mm.
-        textures: Texture images, (h, w, 3) uint8 RGB.
+        textures: Texture images, (h, w, 3) uint8 RGB, padded by 2 replicated px
+            (``face_src`` includes the offset).
         mesh: Dense triangulated mesh (vertices mm, faces, vertex colours) for the PLY.
     """
 
@@ -363,11 +365,12 @@ def build_asset(obj_id: int) -> ObjectAsset:
         vertices_mm=verts,
         face_poly=b.polys,
         face_anchor=np.stack(b.anchors),
-        face_src=np.stack(b.srcs),
+        # Textures padded by _PAD replicated px: warps can use the fast constant border.
+        face_src=np.stack(b.srcs) + _PAD,
         face_tex=np.asarray(b.texs),
         face_normal=np.stack(b.normals),
         face_centre=np.stack([verts[p].mean(0) for p in b.polys]),
-        textures=b.textures,
+        textures=[cv2.copyMakeBorder(t, *(4 * [_PAD]), cv2.BORDER_REPLICATE) for t in b.textures],
         mesh=mesh,
     )
 
@@ -480,7 +483,7 @@ def render_frame(
                 Hm,
                 (x1 - x0, y1 - y0),
                 flags=cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_REFLECT,
+                borderMode=cv2.BORDER_CONSTANT,
             )
             warp = cv2.convertScaleAbs(warp, alpha=float(shade[f]))
             np.copyto(img[y0:y1, x0:x1], warp, where=m[..., None])

@@ -86,7 +86,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: Bump whenever the generator's output changes for a given config (invalidates caches).
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 SPLITS = ("train", "val", "test")
 _BG_SIZE = (1152, 1536)  # background texture (h, w), px
 
@@ -383,7 +383,8 @@ def _background_texture(seed: int) -> np.ndarray:
     h, w = _BG_SIZE
     small = _render.make_texture(rng, h // 3, w // 3, _render._palette(rng, 6))
     img = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
-    detail = _render.make_texture(rng, h, w, _render._palette(rng, 4))
+    detail = _render.make_texture(rng, h // 2, w // 2, _render._palette(rng, 4))
+    detail = cv2.resize(detail, (w, h), interpolation=cv2.INTER_LINEAR)
     return cv2.addWeighted(img, 0.7, detail, 0.3, 0.0)
 
 
@@ -408,7 +409,7 @@ def render_scene(plan: ScenePlan, scene_dir: Path, cfg: SyntheticConfig) -> int:
             plan.R_w2c[f], plan.t_w2c[f], plan.K, plan.bg_origin_w, plan.bg_du_w, plan.bg_dv_w
         )
         bg = cv2.warpPerspective(
-            bg_tex, Hbg, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
+            bg_tex, Hbg, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
         )
         bg_shade = plan.gain[f] * (0.55 + 0.45 * max(0.0, -plan.light_c[f, 2]))
         bg = cv2.convertScaleAbs(bg, alpha=float(bg_shade))
