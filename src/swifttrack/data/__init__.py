@@ -16,6 +16,13 @@ from swifttrack.data.bop import (
     write_models,
     write_ply,
 )
+from swifttrack.data.synthetic import (
+    GENERATOR_VERSION,
+    SyntheticConfig,
+    dataset_stats,
+    ensure_dataset,
+    generate,
+)
 from swifttrack.data.ycbv import (
     YCBV_HEIGHT,
     YCBV_K,
@@ -34,13 +41,18 @@ __all__ = [
     "YCBV_OBJECTS",
     "YCBV_VIDEO_OBJECTS",
     "YCBV_WIDTH",
+    "GENERATOR_VERSION",
     "BopDataset",
     "BopFormatError",
     "BopScene",
     "ObjectModel",
     "PlyMesh",
     "SceneWriter",
+    "SyntheticConfig",
     "YcbvObject",
+    "dataset_stats",
+    "ensure_dataset",
+    "generate",
     "load_json",
     "load_models",
     "load_scene",

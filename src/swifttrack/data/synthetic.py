@@ -86,7 +86,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: Bump whenever the generator's output changes for a given config (invalidates caches).
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 SPLITS = ("train", "val", "test")
 _BG_SIZE = (1152, 1536)  # background texture (h, w), px
 
@@ -274,10 +274,10 @@ def plan_scene(cfg: SyntheticConfig, split: str, scene_id: int) -> ScenePlan:
         candidates.insert(0, followed)
 
     # Camera: gentle hand-held-like motion about the world origin (world = mean camera).
-    cam_rot = _smooth(rng, F, 3, 0.025 * s, 250, 700)  # rad
+    cam_rot = _smooth(rng, F, 3, 0.03 * s, 250, 700)  # rad
     cam_rot += _smooth(rng, F, 3, 0.0015 * s, 12, 30)  # small shake
     R_w2c = Rotation.from_rotvec(cam_rot).as_matrix()
-    t_w2c = _smooth(rng, F, 3, 20.0 * s, 250, 700)  # mm
+    t_w2c = _smooth(rng, F, 3, 24.0 * s, 250, 700)  # mm
 
     chosen: list[int] = []
     centres: list[np.ndarray] = []  # (F, 3) world trajectories
@@ -305,7 +305,7 @@ def plan_scene(cfg: SyntheticConfig, split: str, scene_id: int) -> ScenePlan:
                     z_lo = max(z_lo, centres[0][:, 2].max() + radii[0] + r + 20)
                 z = rng.uniform(z_lo, max(cfg.max_depth_mm, z_lo + 100))
             p0 = z * np.linalg.solve(K, np.array([u, v, 1.0]))
-            traj = p0 + _smooth(rng, F, 3, 18.0 * s, 200, 600) * np.array([1.0, 1.0, 1.5])
+            traj = p0 + _smooth(rng, F, 3, 22.0 * s, 200, 600) * np.array([1.0, 1.0, 1.5])
             ok = all(
                 np.linalg.norm(traj - c, axis=1).min() > r + rc + 10.0
                 for c, rc in zip(centres, radii, strict=True)
