@@ -1,0 +1,59 @@
+"""Estimator plug-ins, the batched tracker and the video propagation protocol
+(thesis 2.1, Figure 2.1; 4.2; 4.4.5).
+
+An estimator (``oracle`` ground truth or a ``bop_csv`` results file, standing in for
+GDR-Net) resets boxes and poses every ``period`` frames; SwiftTrack propagates them in
+between, all objects of a frame in one forward pass.
+"""
+
+from swifttrack.tracking.estimators import (
+    ESTIMATORS,
+    BopCsvEstimator,
+    Estimate,
+    OracleEstimator,
+    PoseEstimator,
+    create_estimator,
+)
+from swifttrack.tracking.io import (
+    PoseResult,
+    ResultsFormatError,
+    load_checkpoint,
+    read_bop_results,
+    resolve_checkpoint,
+    write_bop_results,
+)
+from swifttrack.tracking.tracker import (
+    Tracker,
+    TrackState,
+    VideoTrack,
+    box_lost,
+    crop_pairs,
+    frame_errors,
+    no_motion,
+    track_errors,
+    track_video,
+)
+
+__all__ = [
+    "ESTIMATORS",
+    "BopCsvEstimator",
+    "Estimate",
+    "OracleEstimator",
+    "PoseEstimator",
+    "PoseResult",
+    "ResultsFormatError",
+    "TrackState",
+    "Tracker",
+    "VideoTrack",
+    "box_lost",
+    "create_estimator",
+    "crop_pairs",
+    "frame_errors",
+    "load_checkpoint",
+    "no_motion",
+    "read_bop_results",
+    "resolve_checkpoint",
+    "track_errors",
+    "track_video",
+    "write_bop_results",
+]

@@ -1,0 +1,240 @@
+"""Track one video and write everything a reader needs: BOP results CSV, per-frame
+errors CSV, annotated MP4 and the 8-frame strip PNG. :func:`run_tracking` is what
+``src/track.py`` calls.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from swifttrack.data.bop import BopDataset, BopScene, ObjectModel
+from swifttrack.tracking.estimators import PoseEstimator, create_estimator
+from swifttrack.tracking.io import load_checkpoint, write_bop_results
+from swifttrack.tracking.tracker import (
+    PredictFn,
+    Tracker,
+    TrackState,
+    VideoTrack,
+    track_errors,
+    track_video,
+)
+from swifttrack.tracking.visualize import VideoWriter, draw_frame, strip_image, write_png
+
+log = logging.getLogger(__name__)
+
+STRIP_FRAMES = 8
+ERROR_COLUMNS = ("tracker", "frame", "im_id", "obj_id", "source", "lost", "iou", "add", "adds")
+
+
+def write_rows_csv(
+    path: Path, rows: Sequence[dict], columns: Sequence[str] = ERROR_COLUMNS
+) -> Path:
+    """Write dict rows as CSV with the given columns."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
+    return path
+
+
+def summarize_errors(rows: Sequence[dict]) -> dict[str, float]:
+    """Mean ``iou`` (%), ``add``, ``adds`` (mm) and ``lost`` (fraction) over rows (NaN if none)."""
+    if not rows:
+        return {k: math.nan for k in ("iou", "add", "adds", "lost")}
+    return {k: float(np.mean([float(r[k]) for r in rows])) for k in ("iou", "add", "adds", "lost")}
+
+
+def make_predict(model: torch.nn.Module, mode: str = "eager", device: str = "cpu") -> PredictFn:
+    """The network's inference function for the tracker (``mode`` as ``inference.mode``:
+    ``eager``, ``bf16``, ``compile`` (:func:`swifttrack.models.export_inference`) or
+    ``fast`` (:mod:`swifttrack.tracking.fast`)).
+    """
+    model = model.to(device).eval()
+    if mode == "fast":
+        from swifttrack.tracking.fast import fast_inference
+
+        fn = fast_inference(model)
+    else:
+        from swifttrack.models import export_inference
+
+        fn = export_inference(model, mode)
+    if device == "cpu":
+        return fn
+
+    def on_device(x: torch.Tensor) -> dict[str, torch.Tensor]:
+        return fn(x.to(device, non_blocking=True))
+
+    return on_device
+
+
+@dataclass
+class TrackOutputs:
+    """What :func:`track_and_write` produced.
+
+    Attributes:
+        track: the tracker's output.
+        errors: per-frame, per-object error rows (where ground truth exists).
+        summary: means of ``errors`` plus ``time_ms`` (mean propagated-frame time).
+        paths: written files by kind (``results``, ``errors``, ``video``, ``strip``).
+    """
+
+    track: VideoTrack
+    errors: list[dict]
+    summary: dict[str, float]
+    paths: dict[str, Path] = field(default_factory=dict)
+
+
+def track_and_write(
+    scene: BopScene,
+    models: dict[int, ObjectModel],
+    estimator: PoseEstimator,
+    predict: PredictFn | None,
+    input_size: int,
+    out_dir: Path,
+    enlarge: float = 0.5,
+    period: int = 30,
+    max_frames: int | None = None,
+    min_box_px: float = 4.0,
+    video: bool = True,
+    strip: bool = True,
+    strip_start: int | None = None,
+    fps: float = 30.0,
+    draw_obj_ids: set[int] | None = None,
+    prefix: str = "",
+) -> TrackOutputs:
+    """Track a scene and write its outputs under ``out_dir``.
+
+    Files: ``<prefix>results.csv`` (BOP results: the tracked, non-lost poses; time = per-frame
+    time, s), ``<prefix>errors.csv`` (IoU %, ADD / ADD-S mm over the box corners per frame
+    and object), ``<prefix>video.mp4`` (annotated) and ``<prefix>strip.png`` (8 frames, 2 x 4:
+    an estimator frame and the 7 propagated frames after it).
+
+    Args:
+        strip_start: first strip frame; must be an estimator frame (None = the first).
+        draw_obj_ids: objects to draw (None = every tracked one).
+        others: as :class:`~swifttrack.tracking.tracker.Tracker` and
+            :func:`~swifttrack.tracking.tracker.track_video`.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tracker = Tracker(predict, input_size, enlarge, min_box_px, name="swifttrack")
+    s0 = 0 if strip_start is None else int(strip_start)
+    if s0 % period:
+        raise ValueError(
+            f"strip_start must be an estimator frame (a multiple of {period=}), got {s0}."
+        )
+    tiles: list[np.ndarray] = []
+    writer = VideoWriter(out_dir / f"{prefix}video.mp4", fps) if video else None
+
+    def on_frame(f: int, rgb: np.ndarray, states: dict[str, TrackState]) -> None:
+        want_strip = strip and s0 <= f < s0 + STRIP_FRAMES
+        if writer is None and not want_strip:
+            return
+        img = draw_frame(rgb, scene, f, states["swifttrack"], models, draw_obj_ids)
+        if writer is not None:
+            writer.write(img)
+        if want_strip:
+            tiles.append(img)
+
+    try:
+        track = track_video(scene, estimator, [tracker], period, max_frames, 0, on_frame)[
+            "swifttrack"
+        ]
+    finally:
+        if writer is not None:
+            writer.close()
+    errors = track_errors(scene, track, models)
+    prop = [t for t, s in zip(track.times_s, track.sources, strict=True) if s == "tracker"]
+    summary = {
+        **summarize_errors(errors),
+        "time_ms": 1e3 * float(np.mean(prop)) if prop else math.nan,
+    }
+    paths = {
+        "results": write_bop_results(out_dir / f"{prefix}results.csv", track.results(scene)),
+        "errors": write_rows_csv(out_dir / f"{prefix}errors.csv", errors),
+    }
+    if writer is not None:
+        paths["video"] = writer.path
+    if strip and tiles:
+        paths["strip"] = write_png(out_dir / f"{prefix}strip.png", strip_image(tiles))
+    return TrackOutputs(track, errors, summary, paths)
+
+
+def _dataset_root(cfg: Any) -> Path:
+    """The configured BOP root, or the cached synthetic dataset of the ``data`` group."""
+    if cfg.get("dataset_root"):
+        return Path(cfg.dataset_root)
+    d = cfg.data
+    if d.get("root"):
+        return Path(d.root)
+    from swifttrack.data.synthetic import PRESETS, ensure_dataset
+
+    overrides: dict[str, Any] = {"seed": int(d.seed)}
+    if d.get("video_frames"):
+        overrides["test_frames"] = int(d.video_frames)
+    return ensure_dataset(Path(cfg.paths.data_dir), PRESETS[d.preset](**overrides), progress=False)
+
+
+def run_tracking(cfg: Any, out_dir: Path | None = None) -> dict[str, float]:
+    """Track one video as configured by ``conf/track.yaml``.
+
+    Returns:
+        the summary: mean ``iou`` (%), ``add``, ``adds`` (mm), ``lost`` fraction and
+        ``time_ms`` of a propagated frame.
+    """
+    from omegaconf import OmegaConf
+
+    if cfg.get("checkpoint") in (None, "", "???"):
+        raise ValueError("track needs checkpoint=<path to model.pt or an MLflow run id>.")
+    if cfg.inference.get("num_threads"):
+        torch.set_num_threads(int(cfg.inference.num_threads))
+    model, meta = load_checkpoint(cfg.checkpoint, cfg.get("tracking_uri"))
+    root = _dataset_root(cfg)
+    v = cfg.video
+    ds = BopDataset.open(root, v.split, scene_ids=[int(v.scene_id)])
+    scene = ds.scenes[0]
+    obj_ids = None if v.get("obj_ids") is None else [int(o) for o in v.obj_ids]
+    est_cfg = OmegaConf.to_container(cfg.estimator, resolve=True)
+    estimator = create_estimator(est_cfg, scene, ds.models, obj_ids)
+    predict = make_predict(model, str(cfg.inference.mode), str(cfg.inference.device))
+    if out_dir is None:
+        out_dir = Path(cfg.get("output_dir") or os.getcwd())
+    o = cfg.outputs
+    res = track_and_write(
+        scene,
+        ds.models,
+        estimator,
+        predict,
+        meta["input_size"],
+        out_dir,
+        enlarge=meta["enlarge"],
+        period=int(cfg.period),
+        max_frames=None if v.get("max_frames") is None else int(v.max_frames),
+        min_box_px=float(cfg.tracker.min_box_px),
+        video=bool(o.video),
+        strip=bool(o.strip),
+        strip_start=o.get("strip_start"),
+        fps=float(o.fps),
+        draw_obj_ids=None if obj_ids is None else set(obj_ids),
+    )
+    log.info(
+        "tracked scene %d (%d frames) -> %s: %s",
+        scene.scene_id,
+        len(res.track.frames),
+        out_dir,
+        ", ".join(f"{k}={val:.3f}" for k, val in res.summary.items()),
+    )
+    return res.summary

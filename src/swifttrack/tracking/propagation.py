@@ -1,0 +1,170 @@
+"""The thesis's video protocol (4.2, Table 4.11): on each test video the estimator (here
+the oracle: exact ground truth) resets the followed object every ``period`` frames and
+SwiftTrack propagates its own output in between. Reported per video ``k`` (1, 2, ...):
+IoU (%) and ADD / ADD-S (mm, over the 8 model box corners, as the thesis) averaged over
+the frames, for the followed object.
+
+Three trackers run on the same loop over the same decoded frames:
+
+- ``video<k>/iou|add|adds``: SwiftTrack;
+- ``video<k>/estimator_*``: the estimator only, its pose held constant between updates;
+- ``video<k>/identity_*``: the identity tracker, the network replaced by the "no motion"
+  output (:func:`~swifttrack.tracking.tracker.no_motion`) on the same propagation loop.
+  Decoding zero motion returns the previous box and pose exactly, so this COINCIDES with
+  the estimator-only hold (both are logged; the pair is a check of the decoding and the
+  loop, and names the baseline the way the pair evaluation does).
+
+``video/<metric>`` is the mean over videos. ``video<k>/lost`` is the fraction of frames
+on which SwiftTrack had lost the object (a lost frame counts IoU 0 and the frozen pose's
+ADD).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from swifttrack.data.bop import BopDataset, BopScene
+from swifttrack.tracking.estimators import OracleEstimator
+from swifttrack.tracking.pipeline import STRIP_FRAMES, summarize_errors, write_rows_csv
+from swifttrack.tracking.tracker import (
+    Tracker,
+    TrackState,
+    no_motion,
+    track_errors,
+    track_video,
+)
+from swifttrack.tracking.visualize import draw_frame, strip_image, write_png
+
+log = logging.getLogger(__name__)
+
+METRICS = ("iou", "add", "adds")
+BASELINES = {"swifttrack": "", "estimator": "estimator_", "identity": "identity_"}
+
+
+def followed_objects(root: Path, split: str, scenes: list[BopScene]) -> dict[int, int]:
+    """``{scene_id: followed obj_id}`` from ``ROOT/videos.json`` (the synthetic dataset
+    writes it), else the object with the most instances of each scene."""
+    path = Path(root) / "videos.json"
+    table = json.loads(path.read_text()) if path.is_file() and split == "test" else {}
+    res = {}
+    for s in scenes:
+        entry = table.get(str(s.scene_id))
+        if entry is not None:
+            res[s.scene_id] = int(entry["obj_id"])
+        else:
+            ids, counts = np.unique(s.obj_id, return_counts=True)
+            res[s.scene_id] = int(ids[np.argmax(counts)])
+    return res
+
+
+def _select_scenes(ds: BopDataset, videos: Any) -> list[BopScene]:
+    """``videos``: None = all; an int n = the first n; a list = those scene ids."""
+    if videos is None:
+        return list(ds.scenes)
+    if isinstance(videos, int):
+        if videos < 1:
+            raise ValueError(f"evaluation.videos must be >= 1, null or a list, got {videos=}.")
+        return list(ds.scenes[:videos])
+    return [ds.scene(int(v)) for v in videos]
+
+
+def _strip_collector(tiles: list[np.ndarray], scene: BopScene, models: dict, obj_ids: set[int]):
+    """A ``track_video`` callback drawing the first 8 frames (frame 0 is an estimator frame)."""
+
+    def on_frame(f: int, rgb: np.ndarray, states: dict[str, TrackState]) -> None:
+        if f < STRIP_FRAMES:
+            tiles.append(draw_frame(rgb, scene, f, states["swifttrack"], models, obj_ids))
+
+    return on_frame
+
+
+def evaluate_videos(
+    cfg: Any, model: torch.nn.Module, dataset_root: Path, run: Any, out_dir: Path
+) -> dict[str, float]:
+    """Run the video protocol after training and log it to MLflow.
+
+    Config read: ``cfg.evaluation.period`` (estimator period, frames), ``videos`` (null =
+    every test video, an int = the first n, or a list of scene ids), ``max_frames`` (null =
+    whole videos), optional ``objects`` (null = the followed object of ``videos.json``, or a
+    list of obj_ids to follow in every video), optional ``inference_mode`` (default
+    ``eager``); ``cfg.data.test_split``, ``cfg.data.enlarge``, ``cfg.input_size``.
+
+    Logs ``video<k>/{iou,add,adds,lost}``, ``video<k>/estimator_{iou,add,adds}``,
+    ``video<k>/identity_{iou,add,adds}`` and the means over videos ``video/...``; artifacts:
+    ``strips/video<k>_strip.png`` (SwiftTrack, the first estimator frame and the next 7
+    propagated) and ``propagation/video<k>_errors.csv`` (per frame, all three trackers).
+
+    Args:
+        cfg: the training config.
+        model: the trained network (CPU).
+        dataset_root: the dataset root.
+        run: a :class:`swifttrack.training.tracking_store.RunLogger` (or None: no logging).
+        out_dir: the run's output folder (files go to ``out_dir/propagation``).
+
+    Returns:
+        the logged metrics.
+    """
+    from swifttrack.tracking.pipeline import make_predict
+
+    ev = cfg.evaluation
+    period = int(ev.period)
+    max_frames = None if ev.get("max_frames") is None else int(ev.max_frames)
+    videos = ev.get("videos")
+    if videos is not None and not isinstance(videos, int):
+        videos = list(videos)
+    objects = ev.get("objects")
+    ds = BopDataset.open(Path(dataset_root), str(cfg.data.test_split), load_points=False)
+    scenes = _select_scenes(ds, videos)
+    followed = followed_objects(Path(dataset_root), str(cfg.data.test_split), scenes)
+    S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
+    predict = make_predict(model.cpu(), str(ev.get("inference_mode") or "eager"))
+    folder = Path(out_dir) / "propagation"
+    res: dict[str, float] = {}
+    for k, scene in enumerate(scenes, start=1):
+        obj_ids = [int(o) for o in objects] if objects is not None else [followed[scene.scene_id]]
+        trackers = [
+            Tracker(predict, S, enlarge, name="swifttrack"),
+            Tracker(None, S, enlarge, name="estimator"),
+            Tracker(no_motion, S, enlarge, name="identity"),
+        ]
+        tiles: list[np.ndarray] = []
+        on_frame = _strip_collector(tiles, scene, ds.models, set(obj_ids))
+        tracks = track_video(
+            scene, OracleEstimator(obj_ids=obj_ids), trackers, period, max_frames, 0, on_frame
+        )
+        rows = []
+        for name, prefix in BASELINES.items():
+            errs = track_errors(scene, tracks[name], ds.models)
+            rows.extend(errs)
+            summ = summarize_errors(errs)
+            for m in METRICS:
+                res[f"video{k}/{prefix}{m}"] = summ[m]
+            if name == "swifttrack":
+                res[f"video{k}/lost"] = summ["lost"]
+        csv_path = write_rows_csv(folder / f"video{k}_errors.csv", rows)
+        strip_path = write_png(folder / f"video{k}_strip.png", strip_image(tiles))
+        if run is not None:
+            run.log_artifact(strip_path, "strips")
+            run.log_artifact(csv_path, "propagation")
+        log.info(
+            "video%d (scene %d, obj %s, %d frames): IoU %.2f%% ADD %.2f mm (estimator only "
+            "%.2f%% %.2f mm)",
+            k, scene.scene_id, obj_ids, len(tracks["swifttrack"].frames),
+            res[f"video{k}/iou"], res[f"video{k}/add"],
+            res[f"video{k}/estimator_iou"], res[f"video{k}/estimator_add"],
+        )  # fmt: skip
+    if scenes:
+        for name in [f"{p}{m}" for p in BASELINES.values() for m in METRICS] + ["lost"]:
+            vals = [res[f"video{k}/{name}"] for k in range(1, len(scenes) + 1)]
+            finite = [v for v in vals if not math.isnan(v)]
+            res[f"video/{name}"] = float(np.mean(finite)) if finite else math.nan
+    if run is not None and res:
+        run.log_metrics(res)
+    return res

@@ -1,0 +1,421 @@
+"""The tracker (thesis 2.1, Figure 2.1): an estimator resets the objects' boxes and poses
+every ``period`` frames; SwiftTrack propagates its own output in between, every object
+of a frame in one batched forward pass.
+
+Cropping: both decoded frames (t-1, t) live in one float buffer ``(2, 3, H, W)``; the
+crops of all B objects are cut with ONE ``grid_sample`` call whose grid is the
+:func:`swifttrack.data.pairs.sample_crops` grid with the whole image as the context
+(region = ``(W/2, H/2, W, H)``), stacked as ``(2, B*S, S, 2)``, so no per-object copy of
+the frame is made (``sample_crops`` itself needs a context per object: an expanded
+frame there costs a 6 x H x W copy per object).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from swifttrack import geometry as G
+from swifttrack.data.bop import BopScene, ObjectModel
+from swifttrack.losses import decode_prediction
+from swifttrack.metrics import add, adi, iou
+from swifttrack.tracking.estimators import Estimate, PoseEstimator
+from swifttrack.tracking.io import PoseResult
+
+log = logging.getLogger(__name__)
+
+PredictFn = Callable[[torch.Tensor], dict[str, torch.Tensor]]
+
+
+def frame_to_tensor(rgb: np.ndarray, out: torch.Tensor | None = None) -> torch.Tensor:
+    """(H, W, 3) uint8 RGB -> (3, H, W) float32 in [0, 1] (written into ``out`` if given)."""
+    chw = np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32)  # (3, H, W)
+    t = torch.from_numpy(chw)
+    if out is None:
+        return t.mul_(1.0 / 255.0)
+    return torch.mul(t, 1.0 / 255.0, out=out)
+
+
+def crop_grid(crop_cxcywh: torch.Tensor, width: int, height: int, size: int) -> torch.Tensor:
+    """Sampling grid of crops of the whole image (``sample_crops``' grid, context = image).
+
+    Args:
+        crop_cxcywh: (B, 4) crop regions, px.
+        width, height: image size, px.
+        size: crop side S.
+
+    Returns:
+        (B, S, S, 2) normalised coordinates (``align_corners=False``).
+    """
+    B = crop_cxcywh.shape[0]
+    crop = crop_cxcywh.to(torch.float32)
+    region = torch.tensor([0.5 * width, 0.5 * height, width, height], dtype=torch.float32)
+    scale = crop[:, 2:] / region[2:]  # (B, 2)
+    shift = (crop[:, :2] - region[:2]) / (0.5 * region[2:])  # (B, 2)
+    lin = (torch.arange(size, dtype=torch.float32) * 2 + 1) / size - 1  # (S,)
+    gx = shift[:, 0:1] + scale[:, 0:1] * lin  # (B, S)
+    gy = shift[:, 1:2] + scale[:, 1:2] * lin  # (B, S)
+    return torch.stack(
+        [gx[:, None, :].expand(B, size, size), gy[:, :, None].expand(B, size, size)], dim=-1
+    )  # (B, S, S, 2)
+
+
+def crop_pairs(
+    frames: torch.Tensor, prev_slot: int, crop_cxcywh: torch.Tensor, size: int
+) -> torch.Tensor:
+    """Network inputs of all objects with one ``grid_sample`` call.
+
+    Args:
+        frames: (2, 3, H, W) contiguous float in [0, 1], the two frames t-1 and t (either
+            order).
+        prev_slot: which slot of ``frames`` holds frame t-1 (the other holds t).
+        crop_cxcywh: (B, 4) crop regions, px (the same region in both frames).
+        size: crop side S.
+
+    Returns:
+        (B, 6, S, S): channels 0-2 the t-1 crop, 3-5 the t crop; zero outside the image.
+    """
+    _, C, H, W = frames.shape
+    B = crop_cxcywh.shape[0]
+    grid = crop_grid(crop_cxcywh, W, H, size).reshape(1, B * size, size, 2)
+    # The two frames as ONE (1, 2C, H, W) image (same memory): batch-1 grid_sample is
+    # much faster on CPU than a batch of 2 with an expanded grid.
+    both = frames.reshape(1, 2 * C, H, W)
+    out = F.grid_sample(both, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    out = out.reshape(2, C, B, size, size)  # (slot, C, B, S, S)
+    prev, cur = out[prev_slot], out[1 - prev_slot]  # (C, B, S, S)
+    return torch.cat([prev, cur], dim=0).transpose(0, 1).contiguous()  # (B, 2C, S, S)
+
+
+def no_motion(x: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The identity tracker's "network": zero centre/size/translation change, R_delta = I."""
+    B = x.shape[0]
+    z = x.new_zeros
+    return {
+        "centre": z(B, 2),
+        "size": z(B, 2),
+        "trans": z(B, 3),
+        "rot_raw": z(B, 9),
+        "R_delta": torch.eye(3, dtype=x.dtype).expand(B, 3, 3).clone(),
+    }
+
+
+def box_lost(box_cxcywh: torch.Tensor, width: int, height: int, min_box_px: float) -> torch.Tensor:
+    """Boxes the tracker gives up on: not finite, or whose part inside the image is narrower
+    or lower than ``min_box_px`` (the box left the image or collapsed).
+
+    Args:
+        box_cxcywh: (N, 4) px.
+
+    Returns:
+        (N,) bool.
+    """
+    xyxy = G.cxcywh_to_xyxy(box_cxcywh)
+    x0, y0 = xyxy[:, 0].clamp(0, width), xyxy[:, 1].clamp(0, height)
+    x1, y1 = xyxy[:, 2].clamp(0, width), xyxy[:, 3].clamp(0, height)
+    bad = ~torch.isfinite(box_cxcywh).all(dim=1)
+    return bad | ((x1 - x0) < min_box_px) | ((y1 - y0) < min_box_px)
+
+
+@dataclass
+class TrackState:
+    """The tracked objects of one frame.
+
+    Attributes:
+        obj_id: (N,) int64.
+        box_cxcywh: (N, 4) float64 px.
+        R_m2c: (N, 3, 3) float64; t_m2c: (N, 3) float64 mm.
+        lost: (N,) bool: the tracker gave up on the object until the next estimator update
+            (its box and pose stay frozen at the last valid values).
+        score: (N,) float64 (the estimator's score, carried along).
+    """
+
+    obj_id: np.ndarray
+    box_cxcywh: torch.Tensor
+    R_m2c: torch.Tensor
+    t_m2c: torch.Tensor
+    lost: torch.Tensor
+    score: np.ndarray
+
+    @classmethod
+    def empty(cls) -> TrackState:
+        return cls.from_estimate(Estimate.empty())
+
+    @classmethod
+    def from_estimate(cls, est: Estimate) -> TrackState:
+        return cls(
+            est.obj_id.astype(np.int64).copy(),
+            G.xywh_to_cxcywh(torch.as_tensor(est.box_xywh, dtype=torch.float64)).reshape(-1, 4),
+            torch.as_tensor(est.R_m2c, dtype=torch.float64).reshape(-1, 3, 3).clone(),
+            torch.as_tensor(est.t_m2c, dtype=torch.float64).reshape(-1, 3).clone(),
+            torch.zeros(len(est), dtype=torch.bool),
+            np.asarray(est.score, np.float64).copy(),
+        )
+
+    def copy(self) -> TrackState:
+        return TrackState(
+            self.obj_id.copy(),
+            self.box_cxcywh.clone(),
+            self.R_m2c.clone(),
+            self.t_m2c.clone(),
+            self.lost.clone(),
+            self.score.copy(),
+        )
+
+
+class Tracker:
+    """Propagates boxes and poses from frame t-1 to t with SwiftTrack.
+
+    Args:
+        predict: the network's inference function (``(B, 6, S, S) -> outputs``), e.g.
+            from :func:`swifttrack.models.export_inference`; :func:`no_motion` for the
+            identity tracker; None for the estimator-only baseline (hold the last
+            estimate: no crop, no network).
+        input_size: crop side S the network expects.
+        enlarge: crop = t-1 box enlarged by this (0.5, thesis 2.2.1; the checkpoint's).
+        min_box_px: an object whose box leaves the image or collapses (inside-image width
+            or height below this, px) is reported lost until the next estimator update.
+        name: label of the tracker in outputs.
+    """
+
+    def __init__(
+        self,
+        predict: PredictFn | None,
+        input_size: int,
+        enlarge: float = 0.5,
+        min_box_px: float = 4.0,
+        name: str = "swifttrack",
+    ) -> None:
+        if min_box_px < 0:
+            raise ValueError(f"min_box_px must be >= 0, but got {min_box_px=}.")
+        self.predict = predict
+        self.input_size = int(input_size)
+        self.enlarge = float(enlarge)
+        self.min_box_px = float(min_box_px)
+        self.name = name
+        self.state = TrackState.empty()
+
+    def reset(self, est: Estimate, width: int, height: int) -> TrackState:
+        """Replace the tracked objects by the estimator's (an estimator update)."""
+        self.state = TrackState.from_estimate(est)
+        self.state.lost = box_lost(self.state.box_cxcywh, width, height, self.min_box_px)
+        return self.state
+
+    def step(self, frames: torch.Tensor, prev_slot: int, K: np.ndarray) -> TrackState:
+        """Propagate every non-lost object from frame t-1 to t in one forward pass.
+
+        Args:
+            frames: (2, 3, H, W) float in [0, 1], frames t-1 and t.
+            prev_slot: the slot of ``frames`` holding t-1.
+            K: (3, 3) intrinsics of frame t.
+
+        Returns:
+            the new state (also kept as ``self.state``).
+        """
+        s = self.state
+        active = torch.nonzero(~s.lost).flatten()
+        if self.predict is None or active.numel() == 0:
+            return s
+        H, W = frames.shape[-2:]
+        box_prev = s.box_cxcywh[active]  # (B, 4)
+        R_prev, t_prev = s.R_m2c[active], s.t_m2c[active]
+        crop = G.crop_box_from_box(box_prev, self.enlarge)  # (B, 4)
+        x = crop_pairs(frames, prev_slot, crop, self.input_size)  # (B, 6, S, S)
+        out = self.predict(x)
+        out = {k: v.detach().to("cpu", torch.float64) for k, v in out.items()}
+        B = active.numel()
+        Kb = torch.as_tensor(K, dtype=torch.float64).expand(B, 3, 3)
+        dec = decode_prediction(out, box_prev, R_prev, t_prev, Kb, crop)
+        lost = box_lost(dec["box_cxcywh"], W, H, self.min_box_px)
+        lost |= ~torch.isfinite(dec["t"]).all(dim=1) | ~torch.isfinite(dec["R"]).flatten(1).all(1)
+        lost |= dec["t"][:, 2] <= 0
+        ok = active[~lost]
+        s.box_cxcywh[ok] = dec["box_cxcywh"][~lost]
+        s.R_m2c[ok] = dec["R"][~lost]
+        s.t_m2c[ok] = dec["t"][~lost]
+        s.lost[active[lost]] = True
+        return s
+
+
+@dataclass
+class VideoTrack:
+    """What one tracker produced over a video: one entry per processed frame.
+
+    Attributes:
+        name: the tracker's label.
+        frames: frame indices (into ``scene.im_ids``).
+        states: the state after each frame.
+        sources: ``"estimator"`` (an update frame) or ``"tracker"`` (propagated).
+        times_s: per-frame time, s: the estimator call on update frames, the crop +
+            forward + decode otherwise (frame decoding excluded).
+    """
+
+    name: str
+    frames: list[int] = field(default_factory=list)
+    states: list[TrackState] = field(default_factory=list)
+    sources: list[str] = field(default_factory=list)
+    times_s: list[float] = field(default_factory=list)
+
+    def results(self, scene: BopScene) -> list[PoseResult]:
+        """The tracked (non-lost) poses as BOP results rows (time = per-frame time, s)."""
+        rows = []
+        for f, s, dt in zip(self.frames, self.states, self.times_s, strict=True):
+            im_id = int(scene.im_ids[f])
+            for j in range(len(s.obj_id)):
+                if bool(s.lost[j]):
+                    continue
+                rows.append(
+                    PoseResult(
+                        int(scene.scene_id),
+                        im_id,
+                        int(s.obj_id[j]),
+                        float(s.score[j]),
+                        s.R_m2c[j].numpy(),
+                        s.t_m2c[j].numpy(),
+                        float(dt),
+                    )  # fmt: skip
+                )
+        return rows
+
+
+def update_frames(num_frames: int, period: int, start: int = 0) -> set[int]:
+    """Frames on which the estimator runs: ``start, start + period, ...``."""
+    if period < 1:
+        raise ValueError(f"period must be >= 1 frame, but got {period=}.")
+    return set(range(start, num_frames, period))
+
+
+def track_video(
+    scene: BopScene,
+    estimator: PoseEstimator,
+    trackers: Iterable[Tracker],
+    period: int = 30,
+    max_frames: int | None = None,
+    start: int = 0,
+    on_frame: Callable[[int, np.ndarray, dict[str, TrackState]], None] | None = None,
+) -> dict[str, VideoTrack]:
+    """Run trackers side by side over a scene, decoding each frame once.
+
+    The estimator runs on frames ``start, start + period, ...`` (the same estimate
+    resets every tracker); in between each tracker propagates its own previous output.
+
+    Args:
+        scene: the video.
+        estimator: box and pose source on update frames.
+        trackers: trackers with distinct names.
+        period: estimator period N, frames (30 in the thesis).
+        max_frames: process at most this many frames (None = to the end).
+        start: first frame (always an update frame).
+        on_frame: called after each frame with ``(frame, rgb (H, W, 3) uint8, states)``.
+
+    Returns:
+        ``{tracker.name: VideoTrack}``.
+    """
+    trackers = list(trackers)
+    names = [t.name for t in trackers]
+    if len(set(names)) != len(names):
+        raise ValueError(f"tracker names must be distinct, but got {names}.")
+    end = scene.num_frames if max_frames is None else min(scene.num_frames, start + max_frames)
+    if not 0 <= start < scene.num_frames:
+        raise ValueError(f"start must be a frame of scene {scene.scene_id}, but got {start=}.")
+    updates = update_frames(end, period, start)
+    out = {t.name: VideoTrack(t.name) for t in trackers}
+    H, W = scene.height, scene.width
+    frames = torch.zeros(2, 3, H, W)
+    slot = 0
+    for f in range(start, end):
+        rgb = scene.load_rgb(f)
+        cur = 1 - slot if f > start else 0
+        frame_to_tensor(rgb, frames[cur])
+        if f in updates:
+            t0 = time.perf_counter()
+            est = estimator.estimate(scene, f)
+            dt_est = time.perf_counter() - t0
+            for t in trackers:
+                t.reset(est, W, H)
+                out[t.name].sources.append("estimator")
+                out[t.name].times_s.append(dt_est)
+        else:
+            for t in trackers:
+                t0 = time.perf_counter()
+                t.step(frames, slot, scene.K[f])
+                out[t.name].sources.append("tracker")
+                out[t.name].times_s.append(time.perf_counter() - t0)
+        for t in trackers:
+            out[t.name].frames.append(f)
+            out[t.name].states.append(t.state.copy())
+        if on_frame is not None:
+            on_frame(f, rgb, {t.name: out[t.name].states[-1] for t in trackers})
+        slot = cur
+    return out
+
+
+def ground_truth(scene: BopScene, frame: int) -> dict[int, int]:
+    """``{obj_id: instance index}`` of frame ``frame`` (the first instance per object)."""
+    idx = np.flatnonzero(scene.inst_im == frame)
+    res: dict[int, int] = {}
+    for i in idx:
+        res.setdefault(int(scene.obj_id[i]), int(i))
+    return res
+
+
+def frame_errors(
+    scene: BopScene, frame: int, state: TrackState, models: dict[int, ObjectModel]
+) -> list[dict]:
+    """Per-object errors of one frame where ground truth exists.
+
+    IoU (%) against ``bbox_obj``; ADD and ADD-S (mm) over the 8 model box corners
+    (thesis 4.2). A lost object counts IoU 0 and the errors of its frozen pose.
+
+    Returns:
+        rows with ``frame``, ``im_id``, ``obj_id``, ``lost``, ``iou``, ``add``, ``adds``.
+    """
+    gt = ground_truth(scene, frame)
+    keep = [j for j, o in enumerate(state.obj_id) if int(o) in gt]
+    if not keep:
+        return []
+    inst = [gt[int(state.obj_id[j])] for j in keep]
+    kj = torch.as_tensor(keep)
+    corners = torch.stack(
+        [
+            torch.as_tensor(models[int(state.obj_id[j])].corners_mm, dtype=torch.float64)
+            for j in keep
+        ]
+    )  # (n, 8, 3)
+    R_gt = torch.as_tensor(scene.R_m2c[inst], dtype=torch.float64)
+    t_gt = torch.as_tensor(scene.t_m2c[inst], dtype=torch.float64)
+    box_gt = G.xywh_to_xyxy(torch.as_tensor(scene.bbox_obj[inst], dtype=torch.float64))
+    R, t = state.R_m2c[kj], state.t_m2c[kj]
+    e_iou = 100.0 * iou(G.cxcywh_to_xyxy(state.box_cxcywh[kj]), box_gt)
+    lost = state.lost[kj]
+    e_iou = torch.where(lost, torch.zeros_like(e_iou), e_iou)
+    e_add = add(R, t, R_gt, t_gt, corners)
+    e_adds = adi(R, t, R_gt, t_gt, corners)
+    im_id = int(scene.im_ids[frame])
+    return [
+        {
+            "frame": frame,
+            "im_id": im_id,
+            "obj_id": int(state.obj_id[j]),
+            "lost": int(lost[n]),
+            "iou": float(e_iou[n]),
+            "add": float(e_add[n]),
+            "adds": float(e_adds[n]),
+        }
+        for n, j in enumerate(keep)
+    ]
+
+
+def track_errors(scene: BopScene, track: VideoTrack, models: dict[int, ObjectModel]) -> list[dict]:
+    """:func:`frame_errors` over a whole track, with ``tracker`` and ``source`` columns."""
+    rows = []
+    for f, s, src in zip(track.frames, track.states, track.sources, strict=True):
+        for r in frame_errors(scene, f, s, models):
+            rows.append({"tracker": track.name, "source": src, **r})
+    return rows
