@@ -201,3 +201,28 @@ def test_generate_refuses_existing(tmp_path: Path):
     (tmp_path / "ds").mkdir()
     with pytest.raises(FileExistsError):
         synthetic.generate(tmp_path / "ds", _micro(), progress=False)
+
+
+def test_interrupted_generation_leaves_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    def boom(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(synthetic, "render_scene", boom)
+    with pytest.raises(KeyboardInterrupt):
+        synthetic.generate(tmp_path / "ds", _micro(), progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_prints_stats(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys):
+    monkeypatch.setitem(synthetic.PRESETS, "tiny", _micro)
+    out = tmp_path / "cli"
+    assert (
+        synthetic.main(["--out", str(out), "--preset", "tiny", "--video-frames", "12", "--stats"])
+        == 0
+    )
+    printed = capsys.readouterr().out
+    stats = json.loads(printed[printed.index("{") :])
+    assert stats["splits"]["test"]["frames"] == 12
+    assert (
+        stats["splits"]["train"]["scenes"] == 1 and "shift_gap1_median_px" in stats["splits"]["val"]
+    )

@@ -73,8 +73,11 @@ from swifttrack.data.ycbv import (
 __all__ = [
     "GENERATOR_VERSION",
     "PRESETS",
+    "SPLITS",
     "ScenePlan",
     "SyntheticConfig",
+    "camera_K",
+    "centre_shifts",
     "config_hash",
     "dataset_stats",
     "ensure_dataset",
@@ -252,13 +255,10 @@ def plan_scene(cfg: SyntheticConfig, split: str, scene_id: int) -> ScenePlan:
     Returns:
         The plan.
     """
-    n_scenes, F = cfg.scenes(split)
+    F = cfg.scenes(split)[1]
     ss = np.random.SeedSequence([cfg.seed, SPLITS.index(split), scene_id])
     rng = np.random.default_rng(ss)
-    K = YCBV_K.copy()
-    if (cfg.width, cfg.height) != (YCBV_WIDTH, YCBV_HEIGHT):
-        K[0] *= cfg.width / YCBV_WIDTH
-        K[1] *= cfg.height / YCBV_HEIGHT
+    K = camera_K(cfg)
     W, H = cfg.width, cfg.height
     s = cfg.speed_scale
 
@@ -492,7 +492,7 @@ def generate(
             meshes,
             names={o.obj_id: o.name for o in YCBV_OBJECTS},
         )
-        write_camera(tmp, plan_scene_K(cfg), cfg.width, cfg.height)
+        write_camera(tmp, camera_K(cfg), cfg.width, cfg.height)
         save_json(
             tmp / "videos.json",
             {
@@ -538,7 +538,7 @@ def generate(
     return out_dir
 
 
-def plan_scene_K(cfg: SyntheticConfig) -> np.ndarray:
+def camera_K(cfg: SyntheticConfig) -> np.ndarray:
     """(3, 3) intrinsics used for every frame of ``cfg`` (YCB-Video, scaled to the size)."""
     K = YCBV_K.copy()
     K[0] *= cfg.width / YCBV_WIDTH
