@@ -3,7 +3,7 @@
 
 - ``oracle``: the ground truth, optionally with noise (stands in for GDR-Net);
 - ``bop_csv``: estimates read from a BOP results CSV (GDR-Net's and other BOP methods'
-  output); the 2D box is the projection of the model box at the estimated pose.
+  output); the 2D box is the projection of the model at the estimated pose.
 
 Each estimator answers :meth:`PoseEstimator.estimate` for one frame of one scene.
 """
@@ -77,13 +77,15 @@ class PoseEstimator(Protocol):
 def projected_box_xywh(
     model: ObjectModel, R_m2c: np.ndarray, t_m2c: np.ndarray, K: np.ndarray
 ) -> np.ndarray:
-    """2D box of the projected model box corners, xywh px.
+    """2D box of the projected model (its points if loaded, else its box corners), xywh px:
+    BOP's ``bbox_obj`` for that pose.
 
     Args:
         R_m2c: (3, 3); t_m2c: (3,) mm; K: (3, 3).
     """
+    pts = model.points_mm if model.points_mm is not None and len(model.points_mm) else None
     uv = G.project_points(
-        torch.as_tensor(model.corners_mm, dtype=torch.float64),
+        torch.as_tensor(model.corners_mm if pts is None else pts, dtype=torch.float64),
         torch.as_tensor(R_m2c, dtype=torch.float64)[None],
         torch.as_tensor(t_m2c, dtype=torch.float64)[None],
         torch.as_tensor(K, dtype=torch.float64)[None],
@@ -168,7 +170,7 @@ class BopCsvEstimator:
 
     For each (im_id, obj_id) the row with the highest score is used (rows below
     ``min_score`` are dropped). Rows of other scenes are ignored. The 2D box is the
-    projection of the model box at the estimated pose (BOP results carry no box).
+    projection of the model at the estimated pose (BOP results carry no box).
 
     Args:
         path: the CSV.

@@ -1,0 +1,28 @@
+"""Track a video: ``python src/track.py checkpoint=<model.pt | MLflow run id> [...]``.
+
+A thin Hydra entry: compose ``conf/track.yaml``, call
+:func:`swifttrack.tracking.pipeline.run_tracking`, return the mean IoU (%).
+"""
+
+import logging
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+import swifttrack.config  # noqa: F401  (registers the ${swifttrack_*:} resolvers)
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="track")
+def main(cfg: DictConfig) -> float:
+    from hydra.core.hydra_config import HydraConfig
+
+    from swifttrack.tracking.pipeline import run_tracking
+
+    logging.getLogger("swifttrack").setLevel(logging.INFO)
+    out_dir = Path(cfg.output_dir or HydraConfig.get().runtime.output_dir)
+    return run_tracking(cfg, out_dir)["iou"]
+
+
+if __name__ == "__main__":
+    main()

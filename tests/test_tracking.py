@@ -1,0 +1,302 @@
+"""Tracking: estimators, the batched tracker, outputs, the CLI and the video protocol,
+on the tiny synthetic dataset with a random-init narrow network."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+import swifttrack.config  # noqa: F401  (resolvers)
+from swifttrack.data.bop import BopDataset
+from swifttrack.data.pairs import sample_crops
+from swifttrack.models import SwiftTrack
+from swifttrack.tracking import (
+    BopCsvEstimator,
+    OracleEstimator,
+    PoseResult,
+    ResultsFormatError,
+    Tracker,
+    box_lost,
+    create_estimator,
+    crop_pairs,
+    load_checkpoint,
+    no_motion,
+    read_bop_results,
+    track_errors,
+    track_video,
+    write_bop_results,
+)
+from swifttrack.tracking.pipeline import make_predict, track_and_write
+from swifttrack.tracking.propagation import evaluate_videos
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = str(ROOT / "conf")
+S = 64
+
+
+@pytest.fixture(scope="module")
+def test_split(tiny_dataset: Path) -> BopDataset:
+    return BopDataset.open(tiny_dataset, "test")
+
+
+@pytest.fixture(scope="module")
+def model() -> SwiftTrack:
+    torch.manual_seed(0)
+    return SwiftTrack("flownets", S, width=0.125, fc_dim=64).eval()
+
+
+@pytest.fixture(scope="module")
+def model_pt(model: SwiftTrack, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("model") / "model.pt"
+    torch.save(
+        {"config": model.config, "state_dict": model.state_dict(), "input_size": S, "enlarge": 0.5},
+        path,
+    )
+    return path
+
+
+def _poses(rows: list[PoseResult]) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]:
+    return {(r.im_id, r.obj_id): (r.R_m2c, r.t_m2c) for r in rows}
+
+
+def test_crop_pairs_is_sample_crops_with_the_whole_frame_as_context():
+    g = torch.Generator().manual_seed(0)
+    frames = torch.rand(2, 3, 48, 64, generator=g)
+    crop = torch.tensor([[30.0, 20.0, 20.0, 16.0], [5.0, 40.0, 30.0, 30.0], [60.0, 2.0, 9.0, 7.0]])
+    for prev in (0, 1):
+        got = crop_pairs(frames, prev, crop, 16)  # (3, 6, 16, 16)
+        ctx = torch.cat([frames[prev], frames[1 - prev]])[None].expand(3, -1, -1, -1)
+        region = torch.tensor([[32.0, 24.0, 64.0, 48.0]]).expand(3, 4)
+        torch.testing.assert_close(got, sample_crops(ctx, region, crop, 16), atol=1e-6, rtol=0)
+
+
+def test_track_end_to_end_python_api(test_split, model, model_pt, tmp_path):
+    scene = test_split.scenes[0]
+    loaded, meta = load_checkpoint(model_pt)
+    assert meta["input_size"] == S and meta["enlarge"] == 0.5
+    out = track_and_write(
+        scene, test_split.models, OracleEstimator(), make_predict(loaded), S, tmp_path,
+        period=5, max_frames=12,
+    )  # fmt: skip
+    assert set(out.paths) == {"results", "errors", "video", "strip"}
+    for p in out.paths.values():
+        assert p.is_file() and p.stat().st_size > 0
+    # Every object of the frame is tracked; the results CSV parses back to the same poses.
+    assert len(out.track.states[0].obj_id) == len(np.unique(scene.obj_id[scene.inst_im == 0]))
+    back = _poses(read_bop_results(out.paths["results"]))
+    mem = _poses(out.track.results(scene))
+    assert back.keys() == mem.keys() and len(back) == 12 * len(out.track.states[0].obj_id)
+    for k, (R, t) in mem.items():
+        np.testing.assert_allclose(back[k][0], R, atol=2e-6)
+        np.testing.assert_allclose(back[k][1], t, atol=2e-6)
+    rows = read_bop_results(out.paths["results"])
+    assert all(r.scene_id == scene.scene_id and r.time_s >= 0 for r in rows)
+    # The strip: 8 frames as 2 rows of 4 half-size tiles.
+    strip = cv2.imread(str(out.paths["strip"]))
+    assert strip.shape == (2 * scene.height // 2, 4 * scene.width // 2, 3)
+    cap = cv2.VideoCapture(str(out.paths["video"]))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 12
+    cap.release()
+    # Estimator frames are exact; propagated frames have errors.
+    est = [r for r in out.errors if r["source"] == "estimator"]
+    assert est and all(r["iou"] == pytest.approx(100.0) and r["add"] < 1e-6 for r in est)
+
+
+def test_track_cli(tiny_dataset, model_pt, tmp_path):
+    out = tmp_path / "track"
+    cmd = [
+        sys.executable, str(ROOT / "src" / "track.py"), f"checkpoint={model_pt}",
+        f"dataset_root={tiny_dataset}", f"output_dir={out}", "video.max_frames=9", "period=4",
+        "video.obj_ids=[3]", f"hydra.run.dir={tmp_path / 'hydra'}", "inference.num_threads=1",
+    ]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    for name in ("results.csv", "errors.csv", "video.mp4", "strip.png"):
+        assert (out / name).is_file(), name
+    rows = read_bop_results(out / "results.csv")
+    assert {r.obj_id for r in rows} == {3} and len(rows) == 9
+
+
+def test_perfect_oracle_every_frame_equals_the_estimator(test_split, model):
+    scene = test_split.scenes[0]
+    trackers = [Tracker(make_predict(model), S, name="swifttrack"), Tracker(None, S, name="est")]
+    tracks = track_video(scene, OracleEstimator(), trackers, period=1, max_frames=10)
+    ours = track_errors(scene, tracks["swifttrack"], test_split.models)
+    theirs = track_errors(scene, tracks["est"], test_split.models)
+    assert len(ours) == len(theirs) > 0
+    assert all(r["source"] == "estimator" for r in ours)
+    assert all(r["iou"] == pytest.approx(100.0) for r in ours)
+    assert all(r["add"] == pytest.approx(0.0, abs=1e-9) for r in ours)
+    assert [r["iou"] for r in ours] == [r["iou"] for r in theirs]
+
+
+def test_oracle_noise_is_bounded_and_reproducible(test_split):
+    scene = test_split.scenes[0]
+    exact = OracleEstimator().estimate(scene, 3)
+    a = OracleEstimator(noise_t_mm=5, noise_r_deg=2, noise_box_px=3, seed=1).estimate(scene, 3)
+    b = OracleEstimator(noise_t_mm=5, noise_r_deg=2, noise_box_px=3, seed=1).estimate(scene, 3)
+    np.testing.assert_array_equal(a.t_m2c, b.t_m2c)
+    d = np.abs(a.t_m2c - exact.t_m2c)
+    assert (d <= 5 + 1e-9).all() and d.max() > 0
+    cos = (np.einsum("nij,nij->n", a.R_m2c, exact.R_m2c) - 1) / 2
+    assert (np.degrees(np.arccos(np.clip(cos, -1, 1))) <= 2 + 1e-6).all()
+    with pytest.raises(ValueError, match="noise_t_mm"):
+        OracleEstimator(noise_t_mm=-1)
+
+
+def _gt_results(scene, frames) -> list[PoseResult]:
+    rows = []
+    for f in frames:
+        for i in np.flatnonzero(scene.inst_im == f):
+            rows.append(
+                PoseResult(
+                    scene.scene_id,
+                    int(scene.im_ids[f]),
+                    int(scene.obj_id[i]),
+                    0.9,
+                    scene.R_m2c[i],
+                    scene.t_m2c[i],
+                    0.014,
+                )  # fmt: skip
+            )
+    return rows
+
+
+def test_bop_csv_estimator_feeds_the_tracker(test_split, model, tmp_path):
+    scene = test_split.scenes[0]
+    path = write_bop_results(tmp_path / "gdrnet.csv", _gt_results(scene, range(0, 10, 5)))
+    est = create_estimator({"name": "bop_csv", "path": str(path)}, scene, test_split.models)
+    assert isinstance(est, BopCsvEstimator) and est.frames() == [0, 5]
+    e = est.estimate(scene, 5)
+    gt = OracleEstimator().estimate(scene, 5)
+    order = np.argsort(gt.obj_id)
+    gt = gt.select(order)
+    np.testing.assert_array_equal(e.obj_id, gt.obj_id)
+    np.testing.assert_allclose(e.t_m2c, gt.t_m2c, atol=1e-5)
+    # The box is the projected model: bbox_obj to the pixel.
+    np.testing.assert_allclose(e.box_xywh, gt.box_xywh, atol=1.5)
+    tracks = track_video(scene, est, [Tracker(make_predict(model), S)], period=5, max_frames=10)
+    errs = track_errors(scene, tracks["swifttrack"], test_split.models)
+    assert all(r["add"] < 1e-3 for r in errs if r["source"] == "estimator")
+
+
+@pytest.mark.parametrize(
+    ("row", "message"),
+    [
+        ("1,9999,3,1.0,1 0 0 0 1 0 0 0 1,0 0 500,-1", r":3: im_id=9999 is not an image"),
+        ("1,0,99,1.0,1 0 0 0 1 0 0 0 1,0 0 500,-1", r":3: unknown obj_id=99"),
+        ("1,0,3,1.0,1 0 0 0 1 0 0 0,0 0 500,-1", r":3: column 'R' needs 9 .* but got 8"),
+        ("1,0,3,1.0,1 0 0 0 1 0 0 0 1,0 zero 500,-1", r":3: column 't' must hold numbers"),
+        ("1,0,3,1.0,1 0 0 0 1 0 0 0 1", r":3: expected 7 columns"),
+        ("1,x,3,1.0,1 0 0 0 1 0 0 0 1,0 0 500,-1", r":3: column 'im_id' must be an integer"),
+    ],
+)
+def test_bop_csv_errors_name_the_file_and_line(test_split, tmp_path, row, message):
+    scene = test_split.scenes[0]
+    path = tmp_path / "bad.csv"
+    good = "1,0,3,1.0,1 0 0 0 1 0 0 0 1,0 0 500,-1"
+    path.write_text(f"scene_id,im_id,obj_id,score,R,t,time\n{good}\n{row}\n")
+    with pytest.raises(ResultsFormatError, match=str(path).replace(".", r"\.") + message):
+        BopCsvEstimator(path, scene, test_split.models)
+
+
+def test_bop_csv_header_is_checked(test_split, tmp_path):
+    path = tmp_path / "nohead.csv"
+    path.write_text("1,0,3,1.0,1 0 0 0 1 0 0 0 1,0 0 500,-1\n")
+    with pytest.raises(ResultsFormatError, match=r"nohead\.csv:1: expected the header"):
+        read_bop_results(path)
+
+
+def _fly_away(x: torch.Tensor) -> dict[str, torch.Tensor]:
+    """A 'network' that moves every box ten crop widths to the right."""
+    out = no_motion(x)
+    out["centre"][:, 0] = 10.0
+    return out
+
+
+def test_lost_object_is_reported_and_recovers_at_the_next_update(test_split, tmp_path):
+    scene = test_split.scenes[0]
+    est = OracleEstimator(obj_ids=[3])
+    tracks = track_video(scene, est, [Tracker(_fly_away, S)], period=4, max_frames=9)
+    lost = [bool(s.lost[0]) for s in tracks["swifttrack"].states]
+    assert lost == [False, True, True, True, False, True, True, True, False]
+    # Lost objects are frozen (not flown away) and left out of the results.
+    st = tracks["swifttrack"].states
+    torch.testing.assert_close(st[1].box_cxcywh, st[0].box_cxcywh)
+    rows = tracks["swifttrack"].results(scene)
+    assert sorted(r.im_id for r in rows) == [int(scene.im_ids[f]) for f in (0, 4, 8)]
+    errs = track_errors(scene, tracks["swifttrack"], test_split.models)
+    assert [r["lost"] for r in errs] == [int(v) for v in lost]
+    assert all(r["iou"] == 0.0 for r in errs if r["lost"])
+    # Collapsed and outside boxes are lost, a normal one is not.
+    boxes = torch.tensor(
+        [[100.0, 100, 50, 50], [100, 100, 2, 50], [-100, 100, 50, 50], [100, 100, np.nan, 5]],
+        dtype=torch.float64,
+    )
+    assert box_lost(boxes, 640, 480, 4.0).tolist() == [False, True, True, True]
+
+
+class _FakeRun:
+    def __init__(self) -> None:
+        self.metrics: dict[str, float] = {}
+        self.artifacts: list[tuple[Path, str | None]] = []
+
+    def log_metrics(self, metrics, step: int = 0) -> None:
+        self.metrics.update(metrics)
+
+    def log_artifact(self, path, artifact_path=None) -> None:
+        self.artifacts.append((Path(path), artifact_path))
+
+    def set_tags(self, tags) -> None:
+        pass
+
+
+def _eval_cfg(period: int, max_frames: int | None):
+    return OmegaConf.create(
+        {
+            "evaluation": {"period": period, "videos": None, "max_frames": max_frames},
+            "data": {"test_split": "test", "enlarge": 0.5},
+            "input_size": S,
+        }
+    )
+
+
+def test_evaluate_videos_logs_the_protocol(tiny_dataset, model, tmp_path):
+    run = _FakeRun()
+    res = evaluate_videos(_eval_cfg(10, 24), model, tiny_dataset, run, tmp_path)
+    for prefix in ("video1/", "video/"):
+        for m in ("iou", "add", "adds"):
+            for base in ("", "estimator_", "identity_"):
+                assert np.isfinite(res[prefix + base + m]), prefix + base + m
+    assert run.metrics == res
+    # Identity tracking (no-motion output on the same loop) == holding the estimate.
+    for m in ("iou", "add", "adds"):
+        assert res[f"video1/identity_{m}"] == pytest.approx(res[f"video1/estimator_{m}"])
+    assert res["video1/estimator_add"] > 0  # the object moves between updates
+    kinds = {a for _, a in run.artifacts}
+    assert kinds == {"strips", "propagation"}
+    strip = next(p for p, a in run.artifacts if a == "strips")
+    assert cv2.imread(str(strip)).shape == (480, 1280, 3)
+    # With the estimator on every frame everything is exact.
+    exact = evaluate_videos(_eval_cfg(1, 6), model, tiny_dataset, None, tmp_path / "p1")
+    assert exact["video1/iou"] == pytest.approx(100.0) and exact["video1/add"] < 1e-9
+
+
+@pytest.mark.parametrize("estimator", ["oracle", "bop_csv"])
+def test_track_config_composes(estimator, model_pt):
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        extra = ["estimator.path=x.csv"] if estimator == "bop_csv" else []
+        cfg = compose(
+            "track", overrides=[f"estimator={estimator}", f"checkpoint={model_pt}", *extra]
+        )
+    assert cfg.estimator.name == estimator  # file name == command-line value == registry key
+    assert cfg.period == 30 and cfg.inference.mode == "eager"
+    OmegaConf.to_container(cfg.video, resolve=True)
