@@ -157,17 +157,19 @@ def _field(container: Any, key: str | int, file: Path, where: str, expected: str
 
 def _numbers(value: Any, n: int, file: Path, where: str) -> np.ndarray:
     """Converts a JSON list of ``n`` numbers to float64, else raises a BopFormatError."""
-    ok = isinstance(value, list) and all(
-        isinstance(x, int | float) and not isinstance(x, bool) for x in value
-    )
-    if not ok or len(value) != n:
-        got = f"{len(value)} values" if isinstance(value, list) else f"{type(value).__name__}"
-        if isinstance(value, list) and len(value) == n:
-            got = f"non-numeric values {value!r}"
-        raise BopFormatError(
-            f"{file.name}{where}: expected a list of {n} numbers, got {got} ({file})."
-        )
-    return np.asarray(value, dtype=np.float64)
+    if isinstance(value, list) and len(value) == n:
+        try:
+            arr = np.array(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is not None and arr.shape == (n,):
+            return arr
+        got = f"non-numeric values {value!r}"
+    elif isinstance(value, list):
+        got = f"{len(value)} values"
+    else:
+        got = type(value).__name__
+    raise BopFormatError(f"{file.name}{where}: expected a list of {n} numbers, got {got} ({file}).")
 
 
 def _where(*keys: str | int) -> str:
@@ -488,6 +490,22 @@ def _bbox_from_points(uv: np.ndarray) -> np.ndarray:
     return np.array([lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]], dtype=np.float64)
 
 
+def _check_rotations(R: np.ndarray, path: Path, im_ids: list, gt_idx: list) -> None:
+    """Raises a BopFormatError for the first (N, 3, 3) ``R`` that is not a rotation."""
+    if not len(R):
+        return
+    ortho = np.abs(R @ np.swapaxes(R, 1, 2) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(R)
+    bad = np.flatnonzero((ortho > _ORTHO_TOL) | (np.abs(det - 1.0) > _ORTHO_TOL))
+    if len(bad):
+        n = int(bad[0])
+        raise BopFormatError(
+            f'{path.name}{_where(str(im_ids[n]), int(gt_idx[n]))}["cam_R_m2c"]: expected a '
+            f"rotation (|R R^T - I| <= {_ORTHO_TOL}, det = 1), got |R R^T - I| = "
+            f"{ortho[n]:.3g}, det = {det[n]:.4g} ({len(bad)} such instances in {path})."
+        )
+
+
 def load_scene(
     scene_dir: Path,
     models: dict[int, ObjectModel],
@@ -620,15 +638,6 @@ def load_scene(
                 gt_path,
                 w + '["cam_t_m2c"]',
             )
-            R = R.reshape(3, 3)
-            ortho = np.abs(R @ R.T - np.eye(3)).max()
-            det = np.linalg.det(R)
-            if ortho > _ORTHO_TOL or abs(det - 1.0) > _ORTHO_TOL:
-                raise BopFormatError(
-                    f'{gt_path.name}{w}["cam_R_m2c"]: expected a rotation (|R R^T - I| <= '
-                    f"{_ORTHO_TOL}, det = 1), got |R R^T - I| = {ortho:.3g}, det = {det:.4g} "
-                    f"({gt_path})."
-                )
             inst_im.append(i)
             inst_gt.append(j)
             obj_ids.append(oid)
@@ -665,6 +674,7 @@ def load_scene(
 
     N = len(obj_ids)
     R_arr = np.array(Rs, dtype=np.float64).reshape(N, 3, 3)
+    _check_rotations(R_arr, gt_path, [im_ids[i] for i in inst_im], inst_gt)
     t_arr = np.array(ts, dtype=np.float64).reshape(N, 3)
     inst_im_arr = np.array(inst_im, dtype=np.int64)
     if info is None:
