@@ -31,7 +31,6 @@ Command line::
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import fcntl
 import hashlib
@@ -576,9 +575,7 @@ def ensure_dataset(cache_root: Path, cfg: SyntheticConfig, progress: bool = True
                 generate(root, cfg, progress=progress, overwrite=root.exists())
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
-    with contextlib.suppress(OSError):
-        lock_path.unlink()
-    return root
+    return root  # the lock file stays: unlinking it would let a third caller lock a new inode
 
 
 # --------------------------------------------------------------------------------------
@@ -630,7 +627,12 @@ def dataset_stats(root: Path) -> dict[str, Any]:
     root = Path(root)
     disk = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
     stats: dict[str, Any] = {"root": str(root), "disk_mb": round(disk / 2**20, 2), "splits": {}}
-    for split in sorted(p.name for p in root.iterdir() if p.is_dir() and p.name != "models"):
+    splits = sorted(
+        p.name
+        for p in root.iterdir()
+        if p.is_dir() and any((d / "scene_gt.json").is_file() for d in p.glob("[0-9]" * 6))
+    )
+    for split in splits:
         ds = BopDataset.open(root, split, load_points=False)
         s1 = np.concatenate([centre_shifts(s, 1) for s in ds.scenes])
         s10 = np.concatenate([centre_shifts(s, 10) for s in ds.scenes])
