@@ -1,0 +1,309 @@
+"""SwiftTrack inference speed, in the layout of thesis Tables 4.12 / 4.13.
+
+For each backbone (flownets, lightflow, vgg16), input size (64, 128), preset (compact,
+full) and inference mode (eager, bf16, compile = ``export_inference``; fast =
+:mod:`swifttrack.tracking.fast`): batch-1 latency (mean, variance, fps), batched
+throughput (batch 64), and the framework's end-to-end per-frame cost (frame upload +
+one batched crop + forward + decode) for 1 and 8 objects. CPU always; a CUDA GPU when
+present (then also CUDA graphs via ``torch.compile(mode="reduce-overhead")``).
+
+Also this machine's roofline: peak fp32 / bf16 matmul FLOP/s (2048 x 2048) and memory
+read bandwidth (a large tensor sum), and the batch-1 bound of FlowNetS@64 full and
+compact = max(FLOPs / peak, weight bytes / bandwidth), FLOPs = 2 MACs.
+
+Targets reported against (never asserted): end-to-end 8 objects <= 2x 1 object;
+batch-1 full FlowNetS@64 <= 2.5 ms and compact <= 1.0 ms with the optimised path.
+
+    python benchmarks/bench_inference.py --quick
+    python benchmarks/bench_inference.py --modes eager,bf16,compile,fast --csv out.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from swifttrack.models import SwiftTrack, export_inference, model_preset, model_summary
+from swifttrack.tracking.estimators import Estimate
+from swifttrack.tracking.tracker import Tracker, frame_to_tensor
+
+ROOT = Path(__file__).resolve().parents[1]
+BACKBONES = ("flownets", "lightflow", "vgg16")
+SIZES = (64, 128)
+PRESETS = ("compact", "full")
+# Max abs difference to the fp32 eager outputs, relative to their max magnitude.
+TOLERANCE = {"eager": 0.0, "compile": 1e-3, "bf16": 5e-2, "fast": 5e-2, "cudagraphs": 1e-3}
+
+
+def _sync(device: str) -> None:
+    if device == "cuda":
+        torch.cuda.synchronize()
+
+
+def time_calls(fn, warmup: int, iters: int, device: str = "cpu", budget_s: float = 5.0):
+    """Per-call wall times, s (stops early after ``budget_s``, at least 3 calls)."""
+    for _ in range(warmup):
+        fn()
+    _sync(device)
+    times = []
+    start = time.perf_counter()
+    for _ in range(iters):
+        t0 = time.perf_counter()
+        fn()
+        _sync(device)
+        times.append(time.perf_counter() - t0)
+        if len(times) >= 3 and time.perf_counter() - start > budget_s:
+            break
+    return times
+
+
+def roofline(device: str, quick: bool) -> dict[str, float]:
+    """Peak matmul FLOP/s (fp32, bf16) and memory read bandwidth (B/s) of ``device``."""
+    n = 2048
+    res = {}
+    for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+        a = torch.randn(n, n, device=device, dtype=dtype)
+        b = torch.randn(n, n, device=device, dtype=dtype)
+        ts = time_calls(lambda a=a, b=b: a @ b, 2, 5 if quick else 20, device, 3.0)
+        res[f"peak_{name}_flops"] = 2 * n**3 / min(ts)
+    numel = (64 if quick else 256) * 2**20 // 4  # fp32 elements (64 / 256 MiB)
+    x = torch.rand(numel, device=device)
+    ts = time_calls(lambda: x.sum(), 2, 5 if quick else 20, device, 3.0)
+    res["bandwidth_Bps"] = x.numel() * 4 / min(ts)
+    return res
+
+
+def make_fn(model: SwiftTrack, mode: str, device: str):
+    if mode == "fast":
+        from swifttrack.tracking.fast import fast_inference
+
+        return fast_inference(model)
+    if mode == "cudagraphs":
+        m = model.eval()
+        compiled = torch.compile(m, mode="reduce-overhead")
+
+        def fn(x):
+            with torch.no_grad():
+                return compiled(x)
+
+        return fn
+    return export_inference(model, mode)
+
+
+def max_diff(fn, ref, x) -> tuple[float, float]:
+    """(max abs difference of the 16 head outputs to the fp32 reference, that relative)."""
+    keys = ("centre", "size", "trans", "rot_raw")
+    with torch.no_grad():
+        a = torch.cat([fn(x)[k].float() for k in keys], 1)
+        b = torch.cat([ref(x)[k].float() for k in keys], 1)
+    d = float((a - b).abs().max())
+    return d, d / max(float(b.abs().max()), 1e-12)
+
+
+def end_to_end(fn, S: int, n_obj: int, iters: int, device: str) -> float:
+    """Mean per-frame cost, s: frame upload (uint8 -> float) + batched crop + forward +
+    decode for ``n_obj`` objects of a 640 x 480 frame."""
+    H, W = 480, 640
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
+    frames = torch.zeros(2, 3, H, W)
+    K = np.array([[1066.778, 0, 312.9869], [0, 1067.487, 241.3109], [0, 0, 1]])
+    tr = Tracker(fn, S)
+    cx = 80 + 60 * np.arange(n_obj)
+    box = np.stack([cx - 30, np.full(n_obj, 200.0), np.full(n_obj, 60.0), np.full(n_obj, 80.0)], 1)
+    R = np.repeat(np.eye(3)[None], n_obj, 0)
+    t = np.stack([(cx - 320) * 0.8, np.zeros(n_obj), np.full(n_obj, 800.0)], 1)
+    est = Estimate(np.arange(1, n_obj + 1), box, R, t, np.ones(n_obj))
+
+    def frame():
+        tr.reset(est, W, H)  # keep the boxes in place: a random net drifts
+        frame_to_tensor(rgb, frames[1])
+        tr.step(frames, 0, K)
+
+    ts = time_calls(frame, 3, iters, device, 5.0)
+    return statistics.mean(ts)
+
+
+def bench(args) -> list[dict]:
+    rows = []
+    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() and not args.cpu_only else [])
+    for device in devices:
+        roof = roofline(device, args.quick)
+        print(
+            f"[{device}] roofline: fp32 {roof['peak_fp32_flops'] / 1e9:.1f} GFLOP/s, bf16 "
+            f"{roof['peak_bf16_flops'] / 1e9:.1f} GFLOP/s, read {roof['bandwidth_Bps'] / 1e9:.1f} GB/s"
+        )
+        for preset in ("full", "compact"):
+            m = SwiftTrack("flownets", 64, **model_preset(preset))
+            s = model_summary(m)
+            for name, wbytes, peak in (
+                ("fp32", s["params"] * 4, roof["peak_fp32_flops"]),
+                ("bf16", s["params"] * 2, roof["peak_bf16_flops"]),
+            ):
+                bound = max(2 * s["macs"] / peak, wbytes / roof["bandwidth_Bps"])
+                print(
+                    f"[{device}] bound FlowNetS@64 {preset} {name}: {bound * 1e3:.3f} ms "
+                    f"(compute {2 * s['macs'] / peak * 1e3:.3f} ms, weights "
+                    f"{wbytes / roof['bandwidth_Bps'] * 1e3:.3f} ms; {2 * s['macs'] / 1e9:.3f} "
+                    f"GFLOP, {wbytes / 1e6:.1f} MB)"
+                )
+                rows.append(
+                    {"device": device, "kind": "bound", "backbone": "flownets", "input_size": 64,
+                     "preset": preset, "mode": name, "mean_s": bound}
+                )  # fmt: skip
+        modes = list(args.modes)
+        if device == "cuda" and "cudagraphs" not in modes:
+            modes.append("cudagraphs")
+        for backbone in args.backbones:
+            for S in args.sizes:
+                for preset in args.presets:
+                    torch.manual_seed(0)
+                    model = SwiftTrack(backbone, S, **model_preset(preset)).eval().to(device)
+                    s = model_summary(model)
+                    ref = export_inference(model, "eager")
+                    x1 = torch.rand(1, 6, S, S, device=device)
+                    for mode in modes:
+                        if device == "cpu" and mode == "cudagraphs":
+                            continue
+                        heavy = mode in ("compile", "fast", "cudagraphs")
+                        if heavy and args.quick and (backbone, S) != ("flownets", 64):
+                            continue  # --quick compiles only the thesis network
+                        try:
+                            t0 = time.perf_counter()
+                            fn = make_fn(model, mode, device)
+                            build_s = time.perf_counter() - t0
+                        except RuntimeError as err:
+                            print(f"  {backbone}@{S} {preset} {mode}: unavailable ({err})")
+                            continue
+                        d_abs, d_rel = max_diff(fn, ref, x1)
+                        ts = time_calls(lambda fn=fn, x1=x1: fn(x1), 5, args.iters, device)
+                        mean, var = statistics.mean(ts), statistics.pvariance(ts)
+                        xb = torch.rand(args.batch, 6, S, S, device=device)
+                        tb = time_calls(lambda fn=fn, xb=xb: fn(xb), 1, 3 if args.quick else 10,
+                                        device, 5.0)  # fmt: skip
+                        e2e = {}
+                        if backbone == "flownets" and S == 64 and device == "cpu":
+                            for n in (1, 8):
+                                e2e[n] = end_to_end(fn, S, n, args.iters, device)
+                        row = {
+                            "device": device, "kind": "model", "backbone": backbone,
+                            "input_size": S, "preset": preset, "mode": mode,
+                            "params_M": s["params"] / 1e6, "gmacs": s["macs"] / 1e9,
+                            "mean_s": mean, "var_s": var, "fps": 1 / mean,
+                            "batch": args.batch, "batch_fps": args.batch / statistics.median(tb),
+                            "e2e_1obj_s": e2e.get(1, math.nan), "e2e_8obj_s": e2e.get(8, math.nan),
+                            "e2e_ratio": e2e[8] / e2e[1] if e2e else math.nan,
+                            "max_abs_diff": d_abs, "rel_diff": d_rel,
+                            "tolerance": TOLERANCE.get(mode, math.nan),
+                            "within_tol": d_rel <= TOLERANCE.get(mode, math.inf),
+                            "build_s": build_s, "threads": torch.get_num_threads(),
+                        }  # fmt: skip
+                        rows.append(row)
+                        print(
+                            f"  {backbone:9s}@{S:<3d} {preset:7s} {mode:10s} "
+                            f"{mean * 1e3:8.3f} ms  var {var:.2e} s^2  {1 / mean:7.1f} fps  "
+                            f"b{args.batch} {row['batch_fps']:8.1f}/s  "
+                            + (
+                                f"e2e 1 obj {e2e[1] * 1e3:.2f} ms, 8 obj {e2e[8] * 1e3:.2f} ms "
+                                f"(x{row['e2e_ratio']:.2f})  "
+                                if e2e
+                                else ""
+                            )
+                            + f"maxdiff {d_abs:.2e} (rel {d_rel:.1e} "
+                            f"{'<=' if row['within_tol'] else '>'} {row['tolerance']:g})",
+                            flush=True,
+                        )
+    return rows
+
+
+def print_tables(rows: list[dict]) -> None:
+    """Table 4.12 layout: one column per backbone; rows mean (s), variance (s), fps."""
+    models = [r for r in rows if r["kind"] == "model"]
+    keys = sorted({(r["device"], r["input_size"], r["preset"], r["mode"]) for r in models})
+    for device, S, preset, mode in keys:
+        cols = {
+            r["backbone"]: r
+            for r in models
+            if (r["device"], r["input_size"], r["preset"], r["mode"]) == (device, S, preset, mode)
+        }
+        names = [b for b in BACKBONES if b in cols]
+        print(f"\nTime inference, batch 1 ({device}, {S}x{S}, {preset}, {mode})")
+        print("\t" + "\t".join(names))
+        print("Average Inference (s)\t" + "\t".join(f"{cols[b]['mean_s']:.5f}" for b in names))
+        print("Inference Variance (s)\t" + "\t".join(f"{cols[b]['var_s']:.5f}" for b in names))
+        print("Average Inference (fps)\t" + "\t".join(f"{cols[b]['fps']:.0f}" for b in names))
+    e2e = [r for r in models if not math.isnan(r["e2e_1obj_s"])]
+    if e2e:
+        print("\nFramework per frame (FlowNetS@64; Table 4.13 layout: SwiftTrack column)")
+        for r in e2e:
+            ok = "ok" if r["e2e_ratio"] <= 2 else "MISSED"
+            print(
+                f"  {r['preset']:7s} {r['mode']:8s} 1 obj {r['e2e_1obj_s'] * 1e3:.2f} ms "
+                f"({1 / r['e2e_1obj_s']:.0f} fps), 8 obj {r['e2e_8obj_s'] * 1e3:.2f} ms: "
+                f"x{r['e2e_ratio']:.2f} (target <= 2: {ok})"
+            )
+    targets = {"full": 2.5e-3, "compact": 1.0e-3}
+    print("\nTargets, batch-1 FlowNetS@64 on CPU (best mode):")
+    for preset, target in targets.items():
+        cand = [
+            r
+            for r in models
+            if (r["device"], r["backbone"], r["input_size"], r["preset"])
+            == ("cpu", "flownets", 64, preset)
+        ]
+        if cand:
+            best = min(cand, key=lambda r: r["mean_s"])
+            ok = "met" if best["mean_s"] <= target else "MISSED"
+            print(
+                f"  {preset:7s}: {best['mean_s'] * 1e3:.3f} ms ({best['mode']}) vs "
+                f"<= {target * 1e3:.1f} ms: {ok}"
+            )
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="few iterations; compile only FlowNetS@64")
+    p.add_argument("--modes", default="eager,bf16,compile,fast",
+                   help="comma list of eager, bf16, compile, fast")  # fmt: skip
+    p.add_argument("--backbones", default=",".join(BACKBONES))
+    p.add_argument("--sizes", default="64,128")
+    p.add_argument("--presets", default="compact,full")
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--iters", type=int, default=None)
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
+    p.add_argument("--cpu-only", action="store_true")
+    p.add_argument("--csv", type=Path, default=ROOT / "outputs" / "bench_inference.csv")
+    args = p.parse_args(argv)
+    args.modes = [m for m in args.modes.split(",") if m]
+    args.backbones = [b for b in args.backbones.split(",") if b]
+    args.sizes = [int(s) for s in args.sizes.split(",") if s]
+    args.presets = [s for s in args.presets.split(",") if s]
+    args.iters = args.iters or (30 if args.quick else 200)
+    torch.set_num_threads(args.threads or os.cpu_count() or 1)
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
+        f"load average {os.getloadavg()[0]:.1f} (other processes distort CPU timings)"
+    )
+    rows = bench(args)
+    print_tables(rows)
+    args.csv.parent.mkdir(parents=True, exist_ok=True)
+    fields = sorted({k for r in rows for k in r}, key=lambda k: (k not in rows[0], k))
+    with args.csv.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+    print(f"\nwrote {args.csv}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
