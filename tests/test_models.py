@@ -226,3 +226,14 @@ def test_export_compile_matches_eager() -> None:
     out = export_inference(model, "compile")(x)
     for k in ref:
         assert torch.allclose(out[k], ref[k], atol=1e-4, rtol=1e-3), k
+
+
+def test_config_rebuilds_the_same_network() -> None:
+    model = SwiftTrack("lightflow", 128, **COMPACT, dropout=0.1)
+    clone = SwiftTrack(**model.config)
+    clone.load_state_dict(model.state_dict())
+    model.eval()
+    clone.eval()
+    x = torch.rand(2, 6, 128, 128)
+    with torch.no_grad():
+        assert torch.equal(model(x)["trans"], clone(x)["trans"])
