@@ -139,8 +139,9 @@ def bench(args) -> list[dict]:
     for device in devices:
         roof = roofline(device, args.quick)
         print(
-            f"[{device}] roofline: fp32 {roof['peak_fp32_flops'] / 1e9:.1f} GFLOP/s, bf16 "
-            f"{roof['peak_bf16_flops'] / 1e9:.1f} GFLOP/s, read {roof['bandwidth_Bps'] / 1e9:.1f} GB/s"
+            f"[{device}] roofline: fp32 {roof['peak_fp32_flops'] / 1e9:.1f} GFLOP/s, "
+            f"bf16 {roof['peak_bf16_flops'] / 1e9:.1f} GFLOP/s, "
+            f"read {roof['bandwidth_Bps'] / 1e9:.1f} GB/s"
         )
         for preset in ("full", "compact"):
             m = SwiftTrack("flownets", 64, **model_preset(preset))

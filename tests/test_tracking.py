@@ -110,6 +110,21 @@ def test_track_end_to_end_python_api(test_split, model, model_pt, tmp_path):
     assert est and all(r["iou"] == pytest.approx(100.0) and r["add"] < 1e-6 for r in est)
 
 
+def test_checkpoint_from_an_mlflow_run_id(model_pt, tmp_path, monkeypatch):
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.create_experiment("t", artifact_location=str(tmp_path / "artifacts"))
+    run = client.create_run(exp)
+    client.log_artifact(run.info.run_id, str(model_pt), "model")
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    model, meta = load_checkpoint(run.info.run_id)
+    assert meta["input_size"] == S and isinstance(model, SwiftTrack)
+    with pytest.raises(FileNotFoundError, match="missing.pt"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
 def test_track_cli(tiny_dataset, model_pt, tmp_path):
     out = tmp_path / "track"
     cmd = [
