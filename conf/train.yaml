@@ -8,7 +8,6 @@ defaults:
   - loss: essential
   - balancer: rlw
   - augmentation: jitter
-  - input_size: "64"
   - trainer: default
   - logger: mlflow
   - evaluation: default
@@ -20,6 +19,10 @@ defaults:
 
 task_name: train
 seed: 0
+# Crop side in pixels: 64 (thesis default) or 128. A plain key rather than a config group:
+# Hydra parses `input_size=128` as an integer, which cannot name a group option, so the
+# command line stays `input_size=128` and `-m input_size=64,128` sweeps it.
+input_size: 64
 # Metrics train.py returns to a sweeper: one name, or a list for multi-objective studies.
 # Names as logged in MLflow: <set>/<metric>, set in ssf, dsf, s10f, d10f; metric in iou, add,
 # adds; or val_loss (the S-10F validation loss, the early-stopping monitor).

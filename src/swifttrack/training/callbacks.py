@@ -22,7 +22,8 @@ class MlflowEpochLogger(pl.Callback):
         self.reporter = reporter
         self.objective = objective
 
-    def on_validation_epoch_end(self, trainer: pl.Trainer, pl_module) -> None:
+    def on_validation_end(self, trainer: pl.Trainer, pl_module) -> None:
+        # After the module's on_validation_epoch_end, which fills epoch_metrics.
         if trainer.sanity_checking:
             return
         metrics = dict(pl_module.epoch_metrics)

@@ -99,8 +99,6 @@ class SwiftTrackModule(pl.LightningModule):
         self._train_sums, self._train_n = {}, 0
 
     def on_train_epoch_end(self) -> None:
-        if self._train_n:
-            self.epoch_metrics.update({k: v / self._train_n for k, v in self._train_sums.items()})
         epoch_end = getattr(self.balancer, "epoch_end", None)
         if callable(epoch_end):
             epoch_end()
@@ -128,6 +126,10 @@ class SwiftTrackModule(pl.LightningModule):
             acc.setdefault(k, []).append(v.detach().cpu().numpy())
 
     def on_validation_epoch_end(self) -> None:
+        # Validation runs at the end of each training epoch (before on_train_epoch_end), so
+        # the epoch's training means are complete here and logged with the same step.
+        if self._train_n:
+            self.epoch_metrics.update({k: v / self._train_n for k, v in self._train_sums.items()})
         for name, acc in self._val.items():
             if not acc:
                 continue

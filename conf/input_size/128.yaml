@@ -1,3 +1,0 @@
-# @package _global_
-# Crops resized to 128x128.
-input_size: 128

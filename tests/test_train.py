@@ -1,0 +1,214 @@
+"""Training entry: the real Hydra config composed and shrunk, runs checked in MLflow."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
+
+import swifttrack.config  # noqa: F401  (resolvers)
+from swifttrack.config import validate
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = str(ROOT / "conf")
+
+
+@pytest.fixture()
+def out_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    monkeypatch.setenv("SWIFTTRACK_OUTPUTS", str(tmp_path / "outputs"))
+    monkeypatch.setenv("SWIFTTRACK_DATA", str(tmp_path / "data"))
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    return tmp_path / "outputs"
+
+
+def _cfg(tiny_dataset: Path, *overrides: str):
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose(
+            "train",
+            overrides=[
+                "debug=smoke",
+                f"data.root={tiny_dataset}",
+                "evaluation.propagation=false",
+                *overrides,
+            ],
+        )
+    return cfg
+
+
+def _runs(out_dir: Path):
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{out_dir}/mlflow.db")
+    exp = client.get_experiment_by_name("swifttrack")
+    return client, client.search_runs([exp.experiment_id]) if exp else []
+
+
+def test_every_config_group_option_composes(tiny_dataset):
+    groups = {
+        g: sorted(p.stem for p in (ROOT / "conf" / g).glob("*.yaml"))
+        for g in ("backbone", "model", "loss", "balancer", "augmentation", "data")
+    }
+    assert set(groups["backbone"]) == {"flownets", "lightflow", "vgg16"}
+    for group, options in groups.items():
+        for opt in options:
+            extra = ["data.root=" + str(tiny_dataset)] if group == "data" else []
+            cfg = _cfg(tiny_dataset, f"{group}={opt}", *extra)
+            assert cfg[group].name == opt  # file name == command-line value == registry key
+            if group != "data":
+                validate(cfg)
+
+
+@pytest.mark.parametrize("size", [64, 128])
+def test_input_size_from_the_command_line(tiny_dataset, size):
+    cfg = _cfg(tiny_dataset, f"input_size={size}")
+    assert cfg.input_size == size
+    validate(cfg)
+
+
+def test_registries_match_config_files():
+    from swifttrack.losses import list_balancers, list_losses
+    from swifttrack.models import list_backbones
+
+    files = lambda g: {p.stem for p in (ROOT / "conf" / g).glob("*.yaml")}  # noqa: E731
+    assert files("backbone") == set(list_backbones())
+    assert files("loss") == set(list_losses())
+    assert files("balancer") == set(list_balancers())
+
+
+@pytest.mark.parametrize(
+    ("override", "key"),
+    [
+        ("loss.theta=1.5", "loss.theta"),
+        ("augmentation.c_px=-1", "augmentation.c_px"),
+        ("trainer.batch_size=0", "trainer.batch_size"),
+        ("objective=d10f/nope", "objective"),
+        ("data.context_scale=1.2", "data.context_scale"),
+    ],
+)
+def test_impossible_values_fail_naming_the_key(tiny_dataset, override, key):
+    cfg = _cfg(tiny_dataset, override)
+    with pytest.raises(ValueError, match=key.replace(".", r"\.")):
+        validate(cfg)
+
+
+def test_negative_multifaceted_weight_fails(tiny_dataset):
+    cfg = _cfg(tiny_dataset, "loss=multifaceted", "loss.gamma=-2")
+    with pytest.raises(ValueError, match=r"loss\.gamma"):
+        validate(cfg)
+
+
+def test_unknown_bop_path_fails(tiny_dataset, tmp_path):
+    cfg = _cfg(tiny_dataset, "data=bop", f"data.root={tmp_path / 'missing'}")
+    with pytest.raises(ValueError, match=r"data\.root"):
+        validate(cfg)
+
+
+def test_misspelt_group_value_lists_options(tiny_dataset):
+    with pytest.raises(ConfigCompositionException) as info:
+        _cfg(tiny_dataset, "backbone=flownet")
+    assert "flownets" in str(info.value.__cause__ or info.value) or "flownets" in repr(info.value)
+
+
+def test_input_size_the_backbone_cannot_take(tiny_dataset, out_dir):
+    from swifttrack.training.run import train
+
+    cfg = _cfg(tiny_dataset, "input_size=96")
+    with pytest.raises(ValueError, match="flownets"):
+        train(cfg)
+    assert not (out_dir / "mlflow.db").exists()  # failed before any run was started
+
+
+def test_smoke_training_logs_everything(tiny_dataset, out_dir):
+    from swifttrack.training.run import train
+
+    cfg = _cfg(tiny_dataset)
+    value = train(cfg)
+    assert isinstance(value, float) and value == value
+    client, runs = _runs(out_dir)
+    assert len(runs) == 1
+    run = runs[0]
+    assert run.info.status == "FINISHED"
+    for tag in (
+        "backbone",
+        "loss",
+        "balancer",
+        "augmentation",
+        "input_size",
+        "model",
+        "seed",
+        "git_commit",
+    ):
+        assert tag in run.data.tags
+    assert run.data.tags["backbone"] == "flownets" and run.data.tags["loss"] == "essential"
+    assert run.data.params["loss.theta"] == str(cfg.loss.theta)
+    m = run.data.metrics
+    for s in ("ssf", "dsf", "s10f", "d10f"):
+        for k in ("iou", "add", "adds"):
+            assert f"{s}/{k}" in m and f"{s}/identity_{k}" in m
+    assert m["model/parameters"] > 0 and m["model/bytes"] == 4 * m["model/parameters"]
+    assert value == pytest.approx(m["d10f/add"])
+    # Loss components and balancer weights per epoch (thesis Figs. 4.7, 4.8).
+    hist = client.get_metric_history(run.info.run_id, "train/bbox")
+    assert [h.step for h in hist] == [0, 1]
+    assert client.get_metric_history(run.info.run_id, "train/weight_pose")
+    assert len(client.get_metric_history(run.info.run_id, "val_loss")) == 2
+    arts = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert "config_resolved.yaml" in arts and "model" in arts
+
+
+def test_nan_loss_marks_run_failed_and_keeps_its_logs(tiny_dataset, out_dir, monkeypatch):
+    from swifttrack.losses import EssentialLoss
+    from swifttrack.training.run import train
+
+    original = EssentialLoss.forward
+
+    def nan_forward(self, out, batch):
+        res = original(self, out, batch)
+        if torch.is_grad_enabled() and self.training and getattr(self, "_calls", 0) >= 3:
+            res["pose"] = res["pose"] * float("nan")
+        self._calls = getattr(self, "_calls", 0) + 1
+        return res
+
+    monkeypatch.setattr(EssentialLoss, "forward", nan_forward)
+    cfg = _cfg(tiny_dataset)
+    with pytest.raises(FloatingPointError, match="non-finite"):
+        train(cfg)
+    client, runs = _runs(out_dir)
+    assert len(runs) == 1 and runs[0].info.status == "FAILED"
+    assert "non-finite" in runs[0].data.tags["failure_reason"]
+    assert "loss.theta" in runs[0].data.params  # what it logged before stays
+    assert client.get_metric_history(runs[0].info.run_id, "val_loss")  # epoch 0 was logged
+
+
+@pytest.mark.slow
+def test_multirun_over_backbones_leaves_three_runs(tiny_dataset, tmp_path):
+    env = {
+        **os.environ,
+        "SWIFTTRACK_OUTPUTS": str(tmp_path / "out"),
+        "SWIFTTRACK_DATA": str(tmp_path / "data"),
+    }
+    env.pop("MLFLOW_TRACKING_URI", None)
+    cmd = [
+        sys.executable,
+        str(ROOT / "src" / "train.py"),
+        "-m",
+        "backbone=flownets,lightflow,vgg16",
+        "debug=smoke",
+        f"data.root={tiny_dataset}",
+        "evaluation.propagation=false",
+    ]
+    res = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    _, runs = _runs(tmp_path / "out")
+    assert sorted(r.data.tags["backbone"] for r in runs) == ["flownets", "lightflow", "vgg16"]
+    assert all(r.info.status == "FINISHED" for r in runs)
+    cfgs = list((tmp_path / "out" / "multirun").rglob("config_resolved.yaml"))
+    assert len(cfgs) == 3
+    assert OmegaConf.load(cfgs[0]).trainer.max_epochs == 2
