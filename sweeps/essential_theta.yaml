@@ -1,0 +1,31 @@
+# @package _global_
+# Essential loss (thesis eq. 4.8): theta L_bbox + (1 - theta) L_pose. The thesis tried
+# theta = 0.5, 0.17 (its pick) and 0.3; this study searches the whole open interval.
+#   python src/train.py -m sweeps=essential_theta
+defaults:
+  - override /loss: essential
+  - override /hydra/sweeper: swifttrack_optuna
+
+objective: d10f/add       # mean ADD (mm) on D-10F, lower is better
+
+hydra:
+  sweeper:
+    study_name: essential_theta
+    direction: minimize
+    n_trials: 20            # the study total, across restarts and cooperating processes
+    n_jobs: 1
+    # The SQLite file optuna-dashboard is pointed at (outputs/optuna.db, SWIFTTRACK_OUTPUTS).
+    storage: sqlite:///${paths.output_dir}/optuna.db
+    # Parent run in the store and experiment the trials log to.
+    mlflow_tracking_uri: ${logger.tracking_uri}
+    mlflow_experiment: ${logger.experiment}
+    sampler:
+      _target_: optuna.samplers.TPESampler
+      seed: 0
+    # Pruned on epoch/d10f/add once 5 trials finished, never before epoch 3 (0-based).
+    pruner:
+      _target_: optuna.pruners.MedianPruner
+      n_startup_trials: 5
+      n_warmup_steps: 3
+    params:
+      loss.theta: interval(0.01, 0.99)

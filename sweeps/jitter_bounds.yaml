@@ -1,0 +1,34 @@
+# @package _global_
+# Jitter bounds of the t-1 estimate (thesis 4.4.2), around the thesis's a = 3 mm,
+# b = 2 deg, c = 5 px. Validation keeps the thesis bounds (DSF, D-10F are defined with
+# them), so the objective stays comparable across trials.
+#   python src/train.py -m sweeps=jitter_bounds
+defaults:
+  - override /augmentation: jitter
+  - override /hydra/sweeper: swifttrack_optuna
+
+objective: d10f/add       # mean ADD (mm) on D-10F, lower is better
+
+hydra:
+  sweeper:
+    study_name: jitter_bounds
+    direction: minimize
+    n_trials: 20            # the study total, across restarts and cooperating processes
+    n_jobs: 1
+    # The SQLite file optuna-dashboard is pointed at (outputs/optuna.db, SWIFTTRACK_OUTPUTS).
+    storage: sqlite:///${paths.output_dir}/optuna.db
+    # Parent run in the store and experiment the trials log to.
+    mlflow_tracking_uri: ${logger.tracking_uri}
+    mlflow_experiment: ${logger.experiment}
+    sampler:
+      _target_: optuna.samplers.TPESampler
+      seed: 0
+    # Pruned on epoch/d10f/add once 5 trials finished, never before epoch 3 (0-based).
+    pruner:
+      _target_: optuna.pruners.MedianPruner
+      n_startup_trials: 5
+      n_warmup_steps: 3
+    params:
+      augmentation.a_m: interval(0.0005, 0.01)   # translation, metres per axis
+      augmentation.b_deg: interval(0.25, 8)      # rotation, degrees
+      augmentation.c_px: interval(0, 15)         # box size, pixels

@@ -1,0 +1,36 @@
+# @package _global_
+# Multifaceted loss (thesis eq. 4.6): alpha L_centre + beta L_size + gamma L_trans +
+# delta L_rot. alpha stays 1 (the scale); beta, gamma, delta are searched on log scales
+# that contain the thesis's hand-tuned weights (4.75, 1495, 1200) and (1.6, 900, 460).
+#   python src/train.py -m sweeps=multifaceted_weights
+defaults:
+  - override /loss: multifaceted
+  - override /hydra/sweeper: swifttrack_optuna
+
+objective: d10f/add       # mean ADD (mm) on D-10F, lower is better
+loss:
+  alpha: 1.0
+
+hydra:
+  sweeper:
+    study_name: multifaceted_weights
+    direction: minimize
+    n_trials: 20            # the study total, across restarts and cooperating processes
+    n_jobs: 1
+    # The SQLite file optuna-dashboard is pointed at (outputs/optuna.db, SWIFTTRACK_OUTPUTS).
+    storage: sqlite:///${paths.output_dir}/optuna.db
+    # Parent run in the store and experiment the trials log to.
+    mlflow_tracking_uri: ${logger.tracking_uri}
+    mlflow_experiment: ${logger.experiment}
+    sampler:
+      _target_: optuna.samplers.TPESampler
+      seed: 0
+    # Pruned on epoch/d10f/add once 5 trials finished, never before epoch 3 (0-based).
+    pruner:
+      _target_: optuna.pruners.MedianPruner
+      n_startup_trials: 5
+      n_warmup_steps: 3
+    params:
+      loss.beta: tag(log, interval(0.1, 100))     # box size (px) vs centre (px)
+      loss.gamma: tag(log, interval(1, 10000))    # translation (disentangled, unitless)
+      loss.delta: tag(log, interval(1, 10000))    # rotation (Cayley vector, unitless)
