@@ -36,12 +36,14 @@ def register_resolvers() -> None:
 
 register_resolvers()
 
+#: What :func:`mask_secrets` puts in place of a password.
+MASK = "***"
 _SECRET_URL = re.compile(r"(?P<scheme>[a-zA-Z][\w+.-]*://)(?P<user>[^:/@\s]+):(?P<pw>[^@/\s]+)@")
 
 
 def mask_secrets(text: str) -> str:
     """Mask passwords in URLs (``postgresql://u:secret@h/db`` -> ``postgresql://u:***@h/db``)."""
-    return _SECRET_URL.sub(lambda m: f"{m['scheme']}{m['user']}:***@", text)
+    return _SECRET_URL.sub(lambda m: f"{m['scheme']}{m['user']}:{MASK}@", text)
 
 
 def flatten(cfg: DictConfig | dict, prefix: str = "") -> dict[str, str]:

@@ -24,11 +24,15 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import optuna
+
+from swifttrack.config import MASK, mask_secrets
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +42,41 @@ JOURNAL_URL_PREFIX = "journal://"
 PRUNER_ATTR = "swifttrack_pruner"
 #: Seconds an SQLite writer waits for the database lock before raising 'database is locked'.
 SQLITE_BUSY_TIMEOUT_S = 60
+#: Environment variable with the full storage URL, password included. The sweeper hands its
+#: jobs the URL with the password masked (``user:***@``, so that it never reaches Hydra's
+#: saved configs, the launcher's log or MLflow) and exports this variable for the processes
+#: it starts; :func:`unmask_url` puts the password back from here (or from ``PGPASSWORD``).
+STORAGE_ENV = "SWIFTTRACK_OPTUNA_STORAGE"
 _OPEN_ATTEMPTS = 5
+
+
+def unmask_url(url: str, env_var: str = STORAGE_ENV) -> str:
+    """Put the password back into a URL whose password is masked (``user:***@host``).
+
+    Args:
+        url: A URL, masked by :func:`swifttrack.config.mask_secrets` or not.
+        env_var: Environment variable holding the full URL; it is used when its masked form
+            equals ``url``. Otherwise ``PGPASSWORD`` fills the password in.
+
+    Returns:
+        ``url`` itself when nothing is masked, else the URL with the password.
+
+    Raises:
+        ValueError: If the password is masked and neither ``env_var`` (matching) nor
+            ``PGPASSWORD`` is set.
+    """
+    if f":{MASK}@" not in url:
+        return url
+    full = os.environ.get(env_var, "")
+    if full and mask_secrets(full) == url:
+        return full
+    password = os.environ.get("PGPASSWORD")
+    if password:
+        return url.replace(f":{MASK}@", f":{quote(password, safe='')}@", 1)
+    raise ValueError(
+        f"Storage URL {url!r} has a masked password: set {env_var} to the full URL or "
+        "PGPASSWORD to the password in this job's environment."
+    )
 
 
 def open_storage(
@@ -51,7 +89,9 @@ def open_storage(
 
     Args:
         url: An SQLAlchemy URL (``sqlite:///...``, ``postgresql+psycopg://...``) or
-            ``journal:///abs/path`` for a JournalStorage on a local file.
+            ``journal:///abs/path`` for a JournalStorage on a local file. A masked password
+            (``user:***@``) is filled in by :func:`unmask_url`; a URL without one lets libpq
+            read ``PGPASSWORD`` / ``~/.pgpass``.
         heartbeat_interval: Seconds between heartbeats (RDB only); None disables them.
             Only the sweeper process passes it; a job never records heartbeats.
         grace_period: Seconds without heartbeat after which a RUNNING trial is stale (RDB only).
@@ -65,6 +105,7 @@ def open_storage(
     """
     if not url:
         raise ValueError(f"An Optuna storage URL is needed to share a study, but got {url=}.")
+    url = unmask_url(url)
     if url.startswith(JOURNAL_URL_PREFIX):
         from optuna.storages.journal import JournalFileBackend, JournalStorage
 
@@ -89,7 +130,7 @@ def open_storage(
             # schema (alembic_version) insert, the other retries and finds the tables.
             if attempt == _OPEN_ATTEMPTS - 1:
                 raise
-            log.info("Storage %s busy being created elsewhere; retrying.", url)
+            log.info("Storage %s busy being created elsewhere; retrying.", mask_secrets(url))
             time.sleep(0.5 * (attempt + 1))
     raise AssertionError("unreachable")
 
