@@ -6,7 +6,6 @@ defaults:
   - override /loss: essential
   - override /hydra/sweeper: swifttrack_optuna
 
-objective: d10f/add       # mean ADD (mm) on D-10F, lower is better
 
 hydra:
   sweeper:
@@ -28,4 +27,7 @@ hydra:
       n_startup_trials: 5
       n_warmup_steps: 3
     params:
+      # The objective travels as a fixed override: conf/train.yaml lists `_self_` last, so
+      # its own `objective: d10f/add` would win over a top-level key of this overlay.
+      objective: d10f/add              # mean ADD (mm) on D-10F, lower is better
       loss.theta: interval(0.01, 0.99)

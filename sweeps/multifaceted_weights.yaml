@@ -2,12 +2,14 @@
 # Multifaceted loss (thesis eq. 4.6): alpha L_centre + beta L_size + gamma L_trans +
 # delta L_rot. alpha stays 1 (the scale); beta, gamma, delta are searched on log scales
 # that contain the thesis's hand-tuned weights (4.75, 1495, 1200) and (1.6, 900, 460).
+# The weights are a hand balance (thesis 4.4.1), so no balancer: balancer=fixed gives
+# eq. 4.6 exactly (a balancer such as rlw would multiply them by its own weights).
 #   python src/train.py -m sweeps=multifaceted_weights
 defaults:
   - override /loss: multifaceted
+  - override /balancer: fixed
   - override /hydra/sweeper: swifttrack_optuna
 
-objective: d10f/add       # mean ADD (mm) on D-10F, lower is better
 loss:
   alpha: 1.0
 
@@ -31,6 +33,9 @@ hydra:
       n_startup_trials: 5
       n_warmup_steps: 3
     params:
-      loss.beta: tag(log, interval(0.1, 100))     # box size (px) vs centre (px)
-      loss.gamma: tag(log, interval(1, 10000))    # translation (disentangled, unitless)
-      loss.delta: tag(log, interval(1, 10000))    # rotation (Cayley vector, unitless)
+      # The objective travels as a fixed override: conf/train.yaml lists `_self_` last, so
+      # its own `objective: d10f/add` would win over a top-level key of this overlay.
+      objective: d10f/add              # mean ADD (mm) on D-10F, lower is better
+      loss.beta: tag(log, interval(0.1, 100))     # box size term (log size ratio)
+      loss.gamma: tag(log, interval(1, 10000))    # translation term (vx/w, vy/h, vz)
+      loss.delta: tag(log, interval(1, 10000))    # rotation term (entries of R_delta)

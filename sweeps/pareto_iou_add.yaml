@@ -9,8 +9,6 @@ defaults:
   - override /augmentation: jitter
   - override /hydra/sweeper: swifttrack_optuna
 
-objective: [d10f/iou, d10f/add]
-
 hydra:
   sweeper:
     study_name: pareto_iou_add
@@ -29,6 +27,9 @@ hydra:
     pruner:
       _target_: optuna.pruners.NopPruner
     params:
+      # The objective travels as a fixed override: conf/train.yaml lists `_self_` last, so
+      # its own `objective: d10f/add` would win over a top-level key of this overlay.
+      objective: '[d10f/iou, d10f/add]'   # IoU (%), ADD (mm) on D-10F
       loss.theta: interval(0.01, 0.99)
       augmentation.a_m: interval(0.0005, 0.01)   # translation, metres per axis
       augmentation.b_deg: interval(0.25, 8)      # rotation, degrees
