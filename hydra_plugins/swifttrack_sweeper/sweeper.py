@@ -34,9 +34,11 @@ from optuna.exceptions import UpdateFinishedTrialError
 from optuna.storages._heartbeat import is_heartbeat_enabled
 from optuna.trial import TrialState
 
+from swifttrack.config import mask_secrets
 from swifttrack.training.trial import (
     JOURNAL_URL_PREFIX,
     PRUNER_ATTR,
+    STORAGE_ENV,
     instantiate_pruner,
     open_storage,
 )
@@ -56,6 +58,8 @@ DISCARDED_ATTR = "discarded"
 MLFLOW_PARENT_ATTR = "mlflow_parent_run_id"
 #: Trial system attr holding a UNIX time, for storages without native heartbeats (journal).
 HEARTBEAT_SYSTEM_ATTR = "swifttrack:heartbeat"
+#: Trial user attr set by jobs: the trial's MLflow run id (closed by the sweeper if left RUNNING).
+MLFLOW_RUN_ATTR = "mlflow_run_id"
 
 _FINISHED = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)
 
@@ -264,8 +268,87 @@ class SwiftTrackOptunaSweeper(Sweeper):
 
     # ------------------------------------------------------------------ building blocks
 
+    def _mask_config_secrets(self) -> None:
+        """Mask URL passwords in the Hydra overrides and ``hydra.sweeper`` of the master config.
+
+        Hydra re-composes every job's config from ``hydra.overrides.hydra`` and saves it in the
+        job's ``.hydra/hydra.yaml`` (and the sweeper saves ``multirun.yaml``); the sweeper has
+        read its settings already, so the copies only need the masked form.
+        """
+        from omegaconf import open_dict, read_write
+
+        assert self.config is not None
+        node = self.config.hydra
+        with read_write(node), open_dict(node):
+            node.overrides.hydra = [mask_secrets(str(o)) for o in node.overrides.hydra]
+            for key in ("storage", "mlflow_tracking_uri"):
+                # An interpolation (``${oc.env:...}``) is kept: it is saved unresolved.
+                raw = node.sweeper._get_node(key) if key in node.sweeper else None
+                if raw is not None and not raw._is_interpolation():
+                    value = raw._value()
+                    if isinstance(value, str):
+                        node.sweeper[key] = mask_secrets(value)
+
+    def _tracking_uri(self) -> str:
+        return os.environ.get("MLFLOW_TRACKING_URI") or _absolute_sqlite_url(
+            self.mlflow_tracking_uri
+        )
+
+    def _close_mlflow_run(self, frozen: optuna.trial.FrozenTrial, status: str, reason: str) -> None:
+        """End the trial's MLflow run as ``status`` if it is still RUNNING (best effort).
+
+        The run is the one named by the trial's ``mlflow_run_id`` user attr, else a RUNNING run
+        tagged with the study and the trial number (a job killed before it set the attr).
+        """
+        if not self.mlflow_parent:
+            return
+        try:
+            from mlflow.tracking import MlflowClient
+
+            client = MlflowClient(tracking_uri=self._tracking_uri())
+            run_id = frozen.user_attrs.get(MLFLOW_RUN_ATTR)
+            runs = []
+            if run_id:
+                runs = [client.get_run(str(run_id))]
+            else:
+                exp_ids = [e.experiment_id for e in client.search_experiments(max_results=1000)]
+                runs = client.search_runs(
+                    exp_ids,
+                    filter_string=(
+                        f"tags.optuna_study = '{self.study_name}' "
+                        f"and tags.optuna_trial = '{frozen.number}'"
+                    ),
+                    max_results=10,
+                )
+            for run in runs:
+                if run.info.status != "RUNNING":
+                    continue
+                client.set_tag(run.info.run_id, "end_reason", reason[:4000])
+                client.set_terminated(run.info.run_id, status)
+                log.warning(
+                    "MLflow run %s of trial %d ended %s: %s",
+                    run.info.run_id,
+                    frozen.number,
+                    status,
+                    reason,
+                )
+        except Exception as exc:  # noqa: BLE001 - a tracking outage must not stop the sweep
+            log.warning("Could not close the MLflow run of trial %d: %s", frozen.number, exc)
+
     def _make_storage(self) -> tuple[optuna.storages.BaseStorage | None, str]:
-        """Build the storage and the URL the jobs use to open it ('' if not shareable)."""
+        """Build the storage and the URL the jobs use to open it ('' if not shareable).
+
+        The jobs' URL has its password masked (``user:***@``); the full URL is exported as
+        ``SWIFTTRACK_OPTUNA_STORAGE`` for the processes this sweeper starts (local, joblib,
+        submitit launchers; SLURM's sbatch exports the submitting environment by default).
+        """
+        storage, url = self._make_storage_unmasked()
+        masked = mask_secrets(url)
+        if masked != url:
+            os.environ[STORAGE_ENV] = url
+        return storage, masked
+
+    def _make_storage_unmasked(self) -> tuple[optuna.storages.BaseStorage | None, str]:
         cfg = self.storage_cfg
         if cfg is None or cfg == "":
             log.warning("No storage: in-memory study, no resume, no pruning channel for jobs.")
@@ -356,6 +439,12 @@ class SwiftTrackOptunaSweeper(Sweeper):
                 frozen.number,
                 frozen.params,
             )
+            self._close_mlflow_run(
+                frozen,
+                "KILLED",
+                f"optuna trial {frozen.number} stale: no heartbeat for {self.grace_period} s "
+                "(worker killed?); re-run as a new trial",
+            )
         return n_requeued
 
     def _is_surplus(self, study: optuna.Study, trial: optuna.trial.Trial) -> bool:
@@ -367,9 +456,7 @@ class SwiftTrackOptunaSweeper(Sweeper):
 
     def _mlflow_parent_run_id(self, study: optuna.Study) -> tuple[str, str]:
         """Get or create the study's parent MLflow run; returns (run id, tracking URI)."""
-        uri = os.environ.get("MLFLOW_TRACKING_URI") or _absolute_sqlite_url(
-            self.mlflow_tracking_uri
-        )
+        uri = self._tracking_uri()
         existing = study.user_attrs.get(MLFLOW_PARENT_ATTR)
         if existing:
             return str(existing), uri
@@ -429,7 +516,7 @@ class SwiftTrackOptunaSweeper(Sweeper):
             f"++optuna_trial.trial_id={trial._trial_id}",
             f"++optuna_trial.number={trial.number}",
             f"++optuna_trial.mlflow_parent_run_id={_quote(run_id)}",
-            f"++optuna_trial.mlflow_tracking_uri={_quote(tracking_uri)}",
+            f"++optuna_trial.mlflow_tracking_uri={_quote(mask_secrets(tracking_uri))}",
             f"hydra.sweep.dir={_quote(str(sweep_dir))}",
             f"hydra.sweep.subdir=trial_{trial.number}",
         ]
@@ -457,9 +544,14 @@ class SwiftTrackOptunaSweeper(Sweeper):
         return values, None
 
     def _fail(self, study: optuna.Study, trial: optuna.trial.Trial, reason: str) -> None:
+        reason = mask_secrets(reason)
         log.warning("Trial %d FAILED: %s", trial.number, reason)
         trial.set_user_attr(FAIL_REASON_ATTR, reason)
         study.tell(trial, state=TrialState.FAIL)
+        # A job that lost its tracking server could not end its run: end it FAILED here.
+        self._close_mlflow_run(
+            study._storage.get_trial(trial._trial_id), "FAILED", f"trial FAILED: {reason}"
+        )
 
     def _tell(self, study: optuna.Study, trial: optuna.trial.Trial, ret: JobReturn) -> None:
         if ret.status == JobStatus.COMPLETED:
@@ -494,6 +586,7 @@ class SwiftTrackOptunaSweeper(Sweeper):
         """
         assert self.config is not None and self.launcher is not None
         assert self.hydra_context is not None
+        self._mask_config_secrets()
         parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
         space = parse_search_space(self.params, list(arguments), parser)
         custom_fn = _import_callable(self.custom_search_space) if self.custom_search_space else None
