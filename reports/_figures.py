@@ -1,0 +1,174 @@
+"""Dataset statistics (Tables 4.1, 4.2; Figs. 4.2-4.4) and run figures (Figs. 4.7-4.11).
+
+Everything is computed from the dataset's ground truth (through the project's BOP reader)
+or read from MLflow runs; matplotlib draws with the Agg backend.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def instance_pairs(scene, gap: int) -> tuple[np.ndarray, np.ndarray]:
+    """Instance indices ``(a, b)`` of the same object ``gap`` image ids apart, both at least
+    partly visible (the pairs :func:`swifttrack.data.synthetic.centre_shifts` measures)."""
+    a, b = [], []
+    index_of = {int(im): i for i, im in enumerate(scene.im_ids)}
+    for oid in np.unique(scene.obj_id):
+        by_frame = {int(scene.inst_im[n]): int(n) for n in scene.instances_of(int(oid))}
+        for f, n in by_frame.items():
+            g = index_of.get(int(scene.im_ids[f]) + gap)
+            if g is not None and g in by_frame:
+                m = by_frame[g]
+                if scene.visib_fract[n] > 0 and scene.visib_fract[m] > 0:
+                    a.append(n)
+                    b.append(m)
+    return np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
+
+
+def crop_outcomes(box_prev: np.ndarray, box_now: np.ndarray, enlarge: float) -> np.ndarray:
+    """Where the object's box at t falls in the crop made from its box at t-k.
+
+    Args:
+        box_prev: (M, 4) xywh px, box at t-k.
+        box_now: (M, 4) xywh px, box at t.
+        enlarge: relative enlargement of the crop (0.1 = 10 %), same centre, w and h times
+            ``1 + enlarge`` (:func:`swifttrack.geometry.crop_box_from_box`).
+
+    Returns:
+        (M,) int: 0 found (box at t fully inside the crop), 1 partially found (overlapping),
+        2 missed (no overlap).
+    """
+    c = box_prev[:, :2] + box_prev[:, 2:] / 2
+    half = box_prev[:, 2:] * (1 + enlarge) / 2
+    lo, hi = c - half, c + half
+    blo, bhi = box_now[:, :2], box_now[:, :2] + box_now[:, 2:]
+    inside = np.all((blo >= lo) & (bhi <= hi), axis=1)
+    overlap = np.all((blo < hi) & (bhi > lo), axis=1)
+    return np.where(inside, 0, np.where(overlap, 1, 2))
+
+
+def crop_stats(root: Path, split: str, gaps=(1, 10, 20), enlarges=(10, 30, 50)) -> dict:
+    """Tables 4.1 / 4.2 from ground truth: % found / partially found / missed.
+
+    Returns:
+        ``{(gap, enlarge_pct): {"found", "partial", "missed", "pairs"}}`` (percentages).
+    """
+    from swifttrack.data.bop import BopDataset
+
+    ds = BopDataset.open(Path(root), split, load_points=False)
+    out = {}
+    for gap in gaps:
+        prev, now = [], []
+        for s in ds.scenes:
+            a, b = instance_pairs(s, gap)
+            prev.append(s.bbox_obj[a])
+            now.append(s.bbox_obj[b])
+        P = np.concatenate(prev) if prev else np.zeros((0, 4))
+        N = np.concatenate(now) if now else np.zeros((0, 4))
+        for e in enlarges:
+            o = crop_outcomes(P, N, e / 100)
+            n = len(o)
+            pct = lambda k: 100.0 * float(np.mean(o == k)) if n else math.nan  # noqa: E731
+            out[(gap, e)] = {"found": pct(0), "partial": pct(1), "missed": pct(2), "pairs": n}
+    return out
+
+
+def shift_histograms(root: Path, split: str, out_dir: Path, gaps=(1, 10, 20)) -> dict:
+    """Figs. 4.2-4.4: histograms of box-centre shifts (px) at each gap; PNG per gap.
+
+    Returns:
+        ``{gap: {"path", "pairs", "median_px", "mode_px", "below_2px_pct"}}``.
+    """
+    from swifttrack.data.bop import BopDataset
+    from swifttrack.data.synthetic import centre_shifts
+
+    plt = _plt()
+    ds = BopDataset.open(Path(root), split, load_points=False)
+    res = {}
+    for fig_no, gap in zip((2, 3, 4), gaps, strict=False):
+        sh = np.concatenate([centre_shifts(s, gap) for s in ds.scenes] or [np.zeros(0)])
+        path = out_dir / f"fig_4_{fig_no}_shift_gap{gap}.png"
+        fig, ax = plt.subplots(figsize=(5, 3.2), dpi=110)
+        if len(sh):
+            bins = np.arange(0, max(2.0, float(np.percentile(sh, 99))) + 1, 1.0)
+            ax.hist(sh, bins=bins, color="tab:blue", edgecolor="white")
+        ax.set_xlabel("centre shift (px)")
+        ax.set_ylabel("pairs")
+        ax.set_title(f"Fig. 4.{fig_no}: frames t and t+{gap} ({split}, {len(sh)} pairs)")
+        fig.tight_layout()
+        fig.savefig(path)
+        plt.close(fig)
+        counts = np.bincount(np.floor(sh).astype(int)) if len(sh) else np.zeros(1)
+        res[gap] = {
+            "path": path,
+            "pairs": int(len(sh)),
+            "median_px": float(np.median(sh)) if len(sh) else math.nan,
+            "mode_px": float(np.argmax(counts)) + 0.5 if len(sh) else math.nan,
+            "below_2px_pct": 100.0 * float(np.mean(sh < 2)) if len(sh) else math.nan,
+        }
+    return res
+
+
+def loss_curves(client, run_id: str, path: Path, title: str) -> list[str]:
+    """Figs. 4.7 / 4.8: per-epoch weighted loss components ``w_i * L_i`` of one run.
+
+    Reads ``train/<component>`` and ``train/weight_<component>`` with
+    ``MlflowClient.get_metric_history`` (the weight is the balancer's mean weight over the
+    epoch, the loss's own weights for ``fixed``). Returns the components drawn.
+    """
+    plt = _plt()
+    keys = [m for m in client.get_run(run_id).data.metrics if m.startswith("train/")]
+    comps = sorted(k.split("/")[1] for k in keys if "weight_" not in k and k != "train/total")
+    fig, ax = plt.subplots(figsize=(5.5, 3.4), dpi=110)
+    for c in comps:
+        hist = sorted(client.get_metric_history(run_id, f"train/{c}"), key=lambda m: m.step)
+        w = {m.step: m.value for m in client.get_metric_history(run_id, f"train/weight_{c}")}
+        steps = [m.step for m in hist]
+        vals = [m.value * w.get(m.step, 1.0) for m in hist]
+        ax.plot(steps, vals, marker="o", ms=3, label=f"w·L_{c}")
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("weighted component (train, epoch mean)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return comps
+
+
+def download_strip(client, run_id: str, video: int, dst: Path) -> tuple[Path | None, int | None]:
+    """Download ``strips/video<video>_strip.png`` (or the first strip the run has).
+
+    Returns:
+        ``(local path, video number used)``, ``(None, None)`` when the run has no strips.
+    """
+    import shutil
+    import tempfile
+
+    names = sorted(a.path for a in client.list_artifacts(run_id, "strips"))
+    want = f"strips/video{video}_strip.png"
+    pick = want if want in names else (names[0] if names else None)
+    if pick is None:
+        return None, None
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        shutil.copyfile(client.download_artifacts(run_id, pick, tmp), dst)
+    used = int(Path(pick).stem.removeprefix("video").removesuffix("_strip"))
+    return dst, used

@@ -1,0 +1,388 @@
+"""Table specs, run loading, aggregation over seeds and Markdown / CSV / LaTeX writers.
+
+A table row is the set of MLflow runs tagged ``table=<sweep table>`` and ``row=<row id>``
+(the sweep files in ``sweeps/`` set both). Per row:
+
+- only FINISHED runs count; FAILED / KILLED runs are counted and named in the notes;
+- one run per seed: when a seed finished more than once, the latest finished run is kept;
+- a row with fewer distinct finished seeds than expected is MISSING (its cells are empty,
+  never filled in from elsewhere) and the reason says how many seeds finished / failed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+SET_LABELS = {"ssf": "SSF", "dsf": "DSF", "s10f": "S-10F", "d10f": "D-10F"}
+VIDEO_LABELS = {"video1": "Video 1", "video2": "Video 2", "video3": "Video 3"}
+METRIC_LABELS = {"iou": "IoU (%)", "add": "ADD (mm)"}
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    """One thesis table: which runs (sweep tag), which rows, which column groups."""
+
+    table: str  # thesis table id, e.g. "4.4"
+    source: str  # tags.table of the runs it reads, e.g. "4.3"
+    title: str
+    row_header: str
+    rows: tuple[tuple[str, str], ...]  # (row id, label as the thesis prints it)
+    groups: dict[str, str]  # metric prefix -> column-group label
+    metrics: tuple[str, ...] = ("iou", "add")
+
+    @property
+    def columns(self) -> list[str]:
+        """MLflow metric names of the cells, group-major: ``ssf/iou, ssf/add, ...``."""
+        return [f"{g}/{m}" for g in self.groups for m in self.metrics]
+
+
+LOSS_ROWS = (
+    ("mul_1_1_1_1", "L_mul, α=1 β=1 γ=1 δ=1"),
+    ("mul_1_4.75_1495_1200", "L_mul, α=1 β=4.75 γ=1495 δ=1200"),
+    ("mul_1_1.6_900_460", "L_mul, α=1 β=1.6 γ=900 δ=460"),
+    ("ess_0.5", "L_ess, θ=0.5"),
+    ("ess_0.17", "L_ess, θ=0.17"),
+    ("ess_0.3", "L_ess, θ=0.3"),
+)
+AUG_ROWS = (("aug_no", "No"), ("aug_yes", "Yes"))
+BAL_ROWS = (
+    ("bal_fixed", "No Balance"),
+    ("bal_rlw", "RLW"),
+    ("bal_uncertainty", "Uncertainty"),
+    ("bal_cagrad", "CAGrad"),
+)
+BB_ROWS = (("bb_vgg16", "VGG16"), ("bb_flownets", "FlowNet Simple"), ("bb_lightflow", "Light Flow"))
+
+_VIDEO_SUFFIX = ", three videos, estimator (ground truth) every 30 frames"
+SPECS: dict[str, TableSpec] = {
+    s.table: s
+    for s in (
+        TableSpec("4.3", "4.3", "Multifaceted vs Essential loss", "Loss, weights", LOSS_ROWS,
+                  SET_LABELS),
+        TableSpec("4.4", "4.3", "Multifaceted vs Essential loss" + _VIDEO_SUFFIX,
+                  "Loss, weights", LOSS_ROWS, VIDEO_LABELS),
+        TableSpec("4.5", "4.5", "Training with / without data augmentation",
+                  "Data Augmentation", AUG_ROWS, SET_LABELS),
+        TableSpec("4.6", "4.5", "Training with / without data augmentation" + _VIDEO_SUFFIX,
+                  "Data Augmentation", AUG_ROWS, VIDEO_LABELS),
+        TableSpec("4.7", "4.7", "Multi-task learning balancers", "Balancer", BAL_ROWS,
+                  SET_LABELS),
+        TableSpec("4.8", "4.7", "Multi-task learning balancers" + _VIDEO_SUFFIX, "Balancer",
+                  BAL_ROWS, VIDEO_LABELS),
+        TableSpec("4.10", "4.10", "Backbones", "Backbone", BB_ROWS, SET_LABELS),
+        TableSpec("4.11", "4.10", "Backbones" + _VIDEO_SUFFIX, "Backbone", BB_ROWS,
+                  VIDEO_LABELS),
+    )
+}  # fmt: skip
+
+#: Sweep file of each source table.
+SWEEP_FILES = {"4.3": "table_4_3", "4.5": "table_4_5", "4.7": "table_4_7", "4.10": "table_4_10"}
+
+
+# --------------------------------------------------------------------------------------
+# Loading
+# --------------------------------------------------------------------------------------
+
+
+def load_runs(tracking_uri: str, experiment: str) -> pd.DataFrame:
+    """All runs of ``experiment`` that carry a ``table`` tag, as a DataFrame.
+
+    Columns as ``mlflow.search_runs`` names them (``run_id``, ``status``, ``start_time``,
+    ``tags.table``, ``tags.row``, ``tags.seed``, ``metrics.<name>`` ...); empty (with those
+    columns) when the experiment does not exist or holds no table runs.
+    """
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    empty = pd.DataFrame(
+        columns=["run_id", "status", "start_time", "tags.table", "tags.row", "tags.seed"]
+    )
+    client = MlflowClient(tracking_uri=tracking_uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return empty
+    mlflow.set_tracking_uri(tracking_uri)
+    df = mlflow.search_runs(
+        experiment_ids=[exp.experiment_id],
+        filter_string="tags.table != ''",
+        run_view_type=1,  # ACTIVE_ONLY
+        output_format="pandas",
+    )
+    if df.empty:
+        return empty
+    for col in empty.columns:
+        if col not in df:
+            df[col] = None
+    return df
+
+
+def expected_seeds(sweep_file: Path) -> int | None:
+    """Number of seeds a sweep file's ``hydra.sweeper.params.seed`` lists (None if absent)."""
+    from omegaconf import OmegaConf
+
+    if not sweep_file.is_file():
+        return None
+    cfg = OmegaConf.load(sweep_file)
+    seeds = OmegaConf.select(cfg, "hydra.sweeper.params.seed")
+    if seeds is None:
+        return None
+    return len([s for s in str(seeds).split(",") if s.strip()])
+
+
+# --------------------------------------------------------------------------------------
+# Aggregation
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class RowResult:
+    """One table row's runs summarised over seeds."""
+
+    row: str
+    label: str
+    n: int = 0  # finished runs used (one per seed)
+    n_failed: int = 0  # FAILED or KILLED runs
+    n_running: int = 0
+    seeds: list[str] = field(default_factory=list)
+    run_ids: list[str] = field(default_factory=list)
+    mean: dict[str, float] = field(default_factory=dict)
+    sd: dict[str, float] = field(default_factory=dict)
+    missing: str | None = None  # reason the row is shown as missing
+
+    @property
+    def note(self) -> str:
+        """Human-readable status: missing reason, or counts of failed runs."""
+        parts = []
+        if self.missing:
+            parts.append(f"missing: {self.missing}")
+        elif self.n_failed:
+            parts.append(f"{self.n_failed} failed run(s) excluded")
+        if self.n_running and not self.missing:
+            parts.append(f"{self.n_running} still running")
+        return "; ".join(parts)
+
+
+def aggregate_row(
+    runs: pd.DataFrame, row: str, label: str, columns: list[str], n_seeds: int
+) -> RowResult:
+    """Mean and sample standard deviation (ddof=1; 0 runs or 1 run: sd NaN) over seeds.
+
+    Args:
+        runs: the runs of one source table (``load_runs`` columns).
+        row: row id (``tags.row``).
+        label: the row's label.
+        columns: metric names to summarise.
+        n_seeds: distinct finished seeds required; fewer -> the row is missing.
+    """
+    res = RowResult(row, label)
+    mine = runs[runs["tags.row"] == row] if len(runs) else runs
+    if mine.empty:
+        res.missing = "no runs"
+        return res
+    res.n_failed = int(mine["status"].isin(["FAILED", "KILLED"]).sum())
+    res.n_running = int((mine["status"] == "RUNNING").sum())
+    done = mine[mine["status"] == "FINISHED"].sort_values("start_time")
+    done = done.drop_duplicates(subset="tags.seed", keep="last")  # latest run per seed
+    res.seeds = sorted(str(s) for s in done["tags.seed"])
+    res.run_ids = list(done["run_id"])
+    if len(done) < n_seeds:
+        why = f"{len(done)} of {n_seeds} seeds finished"
+        if res.n_failed:
+            why += f", {res.n_failed} run(s) failed"
+        if res.n_running:
+            why += f", {res.n_running} running"
+        res.missing = why
+        return res
+    res.n = len(done)
+    for col in columns:
+        key = f"metrics.{col}"
+        vals = done[key].astype(float).to_numpy() if key in done else np.array([])
+        vals = vals[np.isfinite(vals)]
+        if len(vals) < len(done):
+            # A run without the metric (e.g. evaluation.propagation=false): not filled in.
+            res.mean[col], res.sd[col] = math.nan, math.nan
+            continue
+        res.mean[col] = float(np.mean(vals))
+        res.sd[col] = float(np.std(vals, ddof=1)) if len(vals) > 1 else math.nan
+    return res
+
+
+def aggregate(
+    runs: pd.DataFrame, spec: TableSpec, n_seeds: int, identity: bool = True
+) -> tuple[list[RowResult], list[RowResult]]:
+    """Rows of a table: ours and (if ``identity``) the identity tracker from the same runs."""
+    src = runs[runs["tags.table"].astype(str) == spec.source] if len(runs) else runs
+    ours = [aggregate_row(src, r, lab, spec.columns, n_seeds) for r, lab in spec.rows]
+    ident = []
+    if identity:
+        id_cols = [_identity(c) for c in spec.columns]
+        for r, lab in spec.rows:
+            rr = aggregate_row(src, r, lab, id_cols, n_seeds)
+            rr.mean = {c: rr.mean.get(_identity(c), math.nan) for c in spec.columns}
+            rr.sd = {c: rr.sd.get(_identity(c), math.nan) for c in spec.columns}
+            ident.append(rr)
+    return ours, ident
+
+
+def _identity(col: str) -> str:
+    prefix, metric = col.split("/")
+    return f"{prefix}/identity_{metric}"
+
+
+# --------------------------------------------------------------------------------------
+# Noise vs row differences
+# --------------------------------------------------------------------------------------
+
+
+def noise_summary(spec: TableSpec, ours: list[RowResult], thesis: dict) -> list[dict]:
+    """Per column: the largest difference between row means and the pooled seed sd.
+
+    Returns:
+        rows ``{column, ours_range, pooled_sd, ratio, thesis_range}``; ``ratio`` =
+        ours_range / pooled_sd (below 2: the rows are not distinguishable from seed noise).
+    """
+    out = []
+    for col in spec.columns:
+        means = [r.mean[col] for r in ours if not r.missing and math.isfinite(r.mean[col])]
+        sds = [r.sd[col] for r in ours if not r.missing and math.isfinite(r.sd.get(col, math.nan))]
+        th = [thesis[r][col] for r, _ in spec.rows if r in thesis and col in thesis[r]]
+        rng = max(means) - min(means) if len(means) > 1 else math.nan
+        pooled = float(np.sqrt(np.mean(np.square(sds)))) if sds else math.nan
+        out.append(
+            {
+                "column": col,
+                "ours_range": rng,
+                "pooled_sd": pooled,
+                "ratio": rng / pooled if pooled and math.isfinite(pooled) else math.nan,
+                "thesis_range": max(th) - min(th) if len(th) > 1 else math.nan,
+            }
+        )
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# Writers
+# --------------------------------------------------------------------------------------
+
+
+def fmt(x: float, nd: int = 2) -> str:
+    """A number or an em dash for NaN."""
+    return "—" if x is None or not math.isfinite(x) else f"{x:.{nd}f}"
+
+
+def cell(r: RowResult, col: str) -> str:
+    """``mean ± sd`` (``mean`` alone for one seed), empty text for a missing row."""
+    if r.missing:
+        return "missing"
+    m, s = r.mean.get(col, math.nan), r.sd.get(col, math.nan)
+    if not math.isfinite(m):
+        return "not logged"
+    return f"{m:.2f} ± {s:.2f}" if math.isfinite(s) else f"{m:.2f}"
+
+
+def long_frame(
+    spec: TableSpec, ours: list[RowResult], ident: list[RowResult], thesis: dict
+) -> pd.DataFrame:
+    """The CSV: one line per (row, source) with ``<col>_mean`` / ``<col>_sd`` columns."""
+    lines = []
+    for kind, rows in (("ours", ours), ("identity", ident)):
+        for r in rows:
+            d = {"table": spec.table, "row": r.row, "label": r.label, "source": kind, "n": r.n,
+                 "n_failed": r.n_failed, "seeds": " ".join(r.seeds),
+                 "status": "missing" if r.missing else "ok", "note": r.note}  # fmt: skip
+            for col in spec.columns:
+                d[f"{col}_mean"] = math.nan if r.missing else r.mean.get(col, math.nan)
+                d[f"{col}_sd"] = math.nan if r.missing else r.sd.get(col, math.nan)
+            lines.append(d)
+    for r, lab in spec.rows:
+        d = {"table": spec.table, "row": r, "label": lab, "source": "thesis", "n": 1,
+             "n_failed": 0, "seeds": "", "status": "ok" if r in thesis else "missing",
+             "note": "published value (one seed)"}  # fmt: skip
+        for col in spec.columns:
+            d[f"{col}_mean"] = thesis.get(r, {}).get(col, math.nan)
+            d[f"{col}_sd"] = math.nan
+        lines.append(d)
+    order = {r: i for i, (r, _) in enumerate(spec.rows)}
+    src_order = {"ours": 0, "identity": 1, "thesis": 2}
+    df = pd.DataFrame(lines)
+    df = df.sort_values(
+        ["row", "source"],
+        key=lambda s: s.map(order) if s.name == "row" else s.map(src_order),
+        kind="stable",
+    )
+    return df.reset_index(drop=True)
+
+
+def markdown_table(header: list[str], body: list[list[str]]) -> str:
+    """A GitHub-flavoured Markdown table (no third-party formatter)."""
+    esc = lambda s: str(s).replace("|", "\\|")  # noqa: E731
+    lines = ["| " + " | ".join(esc(h) for h in header) + " |"]
+    lines.append("|" + "|".join("---" for _ in header) + "|")
+    lines += ["| " + " | ".join(esc(c) for c in row) + " |" for row in body]
+    return "\n".join(lines)
+
+
+def table_body(
+    spec: TableSpec, ours: list[RowResult], ident: list[RowResult], thesis: dict
+) -> tuple[list[str], list[list[str]]]:
+    """Header and rows for Markdown / HTML: per row, ours, identity and thesis sub-rows."""
+    header = [spec.row_header, "source"] + [
+        f"{spec.groups[c.split('/')[0]]} {METRIC_LABELS[c.split('/')[1]]}" for c in spec.columns
+    ]
+    body = []
+    by_row = {r.row: r for r in ident}
+    for r in ours:
+        n = f"ours (mean ± sd, n={r.n})" if not r.missing else f"ours ({r.note})"
+        if r.note and not r.missing:
+            n += f"; {r.note}"
+        body.append([r.label, n] + [cell(r, c) for c in spec.columns])
+        if r.row in by_row and not r.missing:
+            body.append(["", "identity tracker (same runs)"] + [cell(by_row[r.row], c)
+                                                                  for c in spec.columns])  # fmt: skip
+        th = thesis.get(r.row, {})
+        body.append(["", "thesis (1 run)"] + [fmt(th.get(c, math.nan)) for c in spec.columns])
+    return header, body
+
+
+def latex_table(
+    spec: TableSpec, ours: list[RowResult], ident: list[RowResult], thesis: dict
+) -> str:
+    """LaTeX tabular in the thesis layout: column groups over IoU / ADD pairs."""
+    ng = len(spec.groups)
+    nm = len(spec.metrics)
+    tex = lambda s: (str(s).replace("%", r"\%").replace("±", r"$\pm$").replace("_", r"\_")
+                     .replace("α", r"$\alpha$").replace("β", r"$\beta$")
+                     .replace("γ", r"$\gamma$").replace("δ", r"$\delta$")
+                     .replace("θ", r"$\theta$").replace("—", "--"))  # fmt: skip  # noqa: E731
+    lines = [r"\begin{tabular}{ll" + "r" * (ng * nm) + "}", r"\toprule"]
+    lines.append(" & & " + " & ".join(rf"\multicolumn{{{nm}}}{{c}}{{{g}}}"
+                                      for g in spec.groups.values()) + r" \\")  # fmt: skip
+    lines.append(tex(spec.row_header) + " & source & "
+                 + " & ".join(tex(METRIC_LABELS[m]) for _ in spec.groups for m in spec.metrics)
+                 + r" \\")  # fmt: skip
+    lines.append(r"\midrule")
+    _, body = table_body(spec, ours, ident, thesis)
+    for row in body:
+        lines.append(" & ".join(tex(c) for c in row) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    return (
+        f"% Table {spec.table}: {spec.title}. Generated by reports/make_tables.py.\n"
+        + "\n".join(lines)
+        + "\n"
+    )
+
+
+def simple_latex(header: list[str], body: list[list[str]], caption: str) -> str:
+    """A plain LaTeX tabular for the non-metric tables (4.1, 4.2, 4.9, 4.12, 4.13)."""
+    tex = lambda s: str(s).replace("%", r"\%").replace("±", r"$\pm$").replace("_", r"\_")  # noqa: E731
+    lines = [f"% {caption}. Generated by reports/make_tables.py.",
+             r"\begin{tabular}{l" + "r" * (len(header) - 1) + "}", r"\toprule",
+             " & ".join(tex(h) for h in header) + r" \\", r"\midrule"]  # fmt: skip
+    lines += [" & ".join(tex(c) for c in row) + r" \\" for row in body]
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    return "\n".join(lines) + "\n"
