@@ -139,7 +139,16 @@ def test_sweep_file_composes_with_the_real_config(name, env, tiny_dataset):
 def test_sweep_file_selected_from_another_cwd(name, tmp_path, env):
     """``python src/train.py sweeps=NAME`` finds sweeps/ through the plugin's search path."""
     res = subprocess.run(
-        [sys.executable, str(TRAIN), f"sweeps={name}", "--cfg", "hydra", "--resolve"],
+        [
+            sys.executable,
+            str(TRAIN),
+            f"sweeps={name}",
+            "--cfg",
+            "all",
+            "--resolve",
+            "-p",
+            "hydra.sweeper",
+        ],
         cwd=tmp_path,
         env=env,
         capture_output=True,
@@ -147,18 +156,20 @@ def test_sweep_file_selected_from_another_cwd(name, tmp_path, env):
         timeout=120,
     )
     assert res.returncode == 0, res.stderr[-3000:]
-    sw = yaml.safe_load(res.stdout)["hydra"]["sweeper"]
+    sw = yaml.safe_load(res.stdout)  # the resolved hydra.sweeper node
     assert sw["_target_"].endswith("SwiftTrackOptunaSweeper") and sw["study_name"] == name
     assert sw["storage"] == f"sqlite:///{tmp_path}/out/optuna.db"
-    assert set(sw["params"]) == STUDIES[name][3]
+    assert set(sw["params"]) == {"objective", *STUDIES[name][3]}
 
 
-def _study_cmd(tiny_dataset: Path, tmp_path: Path, *overrides: str) -> list[str]:
+def _study_cmd(
+    tiny_dataset: Path, tmp_path: Path, *overrides: str, name: str = "essential_theta"
+) -> list[str]:
     return [
         sys.executable,
         str(TRAIN),
         "-m",
-        "sweeps=essential_theta",
+        f"sweeps={name}",
         "debug=smoke",
         f"data.root={tiny_dataset}",
         "evaluation.propagation=false",
@@ -240,3 +251,23 @@ def test_pruned_trial_kills_its_mlflow_run(tiny_dataset, tmp_path, env):
     assert run.info.status == "KILLED"
     assert "pruned" in run.data.tags["end_reason"]
     assert run.data.tags["mlflow.parentRunId"] == study.user_attrs["mlflow_parent_run_id"]
+
+
+@pytest.mark.slow
+def test_pareto_study_returns_both_objectives_and_writes_the_front(tiny_dataset, tmp_path, env):
+    cmd = _study_cmd(tiny_dataset, tmp_path, "hydra.sweeper.n_trials=2", name="pareto_iou_add")
+    _run_study(cmd, tmp_path, env)
+    study = optuna.load_study(
+        study_name="pareto_iou_add", storage=f"sqlite:///{tmp_path}/optuna.db"
+    )
+    trials = study.get_trials()
+    assert [t.state for t in trials] == [TrialState.COMPLETE] * 2
+    runs = {r.info.run_id: r for r in _mlflow_runs(tmp_path)}
+    for t in trials:
+        m = runs[t.user_attrs["mlflow_run_id"]].data.metrics
+        assert t.values == pytest.approx([m["d10f/iou"], m["d10f/add"]])  # (maximize, minimize)
+    front = yaml.safe_load(
+        next((tmp_path / "out" / "multirun").rglob("pareto_iou_add/pareto_front.yaml")).read_text()
+    )
+    assert front["directions"] == ["maximize", "minimize"]
+    assert {row["number"] for row in front["trials"]} == {t.number for t in study.best_trials}
