@@ -1,0 +1,218 @@
+"""Thesis table sweeps and the report: sweep files compose with the real config, the
+aggregation over seeds on fake MLflow runs, and (slow) a smoke table sweep end to end."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+import swifttrack.config  # noqa: F401  (resolvers)
+from swifttrack.config import validate
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "reports"))
+
+import _tables  # noqa: E402
+import make_tables  # noqa: E402
+import thesis_values as TV  # noqa: E402
+
+#: Settings every row of a table shares (thesis chapter 4), and what the rows vary.
+SHARED = {
+    "table_4_3": {"backbone.name": "flownets", "balancer.name": "fixed",
+                  "augmentation.name": "none"},
+    "table_4_5": {"backbone.name": "flownets", "loss.name": "essential", "loss.theta": 0.5,
+                  "balancer.name": "fixed"},
+    "table_4_7": {"backbone.name": "flownets", "loss.name": "essential", "loss.theta": 0.5,
+                  "augmentation.name": "jitter"},
+    "table_4_10": {"loss.name": "essential", "loss.theta": 0.5, "balancer.name": "rlw",
+                   "augmentation.name": "jitter"},
+}  # fmt: skip
+ROW_SETTINGS = {
+    "mul_1_1_1_1": {"loss.name": "multifaceted", "loss.beta": 1.0, "loss.gamma": 1.0},
+    "mul_1_4.75_1495_1200": {"loss.name": "multifaceted", "loss.beta": 4.75,
+                             "loss.gamma": 1495.0, "loss.delta": 1200.0},
+    "mul_1_1.6_900_460": {"loss.name": "multifaceted", "loss.beta": 1.6, "loss.gamma": 900.0,
+                          "loss.delta": 460.0},
+    "ess_0.5": {"loss.name": "essential", "loss.theta": 0.5},
+    "ess_0.17": {"loss.name": "essential", "loss.theta": 0.17},
+    "ess_0.3": {"loss.name": "essential", "loss.theta": 0.3},
+    "aug_no": {"augmentation.name": "none"},
+    "aug_yes": {"augmentation.name": "jitter"},
+    "bal_fixed": {"balancer.name": "fixed"},
+    "bal_rlw": {"balancer.name": "rlw"},
+    "bal_uncertainty": {"balancer.name": "uncertainty"},
+    "bal_cagrad": {"balancer.name": "cagrad"},
+    "bb_vgg16": {"backbone.name": "vgg16"},
+    "bb_flownets": {"backbone.name": "flownets"},
+    "bb_lightflow": {"backbone.name": "lightflow"},
+}  # fmt: skip
+
+
+def _compose(*overrides: str, hydra: bool = False):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose("train", overrides=list(overrides), return_hydra_config=hydra)
+
+
+@pytest.mark.parametrize("sweep", sorted(SHARED))
+def test_sweep_file_rows_compose_with_the_real_config(sweep, tiny_dataset):
+    table = sweep.removeprefix("table_").replace("_", ".")
+    cfg = _compose(f"sweeps={sweep}", hydra=True)
+    assert cfg.hydra.sweeper._target_.endswith("BasicSweeper")
+    params = cfg.hydra.sweeper.params
+    rows = str(params["+sweeps/rows"]).split(",")
+    seeds = str(params["seed"]).split(",")
+    assert seeds == ["0", "1", "2"]
+    # The rows, in the thesis's order, are the report's rows and the thesis module's keys.
+    spec = _tables.SPECS[table]
+    assert rows == [r for r, _ in spec.rows]
+    assert set(rows) == set(TV.TABLES[table])
+    for row, seed in itertools.product(rows, seeds[:1]):
+        job = _compose(
+            f"sweeps={sweep}", f"+sweeps/rows={row}", f"seed={seed}", "debug=smoke",
+            f"data.root={tiny_dataset}",
+        )  # fmt: skip
+        assert dict(job.tags) == {"table": table, "row": row}
+        assert job.seed == int(seed) and job.input_size == 64
+        for key, want in {**SHARED[sweep], **ROW_SETTINGS[row]}.items():
+            assert OmegaConf.select(job, key) == want, (sweep, row, key)
+        validate(job)
+
+
+# --------------------------------------------------------------------------------------
+# Aggregation on fake runs (no training)
+# --------------------------------------------------------------------------------------
+
+
+def _log_fake(client, exp_id, row, seed, status, metrics, table="4.5"):
+    run = client.create_run(exp_id, tags={"table": table, "row": row, "seed": str(seed)})
+    for k, v in metrics.items():
+        client.log_metric(run.info.run_id, k, v)
+    client.set_terminated(run.info.run_id, status)
+    return run.info.run_id
+
+
+def test_aggregation_excludes_failed_runs_and_flags_missing_seeds(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.create_experiment("swifttrack", artifact_location=str(tmp_path / "art"))
+    vals = {0: 90.0, 1: 92.0, 2: 97.0}
+    for seed, v in vals.items():
+        _log_fake(client, exp, "aug_no", seed, "FINISHED", {"ssf/iou": v, "ssf/add": v / 10})
+    _log_fake(client, exp, "aug_no", 1, "FAILED", {"ssf/iou": 0.0})  # a failed retry of seed 1
+    _log_fake(client, exp, "aug_yes", 0, "FINISHED", {"ssf/iou": 80.0})
+    _log_fake(client, exp, "aug_yes", 1, "FINISHED", {"ssf/iou": 81.0})
+    _log_fake(client, exp, "aug_yes", 2, "FAILED", {"ssf/iou": 1.0})
+    _log_fake(client, exp, "bal_rlw", 0, "FINISHED", {"ssf/iou": 1.0}, table="4.7")
+    untagged = client.create_run(exp)  # not a table run: ignored
+    client.set_terminated(untagged.info.run_id, "FINISHED")
+
+    runs = _tables.load_runs(uri, "swifttrack")
+    assert len(runs) == 8
+    ours, ident = _tables.aggregate(runs, _tables.SPECS["4.5"], n_seeds=3)
+    no, yes = ours
+    assert (no.n, no.n_failed, no.missing) == (3, 1, None)
+    assert no.mean["ssf/iou"] == pytest.approx(np.mean(list(vals.values())))
+    assert no.sd["ssf/iou"] == pytest.approx(np.std(list(vals.values()), ddof=1))
+    assert "1 failed" in no.note
+    assert yes.missing == "2 of 3 seeds finished, 1 run(s) failed"
+    assert yes.mean == {} and yes.n == 0
+    # Identity metrics were not logged by these fake runs: "not logged", never filled in.
+    assert math.isnan(ident[0].mean["ssf/iou"])
+
+    out = tmp_path / "report"
+    make_tables.main(["--out", str(out), "--tracking-uri", uri, "--seeds", "3",
+                      "--bench-csv", str(tmp_path / "none.csv")])  # fmt: skip
+    df = pd.read_csv(out / "table_4_5.csv")
+    mine = df[df.source == "ours"].set_index("row")
+    assert mine.loc["aug_no", "status"] == "ok" and mine.loc["aug_no", "n_failed"] == 1
+    assert mine.loc["aug_no", "ssf/iou_mean"] == pytest.approx(93.0)
+    assert mine.loc["aug_yes", "status"] == "missing" and math.isnan(mine.loc["aug_yes", "ssf/iou_mean"])
+    assert "2 of 3 seeds finished" in mine.loc["aug_yes", "note"]
+    md = (out / "table_4_5.md").read_text()
+    assert "missing: 2 of 3 seeds finished" in md and "93.00 ± 3.61" in md
+    assert "94.91" in md and "thesis" in md  # the thesis's value beside ours
+    assert "not measured" in (out / "table_4_12.md").read_text()
+    assert "missing: no runs" in (out / "table_4_3.md").read_text()
+    assert "38.7 M" in (out / "REPORT.md").read_text()  # Table 4.9's whole-FlowNetS note
+
+
+def test_crop_outcomes_found_partial_missed():
+    from _figures import crop_outcomes
+
+    prev = np.array([[100, 100, 20, 20]] * 3, dtype=float)  # crop at 10 %: 99..121
+    now = np.array([[100, 100, 20, 20], [110, 100, 20, 20], [130, 100, 20, 20]], dtype=float)
+    assert crop_outcomes(prev, now, 0.1).tolist() == [0, 1, 2]
+
+
+def test_markdown_table_escapes_pipes():
+    md = _tables.markdown_table(["a", "b"], [["x|y", "1"]])
+    assert md.splitlines() == ["| a | b |", "|---|---|", "| x\\|y | 1 |"]
+
+
+# --------------------------------------------------------------------------------------
+# Smoke table sweep end to end
+# --------------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_smoke_table_sweep_then_report(tiny_dataset, tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    env = {**os.environ, "SWIFTTRACK_OUTPUTS": str(tmp_path / "outputs"),
+           "SWIFTTRACK_DATA": str(tmp_path / "data")}  # fmt: skip
+    env.pop("MLFLOW_TRACKING_URI", None)
+    cmd = [sys.executable, str(ROOT / "src" / "train.py"), "-m", "sweeps=table_4_5",
+           "debug=smoke", f"data.root={tiny_dataset}", "evaluation.propagation=true",
+           "seed=0", "trainer.num_threads=1"]  # fmt: skip
+    proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+    uri = f"sqlite:///{tmp_path / 'outputs' / 'mlflow.db'}"
+    out = tmp_path / "report"
+    rc = subprocess.run(
+        [sys.executable, str(ROOT / "reports" / "make_tables.py"), "--out", str(out),
+         "--tracking-uri", uri, "--seeds", "1"],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert rc.returncode == 0, rc.stderr[-3000:]
+
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.get_experiment_by_name("swifttrack")
+    runs = client.search_runs([exp.experiment_id], "tags.table = '4.5'")
+    assert sorted(r.data.tags["row"] for r in runs) == ["aug_no", "aug_yes"]
+    for table in ("4.5", "4.6"):
+        spec = _tables.SPECS[table]
+        df = pd.read_csv(out / f"table_{table.replace('.', '_')}.csv")
+        for row, _ in spec.rows:
+            mine = [r for r in runs if r.data.tags["row"] == row and r.info.status == "FINISHED"]
+            ours = df[(df.row == row) & (df.source == "ours")].iloc[0]
+            assert ours.n == len(mine) == 1 and ours.status == "ok"
+            for col in spec.columns:
+                v = [r.data.metrics[col] for r in mine]
+                assert ours[f"{col}_mean"] == pytest.approx(np.mean(v), rel=1e-9), (row, col)
+            th = df[(df.row == row) & (df.source == "thesis")].iloc[0]
+            for col in spec.columns:
+                assert th[f"{col}_mean"] == TV.TABLES[table][row][col]
+    # Rows without runs are shown as missing, with the reason.
+    t43 = pd.read_csv(out / "table_4_3.csv")
+    assert set(t43[t43.source == "ours"].status) == {"missing"}
+    assert "missing: no runs" in (out / "table_4_3.md").read_text()
+    report = (out / "REPORT.md").read_text()
+    for name in ("fig_4_2_shift_gap1.png", "fig_4_10_aug_yes_video1.png"):
+        assert f"figures/{name}" in report and (out / "figures" / name).is_file()
+    for ext in ("md", "csv", "tex"):
+        for t in ("4_1", "4_2", "4_5", "4_6", "4_9", "4_12"):
+            assert (out / f"table_{t}.{ext}").is_file()
+    assert (out / "REPORT.html").is_file()
