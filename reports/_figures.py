@@ -84,8 +84,8 @@ def crop_stats(root: Path, split: str, gaps=(1, 10, 20), enlarges=(10, 30, 50)) 
         for e in enlarges:
             o = crop_outcomes(P, N, e / 100)
             n = len(o)
-            pct = lambda k: 100.0 * float(np.mean(o == k)) if n else math.nan  # noqa: E731
-            out[(gap, e)] = {"found": pct(0), "partial": pct(1), "missed": pct(2), "pairs": n}
+            pct = [100.0 * float(np.mean(o == k)) if n else math.nan for k in range(3)]
+            out[(gap, e)] = {"found": pct[0], "partial": pct[1], "missed": pct[2], "pairs": n}
     return out
 
 

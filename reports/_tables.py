@@ -62,23 +62,46 @@ _VIDEO_SUFFIX = ", three videos, estimator (ground truth) every 30 frames"
 SPECS: dict[str, TableSpec] = {
     s.table: s
     for s in (
-        TableSpec("4.3", "4.3", "Multifaceted vs Essential loss", "Loss, weights", LOSS_ROWS,
-                  SET_LABELS),
-        TableSpec("4.4", "4.3", "Multifaceted vs Essential loss" + _VIDEO_SUFFIX,
-                  "Loss, weights", LOSS_ROWS, VIDEO_LABELS),
-        TableSpec("4.5", "4.5", "Training with / without data augmentation",
-                  "Data Augmentation", AUG_ROWS, SET_LABELS),
-        TableSpec("4.6", "4.5", "Training with / without data augmentation" + _VIDEO_SUFFIX,
-                  "Data Augmentation", AUG_ROWS, VIDEO_LABELS),
-        TableSpec("4.7", "4.7", "Multi-task learning balancers", "Balancer", BAL_ROWS,
-                  SET_LABELS),
-        TableSpec("4.8", "4.7", "Multi-task learning balancers" + _VIDEO_SUFFIX, "Balancer",
-                  BAL_ROWS, VIDEO_LABELS),
+        TableSpec(
+            "4.3", "4.3", "Multifaceted vs Essential loss", "Loss, weights", LOSS_ROWS, SET_LABELS
+        ),
+        TableSpec(
+            "4.4",
+            "4.3",
+            "Multifaceted vs Essential loss" + _VIDEO_SUFFIX,
+            "Loss, weights",
+            LOSS_ROWS,
+            VIDEO_LABELS,
+        ),
+        TableSpec(
+            "4.5",
+            "4.5",
+            "Training with / without data augmentation",
+            "Data Augmentation",
+            AUG_ROWS,
+            SET_LABELS,
+        ),
+        TableSpec(
+            "4.6",
+            "4.5",
+            "Training with / without data augmentation" + _VIDEO_SUFFIX,
+            "Data Augmentation",
+            AUG_ROWS,
+            VIDEO_LABELS,
+        ),
+        TableSpec("4.7", "4.7", "Multi-task learning balancers", "Balancer", BAL_ROWS, SET_LABELS),
+        TableSpec(
+            "4.8",
+            "4.7",
+            "Multi-task learning balancers" + _VIDEO_SUFFIX,
+            "Balancer",
+            BAL_ROWS,
+            VIDEO_LABELS,
+        ),
         TableSpec("4.10", "4.10", "Backbones", "Backbone", BB_ROWS, SET_LABELS),
-        TableSpec("4.11", "4.10", "Backbones" + _VIDEO_SUFFIX, "Backbone", BB_ROWS,
-                  VIDEO_LABELS),
+        TableSpec("4.11", "4.10", "Backbones" + _VIDEO_SUFFIX, "Backbone", BB_ROWS, VIDEO_LABELS),
     )
-}  # fmt: skip
+}
 
 #: Sweep file of each source table.
 SWEEP_FILES = {"4.3": "table_4_3", "4.5": "table_4_5", "4.7": "table_4_7", "4.10": "table_4_10"}
@@ -292,17 +315,33 @@ def long_frame(
     lines = []
     for kind, rows in (("ours", ours), ("identity", ident)):
         for r in rows:
-            d = {"table": spec.table, "row": r.row, "label": r.label, "source": kind, "n": r.n,
-                 "n_failed": r.n_failed, "seeds": " ".join(r.seeds),
-                 "status": "missing" if r.missing else "ok", "note": r.note}  # fmt: skip
+            d = {
+                "table": spec.table,
+                "row": r.row,
+                "label": r.label,
+                "source": kind,
+                "n": r.n,
+                "n_failed": r.n_failed,
+                "seeds": " ".join(r.seeds),
+                "status": "missing" if r.missing else "ok",
+                "note": r.note,
+            }
             for col in spec.columns:
                 d[f"{col}_mean"] = math.nan if r.missing else r.mean.get(col, math.nan)
                 d[f"{col}_sd"] = math.nan if r.missing else r.sd.get(col, math.nan)
             lines.append(d)
     for r, lab in spec.rows:
-        d = {"table": spec.table, "row": r, "label": lab, "source": "thesis", "n": 1,
-             "n_failed": 0, "seeds": "", "status": "ok" if r in thesis else "missing",
-             "note": "published value (one seed)"}  # fmt: skip
+        d = {
+            "table": spec.table,
+            "row": r,
+            "label": lab,
+            "source": "thesis",
+            "n": 1,
+            "n_failed": 0,
+            "seeds": "",
+            "status": "ok" if r in thesis else "missing",
+            "note": "published value (one seed)",
+        }
         for col in spec.columns:
             d[f"{col}_mean"] = thesis.get(r, {}).get(col, math.nan)
             d[f"{col}_sd"] = math.nan
@@ -342,11 +381,32 @@ def table_body(
             n += f"; {r.note}"
         body.append([r.label, n] + [cell(r, c) for c in spec.columns])
         if r.row in by_row and not r.missing:
-            body.append(["", "identity tracker (same runs)"] + [cell(by_row[r.row], c)
-                                                                  for c in spec.columns])  # fmt: skip
+            body.append(
+                ["", "identity tracker (same runs)"]
+                + [cell(by_row[r.row], c) for c in spec.columns]
+            )
         th = thesis.get(r.row, {})
         body.append(["", "thesis (1 run)"] + [fmt(th.get(c, math.nan)) for c in spec.columns])
     return header, body
+
+
+_TEX = {
+    "%": r"\%",
+    "±": r"$\pm$",
+    "_": r"\_",
+    "α": r"$\alpha$",
+    "β": r"$\beta$",
+    "γ": r"$\gamma$",
+    "δ": r"$\delta$",
+    "θ": r"$\theta$",
+    "—": "--",
+    "&": r"\&",
+}
+
+
+def tex(s: object) -> str:
+    """Escape text for a LaTeX table cell (%, _, &, Greek letters, ±, em dash)."""
+    return "".join(_TEX.get(ch, ch) for ch in str(s))
 
 
 def latex_table(
@@ -355,16 +415,18 @@ def latex_table(
     """LaTeX tabular in the thesis layout: column groups over IoU / ADD pairs."""
     ng = len(spec.groups)
     nm = len(spec.metrics)
-    tex = lambda s: (str(s).replace("%", r"\%").replace("±", r"$\pm$").replace("_", r"\_")
-                     .replace("α", r"$\alpha$").replace("β", r"$\beta$")
-                     .replace("γ", r"$\gamma$").replace("δ", r"$\delta$")
-                     .replace("θ", r"$\theta$").replace("—", "--"))  # fmt: skip  # noqa: E731
     lines = [r"\begin{tabular}{ll" + "r" * (ng * nm) + "}", r"\toprule"]
-    lines.append(" & & " + " & ".join(rf"\multicolumn{{{nm}}}{{c}}{{{g}}}"
-                                      for g in spec.groups.values()) + r" \\")  # fmt: skip
-    lines.append(tex(spec.row_header) + " & source & "
-                 + " & ".join(tex(METRIC_LABELS[m]) for _ in spec.groups for m in spec.metrics)
-                 + r" \\")  # fmt: skip
+    lines.append(
+        " & & "
+        + " & ".join(rf"\multicolumn{{{nm}}}{{c}}{{{g}}}" for g in spec.groups.values())
+        + r" \\"
+    )
+    lines.append(
+        tex(spec.row_header)
+        + " & source & "
+        + " & ".join(tex(METRIC_LABELS[m]) for _ in spec.groups for m in spec.metrics)
+        + r" \\"
+    )
     lines.append(r"\midrule")
     _, body = table_body(spec, ours, ident, thesis)
     for row in body:
@@ -379,10 +441,13 @@ def latex_table(
 
 def simple_latex(header: list[str], body: list[list[str]], caption: str) -> str:
     """A plain LaTeX tabular for the non-metric tables (4.1, 4.2, 4.9, 4.12, 4.13)."""
-    tex = lambda s: str(s).replace("%", r"\%").replace("±", r"$\pm$").replace("_", r"\_")  # noqa: E731
-    lines = [f"% {caption}. Generated by reports/make_tables.py.",
-             r"\begin{tabular}{l" + "r" * (len(header) - 1) + "}", r"\toprule",
-             " & ".join(tex(h) for h in header) + r" \\", r"\midrule"]  # fmt: skip
+    lines = [
+        f"% {caption}. Generated by reports/make_tables.py.",
+        r"\begin{tabular}{l" + "r" * (len(header) - 1) + "}",
+        r"\toprule",
+        " & ".join(tex(h) for h in header) + r" \\",
+        r"\midrule",
+    ]
     lines += [" & ".join(tex(c) for c in row) + r" \\" for row in body]
     lines += [r"\bottomrule", r"\end{tabular}"]
     return "\n".join(lines) + "\n"

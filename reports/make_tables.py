@@ -115,15 +115,28 @@ def dataset_section(rep: Report, out: Path, root: Path | None, split: str) -> No
         "height times 1+p); *partially found*: the two overlap; *missed*: no overlap."
     )
     st = _figures.crop_stats(root, split)
-    labels = {"found": "Objects found (%)", "partial": "Objects partially found (%)",
-              "missed": "Missed objects (%)"}  # fmt: skip
+    labels = {
+        "found": "Objects found (%)",
+        "partial": "Objects partially found (%)",
+        "missed": "Missed objects (%)",
+    }
     for name, caption, keys, colname in (
-        ("table_4_1", "Table 4.1: box enlarged by 10%, frame gaps 1, 10, 20",
-         [(1, 10), (10, 10), (20, 10)], lambda k: f"{k[0]} frame(s)"),
-        ("table_4_2", "Table 4.2: frame gap 10, box enlarged by 10, 30, 50%",
-         [(10, 10), (10, 30), (10, 50)], lambda k: f"{k[1]}%"),
-    ):  # fmt: skip
-        header = [""] + [f"{colname(k)} ours" for k in keys] + [f"{colname(k)} thesis" for k in keys]
+        (
+            "table_4_1",
+            "Table 4.1: box enlarged by 10%, frame gaps 1, 10, 20",
+            [(1, 10), (10, 10), (20, 10)],
+            lambda k: f"{k[0]} frame(s)",
+        ),
+        (
+            "table_4_2",
+            "Table 4.2: frame gap 10, box enlarged by 10, 30, 50%",
+            [(10, 10), (10, 30), (10, 50)],
+            lambda k: f"{k[1]}%",
+        ),
+    ):
+        header = (
+            [""] + [f"{colname(k)} ours" for k in keys] + [f"{colname(k)} thesis" for k in keys]
+        )
         body = [
             [lab] + [fmt(st[k][q]) for k in keys] + [fmt(TV.CROP_STATS[k][q]) for k in keys]
             for q, lab in labels.items()
@@ -131,8 +144,10 @@ def dataset_section(rep: Report, out: Path, root: Path | None, split: str) -> No
         body.append(["pairs (ours)"] + [str(st[k]["pairs"]) for k in keys] + [""] * len(keys))
         csv = pd.DataFrame(
             [{"gap": k[0], "enlarge_pct": k[1], "source": "ours", **st[k]} for k in keys]
-            + [{"gap": k[0], "enlarge_pct": k[1], "source": "thesis", **TV.CROP_STATS[k]}
-               for k in keys]  # fmt: skip
+            + [
+                {"gap": k[0], "enlarge_pct": k[1], "source": "thesis", **TV.CROP_STATS[k]}
+                for k in keys
+            ]
         )
         write_simple(out, name, header, body, caption, csv)
         rep.heading(caption, 3)
@@ -183,7 +198,9 @@ def noise_text(spec, ours, thesis) -> str:
         return "Seed noise vs row differences: one seed per row, no spread to compare with."
     within = [s["column"] for s in have if s["ratio"] < 2]
     th_small = [
-        s["column"] for s in have if math.isfinite(s["thesis_range"]) and s["thesis_range"] < 2 * s["pooled_sd"]
+        s["column"]
+        for s in have
+        if math.isfinite(s["thesis_range"]) and s["thesis_range"] < 2 * s["pooled_sd"]
     ]
     detail = "; ".join(
         f"{s['column']}: range {fmt(s['ours_range'])} vs sd {fmt(s['pooled_sd'])} "
@@ -207,8 +224,15 @@ def noise_text(spec, ours, thesis) -> str:
 def table_4_9(rep: Report, out: Path, runs: pd.DataFrame, n_seeds: int) -> None:
     from swifttrack.models import SwiftTrack, flownets_full_parameter_count
 
-    spec = _tables.TableSpec("4.9", "4.10", "Memory usage per backbone", "Backbone",
-                             _tables.BB_ROWS, {"model": "model"}, ("parameters", "bytes"))  # fmt: skip
+    spec = _tables.TableSpec(
+        "4.9",
+        "4.10",
+        "Memory usage per backbone",
+        "Backbone",
+        _tables.BB_ROWS,
+        {"model": "model"},
+        ("parameters", "bytes"),
+    )
     ours, _ = _tables.aggregate(runs, spec, n_seeds, identity=False)
     header = ["", *(lab for _, lab in spec.rows)]
     runs_p = ["Parameters (M), ours: runs' model/parameters"]
@@ -230,11 +254,15 @@ def table_4_9(rep: Report, out: Path, runs: pd.DataFrame, n_seeds: int) -> None:
     whole_row = ["Parameters (M), whole FlowNetS incl. flow decoder + our head (computed)"]
     whole_row += ["", fmt((whole + head) / 1e6, 3), ""]
     th_p = ["Parameters (M), thesis"] + [fmt(TV.TABLE_4_9[r]["params_M"], 1) for r, _ in spec.rows]
-    th_b = ["Parameter size (MB), thesis"] + [fmt(TV.TABLE_4_9[r]["size_MB"], 3) for r, _ in spec.rows]
+    th_b = ["Parameter size (MB), thesis"] + [
+        fmt(TV.TABLE_4_9[r]["size_MB"], 3) for r, _ in spec.rows
+    ]
     body = [runs_p, runs_b, full_p, full_b, whole_row, th_p, th_b]
     notes = [r.note for r in ours if r.note]
     caption = "Table 4.9: memory usage across backbones"
-    csv = pd.DataFrame([dict(zip(["quantity", *[r for r, _ in spec.rows]], b, strict=False)) for b in body])
+    csv = pd.DataFrame(
+        [dict(zip(["quantity", *[r for r, _ in spec.rows]], b, strict=False)) for b in body]
+    )
     write_simple(out, "table_4_9", header, body, caption, csv)
     rep.heading(caption, 3)
     rep.table(header, body)
@@ -260,8 +288,11 @@ def speed_tables(rep: Report, out: Path, bench_csv: Path) -> None:
     backbones = ("vgg16", "flownets", "lightflow")
     names = {"vgg16": "VGG16", "flownets": "FlowNet Simple", "lightflow": "Light Flow"}
     header = ["", *(names[b] for b in backbones)]
-    qty = (("mean_s", "Average Inference (s)", 5), ("var_s", "Inference Variance (s)", 5),
-           ("fps", "Average Inference (fps)", 0))  # fmt: skip
+    qty = (
+        ("mean_s", "Average Inference (s)", 5),
+        ("var_s", "Inference Variance (s)", 5),
+        ("fps", "Average Inference (fps)", 0),
+    )
     body = []
     rows_csv = []
     if bench_csv.is_file():
@@ -272,10 +303,13 @@ def speed_tables(rep: Report, out: Path, bench_csv: Path) -> None:
         for (dev, preset, mode), g in df.groupby(["device", "preset", "mode"], sort=True):
             by = {r["backbone"]: r for _, r in g.iterrows()}
             for key, lab, nd in qty:
-                body.append([f"{lab}, ours {dev} {preset} {mode}"]
-                            + [fmt(float(by[b][key]), nd) if b in by else "not measured"
-                               for b in backbones])  # fmt: skip
-            rows_csv += [{"source": f"ours {dev} {preset} {mode}", **r.to_dict()} for _, r in g.iterrows()]
+                body.append(
+                    [f"{lab}, ours {dev} {preset} {mode}"]
+                    + [fmt(float(by[b][key]), nd) if b in by else "not measured" for b in backbones]
+                )
+            rows_csv += [
+                {"source": f"ours {dev} {preset} {mode}", **r.to_dict()} for _, r in g.iterrows()
+            ]
         src = f"benchmark CSV `{bench_csv}`"
     else:
         body.append(["ours"] + ["not measured"] * len(backbones))
@@ -285,12 +319,21 @@ def speed_tables(rep: Report, out: Path, bench_csv: Path) -> None:
     rows_csv += [{"source": "thesis", "backbone": b, **TV.TABLE_4_12[b]} for b in backbones]
     write_simple(out, "table_4_12", header, body, caption, pd.DataFrame(rows_csv))
     rep.table(header, body)
-    rep.para(f"Source: {src}. CPU timings on a shared machine are not comparable with the thesis's GPU.")
+    rep.para(
+        f"Source: {src}. CPU timings on a shared machine are not comparable with the thesis's GPU."
+    )
     caption = "Table 4.13: GDR-Net vs SwiftTrack (thesis, NVIDIA GeForce GTX 1080)"
     rep.heading(caption, 3)
     header = ["", "GDR-Net thesis", "SwiftTrack thesis", "GDR-Net ours"]
-    body = [[lab, fmt(TV.TABLE_4_13["GDR-Net"][k], nd), fmt(TV.TABLE_4_13["SwiftTrack"][k], nd),
-             "not measured (no GDR-Net here)"] for k, lab, nd in qty]  # fmt: skip
+    body = [
+        [
+            lab,
+            fmt(TV.TABLE_4_13["GDR-Net"][k], nd),
+            fmt(TV.TABLE_4_13["SwiftTrack"][k], nd),
+            "not measured (no GDR-Net here)",
+        ]
+        for k, lab, nd in qty
+    ]
     csv = pd.DataFrame([{"source": "thesis", "model": m, **v} for m, v in TV.TABLE_4_13.items()])
     write_simple(out, "table_4_13", header, body, caption, csv)
     rep.table(header, body)
@@ -302,10 +345,13 @@ def speed_tables(rep: Report, out: Path, bench_csv: Path) -> None:
 # --------------------------------------------------------------------------------------
 
 LOSS_FIGS = (
-    ("4.7", "a", "mul_1_1_1_1"), ("4.7", "b", "mul_1_4.75_1495_1200"),
-    ("4.7", "c", "mul_1_1.6_900_460"), ("4.8", "a", "ess_0.5"), ("4.8", "b", "ess_0.17"),
+    ("4.7", "a", "mul_1_1_1_1"),
+    ("4.7", "b", "mul_1_4.75_1495_1200"),
+    ("4.7", "c", "mul_1_1.6_900_460"),
+    ("4.8", "a", "ess_0.5"),
+    ("4.8", "b", "ess_0.17"),
     ("4.8", "c", "ess_0.3"),
-)  # fmt: skip
+)
 STRIP_FIGS = (
     ("4.9", "4.3", "ess_0.17", 2, "Essential loss θ=0.17"),
     ("4.10", "4.5", "aug_yes", 1, "data augmentation"),
@@ -318,8 +364,11 @@ def _first_run(runs: pd.DataFrame, table: str, row: str) -> pd.Series | None:
     """The finished run of the lowest seed of a row (None if there is none)."""
     if runs.empty:
         return None
-    m = runs[(runs["tags.table"].astype(str) == table) & (runs["tags.row"] == row)
-             & (runs["status"] == "FINISHED")]  # fmt: skip
+    m = runs[
+        (runs["tags.table"].astype(str) == table)
+        & (runs["tags.row"] == row)
+        & (runs["status"] == "FINISHED")
+    ]
     if m.empty:
         return None
     return m.sort_values("tags.seed", key=lambda s: s.astype(int)).iloc[0]
@@ -348,12 +397,17 @@ def run_figures(rep: Report, out: Path, client, runs: pd.DataFrame) -> None:
         path = figs / f"fig_{fig.replace('.', '_')}_{row}_video{video}.png"
         got, used = _figures.download_strip(client, r["run_id"], video, path)
         if got is None:
-            rep.para(f"Fig. {fig} ({what}): missing, run {r['run_id'][:8]} logged no strips "
-                     "(evaluation.propagation=false?).")  # fmt: skip
+            rep.para(
+                f"Fig. {fig} ({what}): missing, run {r['run_id'][:8]} logged no strips "
+                "(evaluation.propagation=false?)."
+            )
             continue
         note = "" if used == video else f" (the dataset has no video {video}: video {used} shown)"
-        rep.image(got, f"Fig. {fig}: video {used}, {what} (run {r['run_id'][:8]}, seed "
-                       f"{r['tags.seed']}): estimator frame then 7 propagated frames{note}")  # fmt: skip
+        rep.image(
+            got,
+            f"Fig. {fig}: video {used}, {what} (run {r['run_id'][:8]}, seed "
+            f"{r['tags.seed']}): estimator frame then 7 propagated frames{note}",
+        )
 
 
 # --------------------------------------------------------------------------------------
@@ -362,14 +416,26 @@ def run_figures(rep: Report, out: Path, client, runs: pd.DataFrame) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=None, help="default: outputs/reports")
-    p.add_argument("--tracking-uri", default=None, help="default: MLFLOW_TRACKING_URI or outputs/mlflow.db")
+    p.add_argument(
+        "--tracking-uri", default=None, help="default: MLFLOW_TRACKING_URI or outputs/mlflow.db"
+    )
     p.add_argument("--experiment", default="swifttrack")
-    p.add_argument("--seeds", type=int, default=None,
-                   help="seeds required per row (default: the sweep file's seed list)")  # fmt: skip
-    p.add_argument("--data-root", type=Path, default=None,
-                   help="dataset for Tables 4.1/4.2, Figs. 4.2-4.4 (default: the runs' dataset_root)")  # fmt: skip
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        help="seeds required per row (default: the sweep file's seed list)",
+    )
+    p.add_argument(
+        "--data-root",
+        type=Path,
+        default=None,
+        help="dataset for Tables 4.1/4.2, Figs. 4.2-4.4 (default: the runs' dataset_root)",
+    )
     p.add_argument("--split", default="train")
-    p.add_argument("--bench-csv", type=Path, default=None, help="default: outputs/bench_inference.csv")
+    p.add_argument(
+        "--bench-csv", type=Path, default=None, help="default: outputs/bench_inference.csv"
+    )
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     out = args.out or _outputs() / "reports"
@@ -391,7 +457,11 @@ def main(argv: list[str] | None = None) -> int:
         "failed runs are excluded and counted."
     )
     data_root = args.data_root
-    if data_root is None and "tags.dataset_root" in runs and runs["tags.dataset_root"].notna().any():
+    if (
+        data_root is None
+        and "tags.dataset_root" in runs
+        and runs["tags.dataset_root"].notna().any()
+    ):
         data_root = Path(runs["tags.dataset_root"].dropna().mode().iloc[0])
     dataset_section(rep, out, data_root, args.split)
     rep.heading("Accuracy tables (Tables 4.3-4.11)")

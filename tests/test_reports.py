@@ -28,21 +28,44 @@ import thesis_values as TV  # noqa: E402
 
 #: Settings every row of a table shares (thesis chapter 4), and what the rows vary.
 SHARED = {
-    "table_4_3": {"backbone.name": "flownets", "balancer.name": "fixed",
-                  "augmentation.name": "none"},
-    "table_4_5": {"backbone.name": "flownets", "loss.name": "essential", "loss.theta": 0.5,
-                  "balancer.name": "fixed"},
-    "table_4_7": {"backbone.name": "flownets", "loss.name": "essential", "loss.theta": 0.5,
-                  "augmentation.name": "jitter"},
-    "table_4_10": {"loss.name": "essential", "loss.theta": 0.5, "balancer.name": "rlw",
-                   "augmentation.name": "jitter"},
-}  # fmt: skip
+    "table_4_3": {
+        "backbone.name": "flownets",
+        "balancer.name": "fixed",
+        "augmentation.name": "none",
+    },
+    "table_4_5": {
+        "backbone.name": "flownets",
+        "loss.name": "essential",
+        "loss.theta": 0.5,
+        "balancer.name": "fixed",
+    },
+    "table_4_7": {
+        "backbone.name": "flownets",
+        "loss.name": "essential",
+        "loss.theta": 0.5,
+        "augmentation.name": "jitter",
+    },
+    "table_4_10": {
+        "loss.name": "essential",
+        "loss.theta": 0.5,
+        "balancer.name": "rlw",
+        "augmentation.name": "jitter",
+    },
+}
 ROW_SETTINGS = {
     "mul_1_1_1_1": {"loss.name": "multifaceted", "loss.beta": 1.0, "loss.gamma": 1.0},
-    "mul_1_4.75_1495_1200": {"loss.name": "multifaceted", "loss.beta": 4.75,
-                             "loss.gamma": 1495.0, "loss.delta": 1200.0},
-    "mul_1_1.6_900_460": {"loss.name": "multifaceted", "loss.beta": 1.6, "loss.gamma": 900.0,
-                          "loss.delta": 460.0},
+    "mul_1_4.75_1495_1200": {
+        "loss.name": "multifaceted",
+        "loss.beta": 4.75,
+        "loss.gamma": 1495.0,
+        "loss.delta": 1200.0,
+    },
+    "mul_1_1.6_900_460": {
+        "loss.name": "multifaceted",
+        "loss.beta": 1.6,
+        "loss.gamma": 900.0,
+        "loss.delta": 460.0,
+    },
     "ess_0.5": {"loss.name": "essential", "loss.theta": 0.5},
     "ess_0.17": {"loss.name": "essential", "loss.theta": 0.17},
     "ess_0.3": {"loss.name": "essential", "loss.theta": 0.3},
@@ -55,7 +78,7 @@ ROW_SETTINGS = {
     "bb_vgg16": {"backbone.name": "vgg16"},
     "bb_flownets": {"backbone.name": "flownets"},
     "bb_lightflow": {"backbone.name": "lightflow"},
-}  # fmt: skip
+}
 
 
 def _compose(*overrides: str, hydra: bool = False):
@@ -78,9 +101,12 @@ def test_sweep_file_rows_compose_with_the_real_config(sweep, tiny_dataset):
     assert set(rows) == set(TV.TABLES[table])
     for row, seed in itertools.product(rows, seeds[:1]):
         job = _compose(
-            f"sweeps={sweep}", f"+sweeps/rows={row}", f"seed={seed}", "debug=smoke",
+            f"sweeps={sweep}",
+            f"+sweeps/rows={row}",
+            f"seed={seed}",
+            "debug=smoke",
             f"data.root={tiny_dataset}",
-        )  # fmt: skip
+        )
         assert dict(job.tags) == {"table": table, "row": row}
         assert job.seed == int(seed) and job.input_size == 64
         for key, want in {**SHARED[sweep], **ROW_SETTINGS[row]}.items():
@@ -132,13 +158,25 @@ def test_aggregation_excludes_failed_runs_and_flags_missing_seeds(tmp_path):
     assert math.isnan(ident[0].mean["ssf/iou"])
 
     out = tmp_path / "report"
-    make_tables.main(["--out", str(out), "--tracking-uri", uri, "--seeds", "3",
-                      "--bench-csv", str(tmp_path / "none.csv")])  # fmt: skip
+    make_tables.main(
+        [
+            "--out",
+            str(out),
+            "--tracking-uri",
+            uri,
+            "--seeds",
+            "3",
+            "--bench-csv",
+            str(tmp_path / "none.csv"),
+        ]
+    )
     df = pd.read_csv(out / "table_4_5.csv")
     mine = df[df.source == "ours"].set_index("row")
     assert mine.loc["aug_no", "status"] == "ok" and mine.loc["aug_no", "n_failed"] == 1
     assert mine.loc["aug_no", "ssf/iou_mean"] == pytest.approx(93.0)
-    assert mine.loc["aug_yes", "status"] == "missing" and math.isnan(mine.loc["aug_yes", "ssf/iou_mean"])
+    assert mine.loc["aug_yes", "status"] == "missing" and math.isnan(
+        mine.loc["aug_yes", "ssf/iou_mean"]
+    )
     assert "2 of 3 seeds finished" in mine.loc["aug_yes", "note"]
     md = (out / "table_4_5.md").read_text()
     assert "missing: 2 of 3 seeds finished" in md and "93.00 ± 3.61" in md
@@ -170,22 +208,45 @@ def test_markdown_table_escapes_pipes():
 def test_smoke_table_sweep_then_report(tiny_dataset, tmp_path):
     from mlflow.tracking import MlflowClient
 
-    env = {**os.environ, "SWIFTTRACK_OUTPUTS": str(tmp_path / "outputs"),
-           "SWIFTTRACK_DATA": str(tmp_path / "data")}  # fmt: skip
+    env = {
+        **os.environ,
+        "SWIFTTRACK_OUTPUTS": str(tmp_path / "outputs"),
+        "SWIFTTRACK_DATA": str(tmp_path / "data"),
+    }
     env.pop("MLFLOW_TRACKING_URI", None)
-    cmd = [sys.executable, str(ROOT / "src" / "train.py"), "-m", "sweeps=table_4_5",
-           "debug=smoke", f"data.root={tiny_dataset}", "evaluation.propagation=true",
-           "seed=0", "trainer.num_threads=1"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        str(ROOT / "src" / "train.py"),
+        "-m",
+        "sweeps=table_4_5",
+        "debug=smoke",
+        f"data.root={tiny_dataset}",
+        "evaluation.propagation=true",
+        "seed=0",
+        "trainer.num_threads=1",
+    ]
     proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
 
     uri = f"sqlite:///{tmp_path / 'outputs' / 'mlflow.db'}"
     out = tmp_path / "report"
     rc = subprocess.run(
-        [sys.executable, str(ROOT / "reports" / "make_tables.py"), "--out", str(out),
-         "--tracking-uri", uri, "--seeds", "1"],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [
+            sys.executable,
+            str(ROOT / "reports" / "make_tables.py"),
+            "--out",
+            str(out),
+            "--tracking-uri",
+            uri,
+            "--seeds",
+            "1",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert rc.returncode == 0, rc.stderr[-3000:]
 
     client = MlflowClient(tracking_uri=uri)
@@ -200,11 +261,16 @@ def test_smoke_table_sweep_then_report(tiny_dataset, tmp_path):
             ours = df[(df.row == row) & (df.source == "ours")].iloc[0]
             assert ours.n == len(mine) == 1 and ours.status == "ok"
             for col in spec.columns:
+                if col not in mine[0].data.metrics:  # the tiny dataset has one test video
+                    assert math.isnan(ours[f"{col}_mean"]), (row, col)
+                    continue
                 v = [r.data.metrics[col] for r in mine]
                 assert ours[f"{col}_mean"] == pytest.approx(np.mean(v), rel=1e-9), (row, col)
             th = df[(df.row == row) & (df.source == "thesis")].iloc[0]
             for col in spec.columns:
                 assert th[f"{col}_mean"] == TV.TABLES[table][row][col]
+    t46 = pd.read_csv(out / "table_4_6.csv")
+    assert np.isfinite(t46[t46.source == "ours"]["video1/iou_mean"]).all()
     # Rows without runs are shown as missing, with the reason.
     t43 = pd.read_csv(out / "table_4_3.csv")
     assert set(t43[t43.source == "ours"].status) == {"missing"}
