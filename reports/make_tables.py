@@ -258,7 +258,7 @@ def table_4_9(rep: Report, out: Path, runs: pd.DataFrame, n_seeds: int) -> None:
         fmt(TV.TABLE_4_9[r]["size_MB"], 3) for r, _ in spec.rows
     ]
     body = [runs_p, runs_b, full_p, full_b, whole_row, th_p, th_b]
-    notes = [r.note for r in ours if r.note]
+    notes = [f"{r.label}: {r.note}" for r in ours if r.note]
     caption = "Table 4.9: memory usage across backbones"
     csv = pd.DataFrame(
         [dict(zip(["quantity", *[r for r, _ in spec.rows]], b, strict=False)) for b in body]
