@@ -473,14 +473,20 @@ class SwiftTrackOptunaSweeper(Sweeper):
                 experiment_id = client.create_experiment(name)
             except MlflowException:  # Created by a cooperating process meanwhile.
                 experiment_id = client.get_experiment_by_name(name).experiment_id
-        runs = client.search_runs(
-            [experiment_id],
-            filter_string=(
-                f"tags.`swifttrack.optuna_study` = '{self.study_name}' "
-                "and tags.`swifttrack.role` = 'optuna_parent'"
-            ),
-            max_results=1,
-        )
+
+        def parents() -> list[Any]:
+            runs = client.search_runs(
+                [experiment_id],
+                filter_string=(
+                    f"tags.`swifttrack.optuna_study` = '{self.study_name}' "
+                    "and tags.`swifttrack.role` = 'optuna_parent'"
+                ),
+                max_results=100,
+            )
+            # The oldest one wins; every process picks the same.
+            return sorted(runs, key=lambda r: (r.info.start_time, r.info.run_id))
+
+        runs = parents()
         if runs:
             run_id = runs[0].info.run_id
         else:
@@ -492,8 +498,13 @@ class SwiftTrackOptunaSweeper(Sweeper):
                     "swifttrack.role": "optuna_parent",
                 },
             )
-            run_id = run.info.run_id
-            log.info("Created MLflow parent run %s in experiment %r.", run_id, name)
+            # Cooperating processes started at once each create one: settle, keep the oldest.
+            time.sleep(1.0)
+            run_id = parents()[0].info.run_id
+            if run_id != run.info.run_id:
+                client.delete_run(run.info.run_id)
+            else:
+                log.info("Created MLflow parent run %s in experiment %r.", run_id, name)
         study.set_user_attr(MLFLOW_PARENT_ATTR, run_id)
         return run_id, uri
 
