@@ -12,6 +12,10 @@ terrible_on: -1
 nan_on: -1
 raise_on: -1
 multi: false
+# One MLflow run per trial (tracking URI: MLFLOW_TRACKING_URI, else the sweeper's).
+mlflow: false
+mlflow_experiment: toy_runs
+optuna_trial: null
 
 hydra:
   sweeper:
