@@ -282,6 +282,11 @@ def table_4_9(rep: Report, out: Path, runs: pd.DataFrame, n_seeds: int) -> None:
 # --------------------------------------------------------------------------------------
 
 
+def _speed(x: float, key: str, nd: int) -> str:
+    """A timing cell: variances too small for the thesis's 5 decimals in scientific form."""
+    return f"{x:.2e}" if key == "var_s" and 0 < x < 1e-4 else fmt(x, nd)
+
+
 def speed_tables(rep: Report, out: Path, bench_csv: Path) -> None:
     caption = "Table 4.12: batch-1 inference time per backbone (64x64)"
     rep.heading(caption, 3)
@@ -305,7 +310,10 @@ def speed_tables(rep: Report, out: Path, bench_csv: Path) -> None:
             for key, lab, nd in qty:
                 body.append(
                     [f"{lab}, ours {dev} {preset} {mode}"]
-                    + [fmt(float(by[b][key]), nd) if b in by else "not measured" for b in backbones]
+                    + [
+                        _speed(float(by[b][key]), key, nd) if b in by else "not measured"
+                        for b in backbones
+                    ]
                 )
             rows_csv += [
                 {"source": f"ours {dev} {preset} {mode}", **r.to_dict()} for _, r in g.iterrows()
@@ -394,7 +402,7 @@ def run_figures(rep: Report, out: Path, client, runs: pd.DataFrame) -> None:
         if r is None:
             rep.para(f"Fig. {fig} ({what}): missing, no finished run of table {table} row {row}.")
             continue
-        path = figs / f"fig_{fig.replace('.', '_')}_{row}_video{video}.png"
+        path = figs / f"fig_{fig.replace('.', '_')}_{row}.png"
         got, used = _figures.download_strip(client, r["run_id"], video, path)
         if got is None:
             rep.para(
