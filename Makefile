@@ -11,7 +11,7 @@ $(BIN)/python:
 
 install: $(BIN)/python
 	# torch is pinned below 2.14 so pip takes the CPU wheel (see README for CUDA builds).
-	$(BIN)/pip install -q -e ".[dev]"
+	$(BIN)/pip install -q -e ".[dev,cluster]"
 
 run: install
 	$(BIN)/python src/train.py
