@@ -19,6 +19,31 @@ from swifttrack.config import mask_secrets
 
 log = logging.getLogger(__name__)
 
+#: Attempts of one MLflow call before it raises; the waits between them (1, 2, 4, 8, 10 s)
+#: ride out a tracking server restart of up to ~25 s on top of MLflow's own HTTP retries
+#: (``MLFLOW_HTTP_REQUEST_MAX_RETRIES`` / ``MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR``).
+RETRY_ATTEMPTS = 6
+
+
+def retry_call(fn, *args, **kwargs):
+    """Call ``fn`` and retry it on any error (a tracking server restarting), then raise."""
+    delay = 1.0
+    for attempt in range(RETRY_ATTEMPTS):
+        try:
+            return fn(*args, **kwargs)
+        except Exception as err:  # noqa: BLE001 - any transport error
+            if attempt == RETRY_ATTEMPTS - 1:
+                raise
+            log.warning(
+                "MLflow call %s failed (%s); retrying in %.0f s",
+                getattr(fn, "__name__", fn),
+                mask_secrets(str(err))[:300],
+                delay,
+            )
+            time.sleep(delay)
+            delay = min(delay * 2, 10.0)
+    return None
+
 
 def _sqlite_path(uri: str) -> Path | None:
     if uri.startswith("sqlite:///"):
@@ -55,12 +80,12 @@ def init_store(tracking_uri: str, experiment: str):
     with _store_lock(tracking_uri):
         mlflow.set_tracking_uri(tracking_uri)
         client = MlflowClient(tracking_uri=tracking_uri)
-        exp = client.get_experiment_by_name(experiment)
+        exp = retry_call(client.get_experiment_by_name, experiment)
         if exp is None:
             try:
                 exp_id = client.create_experiment(experiment)
             except Exception:  # created meanwhile by another host on a server store
-                exp = client.get_experiment_by_name(experiment)
+                exp = retry_call(client.get_experiment_by_name, experiment)
                 if exp is None:
                     raise
                 exp_id = exp.experiment_id
@@ -96,24 +121,12 @@ class RunLogger:
         all_tags = {k: mask_secrets(str(v)) for k, v in tags.items()}
         if parent_run_id:
             all_tags["mlflow.parentRunId"] = parent_run_id
-        run = client.create_run(experiment_id, tags=all_tags, run_name=run_name)
+        run = retry_call(client.create_run, experiment_id, tags=all_tags, run_name=run_name)
         return cls(client, run.info.run_id)
 
     def _retry(self, fn, *args, **kwargs):
         """Retry a call a few times (a tracking server restarting), then raise."""
-        delay = 1.0
-        for attempt in range(6):
-            try:
-                return fn(*args, **kwargs)
-            except Exception as err:  # noqa: BLE001 - any transport error
-                if attempt == 5:
-                    raise
-                log.warning(
-                    "MLflow call %s failed (%s); retrying in %.0f s", fn.__name__, err, delay
-                )
-                time.sleep(delay)
-                delay = min(delay * 2, 10.0)
-        return None
+        return retry_call(fn, *args, **kwargs)
 
     def log_params(self, params: Mapping[str, str]) -> None:
         from mlflow.entities import Param
