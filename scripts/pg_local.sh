@@ -14,6 +14,10 @@
 #   PG_LOCAL_DB        database owned by that role, default swifttrack
 #   PG_LOCAL_PASSWORD  its password, default: random, kept in $PG_LOCAL_DIR/password (mode 600)
 #   PG_BIN             folder of initdb/pg_ctl, default the newest /usr/lib/postgresql/*/bin
+#   PG_LOCAL_LISTEN    address to listen on, default 127.0.0.1 (loopback only). Only when
+#                      told: e.g. the head node's cluster address, with PG_LOCAL_ALLOW_CIDR
+#   PG_LOCAL_ALLOW_CIDR  extra client network allowed by pg_hba.conf (scram-sha-256), e.g.
+#                      10.0.0.0/16; default none
 #
 # The server listens on 127.0.0.1 only (listen_addresses), TCP logins need the password
 # (scram-sha-256), the Unix socket lives in the cluster folder. Run as root, the cluster is
@@ -25,6 +29,7 @@ cmd="${1:-start}"
 PG_LOCAL_DIR="${PG_LOCAL_DIR:-/tmp/swifttrack-pg-$(id -un)}"
 PG_LOCAL_USER="${PG_LOCAL_USER:-swifttrack}"
 PG_LOCAL_DB="${PG_LOCAL_DB:-swifttrack}"
+PG_LOCAL_LISTEN="${PG_LOCAL_LISTEN:-127.0.0.1}"
 
 die() { echo "pg_local: $*" >&2; exit 1; }
 
@@ -77,9 +82,12 @@ start() {
       -E UTF8 --no-instructions >"$PG_LOCAL_DIR/initdb.log" 2>&1 \
       || { cat "$PG_LOCAL_DIR/initdb.log" >&2; die "initdb failed"; }
   fi
+  if [[ -n "${PG_LOCAL_ALLOW_CIDR:-}" ]] && ! grep -q "$PG_LOCAL_ALLOW_CIDR" "$data/pg_hba.conf"; then
+    echo "host all all $PG_LOCAL_ALLOW_CIDR scram-sha-256" | as_owner tee -a "$data/pg_hba.conf" >/dev/null
+  fi
   if ! as_owner "$bin/pg_ctl" -D "$data" status >/dev/null 2>&1; then
     as_owner "$bin/pg_ctl" -D "$data" -l "$PG_LOCAL_DIR/server.log" -w -t 60 start \
-      -o "-c listen_addresses=127.0.0.1 -p $port -k $sock -c fsync=off -c max_connections=200" \
+      -o "-c listen_addresses=$PG_LOCAL_LISTEN -p $port -k $sock -c fsync=off -c max_connections=200" \
       >/dev/null || { tail -n 20 "$PG_LOCAL_DIR/server.log" >&2; die "pg_ctl start failed"; }
   fi
   local psql=("$bin/psql" -h "$sock" -p "$port" -U pgadmin -d postgres -v ON_ERROR_STOP=1 -qtA)
@@ -102,7 +110,7 @@ export PGPASSWORD='$password'
 export SWIFTTRACK_TEST_PG='postgresql+psycopg://$PG_LOCAL_USER:$password@127.0.0.1:$port/$PG_LOCAL_DB'
 ENV
   )
-  echo "pg_local: PostgreSQL on 127.0.0.1:$port, role $PG_LOCAL_USER, database $PG_LOCAL_DB" \
+  echo "pg_local: PostgreSQL on $PG_LOCAL_LISTEN:$port, role $PG_LOCAL_USER, database $PG_LOCAL_DB" \
     "(postgresql+psycopg://$PG_LOCAL_USER:***@127.0.0.1:$port/$PG_LOCAL_DB); . $PG_LOCAL_DIR/env"
 }
 
