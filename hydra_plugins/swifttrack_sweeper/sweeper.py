@@ -289,6 +289,18 @@ class SwiftTrackOptunaSweeper(Sweeper):
                     if isinstance(value, str):
                         node.sweeper[key] = mask_secrets(value)
 
+    def _close_orphan_runs(self, study: optuna.Study) -> None:
+        """End the MLflow runs of FAILed trials still RUNNING (closing failed during an outage)."""
+        for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,)):
+            if t.user_attrs.get(DISCARDED_ATTR):
+                continue
+            stale = bool(t.user_attrs.get(STALE_ATTR))
+            self._close_mlflow_run(
+                t,
+                "KILLED" if stale else "FAILED",
+                f"optuna trial {t.number}: {t.user_attrs.get(FAIL_REASON_ATTR, 'FAILED')}",
+            )
+
     def _tracking_uri(self) -> str:
         return os.environ.get("MLFLOW_TRACKING_URI") or _absolute_sqlite_url(
             self.mlflow_tracking_uri
@@ -635,6 +647,7 @@ class SwiftTrackOptunaSweeper(Sweeper):
         heartbeat.start()
         try:
             self._run(study, space, custom_fn, storage_url, sweep_dir, mlflow, heartbeat)
+            self._close_orphan_runs(study)
             if mlflow[0]:
                 from mlflow.tracking import MlflowClient
 
