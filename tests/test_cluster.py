@@ -341,6 +341,7 @@ def test_killed_worker_noticed_by_another_and_trial_rerun(
 def test_pg_local_script_is_loopback_only() -> None:
     """scripts/pg_local.sh binds 127.0.0.1 and never echoes the password."""
     text = (Path(__file__).parents[1] / "scripts" / "pg_local.sh").read_text()
-    assert "listen_addresses=127.0.0.1" in text
+    assert 'PG_LOCAL_LISTEN="${PG_LOCAL_LISTEN:-127.0.0.1}"' in text
+    assert "listen_addresses=$PG_LOCAL_LISTEN" in text
     assert "scram-sha-256" in text
     assert shutil.which("bash")
