@@ -1,6 +1,7 @@
 # SwiftTrack training. Defaults follow the thesis's best setting (flownets, essential,
 # rlw, jitter, 64x64, training pairs at a 10-frame gap; thesis 4.1.1, 4.3, 4.4).
 defaults:
+  - _self_
   - paths: default
   - data: synthetic
   - backbone: flownets
@@ -14,7 +15,6 @@ defaults:
   - experiment: null
   - sweeps: null
   - debug: null
-  - _self_
   - override hydra/job_logging: default
 
 task_name: train

@@ -1,11 +1,16 @@
-max_epochs: 40
-batch_size: 512          # thesis 4.3
+# The CPU recipe: what makes the compact model beat the identity tracker within the
+# 15-minute budget of `python src/train.py` on 2 cores. The thesis's own recipe (batch 512,
+# lr 1e-4) is `trainer=thesis`: with the synthetic dataset's ~6,500 training pairs it takes
+# only ~13 steps an epoch, and on CPU the network stays a copy of its input (thesis 4.1.1)
+# for the whole budget, so the default trades it for more, smaller steps.
+max_epochs: 200
+batch_size: 64
 val_batch_size: 64       # thesis 4.3
-lr: 1.0e-4               # Adam, thesis 4.3
+lr: 1.0e-3
 weight_decay: 0.0
 patience: 20             # early stopping on the S-10F validation loss (thesis 4.3)
 precision: fp32          # fp32 | bf16 (autocast + channels-last)
-max_time_min: null       # stop training after this many minutes (null = no limit)
+max_time_min: 9          # stop training after this many minutes (null = no limit)
 limit_train_batches: null
 num_threads: null        # torch intra-op threads (null = all cores)
 accelerator: auto        # auto | cpu | gpu

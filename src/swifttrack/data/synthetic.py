@@ -88,7 +88,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: Bump whenever the generator's output changes for a given config (invalidates caches).
-GENERATOR_VERSION = 3
+GENERATOR_VERSION = 5
 SPLITS = ("train", "val", "test")
 _BG_SIZE = (1152, 1536)  # background texture (h, w), px
 
@@ -120,10 +120,16 @@ class SyntheticConfig:
 
     name: str = "default"
     seed: int = 0
-    train_scenes: int = 16
-    train_frames: int = 150
-    val_scenes: int = 4
-    val_frames: int = 150
+    # Many independent scenes rather than few long ones: a network trained on 16 (or 64)
+    # long scenes memorised each scene's motion and lost to the identity tracker on
+    # held-out scenes. So train and val scenes are short trajectories of which only the
+    # keyframes the pairs need are rendered (sparse im_ids are valid BOP).
+    train_scenes: int = 1200
+    train_frames: int = 11
+    val_scenes: int = 160
+    val_frames: int = 11
+    train_keyframes: tuple[int, ...] = (0, 10)
+    val_keyframes: tuple[int, ...] = (0, 1, 10)
     test_videos: int = 3
     test_frames: int = 300
     min_objects: int = 3
@@ -133,8 +139,8 @@ class SyntheticConfig:
     image_ext: str = "jpg"
     jpg_quality: int = 90
     speed_scale: float = 1.0
-    min_depth_mm: float = 500.0
-    max_depth_mm: float = 1300.0
+    min_depth_mm: float = 650.0
+    max_depth_mm: float = 1500.0
     workers: int = 0
 
     @classmethod
@@ -148,6 +154,8 @@ class SyntheticConfig:
             val_frames=24,
             test_videos=1,
             test_frames=40,
+            train_keyframes=(),
+            val_keyframes=(),
             min_objects=3,
             max_objects=4,
             workers=1,
@@ -156,16 +164,27 @@ class SyntheticConfig:
 
     @classmethod
     def default(cls, **overrides: Any) -> SyntheticConfig:
-        """Default preset: 16 train x 150, 4 val x 150, 3 test videos x 300 frames."""
+        """Default preset: 1200 train and 160 val keyframe scenes, 3 test videos x 300 frames."""
         return cls(**overrides)
 
     def scenes(self, split: str) -> tuple[int, int]:
-        """(number of scenes, frames per scene) of a split."""
+        """(number of scenes, frames per scene trajectory) of a split."""
         return {
             "train": (self.train_scenes, self.train_frames),
             "val": (self.val_scenes, self.val_frames),
             "test": (self.test_videos, self.test_frames),
         }[split]
+
+    def rendered_frames(self, split: str) -> list[int]:
+        """Frame indices rendered per scene of a split (keyframes, or every frame)."""
+        F = self.scenes(split)[1]
+        keys = {"train": self.train_keyframes, "val": self.val_keyframes}.get(split, ())
+        if not keys:
+            return list(range(F))
+        bad = [k for k in keys if not 0 <= k < F]
+        if bad:
+            raise ValueError(f"synthetic {split}_keyframes must lie in [0, {F}), got {bad}")
+        return sorted(set(int(k) for k in keys))
 
 
 PRESETS = {"tiny": SyntheticConfig.tiny, "default": SyntheticConfig.default}
@@ -273,10 +292,11 @@ def plan_scene(cfg: SyntheticConfig, split: str, scene_id: int) -> ScenePlan:
         candidates.insert(0, followed)
 
     # Camera: gentle hand-held-like motion about the world origin (world = mean camera).
-    cam_rot = _smooth(rng, F, 3, 0.03 * s, 250, 700)  # rad
+    # As in YCB-Video, the hand-held camera makes most of the motion; objects drift slowly.
+    cam_rot = _smooth(rng, F, 3, 0.035 * s, 250, 700)  # rad
     cam_rot += _smooth(rng, F, 3, 0.0015 * s, 12, 30)  # small shake
     R_w2c = Rotation.from_rotvec(cam_rot).as_matrix()
-    t_w2c = _smooth(rng, F, 3, 24.0 * s, 250, 700)  # mm
+    t_w2c = _smooth(rng, F, 3, 40.0 * s, 250, 700)  # mm
 
     chosen: list[int] = []
     centres: list[np.ndarray] = []  # (F, 3) world trajectories
@@ -304,7 +324,7 @@ def plan_scene(cfg: SyntheticConfig, split: str, scene_id: int) -> ScenePlan:
                     z_lo = max(z_lo, centres[0][:, 2].max() + radii[0] + r + 20)
                 z = rng.uniform(z_lo, max(cfg.max_depth_mm, z_lo + 100))
             p0 = z * np.linalg.solve(K, np.array([u, v, 1.0]))
-            traj = p0 + _smooth(rng, F, 3, 22.0 * s, 200, 600) * np.array([1.0, 1.0, 1.5])
+            traj = p0 + _smooth(rng, F, 3, 12.0 * s, 200, 600) * np.array([1.0, 1.0, 1.5])
             ok = all(
                 np.linalg.norm(traj - c, axis=1).min() > r + rc + 10.0
                 for c, rc in zip(centres, radii, strict=True)
@@ -317,7 +337,7 @@ def plan_scene(cfg: SyntheticConfig, split: str, scene_id: int) -> ScenePlan:
             )
             continue
         R0 = Rotation.random(random_state=rng)
-        omega = _smooth(rng, F, 3, 0.4 * s, 150, 500)  # rad, axis-angle in world
+        omega = _smooth(rng, F, 3, 0.1 * s, 150, 500)  # rad, axis-angle in world
         R_traj = (Rotation.from_rotvec(omega) * R0).as_matrix()
         chosen.append(oid)
         centres.append(traj)
@@ -387,7 +407,9 @@ def _background_texture(seed: int) -> np.ndarray:
     return cv2.addWeighted(img, 0.7, detail, 0.3, 0.0)
 
 
-def render_scene(plan: ScenePlan, scene_dir: Path, cfg: SyntheticConfig) -> int:
+def render_scene(
+    plan: ScenePlan, scene_dir: Path, cfg: SyntheticConfig, frames: list[int] | None = None
+) -> int:
     """Renders and writes one planned scene as a BOP scene directory.
 
     Args:
@@ -401,9 +423,9 @@ def render_scene(plan: ScenePlan, scene_dir: Path, cfg: SyntheticConfig) -> int:
     assets = [_render.build_asset(int(o)) for o in plan.obj_ids]
     bg_tex = _background_texture(plan.bg_seed)
     writer = SceneWriter(scene_dir, image_ext=f".{cfg.image_ext}", jpg_quality=cfg.jpg_quality)
-    F = plan.R_m2c.shape[0]
+    frames = list(range(plan.R_m2c.shape[0])) if frames is None else frames
     W, H = cfg.width, cfg.height
-    for f in range(F):
+    for f in frames:
         Hbg = _render.background_homography(
             plan.R_w2c[f], plan.t_w2c[f], plan.K, plan.bg_origin_w, plan.bg_du_w, plan.bg_dv_w
         )
@@ -429,14 +451,14 @@ def render_scene(plan: ScenePlan, scene_dir: Path, cfg: SyntheticConfig) -> int:
             px_count_visib=out.px_count_visib,
         )
     writer.close()
-    return F
+    return len(frames)
 
 
 def _scene_job(args: tuple[str, SyntheticConfig, str, int]) -> tuple[str, int, int]:
     root, cfg, split, scene_id = args
     cv2.setNumThreads(1)
     plan = plan_scene(cfg, split, scene_id)
-    n = render_scene(plan, Path(root) / split / f"{scene_id:06d}", cfg)
+    n = render_scene(plan, Path(root) / split / f"{scene_id:06d}", cfg, cfg.rendered_frames(split))
     return split, scene_id, n
 
 
@@ -504,8 +526,8 @@ def generate(
             for split in SPLITS
             for sid in range(1, cfg.scenes(split)[0] + 1)
         ]
-        jobs.sort(key=lambda j: -cfg.scenes(j[2])[1])  # longest first: better balance
-        total = sum(cfg.scenes(j[2])[1] for j in jobs)
+        jobs.sort(key=lambda j: -len(cfg.rendered_frames(j[2])))  # longest first: balance
+        total = sum(len(cfg.rendered_frames(j[2])) for j in jobs)
         workers = cfg.workers or min(os.cpu_count() or 1, 8)
         workers = max(1, min(workers, len(jobs)))
         with tqdm(total=total, unit="frame", disable=not progress, desc="synthetic") as bar:
@@ -680,7 +702,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     generate(args.out, cfg, progress=True, overwrite=args.overwrite)
     dt = time.perf_counter() - t0
-    n = sum(cfg.scenes(s)[0] * cfg.scenes(s)[1] for s in SPLITS)
+    n = sum(cfg.scenes(s)[0] * len(cfg.rendered_frames(s)) for s in SPLITS)
     print(f"generated {args.out} ({n} frames) in {dt:.1f} s = {n / dt:.1f} frames/s")
     if args.stats:
         print(json.dumps(dataset_stats(args.out), indent=2))

@@ -65,13 +65,24 @@ def dataset_root(cfg: DictConfig, progress: bool = True) -> Path:
     return ensure_dataset(Path(cfg.paths.data_dir), syn, progress=progress)
 
 
+def dataset_fingerprint(root: Path) -> str:
+    """Short hash of a dataset's identity: its path and the size and mtime of every
+    annotation file, so caches of a regenerated or edited dataset are never reused."""
+    root = Path(root).resolve()
+    parts: list = [str(root)]
+    for f in sorted(root.glob("*/*/scene_*.json")) + sorted(root.glob("models/models_info.json")):
+        st = f.stat()
+        parts.append((str(f.relative_to(root)), st.st_size, st.st_mtime_ns))
+    return cache_key(parts)
+
+
 def build_data(cfg: DictConfig, progress: bool = True) -> TrainData:
     """Open the dataset, select pairs (manifests), build or reuse the context caches."""
     d = cfg.data
     root = dataset_root(cfg, progress)
     S = int(cfg.input_size)
     resolution = int(round(S * d.context_scale / (1 + d.enlarge)))
-    cache_dir = Path(cfg.paths.cache_dir) / f"{root.name}_{cache_key(str(root.resolve()))}"
+    cache_dir = Path(cfg.paths.cache_dir) / f"{root.name}_{dataset_fingerprint(root)}"
 
     def pairs_and_cache(split: str, gap: int, max_pairs: int | None, seed: int):
         ds = BopDataset.open(root, split)
