@@ -14,7 +14,7 @@ install: $(BIN)/python
 	$(BIN)/pip install -q -e ".[dev,cluster]"
 
 run: install
-	$(BIN)/python src/train.py
+	$(BIN)/python src/reproduce.py
 
 test: install
 	$(BIN)/python -m pytest -q
