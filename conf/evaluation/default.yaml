@@ -1,7 +1,11 @@
 # Final evaluation after training.
 val_sets: [ssf, dsf, s10f, d10f]
 val_seed: 1234           # fixed jitter of DSF / D-10F
-propagation: true        # video protocol (thesis 4.2): estimator every `period` frames
+# Video protocol (thesis 4.2): the estimator (oracle = ground truth) resets box and pose
+# every `period` frames, SwiftTrack propagates its own output in between.
+propagation: true
 period: 30
-videos: null             # null = every test video of the dataset
+videos: null             # null = every test video; an int n = the first n; or a list of scene ids
+objects: null            # null = the object each video follows (videos.json)
 max_frames: null         # null = whole video
+inference_mode: eager    # eager | bf16 | compile | fast
