@@ -27,18 +27,11 @@ def _plt():
 def instance_pairs(scene, gap: int) -> tuple[np.ndarray, np.ndarray]:
     """Instance indices ``(a, b)`` of the same object ``gap`` image ids apart, both at least
     partly visible (the pairs :func:`swifttrack.data.synthetic.centre_shifts` measures)."""
-    a, b = [], []
-    index_of = {int(im): i for i, im in enumerate(scene.im_ids)}
-    for oid in np.unique(scene.obj_id):
-        by_frame = {int(scene.inst_im[n]): int(n) for n in scene.instances_of(int(oid))}
-        for f, n in by_frame.items():
-            g = index_of.get(int(scene.im_ids[f]) + gap)
-            if g is not None and g in by_frame:
-                m = by_frame[g]
-                if scene.visib_fract[n] > 0 and scene.visib_fract[m] > 0:
-                    a.append(n)
-                    b.append(m)
-    return np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
+    from swifttrack.data.pairs import instance_pairs as _all_pairs
+
+    a, b = _all_pairs(scene, gap)
+    keep = (scene.visib_fract[a] > 0) & (scene.visib_fract[b] > 0)
+    return a[keep], b[keep]
 
 
 def crop_outcomes(box_prev: np.ndarray, box_now: np.ndarray, enlarge: float) -> np.ndarray:

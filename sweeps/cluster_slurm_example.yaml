@@ -1,5 +1,5 @@
 # @package _global_
-# Worked example: one study on a SLURM cluster (docs/CLUSTER.md). The sweeper runs on a login
+# Worked example: one study on a SLURM cluster (README: Running on a cluster). The sweeper runs on a login
 # node (or in its own SLURM job); every trial is one SLURM job started by hydra-submitit-launcher
 # (`submitit_slurm`). The study lives in PostgreSQL, the runs in an MLflow tracking server.
 #

@@ -119,6 +119,28 @@ def _box_cxcywh(xywh: np.ndarray) -> np.ndarray:
     return np.stack([x + 0.5 * w, y + 0.5 * h, w, h], axis=-1)
 
 
+def instance_pairs(scene, gap: int) -> tuple[np.ndarray, np.ndarray]:
+    """Instances of the same object ``gap`` image ids apart in one scene.
+
+    Args:
+        scene: a :class:`swifttrack.data.bop.BopScene`.
+        gap: image-id difference k >= 1.
+
+    Returns:
+        ``(a, b)``: (M,) instance indices at t-k and at t, in scene order.
+    """
+    index_of = {int(v): i for i, v in enumerate(scene.im_ids)}
+    inst_at = {(int(f), int(o)): n for n, (f, o) in enumerate(zip(scene.inst_im, scene.obj_id))}
+    a, b = [], []
+    for n, (f, o) in enumerate(zip(scene.inst_im, scene.obj_id)):
+        f_cur = index_of.get(int(scene.im_ids[f]) + gap)
+        m = None if f_cur is None else inst_at.get((f_cur, int(o)))
+        if m is not None:
+            a.append(n)
+            b.append(m)
+    return np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
+
+
 def build_pairs(
     dataset,
     gap: int,
@@ -165,18 +187,10 @@ def build_pairs(
     n_low_visib = 0
     for si, scene in enumerate(dataset.scenes):
         im_ids = np.asarray(scene.im_ids)
-        index_of = {int(v): i for i, v in enumerate(im_ids)}
-        # (frame index, obj_id) -> instance index
-        inst_at = {(int(f), int(o)): n for n, (f, o) in enumerate(zip(scene.inst_im, scene.obj_id))}
         boxes = scene.bbox_obj if box == "obj" else scene.bbox_visib
         scene_rows = []
-        for n, (f, o) in enumerate(zip(scene.inst_im, scene.obj_id)):
-            f_cur = index_of.get(int(im_ids[f]) + gap)
-            if f_cur is None:
-                continue
-            m = inst_at.get((f_cur, int(o)))
-            if m is None:
-                continue
+        for n, m in zip(*instance_pairs(scene, gap)):
+            f, f_cur, o = int(scene.inst_im[n]), int(scene.inst_im[m]), int(scene.obj_id[n])
             ok_visib = scene.visib_fract[n] >= min_visib and scene.visib_fract[m] >= min_visib
             ok_size = min(boxes[n][2:].min(), boxes[m][2:].min()) >= min_box_px
             if not (ok_visib and ok_size):

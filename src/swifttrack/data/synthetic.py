@@ -616,23 +616,13 @@ def centre_shifts(scene: Any, gap: int) -> np.ndarray:
         (M,) float64 shifts of the bbox_obj centre, px, over instance pairs whose both
         instances are at least partly visible.
     """
-    out = []
-    index_of = {int(im): i for i, im in enumerate(scene.im_ids)}
+    from swifttrack.data.pairs import instance_pairs
+
+    a, b = instance_pairs(scene, gap)
+    keep = (scene.visib_fract[a] > 0) & (scene.visib_fract[b] > 0)
+    a, b = a[keep], b[keep]
     c = scene.bbox_obj[:, :2] + scene.bbox_obj[:, 2:] / 2
-    for oid in np.unique(scene.obj_id):
-        idx = scene.instances_of(int(oid))
-        by_frame = {int(scene.inst_im[n]): n for n in idx}
-        a, b = [], []
-        for f, n in by_frame.items():
-            g = index_of.get(int(scene.im_ids[f]) + gap)
-            if g is not None and g in by_frame:
-                m = by_frame[g]
-                if scene.visib_fract[n] > 0 and scene.visib_fract[m] > 0:
-                    a.append(n)
-                    b.append(m)
-        if a:
-            out.append(np.linalg.norm(c[b] - c[a], axis=1))
-    return np.concatenate(out) if out else np.zeros(0)
+    return np.linalg.norm(c[b] - c[a], axis=1).astype(np.float64)
 
 
 def dataset_stats(root: Path) -> dict[str, Any]:
