@@ -1,10 +1,12 @@
-# SwiftTrack training. Defaults follow the thesis's best setting (flownets, essential,
-# rlw, jitter, 64x64, training pairs at a 10-frame gap; thesis 4.1.1, 4.3, 4.4).
+# SwiftTrack training. Defaults follow the thesis's best setting (essential, rlw, jitter,
+# 64x64, training pairs at a 10-frame gap; thesis 4.1.1, 4.3, 4.4) except the backbone: the
+# compact lightflow learns within the CPU budget where the compact flownets (from scratch,
+# no pretrained FlowNetS here) still copies its input; `backbone=flownets` for the thesis's.
 defaults:
   - _self_
   - paths: default
   - data: synthetic
-  - backbone: flownets
+  - backbone: lightflow
   - model: compact
   - loss: essential
   - balancer: rlw

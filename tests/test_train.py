@@ -119,7 +119,7 @@ def test_misspelt_group_value_lists_options(tiny_dataset):
 def test_input_size_the_backbone_cannot_take(tiny_dataset, out_dir):
     from swifttrack.training.run import train
 
-    cfg = _cfg(tiny_dataset, "input_size=96")
+    cfg = _cfg(tiny_dataset, "backbone=flownets", "input_size=96")
     with pytest.raises(ValueError, match="flownets"):
         train(cfg)
     assert not (out_dir / "mlflow.db").exists()  # failed before any run was started
@@ -146,7 +146,7 @@ def test_smoke_training_logs_everything(tiny_dataset, out_dir):
         "git_commit",
     ):
         assert tag in run.data.tags
-    assert run.data.tags["backbone"] == "flownets" and run.data.tags["loss"] == "essential"
+    assert run.data.tags["backbone"] == "lightflow" and run.data.tags["loss"] == "essential"
     assert run.data.params["loss.theta"] == str(cfg.loss.theta)
     m = run.data.metrics
     for s in ("ssf", "dsf", "s10f", "d10f"):

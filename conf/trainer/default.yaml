@@ -8,6 +8,7 @@ batch_size: 64
 val_batch_size: 64       # thesis 4.3
 lr: 1.0e-3
 weight_decay: 0.0
+grad_clip_norm: 5.0        # clip the network's gradient norm (null = off)
 patience: 20             # early stopping on the S-10F validation loss (thesis 4.3)
 precision: fp32          # fp32 | bf16 (autocast + channels-last)
 max_time_min: 9          # stop training after this many minutes (null = no limit)

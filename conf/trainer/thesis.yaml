@@ -5,6 +5,7 @@ batch_size: 512
 val_batch_size: 64
 lr: 1.0e-4
 weight_decay: 0.0
+grad_clip_norm: null
 patience: 20
 precision: fp32
 max_time_min: null

@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import torch
 
+MAX_LOG_SCALE = 2.0
+"""Largest |log scale change| decoded (box size, depth): e^2 = 7.4x between two frames."""
+
 
 def xywh_to_xyxy(b: torch.Tensor) -> torch.Tensor:
     """(..., 4) xywh -> (..., 4) xyxy."""
@@ -78,13 +81,17 @@ def decode_box(
     size: torch.Tensor,
     crop_cxcywh: torch.Tensor,
 ) -> torch.Tensor:
-    """Exact inverse of :func:`encode_box`.
+    """Inverse of :func:`encode_box`, exact for size changes below e^``MAX_LOG_SCALE``.
+
+    The log size ratio is clamped to +-``MAX_LOG_SCALE`` (a box 7x larger or smaller
+    between two frames is no tracking target), so an untrained network's output can never
+    overflow ``exp`` into an infinite box and loss.
 
     Returns:
         (B, 4) box at t, cxcywh px.
     """
     c = box_prev_cxcywh[:, :2] + centre * crop_cxcywh[:, 2:]
-    wh = box_prev_cxcywh[:, 2:] * torch.exp(size)
+    wh = box_prev_cxcywh[:, 2:] * torch.exp(size.clamp(-MAX_LOG_SCALE, MAX_LOG_SCALE))
     return torch.cat([c, wh], dim=-1)
 
 

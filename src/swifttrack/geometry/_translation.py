@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import torch
 
+from swifttrack.geometry._boxes import MAX_LOG_SCALE
+
 
 def encode_translation(t_prev: torch.Tensor, t_cur: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """Disentangled translation change from t-k to t.
@@ -28,7 +30,9 @@ def encode_translation(t_prev: torch.Tensor, t_cur: torch.Tensor, K: torch.Tenso
 
 
 def decode_translation(t_prev: torch.Tensor, v: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Apply a disentangled translation change; exact inverse of :func:`encode_translation`.
+    """Apply a disentangled translation change; inverse of :func:`encode_translation`,
+    exact for depth ratios below e^``MAX_LOG_SCALE`` (``vz`` is clamped, so no output of
+    an untrained network sends the object to infinity or behind the camera).
 
     Args:
         t_prev: (B, 3) translation at t-k, mm.
@@ -39,7 +43,7 @@ def decode_translation(t_prev: torch.Tensor, v: torch.Tensor, K: torch.Tensor) -
         (B, 3) translation at t, mm.
     """
     fx, fy = K[:, 0, 0], K[:, 1, 1]
-    z_cur = t_prev[:, 2] * torch.exp(-v[:, 2])
+    z_cur = t_prev[:, 2] * torch.exp(-v[:, 2].clamp(-MAX_LOG_SCALE, MAX_LOG_SCALE))
     x_cur = (v[:, 0] / fx + t_prev[:, 0] / t_prev[:, 2]) * z_cur
     y_cur = (v[:, 1] / fy + t_prev[:, 1] / t_prev[:, 2]) * z_cur
     return torch.stack([x_cur, y_cur, z_cur], dim=-1)

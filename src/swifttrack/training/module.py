@@ -30,6 +30,7 @@ class SwiftTrackModule(pl.LightningModule):
         val_names: names of the validation dataloaders, in order (``ssf``, ...).
         lr: Adam learning rate; weight_decay: Adam weight decay.
         channels_last: feed channels-last inputs (with bf16 precision).
+        grad_clip_norm: clip the network's gradient norm to this value (None: no clipping).
     """
 
     def __init__(
@@ -41,6 +42,7 @@ class SwiftTrackModule(pl.LightningModule):
         lr: float = 1e-4,
         weight_decay: float = 0.0,
         channels_last: bool = False,
+        grad_clip_norm: float | None = None,
     ):
         super().__init__()
         self.automatic_optimization = False
@@ -51,6 +53,7 @@ class SwiftTrackModule(pl.LightningModule):
         self.lr = lr
         self.weight_decay = weight_decay
         self.channels_last = channels_last
+        self.grad_clip_norm = grad_clip_norm
         self.shared_params = list(model.backbone.parameters()) + list(model.fc.parameters())
         self.task_params = list(model.heads.parameters())
         self._train_sums: dict[str, float] = {}
@@ -82,6 +85,8 @@ class SwiftTrackModule(pl.LightningModule):
         weights = self.balancer.backward(
             losses, shared_params=self.shared_params, task_params=self.task_params
         )
+        if self.grad_clip_norm:
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.grad_clip_norm)
         opt.step()
         total = float(self.balancer.total({k: v.detach() for k, v in losses.items()}))
         B = batch["image"].shape[0]

@@ -271,6 +271,7 @@ def train(cfg: DictConfig) -> float | list[float]:
             lr=float(cfg.trainer.lr),
             weight_decay=float(cfg.trainer.weight_decay),
             channels_last=cfg.trainer.precision == "bf16",
+            grad_clip_norm=cfg.trainer.get("grad_clip_norm"),
         )
         loaders = _loaders(cfg, data)
         ckpt = ModelCheckpoint(
