@@ -17,7 +17,7 @@ import optuna
 import pytest
 from hydra.core.config_search_path import ConfigSearchPath
 from hydra.core.override_parser.overrides_parser import OverridesParser
-from hydra_plugins.swifttrack_sweeper import SearchSpaceError, parse_search_space
+from hydra_plugins.swifttrack_sweeper import parse_search_space, search_space
 from hydra_plugins.swifttrack_sweeper.searchpath import PROJECT_ROOT, SwiftTrackSearchPathPlugin
 from hydra_plugins.swifttrack_sweeper.sweeper import (
     FAIL_REASON_ATTR,
@@ -75,6 +75,10 @@ def _free_port() -> int:
 # ----------------------------------------------------------------------------- grammar
 
 
+# Hydra's plugin scan re-executes plugin modules in place, rebinding their classes: look
+# SearchSpaceError up on the module at raise-check time, never bind it at import.
+
+
 def _space(**params: object):
     return parse_search_space(params, parser=OverridesParser.create())
 
@@ -124,7 +128,7 @@ def test_grammar_fixed_value_passes_through_and_cli_overrides_params() -> None:
     ],
 )
 def test_grammar_errors_name_param_and_value(value: str, needle: str) -> None:
-    with pytest.raises(SearchSpaceError, match=needle) as info:
+    with pytest.raises(search_space.SearchSpaceError, match=needle) as info:
         _space(bad=value)
     assert "bad" in str(info.value)
 
