@@ -440,7 +440,12 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="dataset for Tables 4.1/4.2, Figs. 4.2-4.4 (default: the runs' dataset_root)",
     )
-    p.add_argument("--split", default="train")
+    p.add_argument(
+        "--split",
+        default="test",
+        help="split for Tables 4.1/4.2 and Figs. 4.2-4.4 (default: test, whose full-length"
+        " videos have every gap; the synthetic train split renders only keyframes 0 and 10)",
+    )
     p.add_argument(
         "--bench-csv", type=Path, default=None, help="default: outputs/bench_inference.csv"
     )
