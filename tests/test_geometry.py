@@ -71,10 +71,12 @@ def test_translation_encode_decode_identity():
     v = G.encode_translation(t_prev, t_cur, K)
     assert torch.allclose(G.decode_translation(t_prev, v, K), t_cur, atol=1e-9)
     # vx is the shift of the projected centre in pixels.
-    uv_prev = G.project_points(torch.zeros(1, 3, dtype=torch.float64), torch.eye(3).double()
-                               .expand(100, 3, 3), t_prev, K)[:, 0]
-    uv_cur = G.project_points(torch.zeros(1, 3, dtype=torch.float64), torch.eye(3).double()
-                              .expand(100, 3, 3), t_cur, K)[:, 0]
+    uv_prev = G.project_points(
+        torch.zeros(1, 3, dtype=torch.float64), torch.eye(3).double().expand(100, 3, 3), t_prev, K
+    )[:, 0]
+    uv_cur = G.project_points(
+        torch.zeros(1, 3, dtype=torch.float64), torch.eye(3).double().expand(100, 3, 3), t_cur, K
+    )[:, 0]
     assert torch.allclose(v[:, :2], uv_cur - uv_prev, atol=1e-9)
     assert torch.allclose(v[:, 2], torch.log(t_prev[:, 2] / t_cur[:, 2]))
 
