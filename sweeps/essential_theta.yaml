@@ -27,7 +27,7 @@ hydra:
       n_startup_trials: 5
       n_warmup_steps: 3
     params:
-      # The objective travels as a fixed override: conf/train.yaml lists `_self_` last, so
-      # its own `objective: d10f/add` would win over a top-level key of this overlay.
+      # The objective travels as a fixed override, so every trial and the study's metric
+      # names (optuna-dashboard) come from this one line.
       objective: d10f/add              # mean ADD (mm) on D-10F, lower is better
       loss.theta: interval(0.01, 0.99)

@@ -33,8 +33,8 @@ hydra:
       n_startup_trials: 5
       n_warmup_steps: 3
     params:
-      # The objective travels as a fixed override: conf/train.yaml lists `_self_` last, so
-      # its own `objective: d10f/add` would win over a top-level key of this overlay.
+      # The objective travels as a fixed override, so every trial and the study's metric
+      # names (optuna-dashboard) come from this one line.
       objective: d10f/add              # mean ADD (mm) on D-10F, lower is better
       loss.beta: tag(log, interval(0.1, 100))     # box size term (log size ratio)
       loss.gamma: tag(log, interval(1, 10000))    # translation term (vx/w, vy/h, vz)

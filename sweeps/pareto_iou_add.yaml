@@ -27,8 +27,8 @@ hydra:
     pruner:
       _target_: optuna.pruners.NopPruner
     params:
-      # The objective travels as a fixed override: conf/train.yaml lists `_self_` last, so
-      # its own `objective: d10f/add` would win over a top-level key of this overlay.
+      # The objective travels as a fixed override, so every trial and the study's metric
+      # names (optuna-dashboard) come from this one line.
       objective: '[d10f/iou, d10f/add]'   # IoU (%), ADD (mm) on D-10F
       loss.theta: interval(0.01, 0.99)
       augmentation.a_m: interval(0.0005, 0.01)   # translation, metres per axis

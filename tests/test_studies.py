@@ -262,6 +262,7 @@ def test_pareto_study_returns_both_objectives_and_writes_the_front(tiny_dataset,
     )
     trials = study.get_trials()
     assert [t.state for t in trials] == [TrialState.COMPLETE] * 2
+    assert study.metric_names == ["d10f/iou", "d10f/add"]  # what optuna-dashboard shows
     runs = {r.info.run_id: r for r in _mlflow_runs(tmp_path)}
     for t in trials:
         m = runs[t.user_attrs["mlflow_run_id"]].data.metrics

@@ -399,6 +399,23 @@ class SwiftTrackOptunaSweeper(Sweeper):
             cfg["search_space"] = _grid_from_space(space)
         return instantiate(cfg)
 
+    def _name_metrics(self, study: optuna.Study) -> None:
+        """Name the study's objectives after the task's ``objective`` key (a swept fixed
+        value or the config's), so optuna-dashboard shows ``d10f/add``, not "Objective 0"."""
+        assert self.config is not None
+        raw = (self.params or {}).get("objective", self.config.get("objective"))
+        if raw is None:
+            return
+        if isinstance(raw, str):
+            names = [n.strip() for n in raw.strip("[]").split(",") if n.strip()]
+        else:
+            names = [str(n) for n in raw]
+        if len(names) == len(self.directions):
+            try:
+                study.set_metric_names(names)
+            except Exception as err:  # noqa: BLE001 - cosmetic; never stop a sweep for it
+                log.warning("could not name the study's metrics %s: %s", names, err)
+
     def _sweep_dir(self) -> Path:
         assert self.config is not None
         if self.sweep_dir_cfg:
@@ -630,6 +647,7 @@ class SwiftTrackOptunaSweeper(Sweeper):
                 f"{[d.name.lower() for d in study.directions]}, but got {self.directions}."
             )
         study.set_user_attr(PRUNER_ATTR, _to_container(self.pruner_cfg))
+        self._name_metrics(study)
         mlflow = self._mlflow_parent_run_id(study) if self.mlflow_parent else ("", "")
 
         sweep_dir = self._sweep_dir()
