@@ -212,3 +212,32 @@ def test_multirun_over_backbones_leaves_three_runs(tiny_dataset, tmp_path):
     cfgs = list((tmp_path / "out" / "multirun").rglob("config_resolved.yaml"))
     assert len(cfgs) == 3
     assert OmegaConf.load(cfgs[0]).trainer.max_epochs == 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "balancer", sorted(p.stem for p in (ROOT / "conf" / "balancer").glob("*.yaml"))
+)
+def test_every_balancer_trains(tiny_dataset, out_dir, balancer):
+    from swifttrack.training.run import train
+
+    cfg = _cfg(
+        tiny_dataset,
+        f"balancer={balancer}",
+        "trainer.max_epochs=1",
+        "trainer.limit_train_batches=2",
+        "evaluation.val_sets=[d10f]",
+        "logger.log_checkpoint=false",
+    )
+    try:
+        import cvxpy  # noqa: F401
+    except ImportError:
+        if balancer == "nashmtl":  # torchjd's NashMTL needs cvxpy: a clear error, no run
+            with pytest.raises(ImportError, match="cvxpy"):
+                train(cfg)
+            return
+    value = train(cfg)
+    assert value == value  # finite objective
+    _, runs = _runs(out_dir)
+    assert runs[0].info.status == "FINISHED" and runs[0].data.tags["balancer"] == balancer
+    assert any(k.startswith("train/weight_") for k in runs[0].data.metrics)

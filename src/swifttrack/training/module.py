@@ -88,7 +88,8 @@ class SwiftTrackModule(pl.LightningModule):
         if self.grad_clip_norm:
             torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.grad_clip_norm)
         opt.step()
-        total = float(self.balancer.total({k: v.detach() for k, v in losses.items()}))
+        with torch.no_grad():  # the uncertainty balancer's log-variances need no graph here
+            total = float(self.balancer.total({k: v.detach() for k, v in losses.items()}))
         B = batch["image"].shape[0]
         for k, v in values.items():
             self._train_sums[f"train/{k}"] = self._train_sums.get(f"train/{k}", 0.0) + v * B
