@@ -401,6 +401,33 @@ def jitter_estimate(
     return {"R_prev": R_bar, "t_prev": t_bar, "box_prev": box}
 
 
+def crop_grid(
+    context_region: torch.Tensor, crop: torch.Tensor, size: int, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
+    """``grid_sample`` grid that cuts axis-aligned crops out of a context image.
+
+    Args:
+        context_region: (B, 4) or (4,) cxcywh px, the image region the context covers.
+        crop: (B, 4) cxcywh px, the regions to cut.
+        size: output side S.
+
+    Returns:
+        (B, S, S, 2) normalised coordinates (``align_corners=False``).
+    """
+    B = crop.shape[0]
+    context_region = context_region.to(dtype).expand(B, 4)
+    crop = crop.to(dtype)
+    scale = crop[:, 2:] / context_region[:, 2:]  # (B, 2)
+    shift = (crop[:, :2] - context_region[:, :2]) / (0.5 * context_region[:, 2:])
+    # Output pixel centres in normalised coordinates (align_corners=False).
+    lin = (torch.arange(size, dtype=dtype) * 2 + 1) / size - 1  # (S,)
+    gx = shift[:, 0:1] + scale[:, 0:1] * lin  # (B, S)
+    gy = shift[:, 1:2] + scale[:, 1:2] * lin  # (B, S)
+    return torch.stack(
+        [gx[:, None, :].expand(B, size, size), gy[:, :, None].expand(B, size, size)], dim=-1
+    )  # (B, S, S, 2), axis-aligned so the affine grid is separable
+
+
 def sample_crops(
     context: torch.Tensor, context_region: torch.Tensor, crop: torch.Tensor, size: int
 ) -> torch.Tensor:
@@ -415,18 +442,7 @@ def sample_crops(
     Returns:
         (B, C, S, S) crops; outside the context is zero.
     """
-    B = context.shape[0]
-    scale = (crop[:, 2:] / context_region[:, 2:]).to(context.dtype)  # (B, 2)
-    shift = ((crop[:, :2] - context_region[:, :2]) / (0.5 * context_region[:, 2:])).to(
-        context.dtype
-    )
-    # Output pixel centres in normalised coordinates (align_corners=False).
-    lin = (torch.arange(size, dtype=context.dtype) * 2 + 1) / size - 1  # (S,)
-    gx = shift[:, 0:1] + scale[:, 0:1] * lin  # (B, S)
-    gy = shift[:, 1:2] + scale[:, 1:2] * lin  # (B, S)
-    grid = torch.stack(
-        [gx[:, None, :].expand(B, size, size), gy[:, :, None].expand(B, size, size)], dim=-1
-    )  # (B, S, S, 2), axis-aligned so the affine grid is separable
+    grid = crop_grid(context_region, crop, size, context.dtype)
     return F.grid_sample(context, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 

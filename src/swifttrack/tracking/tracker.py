@@ -23,6 +23,7 @@ import torch.nn.functional as F
 
 from swifttrack import geometry as G
 from swifttrack.data.bop import BopScene, ObjectModel
+from swifttrack.data.pairs import crop_grid as pairs_crop_grid
 from swifttrack.losses import decode_prediction
 from swifttrack.metrics import add, adi, iou
 from swifttrack.tracking.estimators import Estimate, PoseEstimator
@@ -53,17 +54,8 @@ def crop_grid(crop_cxcywh: torch.Tensor, width: int, height: int, size: int) -> 
     Returns:
         (B, S, S, 2) normalised coordinates (``align_corners=False``).
     """
-    B = crop_cxcywh.shape[0]
-    crop = crop_cxcywh.to(torch.float32)
     region = torch.tensor([0.5 * width, 0.5 * height, width, height], dtype=torch.float32)
-    scale = crop[:, 2:] / region[2:]  # (B, 2)
-    shift = (crop[:, :2] - region[:2]) / (0.5 * region[2:])  # (B, 2)
-    lin = (torch.arange(size, dtype=torch.float32) * 2 + 1) / size - 1  # (S,)
-    gx = shift[:, 0:1] + scale[:, 0:1] * lin  # (B, S)
-    gy = shift[:, 1:2] + scale[:, 1:2] * lin  # (B, S)
-    return torch.stack(
-        [gx[:, None, :].expand(B, size, size), gy[:, :, None].expand(B, size, size)], dim=-1
-    )  # (B, S, S, 2)
+    return pairs_crop_grid(region, crop_cxcywh, size)
 
 
 def crop_pairs(

@@ -48,7 +48,6 @@ class TrainData:
     train: PairSampler
     val: dict[str, PairSampler]
     models: dict
-    test_dataset: BopDataset | None
 
 
 def dataset_root(cfg: DictConfig, progress: bool = True) -> Path:
@@ -84,8 +83,12 @@ def build_data(cfg: DictConfig, progress: bool = True) -> TrainData:
     resolution = int(round(S * d.context_scale / (1 + d.enlarge)))
     cache_dir = Path(cfg.paths.cache_dir) / f"{root.name}_{dataset_fingerprint(root)}"
 
+    opened: dict[str, BopDataset] = {}
+
     def pairs_and_cache(split: str, gap: int, max_pairs: int | None, seed: int):
-        ds = BopDataset.open(root, split)
+        if split not in opened:  # read and validate each split's annotations once
+            opened[split] = BopDataset.open(root, split)
+        ds = opened[split]
         sel = dict(
             split=split,
             gap=gap,
@@ -137,7 +140,7 @@ def build_data(cfg: DictConfig, progress: bool = True) -> TrainData:
             val_jitter if jit else None,
             fixed_seed=int(cfg.evaluation.val_seed) + i,
         )
-    return TrainData(root=root, train=train, val=val, models=train_ds.models, test_dataset=None)
+    return TrainData(root=root, train=train, val=val, models=train_ds.models)
 
 
 def _git_commit() -> str:
