@@ -17,6 +17,8 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 VAL_SETS = ("ssf", "dsf", "s10f", "d10f")
 METRICS = ("iou", "add", "adds")
 PRECISIONS = ("fp32", "bf16")
+# inference.mode / evaluation.inference_mode: export_inference's modes + the fast path.
+INFERENCE_MODES = ("eager", "bf16", "compile", "fast", "fast_compile")
 
 
 def project_root() -> Path:
@@ -160,6 +162,8 @@ def validate(cfg: DictConfig) -> None:
     _check(
         isinstance(ev.period, int) and ev.period >= 1, "evaluation.period", "an int >= 1", ev.period
     )
+    mode = ev.get("inference_mode") or "eager"
+    _check(mode in INFERENCE_MODES, "evaluation.inference_mode", f"one of {INFERENCE_MODES}", mode)
     m = cfg.model
     _check(_number(m.width) and m.width > 0, "model.width", "a number > 0", m.width)
     valid = {f"{s}/{k}" for s in VAL_SETS for k in METRICS} | {"val_loss"}

@@ -11,6 +11,7 @@ from swifttrack.models._registry import (
     register_backbone,
     scale_channels,
 )
+from swifttrack.models._specialise import SpecialisedSwiftTrack, specialise
 from swifttrack.models.flownets import (
     FlowNetSEncoder,
     FlowNetSFull,
@@ -35,6 +36,7 @@ __all__ = [
     "FlowNetSEncoder",
     "FlowNetSFull",
     "LightFlowEncoder",
+    "SpecialisedSwiftTrack",
     "SwiftTrack",
     "VGG16Features",
     "count_macs",
@@ -47,4 +49,5 @@ __all__ = [
     "model_summary",
     "register_backbone",
     "scale_channels",
+    "specialise",
 ]

@@ -57,16 +57,39 @@ def summarize_errors(rows: Sequence[dict]) -> dict[str, float]:
     return {k: float(np.mean([float(r[k]) for r in rows])) for k in ("iou", "add", "adds", "lost")}
 
 
-def make_predict(model: torch.nn.Module, mode: str = "eager", device: str = "cpu") -> PredictFn:
-    """The network's inference function for the tracker (``mode`` as ``inference.mode``:
-    ``eager``, ``bf16``, ``compile`` (:func:`swifttrack.models.export_inference`) or
-    ``fast`` (:mod:`swifttrack.tracking.fast`)).
+def make_predict(
+    model: torch.nn.Module,
+    mode: str = "eager",
+    device: str = "cpu",
+    cache_dir: str | os.PathLike[str] | None = None,
+) -> PredictFn:
+    """The network's inference function for the tracker.
+
+    Args:
+        model: the trained network.
+        mode: as ``inference.mode``: ``eager``, ``bf16``, ``compile``
+            (:func:`swifttrack.models.export_inference`), ``fast`` (AOTInductor) or
+            ``fast_compile`` (torch.compile) of :mod:`swifttrack.tracking.fast` (CPU only).
+        device: ``cpu`` or ``cuda``.
+        cache_dir: where ``fast`` keeps its compiled packages (None = a temporary folder).
+
+    Raises:
+        ValueError: unknown mode, or a ``fast`` mode on a non-CPU device.
     """
+    from swifttrack.config import INFERENCE_MODES
+
+    if mode not in INFERENCE_MODES:
+        raise ValueError(
+            f"config key 'inference.mode' must be one of {INFERENCE_MODES}, got {mode!r}"
+        )
+    if mode in ("fast", "fast_compile") and device != "cpu":
+        raise ValueError(f"inference.mode={mode} is the CPU path, but got {device=}.")
     model = model.to(device).eval()
-    if mode == "fast":
+    if mode in ("fast", "fast_compile"):
         from swifttrack.tracking.fast import fast_inference
 
-        fn = fast_inference(model)
+        backend = "aoti" if mode == "fast" else "compile"
+        fn = fast_inference(model, backend=backend, cache_dir=cache_dir)
     else:
         from swifttrack.models import export_inference
 
@@ -209,7 +232,9 @@ def run_tracking(cfg: Any, out_dir: Path | None = None) -> dict[str, float]:
     obj_ids = None if v.get("obj_ids") is None else [int(o) for o in v.obj_ids]
     est_cfg = OmegaConf.to_container(cfg.estimator, resolve=True)
     estimator = create_estimator(est_cfg, scene, ds.models, obj_ids)
-    predict = make_predict(model, str(cfg.inference.mode), str(cfg.inference.device))
+    predict = make_predict(
+        model, str(cfg.inference.mode), str(cfg.inference.device), cfg.inference.get("cache_dir")
+    )
     if out_dir is None:
         out_dir = Path(cfg.get("output_dir") or os.getcwd())
     o = cfg.outputs

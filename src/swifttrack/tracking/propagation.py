@@ -124,7 +124,8 @@ def evaluate_videos(
     scenes = _select_scenes(ds, videos)
     followed = followed_objects(Path(dataset_root), str(cfg.data.test_split), scenes)
     S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
-    predict = make_predict(model.cpu(), str(ev.get("inference_mode") or "eager"))
+    cache = cfg.paths.cache_dir + "/aoti" if cfg.get("paths") else None
+    predict = make_predict(model.cpu(), str(ev.get("inference_mode") or "eager"), cache_dir=cache)
     folder = Path(out_dir) / "propagation"
     res: dict[str, float] = {}
     for k, scene in enumerate(scenes, start=1):

@@ -1,0 +1,133 @@
+"""The exact specialisation of a network for its input size, and the fast inference path."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from swifttrack.models import SwiftTrack, list_backbones, model_preset, specialise
+from swifttrack.models._specialise import FlattenLinear, used_taps
+from swifttrack.tracking.fast import FastInference, _bucket
+from swifttrack.tracking.pipeline import make_predict
+
+COMPACT = model_preset("compact")
+
+
+@pytest.fixture(autouse=True)
+def _seed() -> None:
+    torch.manual_seed(0)
+
+
+def _trained_like(model: SwiftTrack) -> SwiftTrack:
+    """Non-trivial BN statistics and head weights, so folding and comparisons mean something."""
+    for m in model.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.3, 0.3)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.2, 0.2)
+    for head in model.heads.values():
+        nn.init.normal_(head.weight, std=0.05)
+    return model.eval()
+
+
+def test_used_taps_of_flownets_last_convs() -> None:
+    # conv6: 3x3 stride 2 pad 1 on a 2x2 map reads taps 1..2; conv6_1 on 1x1 only the centre.
+    assert used_taps(2, 3, 2, 1) == (1, 2, 1)
+    assert used_taps(1, 3, 1, 1) == (1, 1, 1)
+    # No tap is dropped where the map is large enough.
+    assert used_taps(8, 3, 1, 1) == (0, 2, 8)
+    assert used_taps(64, 7, 2, 3) == (0, 6, 32)
+
+
+@pytest.mark.parametrize("size", [64, 128])
+@pytest.mark.parametrize("name", list_backbones())
+def test_specialise_is_exact(name: str, size: int) -> None:
+    model = _trained_like(SwiftTrack(name, size, **COMPACT))
+    spec = specialise(model)
+    x = torch.rand(3, 6, size, size)
+    with torch.no_grad():
+        ref, out = model(x), spec(x)
+    for k in ref:
+        scale = ref[k].abs().max().clamp_min(1e-3)
+        assert (out[k] - ref[k]).abs().max() <= 1e-5 * scale, k
+    assert not any(p.requires_grad for p in spec.parameters())
+    assert next(model.parameters()).requires_grad  # the original is untouched
+
+
+def test_specialise_drops_the_padding_only_weights_of_flownets_at_64() -> None:
+    model = SwiftTrack("flownets", 64, **model_preset("full"))
+    spec = specialise(model)
+    c6, c61 = model.backbone.conv6[0], model.backbone.conv6_1[0]
+    # conv6 keeps 4 of 9 taps, conv6_1 1 of 9 (their biases stay).
+    expected = c6.weight.numel() * 5 // 9 + c61.weight.numel() * 8 // 9
+    assert spec.dropped_params == expected
+    assert sum(isinstance(m, FlattenLinear) for m in spec.layers) == 2
+    # Nothing to drop at 128 (the last map is 2x2).
+    assert specialise(SwiftTrack("flownets", 128, **COMPACT)).dropped_params == 0
+
+
+def test_specialise_refuses_a_backbone_it_cannot_read() -> None:
+    model = SwiftTrack("flownets", 64, **COMPACT)
+    model.backbone.conv3.append(nn.GELU())
+    with pytest.raises(ValueError, match="GELU"):
+        specialise(model)
+
+
+def test_bucket_sizes() -> None:
+    assert [_bucket(n, 64) for n in (1, 2, 3, 5, 8, 9, 64, 100)] == [1, 2, 4, 8, 8, 16, 64, 64]
+    assert _bucket(7, 4) == 4
+
+
+@pytest.mark.slow
+def test_fast_aoti_matches_fp32_and_reuses_its_cache(tmp_path) -> None:
+    model = _trained_like(SwiftTrack("flownets", 64, **COMPACT))
+    fast = FastInference(model, backend="aoti", cache_dir=tmp_path)
+    for n in (1, 3):  # 3 runs padded to the bucket of 4
+        x = torch.rand(n, 6, 64, 64)
+        with torch.no_grad():
+            ref = model(x)
+        out = fast(x)
+        for k in ("centre", "size", "trans", "rot_raw"):
+            assert out[k].shape == ref[k].shape and out[k].dtype == torch.float32
+            scale = ref[k].abs().max().clamp_min(1e-3)
+            assert (out[k] - ref[k]).abs().max() <= 0.05 * scale, k  # bf16 precision
+        R = out["R_delta"]
+        assert torch.allclose(R @ R.transpose(-1, -2), torch.eye(3).expand(n, 3, 3), atol=1e-5)
+    packages = sorted(p.name for p in tmp_path.glob("*.pt2"))
+    assert len(packages) == 2 and packages[0].endswith(".pt2")  # buckets 1 and 4
+    again = FastInference(model, backend="aoti", cache_dir=tmp_path)  # loads, no compile
+    assert sorted(p.name for p in tmp_path.glob("*.pt2")) == packages
+    x = torch.rand(1, 6, 64, 64)
+    assert torch.equal(again(x)["trans"], fast(x)["trans"])
+    # Other weights, another package.
+    other = SwiftTrack("flownets", 64, **COMPACT).eval()
+    FastInference(other, backend="aoti", cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("*.pt2"))) == 3
+    with pytest.raises(ValueError, match=r"\(B, 6, 64, 64\)"):
+        fast(torch.rand(1, 6, 32, 32))
+    assert fast(torch.rand(0, 6, 64, 64))["trans"].shape == (0, 3)
+
+
+@pytest.mark.slow
+def test_fast_compile_backend_through_make_predict() -> None:
+    model = _trained_like(SwiftTrack("lightflow", 64, **COMPACT))
+    predict = make_predict(model, "fast_compile")
+    x = torch.rand(2, 6, 64, 64)
+    with torch.no_grad():
+        ref = model(x)
+    out = predict(x)
+    for k in ("centre", "size", "trans", "rot_raw"):
+        scale = ref[k].abs().max().clamp_min(1e-3)
+        assert (out[k] - ref[k]).abs().max() <= 0.05 * scale, k
+
+
+def test_make_predict_names_bad_modes() -> None:
+    model = SwiftTrack("flownets", 64, **COMPACT)
+    with pytest.raises(ValueError, match="inference.mode"):
+        make_predict(model, "onnx")
+    with pytest.raises(ValueError, match="CPU path"):
+        make_predict(model, "fast", device="cuda")
+    with pytest.raises(ValueError, match="backends"):
+        FastInference(model, backend="tvm")
