@@ -1,21 +1,26 @@
 """SwiftTrack inference speed, in the layout of thesis Tables 4.12 / 4.13.
 
 For each backbone (flownets, lightflow, vgg16), input size (64, 128), preset (compact,
-full) and inference mode (eager, bf16, compile = ``export_inference``; fast =
-:mod:`swifttrack.tracking.fast`): batch-1 latency (mean, variance, fps), batched
+full) and inference mode (eager, bf16, compile = ``export_inference``; fast = exact
+specialisation + bf16 + AOTInductor, fast_compile = the same through torch.compile, both
+:mod:`swifttrack.tracking.fast`): batch-1 latency (mean, median, variance, fps), batched
 throughput (batch 64), and the framework's end-to-end per-frame cost (frame upload +
 one batched crop + forward + decode) for 1 and 8 objects. CPU always; a CUDA GPU when
 present (then also CUDA graphs via ``torch.compile(mode="reduce-overhead")``).
 
 Also this machine's roofline: peak fp32 / bf16 matmul FLOP/s (2048 x 2048) and memory
 read bandwidth (a large tensor sum), and the batch-1 bound of FlowNetS@64 full and
-compact = max(FLOPs / peak, weight bytes / bandwidth), FLOPs = 2 MACs.
+compact = max(FLOPs / peak, weight bytes / bandwidth), FLOPs = 2 MACs, for the model's
+weights and for the weights the specialised model still reads (``specialise``); and the
+lowest 8-object / 1-object ratio the roofline allows (8x the FLOPs, the same weights).
 
 Targets reported against (never asserted): end-to-end 8 objects <= 2x 1 object;
 batch-1 full FlowNetS@64 <= 2.5 ms and compact <= 1.0 ms with the optimised path.
 
     python benchmarks/bench_inference.py --quick
-    python benchmarks/bench_inference.py --modes eager,bf16,compile,fast --csv out.csv
+    python benchmarks/bench_inference.py --modes eager,bf16,compile,fast,fast_compile --csv out.csv
+
+``fast`` packages are cached under outputs/cache/aoti (a rerun loads them: build_s small).
 """
 
 from __future__ import annotations
@@ -32,7 +37,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from swifttrack.models import SwiftTrack, export_inference, model_preset, model_summary
+from swifttrack.models import (
+    SwiftTrack,
+    export_inference,
+    model_preset,
+    model_summary,
+    specialise,
+)
 from swifttrack.tracking.estimators import Estimate
 from swifttrack.tracking.tracker import Tracker, frame_to_tensor
 
@@ -41,7 +52,11 @@ BACKBONES = ("flownets", "lightflow", "vgg16")
 SIZES = (64, 128)
 PRESETS = ("compact", "full")
 # Max abs difference to the fp32 eager outputs, relative to their max magnitude.
-TOLERANCE = {"eager": 0.0, "compile": 1e-3, "bf16": 5e-2, "fast": 5e-2, "cudagraphs": 1e-3}
+TOLERANCE = {
+    "eager": 0.0, "compile": 1e-3, "bf16": 5e-2, "fast": 5e-2, "fast_compile": 5e-2,
+    "cudagraphs": 1e-3,
+}  # fmt: skip
+AOTI_CACHE = ROOT / "outputs" / "cache" / "aoti"
 
 
 def _sync(device: str) -> None:
@@ -83,10 +98,12 @@ def roofline(device: str, quick: bool) -> dict[str, float]:
 
 
 def make_fn(model: SwiftTrack, mode: str, device: str):
-    if mode == "fast":
+    if mode in ("fast", "fast_compile"):
         from swifttrack.tracking.fast import fast_inference
 
-        return fast_inference(model)
+        if mode == "fast":
+            return fast_inference(model, backend="aoti", cache_dir=AOTI_CACHE)
+        return fast_inference(model, backend="compile")
     if mode == "cudagraphs":
         m = model.eval()
         compiled = torch.compile(m, mode="reduce-overhead")
@@ -146,20 +163,26 @@ def bench(args) -> list[dict]:
         for preset in ("full", "compact"):
             m = SwiftTrack("flownets", 64, **model_preset(preset))
             s = model_summary(m)
-            for name, wbytes, peak in (
-                ("fp32", s["params"] * 4, roof["peak_fp32_flops"]),
-                ("bf16", s["params"] * 2, roof["peak_bf16_flops"]),
+            n_spec = sum(p.numel() for p in specialise(m).parameters())
+            for name, params, nbytes, peak in (
+                ("fp32", s["params"], 4, roof["peak_fp32_flops"]),
+                ("bf16", s["params"], 2, roof["peak_bf16_flops"]),
+                ("bf16_specialised", n_spec, 2, roof["peak_bf16_flops"]),
             ):
-                bound = max(2 * s["macs"] / peak, wbytes / roof["bandwidth_Bps"])
+                wbytes = params * nbytes
+                t_flop, t_mem = 2 * s["macs"] / peak, wbytes / roof["bandwidth_Bps"]
+                bound = max(t_flop, t_mem)
+                ratio8 = max(8 * t_flop, t_mem) / bound
                 print(
                     f"[{device}] bound FlowNetS@64 {preset} {name}: {bound * 1e3:.3f} ms "
-                    f"(compute {2 * s['macs'] / peak * 1e3:.3f} ms, weights "
-                    f"{wbytes / roof['bandwidth_Bps'] * 1e3:.3f} ms; {2 * s['macs'] / 1e9:.3f} "
-                    f"GFLOP, {wbytes / 1e6:.1f} MB)"
+                    f"(compute {t_flop * 1e3:.3f} ms, weights {t_mem * 1e3:.3f} ms; "
+                    f"{2 * s['macs'] / 1e9:.3f} GFLOP, {params / 1e6:.2f} M params = "
+                    f"{wbytes / 1e6:.1f} MB); 8 objects / 1 object >= x{ratio8:.2f}"
                 )
                 rows.append(
                     {"device": device, "kind": "bound", "backbone": "flownets", "input_size": 64,
-                     "preset": preset, "mode": name, "mean_s": bound}
+                     "preset": preset, "mode": name, "mean_s": bound, "params_M": params / 1e6,
+                     "e2e_ratio": ratio8}
                 )  # fmt: skip
         modes = list(args.modes)
         if device == "cuda" and "cudagraphs" not in modes:
@@ -175,7 +198,7 @@ def bench(args) -> list[dict]:
                     for mode in modes:
                         if device == "cpu" and mode == "cudagraphs":
                             continue
-                        heavy = mode in ("compile", "fast", "cudagraphs")
+                        heavy = mode in ("compile", "fast", "fast_compile", "cudagraphs")
                         if heavy and args.quick and (backbone, S) != ("flownets", 64):
                             continue  # --quick compiles only the thesis network
                         try:
@@ -188,6 +211,7 @@ def bench(args) -> list[dict]:
                         d_abs, d_rel = max_diff(fn, ref, x1)
                         ts = time_calls(lambda fn=fn, x1=x1: fn(x1), 5, args.iters, device)
                         mean, var = statistics.mean(ts), statistics.pvariance(ts)
+                        median = statistics.median(ts)
                         xb = torch.rand(args.batch, 6, S, S, device=device)
                         tb = time_calls(lambda fn=fn, xb=xb: fn(xb), 1, 3 if args.quick else 10,
                                         device, 5.0)  # fmt: skip
@@ -199,7 +223,7 @@ def bench(args) -> list[dict]:
                             "device": device, "kind": "model", "backbone": backbone,
                             "input_size": S, "preset": preset, "mode": mode,
                             "params_M": s["params"] / 1e6, "gmacs": s["macs"] / 1e9,
-                            "mean_s": mean, "var_s": var, "fps": 1 / mean,
+                            "mean_s": mean, "median_s": median, "var_s": var, "fps": 1 / mean,
                             "batch": args.batch, "batch_fps": args.batch / statistics.median(tb),
                             "e2e_1obj_s": e2e.get(1, math.nan), "e2e_8obj_s": e2e.get(8, math.nan),
                             "e2e_ratio": e2e[8] / e2e[1] if e2e else math.nan,
@@ -211,7 +235,8 @@ def bench(args) -> list[dict]:
                         rows.append(row)
                         print(
                             f"  {backbone:9s}@{S:<3d} {preset:7s} {mode:10s} "
-                            f"{mean * 1e3:8.3f} ms  var {var:.2e} s^2  {1 / mean:7.1f} fps  "
+                            f"{mean * 1e3:8.3f} ms (median {median * 1e3:.3f})  var {var:.2e} s^2  "
+                            f"{1 / mean:7.1f} fps  "
                             f"b{args.batch} {row['batch_fps']:8.1f}/s  "
                             + (
                                 f"e2e 1 obj {e2e[1] * 1e3:.2f} ms, 8 obj {e2e[8] * 1e3:.2f} ms "
@@ -265,8 +290,9 @@ def print_tables(rows: list[dict]) -> None:
             best = min(cand, key=lambda r: r["mean_s"])
             ok = "met" if best["mean_s"] <= target else "MISSED"
             print(
-                f"  {preset:7s}: {best['mean_s'] * 1e3:.3f} ms ({best['mode']}) vs "
-                f"<= {target * 1e3:.1f} ms: {ok}"
+                f"  {preset:7s}: mean {best['mean_s'] * 1e3:.3f} ms, median "
+                f"{best['median_s'] * 1e3:.3f} ms ({best['mode']}, outputs within "
+                f"{best['rel_diff']:.1e} of fp32) vs <= {target * 1e3:.1f} ms: {ok}"
             )
 
 
@@ -274,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="few iterations; compile only FlowNetS@64")
     p.add_argument("--modes", default="eager,bf16,compile,fast",
-                   help="comma list of eager, bf16, compile, fast")  # fmt: skip
+                   help="comma list of eager, bf16, compile, fast, fast_compile")  # fmt: skip
     p.add_argument("--backbones", default=",".join(BACKBONES))
     p.add_argument("--sizes", default="64,128")
     p.add_argument("--presets", default="compact,full")

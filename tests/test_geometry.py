@@ -37,6 +37,17 @@ def test_cayley_round_trip_and_self_inverse():
     assert torch.allclose(G.cayley(G.cayley(R)), R, atol=1e-9)
 
 
+def test_closed_form_cayley_equals_the_solve():
+    g = torch.Generator().manual_seed(3)
+    a = torch.randn(300, 3, generator=g, dtype=torch.float64) * 2.0
+    np.testing.assert_allclose(G.cayley_skew(a), G.cayley(G.skew(a)), rtol=0, atol=1e-12)
+    raw = torch.randn(300, 9, generator=g, dtype=torch.float64)
+    M = raw.reshape(-1, 3, 3)
+    np.testing.assert_allclose(
+        G.rotation_from_raw(raw), G.cayley(0.5 * (M - M.transpose(-1, -2))), rtol=0, atol=1e-12
+    )
+
+
 def test_cayley_matches_gnomonic_projection():
     # For R with quaternion (w, v), the Cayley parameter vector is -v / w (gnomonic map).
     R = _rand_rotations(50, seed=2)

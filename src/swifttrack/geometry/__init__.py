@@ -17,6 +17,7 @@ from swifttrack.geometry._boxes import (
 from swifttrack.geometry._rotation import (
     axis_angle_to_rotation,
     cayley,
+    cayley_skew,
     random_rotation_small,
     raw_from_rotation,
     relative_rotation,
@@ -31,6 +32,7 @@ __all__ = [
     "box_corners_3d",
     "box_from_points",
     "cayley",
+    "cayley_skew",
     "crop_box_from_box",
     "cxcywh_to_xywh",
     "cxcywh_to_xyxy",

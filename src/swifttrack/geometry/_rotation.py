@@ -40,6 +40,25 @@ def cayley(A: torch.Tensor) -> torch.Tensor:
     return torch.linalg.solve(eye + A, eye - A)
 
 
+def cayley_skew(a: torch.Tensor) -> torch.Tensor:
+    """Cayley transform of the skew-symmetric matrix ``[a]_x``, in closed form.
+
+    ``(I - A)(I + A)^-1 = ((1 - |a|^2) I - 2 A + 2 a a^T) / (1 + |a|^2)`` for ``A = [a]_x``
+    (from ``(I + A)^-1 = (I - A + a a^T) / (1 + |a|^2)`` and ``A a = 0``): the same values as
+    :func:`cayley` without a linear solve, so it compiles into one fused kernel.
+
+    Args:
+        a: (..., 3) vectors.
+
+    Returns:
+        (..., 3, 3) rotations with det +1 (angle ``2 atan |a|``).
+    """
+    n2 = (a * a).sum(-1)[..., None, None]  # (..., 1, 1)
+    eye = torch.eye(3, dtype=a.dtype, device=a.device)
+    outer = a[..., :, None] * a[..., None, :]  # (..., 3, 3)
+    return ((1.0 - n2) * eye - 2.0 * skew(a) + 2.0 * outer) / (1.0 + n2)
+
+
 def rotation_from_raw(raw: torch.Tensor) -> torch.Tensor:
     """The rotation head's 9 raw outputs as a proper rotation (thesis 2.2.3).
 
@@ -56,8 +75,11 @@ def rotation_from_raw(raw: torch.Tensor) -> torch.Tensor:
         (B, 3, 3) rotations with det +1.
     """
     M = raw.reshape(-1, 3, 3)
-    A = 0.5 * (M - M.transpose(-1, -2))
-    return cayley(A)
+    # A = (M - M^T) / 2 = [a]_x with a = (A_21, A_02, A_10).
+    a = 0.5 * torch.stack(
+        [M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], -1
+    )
+    return cayley_skew(a)  # (B, 3, 3), = cayley(A)
 
 
 def raw_from_rotation(R: torch.Tensor) -> torch.Tensor:

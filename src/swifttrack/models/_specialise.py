@@ -142,7 +142,11 @@ class SpecialisedSwiftTrack(nn.Module):
 
     def forward_heads(self, x: torch.Tensor) -> torch.Tensor:
         """(B, in_chs, S, S) crop pair in [0, 1] -> (B, 16) raw head outputs."""
-        f = self.layers(x - self.input_mean)  # (B, C) or (B, C, h, w)
+        return self.forward_normalised(x - self.input_mean)
+
+    def forward_normalised(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, in_chs, S, S) crop pair minus ``input_mean`` -> (B, 16) raw head outputs."""
+        f = self.layers(x)  # (B, C) or (B, C, h, w)
         h = self.fc(f)  # (B, fc_dim); fc's Flatten is a no-op on (B, C)
         return self.head(h)  # (B, 16): the four heads as one Linear
 

@@ -6,8 +6,10 @@ Three steps, each measured by ``benchmarks/bench_inference.py``:
    folded, kernel taps that only read zero padding dropped, 1 x 1-output convs as
    ``Linear``, the four heads as one ``Linear``): FlowNetS@64 full reads 13.8 M instead
    of 24.9 M parameters.
-2. bfloat16 weights and channels_last activations; the 16 raw head outputs are cast back
-   to float32 before the Cayley map, so ``R_delta`` is an exact float32 rotation.
+2. bfloat16 weights and channels_last activations; the input's normalisation and cast and
+   the output's decode are in the compiled graph too: the 16 raw head outputs are cast
+   back to float32 before the closed-form Cayley map, so ``R_delta`` is an exact float32
+   rotation.
 3. Compilation with inductor freezing (weights folded as constants, pre-packed for
    oneDNN; on CPUs with AVX512-BF16 or AMX the convolutions and GEMMs run as bf16
    kernels), by one of two backends:
@@ -40,23 +42,33 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from swifttrack.models import SwiftTrack, specialise
+from swifttrack.geometry import rotation_from_raw
+from swifttrack.models import HEADS, SwiftTrack, specialise
 
 log = logging.getLogger(__name__)
 
 FAST_BACKENDS: tuple[str, ...] = ("aoti", "compile")
 
 
-class _Heads(nn.Module):
-    """``forward = model.forward_heads`` (what torch.export traces)."""
+class _Graph(nn.Module):
+    """What is compiled: fp32 input -> normalise, cast, channels_last -> network -> decode.
 
-    def __init__(self, model: nn.Module) -> None:
+    Shapes: ``(B, C, S, S)`` float32 in [0, 1] -> ``raw (B, 16)`` float32 and
+    ``R_delta (B, 3, 3)`` float32, the rotation head through the closed-form Cayley map.
+    """
+
+    def __init__(self, spec: nn.Module, dtype: torch.dtype) -> None:
         super().__init__()
-        self.model = model
+        self.register_buffer("mean", spec.input_mean.float().clone(), persistent=False)
+        self.spec = spec.to(dtype=dtype, memory_format=torch.channels_last)
+        self.dtype = dtype
+        self.rot = slice(sum(HEADS.values()) - HEADS["rot_raw"], sum(HEADS.values()))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 6, S, S) bf16 channels_last -> (B, 16)."""
-        return self.model.forward_heads(x)
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, C, S, S) float32 -> (B, 16) raw, (B, 3, 3) R_delta."""
+        xb = (x - self.mean).to(self.dtype).contiguous(memory_format=torch.channels_last)
+        raw = self.spec.forward_normalised(xb).float()  # (B, 16)
+        return raw, rotation_from_raw(raw[:, self.rot])
 
 
 def _bucket(n: int, max_bucket: int) -> int:
@@ -117,9 +129,7 @@ class FastInference:
         self.max_bucket = max_bucket
         self.name = f"{model.backbone_name!r}@{model.input_size}"
         self.in_chs, self.input_size = model.in_chs, model.input_size
-        self.outputs_from_heads = model.outputs_from_heads
-        spec = specialise(model.cpu())
-        self.net = _Heads(spec.to(dtype=dtype, memory_format=torch.channels_last)).eval()
+        self.net = _Graph(specialise(model.cpu()), dtype).eval()
         self._tmp: tempfile.TemporaryDirectory | None = None
         if cache_dir is None and backend == "aoti":
             self._tmp = tempfile.TemporaryDirectory(prefix="swifttrack_aoti_")
@@ -133,12 +143,11 @@ class FastInference:
         import torch._inductor.config as inductor_config
 
         example = torch.rand(bucket, self.in_chs, self.input_size, self.input_size)
-        example = example.to(self.dtype).contiguous(memory_format=torch.channels_last)
         try:
             if self.backend == "compile":
                 compiled = torch.compile(self.net, backend="inductor", dynamic=False)
 
-                def run(x: torch.Tensor) -> torch.Tensor:
+                def run(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
                     with inductor_config.patch(freezing=True):
                         return compiled(x)
 
@@ -169,22 +178,19 @@ class FastInference:
             finally:
                 with contextlib.suppress(FileNotFoundError):
                     tmp.unlink()
-        runner = torch._inductor.aoti_load_package(str(path))
-        return lambda x: runner(x)
+        return torch._inductor.aoti_load_package(str(path))  # runner(x) -> [raw, R]
 
-    def _run(self, xb: torch.Tensor) -> torch.Tensor:
-        """(B <= max_bucket, C, S, S) in self.dtype -> (B, 16) float32."""
-        n = xb.shape[0]
+    def _run(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B <= max_bucket, C, S, S) float32 -> (B, 16) raw, (B, 3, 3) R_delta."""
+        n = x.shape[0]
         bucket = _bucket(n, self.max_bucket)
-        if bucket not in self._runners:
-            self._runners[bucket] = self._compile(bucket)
+        run = self._runners.get(bucket)
+        if run is None:
+            run = self._runners[bucket] = self._compile(bucket)
         if n < bucket:
-            pad = xb.new_zeros((bucket - n, *xb.shape[1:]))
-            xb = torch.cat([xb, pad])
-        xb = xb.contiguous(memory_format=torch.channels_last)
-        out = self._runners[bucket](xb)
-        out = out[0] if isinstance(out, (list, tuple)) else out
-        return out[:n].float()  # (n, 16)
+            x = torch.cat([x, x.new_zeros((bucket - n, *x.shape[1:]))])
+        raw, R = run(x.contiguous())
+        return (raw[:n], R[:n]) if n < bucket else (raw, R)
 
     def __call__(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         S = self.input_size
@@ -193,14 +199,18 @@ class FastInference:
                 f"fast inference for {self.name} expects input (B, {self.in_chs}, {S}, {S}), "
                 f"but got shape {tuple(x.shape)}."
             )
+        x = x.float()
         with torch.no_grad():
-            xb = x.to(dtype=self.dtype)
-            if len(xb) == 0:
-                return self.outputs_from_heads(x.new_zeros((0, 16)))
-            raw = torch.cat(
-                [self._run(xb[i : i + self.max_bucket]) for i in range(0, len(xb), self.max_bucket)]
-            )  # (B, 16)
-            return self.outputs_from_heads(raw)
+            if len(x) <= self.max_bucket:
+                raw, R = self._run(x)
+            else:
+                parts = [
+                    self._run(x[i : i + self.max_bucket]) for i in range(0, len(x), self.max_bucket)
+                ]
+                raw, R = torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
+        out = dict(zip(HEADS, raw.split(list(HEADS.values()), dim=1), strict=True))
+        out["R_delta"] = R
+        return out
 
 
 def fast_inference(
