@@ -126,28 +126,41 @@ def max_diff(fn, ref, x) -> tuple[float, float]:
     return d, d / max(float(b.abs().max()), 1e-12)
 
 
-def end_to_end(fn, S: int, n_obj: int, iters: int, device: str) -> float:
-    """Mean per-frame cost, s: frame upload (uint8 -> float) + batched crop + forward +
-    decode for ``n_obj`` objects of a 640 x 480 frame."""
+def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 10) -> dict[int, list[float]]:
+    """Per-frame costs, s, of the framework for each object count: frame upload (uint8 ->
+    float) + batched crop + forward + decode for ``n`` objects of a 640 x 480 frame.
+
+    The counts are timed in alternating rounds, so a slow spell of the machine hits all
+    of them alike and their ratio stays meaningful.
+    """
     H, W = 480, 640
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
     frames = torch.zeros(2, 3, H, W)
     K = np.array([[1066.778, 0, 312.9869], [0, 1067.487, 241.3109], [0, 0, 1]])
-    tr = Tracker(fn, S)
-    cx = 80 + 60 * np.arange(n_obj)
-    box = np.stack([cx - 30, np.full(n_obj, 200.0), np.full(n_obj, 60.0), np.full(n_obj, 80.0)], 1)
-    R = np.repeat(np.eye(3)[None], n_obj, 0)
-    t = np.stack([(cx - 320) * 0.8, np.zeros(n_obj), np.full(n_obj, 800.0)], 1)
-    est = Estimate(np.arange(1, n_obj + 1), box, R, t, np.ones(n_obj))
+    setups = {}
+    for n_obj in counts:
+        tr = Tracker(fn, S)
+        cx = 80 + 60 * np.arange(n_obj)
+        box = np.stack(
+            [cx - 30, np.full(n_obj, 200.0), np.full(n_obj, 60.0), np.full(n_obj, 80.0)], 1
+        )
+        R = np.repeat(np.eye(3)[None], n_obj, 0)
+        t = np.stack([(cx - 320) * 0.8, np.zeros(n_obj), np.full(n_obj, 800.0)], 1)
+        setups[n_obj] = (tr, Estimate(np.arange(1, n_obj + 1), box, R, t, np.ones(n_obj)))
 
-    def frame():
+    def frame(n_obj: int) -> None:
+        tr, est = setups[n_obj]
         tr.reset(est, W, H)  # keep the boxes in place: a random net drifts
         frame_to_tensor(rgb, frames[1])
         tr.step(frames, 0, K)
 
-    ts = time_calls(frame, 3, iters, device, 5.0)
-    return statistics.mean(ts)
+    times: dict[int, list[float]] = {n: [] for n in counts}
+    per_round = max(iters // rounds, 3)
+    for r in range(rounds):
+        for n_obj in counts:
+            times[n_obj] += time_calls(lambda n=n_obj: frame(n), 2 if r else 5, per_round)
+    return times
 
 
 def bench(args) -> list[dict]:
@@ -215,10 +228,11 @@ def bench(args) -> list[dict]:
                         xb = torch.rand(args.batch, 6, S, S, device=device)
                         tb = time_calls(lambda fn=fn, xb=xb: fn(xb), 1, 3 if args.quick else 10,
                                         device, 5.0)  # fmt: skip
-                        e2e = {}
+                        e2e, e2e_mean = {}, {}
                         if backbone == "flownets" and S == 64 and device == "cpu":
-                            for n in (1, 8):
-                                e2e[n] = end_to_end(fn, S, n, args.iters, device)
+                            for n, ts_n in end_to_end(fn, S, args.iters).items():
+                                e2e[n] = statistics.median(ts_n)
+                                e2e_mean[n] = statistics.mean(ts_n)
                         row = {
                             "device": device, "kind": "model", "backbone": backbone,
                             "input_size": S, "preset": preset, "mode": mode,
@@ -227,6 +241,8 @@ def bench(args) -> list[dict]:
                             "batch": args.batch, "batch_fps": args.batch / statistics.median(tb),
                             "e2e_1obj_s": e2e.get(1, math.nan), "e2e_8obj_s": e2e.get(8, math.nan),
                             "e2e_ratio": e2e[8] / e2e[1] if e2e else math.nan,
+                            "e2e_1obj_mean_s": e2e_mean.get(1, math.nan),
+                            "e2e_8obj_mean_s": e2e_mean.get(8, math.nan),
                             "max_abs_diff": d_abs, "rel_diff": d_rel,
                             "tolerance": TOLERANCE.get(mode, math.nan),
                             "within_tol": d_rel <= TOLERANCE.get(mode, math.inf),
@@ -269,7 +285,7 @@ def print_tables(rows: list[dict]) -> None:
         print("Average Inference (fps)\t" + "\t".join(f"{cols[b]['fps']:.0f}" for b in names))
     e2e = [r for r in models if not math.isnan(r["e2e_1obj_s"])]
     if e2e:
-        print("\nFramework per frame (FlowNetS@64; Table 4.13 layout: SwiftTrack column)")
+        print("\nFramework per frame, median (FlowNetS@64; Table 4.13 layout: SwiftTrack column)")
         for r in e2e:
             ok = "ok" if r["e2e_ratio"] <= 2 else "MISSED"
             print(

@@ -36,11 +36,10 @@ PredictFn = Callable[[torch.Tensor], dict[str, torch.Tensor]]
 
 def frame_to_tensor(rgb: np.ndarray, out: torch.Tensor | None = None) -> torch.Tensor:
     """(H, W, 3) uint8 RGB -> (3, H, W) float32 in [0, 1] (written into ``out`` if given)."""
-    chw = np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32)  # (3, H, W)
-    t = torch.from_numpy(chw)
+    u8 = torch.from_numpy(np.asarray(rgb)).permute(2, 0, 1)  # (3, H, W) uint8 view
     if out is None:
-        return t.mul_(1.0 / 255.0)
-    return torch.mul(t, 1.0 / 255.0, out=out)
+        out = torch.empty(u8.shape, dtype=torch.float32)
+    return torch.mul(u8, 1.0 / 255.0, out=out)  # one pass: read uint8, write float32
 
 
 def crop_grid(crop_cxcywh: torch.Tensor, width: int, height: int, size: int) -> torch.Tensor:
