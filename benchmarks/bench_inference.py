@@ -126,12 +126,13 @@ def max_diff(fn, ref, x) -> tuple[float, float]:
     return d, d / max(float(b.abs().max()), 1e-12)
 
 
-def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 10) -> dict[int, list[float]]:
+def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 5) -> dict[int, list[float]]:
     """Per-frame costs, s, of the framework for each object count: frame upload (uint8 ->
     float) + batched crop + forward + decode for ``n`` objects of a 640 x 480 frame.
 
-    The counts are timed in alternating rounds, so a slow spell of the machine hits all
-    of them alike and their ratio stays meaningful.
+    The counts are timed in alternating rounds of at least 20 frames (a tracker's object
+    count is steady over many frames), so a slow spell of the machine hits all of them
+    alike and their ratio stays meaningful.
     """
     H, W = 480, 640
     rng = np.random.default_rng(0)
@@ -156,10 +157,10 @@ def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 10) -> dict[
         tr.step(frames, 0, K)
 
     times: dict[int, list[float]] = {n: [] for n in counts}
-    per_round = max(iters // rounds, 3)
+    per_round = max(iters // rounds, 20)
     for r in range(rounds):
         for n_obj in counts:
-            times[n_obj] += time_calls(lambda n=n_obj: frame(n), 2 if r else 5, per_round)
+            times[n_obj] += time_calls(lambda n=n_obj: frame(n), 5, per_round)
     return times
 
 
