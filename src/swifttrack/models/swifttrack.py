@@ -248,11 +248,13 @@ def export_inference(model: SwiftTrack, mode: str) -> InferenceFn:
 
     Modes:
         ``eager``: the model itself, put in eval mode, under ``torch.no_grad``.
-        ``bf16``: a copy with weights in bfloat16 and channels_last; the input is cast
-            once; the head outputs are cast back to float32 before the Cayley map, so
-            ``R_delta`` is an exact float32 rotation. Head outputs differ from fp32 by up
-            to ~1.5% of their scale (bf16 has an 8-bit mantissa; the test allows 5%).
-        ``compile``: ``torch.compile`` (inductor) of an fp32 eval copy, with
+        ``bf16``: the network rewritten by :func:`~swifttrack.models.specialise` (exact;
+            a backbone it cannot read is copied as is), weights in bfloat16 and
+            channels_last; the input is cast once; the head outputs are cast back to
+            float32 before the Cayley map, so ``R_delta`` is an exact float32 rotation.
+            Head outputs differ from fp32 by up to ~1.5% of their scale (bf16 has an
+            8-bit mantissa; the test allows 5%).
+        ``compile``: ``torch.compile`` (inductor) of the specialised fp32 copy, with
             ``torch._inductor.config.freezing = True`` and ``torch.no_grad``; compiled on
             a warm-up call at export time, so failures surface here.
 
@@ -278,7 +280,13 @@ def export_inference(model: SwiftTrack, mode: str) -> InferenceFn:
 
         return eager_fn
 
-    m = copy.deepcopy(model).eval()
+    from swifttrack.models._specialise import specialise
+
+    try:  # exact (float rounding): BN folded, padding-only taps dropped
+        m: nn.Module = specialise(model)
+    except ValueError as err:  # e.g. a registered backbone with its own forward
+        log.info("export_inference: %s; using an unspecialised copy.", err)
+        m = copy.deepcopy(model).eval()
     if mode == "bf16":
         m = m.to(dtype=torch.bfloat16, memory_format=torch.channels_last)
 
