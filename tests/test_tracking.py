@@ -140,6 +140,28 @@ def test_track_cli(tiny_dataset, model_pt, tmp_path):
     assert {r.obj_id for r in rows} == {3} and len(rows) == 9
 
 
+@pytest.mark.slow
+def test_track_cli_fast_mode_matches_eager(tiny_dataset, model_pt, tmp_path):
+    poses = {}
+    for mode in ("eager", "fast"):
+        out = tmp_path / mode
+        cmd = [
+            sys.executable, str(ROOT / "src" / "track.py"), f"checkpoint={model_pt}",
+            f"dataset_root={tiny_dataset}", f"output_dir={out}", "video.max_frames=9",
+            "period=4", f"inference.mode={mode}", f"inference.cache_dir={tmp_path / 'aoti'}",
+            "outputs.video=false", "outputs.strip=false", f"hydra.run.dir={tmp_path / mode}_h",
+        ]  # fmt: skip
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+        assert res.returncode == 0, res.stderr[-3000:]
+        poses[mode] = _poses(read_bop_results(out / "results.csv"))
+    assert poses["fast"].keys() == poses["eager"].keys() and len(poses["eager"]) >= 9
+    for key, (R, t) in poses["eager"].items():
+        R_fast, t_fast = poses["fast"][key]
+        assert np.abs(t_fast - t).max() < 1.0, key  # mm, bf16 over <= 3 propagated frames
+        assert np.abs(R_fast - R).max() < 1e-2, key
+    assert list((tmp_path / "aoti").glob("*.pt2"))  # the compiled package is cached
+
+
 def test_perfect_oracle_every_frame_equals_the_estimator(test_split, model):
     scene = test_split.scenes[0]
     trackers = [Tracker(make_predict(model), S, name="swifttrack"), Tracker(None, S, name="est")]

@@ -25,6 +25,7 @@ from swifttrack.tracking.tracker import (
     Tracker,
     TrackState,
     VideoTrack,
+    ground_truth,
     track_errors,
     track_video,
 )
@@ -62,6 +63,7 @@ def make_predict(
     mode: str = "eager",
     device: str = "cpu",
     cache_dir: str | os.PathLike[str] | None = None,
+    warmup_batch: int = 1,
 ) -> PredictFn:
     """The network's inference function for the tracker.
 
@@ -72,6 +74,8 @@ def make_predict(
             ``fast_compile`` (torch.compile) of :mod:`swifttrack.tracking.fast` (CPU only).
         device: ``cpu`` or ``cuda``.
         cache_dir: where ``fast`` keeps its compiled packages (None = a temporary folder).
+        warmup_batch: the batch ``fast`` modes compile first (the expected object count;
+            other counts compile on first use).
 
     Raises:
         ValueError: unknown mode, or a ``fast`` mode on a non-CPU device.
@@ -89,7 +93,7 @@ def make_predict(
         from swifttrack.tracking.fast import fast_inference
 
         backend = "aoti" if mode == "fast" else "compile"
-        fn = fast_inference(model, backend=backend, cache_dir=cache_dir)
+        fn = fast_inference(model, backend=backend, cache_dir=cache_dir, warmup_batch=warmup_batch)
     else:
         from swifttrack.models import export_inference
 
@@ -232,8 +236,14 @@ def run_tracking(cfg: Any, out_dir: Path | None = None) -> dict[str, float]:
     obj_ids = None if v.get("obj_ids") is None else [int(o) for o in v.obj_ids]
     est_cfg = OmegaConf.to_container(cfg.estimator, resolve=True)
     estimator = create_estimator(est_cfg, scene, ds.models, obj_ids)
+    # The fast modes compile per batch bucket: warm up with frame 0's object count.
+    first = [o for o in ground_truth(scene, 0) if obj_ids is None or o in obj_ids]
     predict = make_predict(
-        model, str(cfg.inference.mode), str(cfg.inference.device), cfg.inference.get("cache_dir")
+        model,
+        str(cfg.inference.mode),
+        str(cfg.inference.device),
+        cfg.inference.get("cache_dir"),
+        warmup_batch=max(len(first), 1),
     )
     if out_dir is None:
         out_dir = Path(cfg.get("output_dir") or os.getcwd())
