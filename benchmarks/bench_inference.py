@@ -2,7 +2,8 @@
 
 For each backbone (flownets, lightflow, vgg16), input size (64, 128), preset (compact,
 full) and inference mode (eager, bf16, compile = ``export_inference``; fast = exact
-specialisation + bf16 + AOTInductor, fast_compile = the same through torch.compile, both
+specialisation + bf16 + AOTInductor, fast_int8 = the same with int8 weights where a
+GEMM has <= 4 rows, fast_compile = fast through torch.compile, all
 :mod:`swifttrack.tracking.fast`): batch-1 latency (mean, median, variance, fps), batched
 throughput (batch 64), and the framework's end-to-end per-frame cost (frame upload +
 one batched crop + forward + decode) for 1 and 8 objects. CPU always; a CUDA GPU when
@@ -18,7 +19,7 @@ Targets reported against (never asserted): end-to-end 8 objects <= 2x 1 object;
 batch-1 full FlowNetS@64 <= 2.5 ms and compact <= 1.0 ms with the optimised path.
 
     python benchmarks/bench_inference.py --quick
-    python benchmarks/bench_inference.py --modes eager,bf16,compile,fast,fast_compile --csv out.csv
+    python benchmarks/bench_inference.py --modes eager,bf16,compile,fast,fast_int8 --csv out.csv
 
 ``fast`` packages are cached under outputs/cache/aoti (a rerun loads them: build_s small).
 """
@@ -53,7 +54,8 @@ SIZES = (64, 128)
 PRESETS = ("compact", "full")
 # Max abs difference to the fp32 eager outputs, relative to their max magnitude.
 TOLERANCE = {
-    "eager": 0.0, "compile": 1e-3, "bf16": 5e-2, "fast": 5e-2, "fast_compile": 5e-2,
+    "eager": 0.0, "compile": 1e-3, "bf16": 5e-2, "fast": 5e-2, "fast_int8": 5e-2,
+    "fast_compile": 5e-2,
     "cudagraphs": 1e-3,
 }  # fmt: skip
 AOTI_CACHE = ROOT / "outputs" / "cache" / "aoti"
@@ -98,12 +100,13 @@ def roofline(device: str, quick: bool) -> dict[str, float]:
 
 
 def make_fn(model: SwiftTrack, mode: str, device: str):
-    if mode in ("fast", "fast_compile"):
+    if mode.startswith("fast"):
         from swifttrack.tracking.fast import fast_inference
 
-        if mode == "fast":
-            return fast_inference(model, backend="aoti", cache_dir=AOTI_CACHE)
-        return fast_inference(model, backend="compile")
+        if mode == "fast_compile":
+            return fast_inference(model, backend="compile")
+        weights = "int8" if mode == "fast_int8" else "bf16"
+        return fast_inference(model, backend="aoti", cache_dir=AOTI_CACHE, weights=weights)
     if mode == "cudagraphs":
         m = model.eval()
         compiled = torch.compile(m, mode="reduce-overhead")
@@ -158,7 +161,7 @@ def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 5) -> dict[i
 
     times: dict[int, list[float]] = {n: [] for n in counts}
     per_round = max(iters // rounds, 20)
-    for r in range(rounds):
+    for _ in range(rounds):
         for n_obj in counts:
             times[n_obj] += time_calls(lambda n=n_obj: frame(n), 5, per_round)
     return times
@@ -212,7 +215,7 @@ def bench(args) -> list[dict]:
                     for mode in modes:
                         if device == "cpu" and mode == "cudagraphs":
                             continue
-                        heavy = mode in ("compile", "fast", "fast_compile", "cudagraphs")
+                        heavy = mode in ("compile", "cudagraphs") or mode.startswith("fast")
                         if heavy and args.quick and (backbone, S) != ("flownets", 64):
                             continue  # --quick compiles only the thesis network
                         try:
@@ -316,8 +319,9 @@ def print_tables(rows: list[dict]) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="few iterations; compile only FlowNetS@64")
-    p.add_argument("--modes", default="eager,bf16,compile,fast",
-                   help="comma list of eager, bf16, compile, fast, fast_compile")  # fmt: skip
+    p.add_argument("--modes", default="eager,bf16,compile,fast,fast_int8",
+                   help="comma list of eager, bf16, compile, fast, fast_int8, "
+                   "fast_compile")  # fmt: skip
     p.add_argument("--backbones", default=",".join(BACKBONES))
     p.add_argument("--sizes", default="64,128")
     p.add_argument("--presets", default="compact,full")

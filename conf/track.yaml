@@ -23,9 +23,9 @@ period: 30                 # estimator every N frames (thesis: 30)
 tracker:
   min_box_px: 4            # a box leaving the image / narrower than this is lost
 inference:
-  mode: eager              # eager | bf16 | compile | fast | fast_compile (swifttrack.tracking.fast)
+  mode: eager              # eager | bf16 | compile | fast | fast_int8 | fast_compile (README)
   device: cpu
-  cache_dir: ${paths.cache_dir}/aoti   # compiled packages of mode=fast, reused across runs
+  cache_dir: ${paths.cache_dir}/aoti   # compiled packages of the fast modes, reused
   num_threads: null        # torch intra-op threads; null = torch's default
 outputs:
   video: true              # annotated MP4 (mp4v)

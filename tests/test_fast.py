@@ -8,7 +8,13 @@ from torch import nn
 
 from swifttrack.models import SwiftTrack, list_backbones, model_preset, specialise
 from swifttrack.models._specialise import FlattenLinear, used_taps
-from swifttrack.tracking.fast import FastInference, _bucket
+from swifttrack.tracking.fast import (
+    FastInference,
+    Int8Conv,
+    Int8Linear,
+    _bucket,
+    _int8_small_gemms,
+)
 from swifttrack.tracking.pipeline import make_predict
 
 COMPACT = model_preset("compact")
@@ -110,6 +116,50 @@ def test_fast_aoti_matches_fp32_and_reuses_its_cache(tmp_path) -> None:
     assert fast(torch.rand(0, 6, 64, 64))["trans"].shape == (0, 3)
 
 
+def test_int8_layers_are_the_small_gemms_and_stay_close() -> None:
+    model = _trained_like(SwiftTrack("flownets", 64, **COMPACT))
+    spec = specialise(model)
+    x = torch.rand(1, 6, 64, 64)
+    with torch.no_grad():
+        ref = spec.forward_heads(x)
+    q1 = specialise(model)
+    # Batch 1: conv5 (2x2 out), conv5_1 (2x2), conv6, conv6_1 (1x1), fc1, fc2 (1 row each).
+    assert _int8_small_gemms(q1, 1) == 6
+    assert sum(isinstance(m, Int8Conv) for m in q1.layers) == 2
+    assert sum(isinstance(m, Int8Linear) for m in [*q1.layers, *q1.fc]) == 4
+    with torch.no_grad():
+        out = q1.forward_heads(x)
+    assert (out - ref).abs().max() <= 0.05 * ref.abs().max()
+    # Batch 8: every GEMM has >= 8 rows, nothing changes.
+    q8 = specialise(model)
+    assert _int8_small_gemms(q8, 8) == 0
+
+
+def test_int8_conv_im2col_is_exact_before_quantisation() -> None:
+    conv = nn.Conv2d(32, 48, 3, 2, 1)
+    q = Int8Conv(conv)
+    x = torch.randn(2, 32, 4, 4)
+    w = q.lin.q.float() * q.lin.scale[:, None]  # the dequantised weights, (O, kh*kw*C)
+    ref = nn.functional.conv2d(
+        x, w.reshape(48, 3, 3, 32).permute(0, 3, 1, 2), conv.bias.detach(), 2, 1
+    )
+    assert torch.allclose(q(x), ref, atol=1e-4)
+
+
+@pytest.mark.slow
+def test_fast_int8_matches_fp32(tmp_path) -> None:
+    model = _trained_like(SwiftTrack("flownets", 64, **COMPACT))
+    fast = FastInference(model, cache_dir=tmp_path, weights="int8")
+    x = torch.rand(1, 6, 64, 64)
+    with torch.no_grad():
+        ref = model(x)
+    out = fast(x)
+    for k in ("centre", "size", "trans", "rot_raw"):
+        scale = ref[k].abs().max().clamp_min(1e-3)
+        assert (out[k] - ref[k]).abs().max() <= 0.05 * scale, k
+    assert any("_int8_b1_" in p.name for p in tmp_path.glob("*.pt2"))
+
+
 @pytest.mark.slow
 def test_fast_compile_backend_through_make_predict() -> None:
     model = _trained_like(SwiftTrack("lightflow", 64, **COMPACT))
@@ -131,3 +181,5 @@ def test_make_predict_names_bad_modes() -> None:
         make_predict(model, "fast", device="cuda")
     with pytest.raises(ValueError, match="backends"):
         FastInference(model, backend="tvm")
+    with pytest.raises(ValueError, match="weights"):
+        FastInference(model, weights="int4")

@@ -33,6 +33,7 @@ scale; the benchmark prints the max abs difference, the tests allow 5e-2).
 from __future__ import annotations
 
 import contextlib
+import copy
 import hashlib
 import logging
 import os
@@ -40,14 +41,17 @@ import tempfile
 from pathlib import Path
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from swifttrack.geometry import rotation_from_raw
 from swifttrack.models import HEADS, SwiftTrack, specialise
+from swifttrack.models._specialise import FlattenLinear
 
 log = logging.getLogger(__name__)
 
 FAST_BACKENDS: tuple[str, ...] = ("aoti", "compile")
+FAST_WEIGHTS: tuple[str, ...] = ("bf16", "int8")
 
 
 class _Graph(nn.Module):
@@ -69,6 +73,99 @@ class _Graph(nn.Module):
         xb = (x - self.mean).to(self.dtype).contiguous(memory_format=torch.channels_last)
         raw = self.spec.forward_normalised(xb).float()  # (B, 16)
         return raw, rotation_from_raw(raw[:, self.rot])
+
+
+INT8_MAX_ROWS = 4  # weight-only int8 where a GEMM has at most this many rows
+
+
+class Int8Linear(nn.Module):
+    """Weight-only int8 GEMM: ``x @ (q * scale)^T + bias``, ``q`` int8 per output channel.
+
+    For the memory-bound layers of batch-1 inference: the weights are read at one byte each
+    (``torch._weight_int8pack_mm``, activations and accumulation in bf16 / fp32).
+    Symmetric per-output-channel scales ``max |w| / 127``: a relative weight error of at
+    most 1/254 of the channel's largest weight.
+
+    Shapes: ``(M, K)`` (or ``(M, C, h, w)`` flattened) -> ``(M, N)``.
+    """
+
+    def __init__(self, weight: torch.Tensor, bias: torch.Tensor, flatten: bool = False) -> None:
+        super().__init__()
+        w = weight.detach().float()  # (N, K)
+        scale = w.abs().amax(1).clamp_min(1e-12) / 127.0  # (N,)
+        self.register_buffer("q", torch.round(w / scale[:, None]).clamp(-127, 127).to(torch.int8))
+        self.register_buffer("scale", scale)
+        self.register_buffer("bias", bias.detach().float().clone())
+        self.flatten = flatten
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(M, K) -> (M, N) in x's dtype."""
+        if self.flatten:
+            x = x.flatten(1)
+        return torch._weight_int8pack_mm(x.contiguous(), self.q, self.scale.to(x.dtype)) + self.bias
+
+
+class Int8Conv(nn.Module):
+    """A convolution with a tiny output as im2col + :class:`Int8Linear` (exact im2col).
+
+    Shapes: ``(B, C, h, w) -> (B, O, oh, ow)``.
+    """
+
+    def __init__(self, conv: nn.Conv2d) -> None:
+        super().__init__()
+        self.kernel, self.stride, self.padding = conv.kernel_size, conv.stride, conv.padding
+        O = conv.out_channels
+        w = conv.weight.detach().permute(0, 2, 3, 1).reshape(O, -1)  # (O, kh * kw * C)
+        b = conv.bias.detach() if conv.bias is not None else w.new_zeros(O)
+        self.lin = Int8Linear(w, b)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, h, w) -> (B, O, oh, ow)."""
+        (kh, kw), (sh, sw), (ph, pw) = self.kernel, self.stride, self.padding
+        B = x.shape[0]
+        x = F.pad(x, (pw, pw, ph, ph))
+        patches = x.unfold(2, kh, sh).unfold(3, kw, sw)  # (B, C, oh, ow, kh, kw)
+        oh, ow = patches.shape[2:4]
+        rows = patches.permute(0, 2, 3, 4, 5, 1).reshape(B * oh * ow, -1)  # (B*oh*ow, kh*kw*C)
+        return self.lin(rows).reshape(B, oh, ow, -1).permute(0, 3, 1, 2)  # (B, O, oh, ow)
+
+
+def _int8_small_gemms(spec: nn.Module, bucket: int) -> int:
+    """Replace, in place, the layers of ``spec`` whose GEMM has <= INT8_MAX_ROWS rows at
+    batch ``bucket`` by int8 weight-only ones (the fc layers and the last convolutions);
+    the rest, compute-bound, stay as they are. Returns the number replaced."""
+    x = torch.zeros(bucket, spec.in_chs, spec.input_size, spec.input_size)
+    shapes: dict[int, tuple[int, ...]] = {}
+
+    def record(mod: nn.Module, inp: tuple, out: torch.Tensor) -> None:
+        shapes[id(mod)] = tuple(out.shape)
+
+    hooks = [
+        m.register_forward_hook(record)
+        for m in spec.modules()
+        if isinstance(m, nn.Conv2d | nn.Linear)
+    ]
+    with torch.no_grad():
+        spec.forward_heads(x)
+    for h in hooks:
+        h.remove()
+    n = 0
+    for seq in (spec.layers, spec.fc):
+        for i, m in enumerate(seq):
+            out = shapes.get(id(m))
+            if out is None:
+                continue
+            rows = out[0] * (out[2] * out[3] if len(out) == 4 else 1)
+            if rows > INT8_MAX_ROWS or m.weight.numel() < 65536:
+                continue  # compute-bound, or too small to matter
+            if isinstance(m, nn.Conv2d) and m.groups == 1:
+                seq[i] = Int8Conv(m)
+            elif isinstance(m, nn.Linear):
+                seq[i] = Int8Linear(m.weight, m.bias, flatten=isinstance(m, FlattenLinear))
+            else:
+                continue
+            n += 1
+    return n
 
 
 def _bucket(n: int, max_bucket: int) -> int:
@@ -100,6 +197,11 @@ class FastInference:
             temporary folder removed with this object.
         max_bucket: the largest compiled batch; larger batches run in chunks of it.
         warmup_batch: batch size compiled at construction (failures surface here).
+        weights: ``"bf16"`` (all weights in ``dtype``) or ``"int8"``: the layers whose GEMM
+            has at most ``INT8_MAX_ROWS`` rows in a bucket (at batch 1: FlowNetS@64's
+            conv5, conv5_1, conv6, conv6_1 and both fc layers, 73 % of its weights) read
+            int8 weights with per-channel scales (:class:`Int8Linear`); the outputs move
+            further from fp32's (the benchmark prints by how much).
 
     Call:
         ``fn(x)`` with ``x: (B, 6, S, S)`` float32 crop pairs in [0, 1] returns the dict of
@@ -107,7 +209,7 @@ class FastInference:
         ``trans`` (B, 3), ``rot_raw`` (B, 9), ``R_delta`` (B, 3, 3).
 
     Raises:
-        ValueError: unknown backend, or ``max_bucket`` < 1.
+        ValueError: unknown backend or weights, or ``max_bucket`` < 1.
         RuntimeError: compilation failed (the message names the backend and the model).
     """
 
@@ -119,9 +221,12 @@ class FastInference:
         cache_dir: str | os.PathLike[str] | None = None,
         max_bucket: int = 64,
         warmup_batch: int = 1,
+        weights: str = "bf16",
     ) -> None:
         if backend not in FAST_BACKENDS:
             raise ValueError(f"Unknown fast backend {backend!r}; backends: {list(FAST_BACKENDS)}.")
+        if weights not in FAST_WEIGHTS:
+            raise ValueError(f"Unknown fast weights {weights!r}; choices: {list(FAST_WEIGHTS)}.")
         if max_bucket < 1:
             raise ValueError(f"max_bucket must be >= 1, but got {max_bucket=}.")
         self.backend = backend
@@ -129,15 +234,29 @@ class FastInference:
         self.max_bucket = max_bucket
         self.name = f"{model.backbone_name!r}@{model.input_size}"
         self.in_chs, self.input_size = model.in_chs, model.input_size
-        self.net = _Graph(specialise(model.cpu()), dtype).eval()
+        self.weights = weights
+        self._spec = specialise(model.cpu())  # float32, exact
+        self.net = _Graph(copy.deepcopy(self._spec), dtype).eval()
         self._tmp: tempfile.TemporaryDirectory | None = None
         if cache_dir is None and backend == "aoti":
             self._tmp = tempfile.TemporaryDirectory(prefix="swifttrack_aoti_")
             cache_dir = self._tmp.name
         self.cache_dir = Path(cache_dir) if cache_dir is not None else None
         self._key = _weights_hash(self.net) if backend == "aoti" else ""
+        self._nets: dict[int, nn.Module] = {}
         self._runners: dict[int, object] = {}
         self(torch.rand(warmup_batch, self.in_chs, self.input_size, self.input_size))
+
+    def graph(self, bucket: int) -> nn.Module:
+        """The module compiled for batch ``bucket`` (int8 layers depend on the bucket)."""
+        if self.weights == "bf16":
+            return self.net
+        if bucket not in self._nets:
+            spec = copy.deepcopy(self._spec)
+            n = _int8_small_gemms(spec, bucket)
+            log.info("fast inference: %d int8 layers in %s at batch %d", n, self.name, bucket)
+            self._nets[bucket] = _Graph(spec, self.dtype).eval()
+        return self._nets[bucket]
 
     def _compile(self, bucket: int):
         import torch._inductor.config as inductor_config
@@ -145,7 +264,7 @@ class FastInference:
         example = torch.rand(bucket, self.in_chs, self.input_size, self.input_size)
         try:
             if self.backend == "compile":
-                compiled = torch.compile(self.net, backend="inductor", dynamic=False)
+                compiled = torch.compile(self.graph(bucket), backend="inductor", dynamic=False)
 
                 def run(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
                     with inductor_config.patch(freezing=True):
@@ -164,12 +283,12 @@ class FastInference:
         import torch._inductor
 
         assert self.cache_dir is not None
-        tag = f"{self._key}_{str(self.dtype).removeprefix('torch.')}_b{bucket}"
+        tag = f"{self._key}_{str(self.dtype).removeprefix('torch.')}_{self.weights}_b{bucket}"
         path = self.cache_dir / f"{tag}_torch{torch.__version__.replace('+', '_')}.pt2"
         if not path.is_file():
             self.cache_dir.mkdir(parents=True, exist_ok=True)
             log.info("AOTInductor: compiling %s for batch %d -> %s", self.name, bucket, path)
-            ep = torch.export.export(self.net, (example,))
+            ep = torch.export.export(self.graph(bucket), (example,))
             tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.pt2")
             try:
                 with inductor_config.patch(freezing=True):
@@ -219,8 +338,14 @@ def fast_inference(
     dtype: torch.dtype = torch.bfloat16,
     cache_dir: str | os.PathLike[str] | None = None,
     warmup_batch: int = 1,
+    weights: str = "bf16",
 ) -> FastInference:
     """The optimised inference callable; see :class:`FastInference`."""
     return FastInference(
-        model, backend=backend, dtype=dtype, cache_dir=cache_dir, warmup_batch=warmup_batch
+        model,
+        backend=backend,
+        dtype=dtype,
+        cache_dir=cache_dir,
+        warmup_batch=warmup_batch,
+        weights=weights,
     )

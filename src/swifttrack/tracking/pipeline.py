@@ -70,8 +70,10 @@ def make_predict(
     Args:
         model: the trained network.
         mode: as ``inference.mode``: ``eager``, ``bf16``, ``compile``
-            (:func:`swifttrack.models.export_inference`), ``fast`` (AOTInductor) or
-            ``fast_compile`` (torch.compile) of :mod:`swifttrack.tracking.fast` (CPU only).
+            (:func:`swifttrack.models.export_inference`), or, of
+            :mod:`swifttrack.tracking.fast` (CPU only), ``fast`` (AOTInductor),
+            ``fast_int8`` (the same with int8 weights in the batch-1 memory-bound layers)
+            or ``fast_compile`` (torch.compile).
         device: ``cpu`` or ``cuda``.
         cache_dir: where ``fast`` keeps its compiled packages (None = a temporary folder).
         warmup_batch: the batch ``fast`` modes compile first (the expected object count;
@@ -86,14 +88,20 @@ def make_predict(
         raise ValueError(
             f"config key 'inference.mode' must be one of {INFERENCE_MODES}, got {mode!r}"
         )
-    if mode in ("fast", "fast_compile") and device != "cpu":
+    fast = mode.startswith("fast")
+    if fast and device != "cpu":
         raise ValueError(f"inference.mode={mode} is the CPU path, but got {device=}.")
     model = model.to(device).eval()
-    if mode in ("fast", "fast_compile"):
+    if fast:
         from swifttrack.tracking.fast import fast_inference
 
-        backend = "aoti" if mode == "fast" else "compile"
-        fn = fast_inference(model, backend=backend, cache_dir=cache_dir, warmup_batch=warmup_batch)
+        fn = fast_inference(
+            model,
+            backend="compile" if mode == "fast_compile" else "aoti",
+            cache_dir=cache_dir,
+            warmup_batch=warmup_batch,
+            weights="int8" if mode == "fast_int8" else "bf16",
+        )
     else:
         from swifttrack.models import export_inference
 
