@@ -38,6 +38,14 @@ def _trained_like(model: SwiftTrack) -> SwiftTrack:
     return model.eval()
 
 
+def _assert_bf16_close(out: dict, ref: dict, rel: float = 0.05) -> None:
+    """The head outputs within ``rel`` of the fp32 reference's scale (bf16 / int8 paths)."""
+    for k in ("centre", "size", "trans", "rot_raw"):
+        assert out[k].shape == ref[k].shape and out[k].dtype == torch.float32, k
+        scale = ref[k].abs().max().clamp_min(1e-3)
+        assert (out[k] - ref[k]).abs().max() <= rel * scale, k
+
+
 def test_used_taps_of_flownets_last_convs() -> None:
     # conv6: 3x3 stride 2 pad 1 on a 2x2 map reads taps 1..2; conv6_1 on 1x1 only the centre.
     assert used_taps(2, 3, 2, 1) == (1, 2, 1)
@@ -95,10 +103,7 @@ def test_fast_aoti_matches_fp32_and_reuses_its_cache(tmp_path) -> None:
         with torch.no_grad():
             ref = model(x)
         out = fast(x)
-        for k in ("centre", "size", "trans", "rot_raw"):
-            assert out[k].shape == ref[k].shape and out[k].dtype == torch.float32
-            scale = ref[k].abs().max().clamp_min(1e-3)
-            assert (out[k] - ref[k]).abs().max() <= 0.05 * scale, k  # bf16 precision
+        _assert_bf16_close(out, ref)
         R = out["R_delta"]
         assert torch.allclose(R @ R.transpose(-1, -2), torch.eye(3).expand(n, 3, 3), atol=1e-5)
     packages = sorted(p.name for p in tmp_path.glob("*.pt2"))
@@ -153,10 +158,7 @@ def test_fast_int8_matches_fp32(tmp_path) -> None:
     x = torch.rand(1, 6, 64, 64)
     with torch.no_grad():
         ref = model(x)
-    out = fast(x)
-    for k in ("centre", "size", "trans", "rot_raw"):
-        scale = ref[k].abs().max().clamp_min(1e-3)
-        assert (out[k] - ref[k]).abs().max() <= 0.05 * scale, k
+    _assert_bf16_close(fast(x), ref)
     assert any("_int8_b1_" in p.name for p in tmp_path.glob("*.pt2"))
 
 
@@ -167,10 +169,7 @@ def test_fast_compile_backend_through_make_predict() -> None:
     x = torch.rand(2, 6, 64, 64)
     with torch.no_grad():
         ref = model(x)
-    out = predict(x)
-    for k in ("centre", "size", "trans", "rot_raw"):
-        scale = ref[k].abs().max().clamp_min(1e-3)
-        assert (out[k] - ref[k]).abs().max() <= 0.05 * scale, k
+    _assert_bf16_close(predict(x), ref)
 
 
 def test_make_predict_names_bad_modes() -> None:
