@@ -153,7 +153,8 @@ def test_int8_conv_im2col_is_exact_before_quantisation() -> None:
 
 @pytest.mark.slow
 def test_fast_int8_matches_fp32(tmp_path) -> None:
-    model = _trained_like(SwiftTrack("flownets", 64, **COMPACT))
+    # lightflow (the default backbone): 1x1 convs, BN, depthwise convs, channels_last weights.
+    model = _trained_like(SwiftTrack("lightflow", 64, **COMPACT))
     fast = FastInference(model, cache_dir=tmp_path, weights="int8")
     x = torch.rand(1, 6, 64, 64)
     with torch.no_grad():

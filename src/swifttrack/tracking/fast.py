@@ -182,7 +182,8 @@ def _weights_hash(module: nn.Module) -> str:
     for name, t in list(module.state_dict().items()):
         h.update(name.encode())
         h.update(str((tuple(t.shape), t.dtype)).encode())
-        h.update(t.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())
+        flat = t.detach().cpu().contiguous().flatten()  # stride 1 also for (O, C, 1, 1)
+        h.update(flat.view(torch.uint8).numpy().tobytes())
     return h.hexdigest()[:16]
 
 
