@@ -46,6 +46,7 @@ from swifttrack.models import (
     specialise,
 )
 from swifttrack.tracking.estimators import Estimate
+from swifttrack.tracking.pipeline import make_predict
 from swifttrack.tracking.tracker import Tracker, frame_to_tensor
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,13 +101,8 @@ def roofline(device: str, quick: bool) -> dict[str, float]:
 
 
 def make_fn(model: SwiftTrack, mode: str, device: str):
-    if mode.startswith("fast"):
-        from swifttrack.tracking.fast import fast_inference
-
-        if mode == "fast_compile":
-            return fast_inference(model, backend="compile")
-        weights = "int8" if mode == "fast_int8" else "bf16"
-        return fast_inference(model, backend="aoti", cache_dir=AOTI_CACHE, weights=weights)
+    """The inference callable of ``mode``: the tracker's own (``make_predict``), plus
+    ``cudagraphs`` on a GPU."""
     if mode == "cudagraphs":
         m = model.eval()
         compiled = torch.compile(m, mode="reduce-overhead")
@@ -116,7 +112,7 @@ def make_fn(model: SwiftTrack, mode: str, device: str):
                 return compiled(x)
 
         return fn
-    return export_inference(model, mode)
+    return make_predict(model, mode, device, cache_dir=AOTI_CACHE)
 
 
 def max_diff(fn, ref, x) -> tuple[float, float]:
@@ -222,7 +218,7 @@ def bench(args) -> list[dict]:
                             t0 = time.perf_counter()
                             fn = make_fn(model, mode, device)
                             build_s = time.perf_counter() - t0
-                        except RuntimeError as err:
+                        except (RuntimeError, ValueError) as err:  # e.g. fast on cuda
                             print(f"  {backbone}@{S} {preset} {mode}: unavailable ({err})")
                             continue
                         d_abs, d_rel = max_diff(fn, ref, x1)

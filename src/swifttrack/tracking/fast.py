@@ -236,7 +236,7 @@ class FastInference:
         self.name = f"{model.backbone_name!r}@{model.input_size}"
         self.in_chs, self.input_size = model.in_chs, model.input_size
         self.weights = weights
-        self._spec = specialise(model.cpu())  # float32, exact
+        self._spec = specialise(model).cpu()  # float32, exact; the model stays where it is
         self.net = _Graph(copy.deepcopy(self._spec), dtype).eval()
         self._tmp: tempfile.TemporaryDirectory | None = None
         if cache_dir is None and backend == "aoti":
