@@ -24,6 +24,7 @@ from pathlib import Path
 import optuna
 import pytest
 from hydra_plugins.swifttrack_sweeper.sweeper import REQUEUED_FROM_ATTR, STALE_ATTR, Tally
+from mlflow.entities import ViewType
 from optuna.trial import TrialState
 from sqlalchemy.engine import make_url
 
@@ -186,6 +187,14 @@ def _check_trials_and_runs(study: optuna.Study, client, experiment: str, n: int)
     assert sorted(per_trial) == sorted({*per_trial}), "a trial number has two MLflow runs"
     assert not [r for r in runs.values() if r.info.status == "RUNNING"]
     assert client.get_run(parent).info.status == "FINISHED"
+    # One parent run a study, deleted ones included (the study's creator makes it alone).
+    exp = client.get_experiment_by_name(experiment)
+    parents = client.search_runs(
+        [exp.experiment_id],
+        filter_string="tags.`swifttrack.role` = 'optuna_parent'",
+        run_view_type=ViewType.ALL,
+    )
+    assert [r.info.run_id for r in parents] == [parent]
 
 
 # ----------------------------------------------------------------------------- tests

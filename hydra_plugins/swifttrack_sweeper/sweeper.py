@@ -56,6 +56,8 @@ REQUEUED_FROM_ATTR = "requeued_from"
 DISCARDED_ATTR = "discarded"
 #: Study user attr: MLflow run id of the study's parent run.
 MLFLOW_PARENT_ATTR = "mlflow_parent_run_id"
+#: Seconds a process that loaded a fresh study waits for its creator's parent run id.
+PARENT_WAIT_S = 60.0
 #: Trial system attr holding a UNIX time, for storages without native heartbeats (journal).
 HEARTBEAT_SYSTEM_ATTR = "swifttrack:heartbeat"
 #: Trial user attr set by jobs: the trial's MLflow run id (closed by the sweeper if left RUNNING).
@@ -483,12 +485,32 @@ class SwiftTrackOptunaSweeper(Sweeper):
         )
         return ahead >= self.n_trials
 
-    def _mlflow_parent_run_id(self, study: optuna.Study) -> tuple[str, str]:
-        """Get or create the study's parent MLflow run; returns (run id, tracking URI)."""
+    def _mlflow_parent_run_id(self, study: optuna.Study, created: bool) -> tuple[str, str]:
+        """Get or create the study's parent MLflow run; returns (run id, tracking URI).
+
+        The process that created the study in the storage creates the parent run and
+        records its id as a study user attr; cooperating processes that loaded the study
+        wait for that attr (up to ``PARENT_WAIT_S``) while the study has no trials yet.
+        The storage's unique study name is the arbiter: one parent run a study, none
+        deleted, and a new study always gets a new run. A study that has trials but no
+        attr (made with ``mlflow_parent=false``, or its creator died first) takes the
+        oldest parent run tagged with its name, or a new one.
+        """
         uri = self._tracking_uri()
-        existing = study.user_attrs.get(MLFLOW_PARENT_ATTR)
-        if existing:
-            return str(existing), uri
+        if not created:
+            deadline = time.monotonic() + PARENT_WAIT_S
+            while True:
+                existing = study.user_attrs.get(MLFLOW_PARENT_ATTR)
+                if existing:
+                    return str(existing), uri
+                if time.monotonic() > deadline or study.get_trials(deepcopy=False):
+                    log.warning(
+                        "Study %r has no %s attr; adopting or creating its parent run.",
+                        self.study_name,
+                        MLFLOW_PARENT_ATTR,
+                    )
+                    break
+                time.sleep(0.2)
         from mlflow.exceptions import MlflowException
         from mlflow.tracking import MlflowClient
 
@@ -502,9 +524,10 @@ class SwiftTrackOptunaSweeper(Sweeper):
                 experiment_id = client.create_experiment(name)
             except MlflowException:  # Created by a cooperating process meanwhile.
                 experiment_id = client.get_experiment_by_name(name).experiment_id
-
-        def parents() -> list[Any]:
-            runs = client.search_runs(
+        runs = (
+            []
+            if created
+            else client.search_runs(
                 [experiment_id],
                 filter_string=(
                     f"tags.`swifttrack.optuna_study` = '{self.study_name}' "
@@ -512,28 +535,19 @@ class SwiftTrackOptunaSweeper(Sweeper):
                 ),
                 max_results=100,
             )
-            # The oldest one wins; every process picks the same.
-            return sorted(runs, key=lambda r: (r.info.start_time, r.info.run_id))
-
-        runs = parents()
+        )
         if runs:
-            run_id = runs[0].info.run_id
+            run_id = min(runs, key=lambda r: (r.info.start_time, r.info.run_id)).info.run_id
         else:
-            run = client.create_run(
+            run_id = client.create_run(
                 experiment_id,
                 run_name=self.study_name,
                 tags={
                     "swifttrack.optuna_study": self.study_name,
                     "swifttrack.role": "optuna_parent",
                 },
-            )
-            # Cooperating processes started at once each create one: settle, keep the oldest.
-            time.sleep(1.0)
-            run_id = parents()[0].info.run_id
-            if run_id != run.info.run_id:
-                client.delete_run(run.info.run_id)
-            else:
-                log.info("Created MLflow parent run %s in experiment %r.", run_id, name)
+            ).info.run_id
+            log.info("Created MLflow parent run %s in experiment %r.", run_id, name)
         study.set_user_attr(MLFLOW_PARENT_ATTR, run_id)
         return run_id, uri
 
@@ -633,14 +647,21 @@ class SwiftTrackOptunaSweeper(Sweeper):
 
         storage, storage_url = self._make_storage()
         pruner = instantiate_pruner(_to_container(self.pruner_cfg))
-        study = optuna.create_study(
-            storage=storage,
-            sampler=self._make_sampler(space),
-            pruner=pruner,
-            study_name=self.study_name,
-            directions=self.directions,
-            load_if_exists=True,
-        )
+        sampler = self._make_sampler(space)
+        try:
+            study = optuna.create_study(
+                storage=storage,
+                sampler=sampler,
+                pruner=pruner,
+                study_name=self.study_name,
+                directions=self.directions,
+            )
+            created = True  # The storage makes exactly one cooperating process the creator.
+        except optuna.exceptions.DuplicatedStudyError:
+            study = optuna.load_study(
+                study_name=self.study_name, storage=storage, sampler=sampler, pruner=pruner
+            )
+            created = False
         if [d.name.lower() for d in study.directions] != self.directions:
             raise ValueError(
                 f"Study {self.study_name!r} exists with directions "
@@ -648,7 +669,7 @@ class SwiftTrackOptunaSweeper(Sweeper):
             )
         study.set_user_attr(PRUNER_ATTR, _to_container(self.pruner_cfg))
         self._name_metrics(study)
-        mlflow = self._mlflow_parent_run_id(study) if self.mlflow_parent else ("", "")
+        mlflow = self._mlflow_parent_run_id(study, created) if self.mlflow_parent else ("", "")
 
         sweep_dir = self._sweep_dir()
         sweep_dir.mkdir(parents=True, exist_ok=True)
