@@ -47,7 +47,7 @@ from swifttrack.models import (
 )
 from swifttrack.tracking.estimators import Estimate
 from swifttrack.tracking.pipeline import make_predict
-from swifttrack.tracking.tracker import Tracker, frame_to_tensor
+from swifttrack.tracking.tracker import Tracker
 
 ROOT = Path(__file__).resolve().parents[1]
 BACKBONES = ("flownets", "lightflow", "vgg16")
@@ -126,8 +126,10 @@ def max_diff(fn, ref, x) -> tuple[float, float]:
 
 
 def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 5) -> dict[int, list[float]]:
-    """Per-frame costs, s, of the framework for each object count: frame upload (uint8 ->
-    float) + batched crop + forward + decode for ``n`` objects of a 640 x 480 frame.
+    """Per-frame costs, s, of the framework for each object count: the decoded frame's copy
+    into the tracker's uint8 buffer + the crops' window to float + batched crop + forward +
+    decode for ``n`` objects of a 640 x 480 frame (what ``track_video`` times, plus the
+    copy).
 
     The counts are timed in alternating rounds of at least 20 frames (a tracker's object
     count is steady over many frames), so a slow spell of the machine hits all of them
@@ -136,7 +138,7 @@ def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 5) -> dict[i
     H, W = 480, 640
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
-    frames = torch.zeros(2, 3, H, W)
+    frames = torch.zeros(2, H, W, 3, dtype=torch.uint8)
     K = np.array([[1066.778, 0, 312.9869], [0, 1067.487, 241.3109], [0, 0, 1]])
     setups = {}
     for n_obj in counts:
@@ -152,7 +154,7 @@ def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 5) -> dict[i
     def frame(n_obj: int) -> None:
         tr, est = setups[n_obj]
         tr.reset(est, W, H)  # keep the boxes in place: a random net drifts
-        frame_to_tensor(rgb, frames[1])
+        frames[1].copy_(torch.from_numpy(rgb))
         tr.step(frames, 0, K)
 
     times: dict[int, list[float]] = {n: [] for n in counts}

@@ -27,6 +27,7 @@ from swifttrack.tracking import (
     box_lost,
     create_estimator,
     crop_pairs,
+    crop_window,
     load_checkpoint,
     no_motion,
     read_bop_results,
@@ -75,7 +76,36 @@ def test_crop_pairs_is_sample_crops_with_the_whole_frame_as_context():
         got = crop_pairs(frames, prev, crop, 16)  # (3, 6, 16, 16)
         ctx = torch.cat([frames[prev], frames[1 - prev]])[None].expand(3, -1, -1, -1)
         region = torch.tensor([[32.0, 24.0, 64.0, 48.0]]).expand(3, 4)
-        torch.testing.assert_close(got, sample_crops(ctx, region, crop, 16), atol=1e-6, rtol=0)
+        # crop_pairs builds its grid in float64, sample_crops in float32: ~4e-6 apart.
+        torch.testing.assert_close(got, sample_crops(ctx, region, crop, 16), atol=1e-5, rtol=0)
+
+
+def test_crop_pairs_of_uint8_frames_convert_only_their_window_and_match_float_frames():
+    g = torch.Generator().manual_seed(1)
+    u8 = torch.randint(0, 256, (2, 48, 64, 3), dtype=torch.uint8, generator=g)
+    as_float = u8.permute(0, 3, 1, 2).float() / 255.0  # (2, 3, H, W)
+    cases = {
+        "inside": [[30.0, 20.0, 20.0, 16.0]],
+        "several, over the borders": [[30.0, 20.0, 20.0, 16.0], [2.0, 45.0, 30.0, 30.0]],
+        "half outside": [[66.0, 10.0, 12.0, 12.0]],
+        "sub-pixel": [[10.3, 30.7, 0.6, 0.4]],
+    }
+    for name, crop in cases.items():
+        crop = torch.tensor(crop, dtype=torch.float64)
+        for prev in (0, 1):
+            got = crop_pairs(u8, prev, crop, 16)
+            torch.testing.assert_close(
+                got, crop_pairs(as_float, prev, crop, 16), atol=2e-6, rtol=0, msg=name
+            )
+    # The window: the crop plus 2 px, clipped to the image; None when nothing is inside.
+    assert crop_window(torch.tensor([[30.0, 20.0, 20.0, 16.0]]), 64, 48) == (18, 10, 42, 30)
+    assert crop_window(torch.tensor([[66.0, 10.0, 12.0, 12.0]]), 64, 48) == (58, 2, 64, 18)
+    far = torch.tensor([[200.0, 20.0, 10.0, 10.0]])
+    assert crop_window(far, 64, 48) is None
+    assert crop_pairs(u8, 0, far, 8).shape == (1, 6, 8, 8)
+    assert not crop_pairs(u8, 0, far, 8).any()
+    with pytest.raises(ValueError, match=r"\(2, H, W, 3\)"):
+        crop_pairs(u8.permute(0, 3, 1, 2), 0, far, 8)
 
 
 def test_track_end_to_end_python_api(test_split, model, model_pt, tmp_path):

@@ -429,7 +429,8 @@ class BopScene:
             (H, W, 3) uint8 RGB image.
 
         Raises:
-            BopFormatError: If the file is missing or cannot be decoded.
+            BopFormatError: If the file is missing, cannot be decoded, or its size is not
+                the scene's ``width`` x ``height``.
         """
         path = self.rgb_paths[i]
         if not path.is_file():
@@ -438,6 +439,12 @@ class BopScene:
         if bgr is None:
             raise BopFormatError(
                 f"{path}: unreadable image (im_id {int(self.im_ids[i])}); expected a PNG/JPEG."
+            )
+        if bgr.shape[:2] != (self.height, self.width):
+            raise BopFormatError(
+                f"{path}: image is {bgr.shape[1]} x {bgr.shape[0]} px (im_id "
+                f"{int(self.im_ids[i])}), but the scene's images are {self.width} x "
+                f"{self.height} (camera.json width/height or the first image)."
             )
         return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 

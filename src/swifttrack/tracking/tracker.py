@@ -2,17 +2,21 @@
 every ``period`` frames; SwiftTrack propagates its own output in between, every object
 of a frame in one batched forward pass.
 
-Cropping: both decoded frames (t-1, t) live in one float buffer ``(2, 3, H, W)``; the
-crops of all B objects are cut with ONE ``grid_sample`` call whose grid is the
-:func:`swifttrack.data.pairs.sample_crops` grid with the whole image as the context
-(region = ``(W/2, H/2, W, H)``), stacked as ``(2, B*S, S, 2)``, so no per-object copy of
-the frame is made (``sample_crops`` itself needs a context per object: an expanded
-frame there costs a 6 x H x W copy per object).
+Cropping: both decoded frames (t-1, t) live in one uint8 buffer ``(2, H, W, 3)``, as
+decoded. Each step converts to float only the window of the two frames that the crops of
+its objects read (their union, plus the bilinear taps' margin, clipped to the image:
+about 130 x 100 px for one object of a 640 x 480 frame, instead of the whole frame), and
+cuts all B crops with ONE ``grid_sample`` call whose grid is the
+:func:`swifttrack.data.pairs.sample_crops` grid with that window as the context, stacked
+as ``(1, B*S, S, 2)``, so no per-object copy of the frame is made (``sample_crops``
+itself needs a context per object: an expanded frame there costs a 6 x H x W copy per
+object). Outside the image the crops are zero, as in training.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -34,54 +38,84 @@ log = logging.getLogger(__name__)
 PredictFn = Callable[[torch.Tensor], dict[str, torch.Tensor]]
 
 
-def frame_to_tensor(rgb: np.ndarray, out: torch.Tensor | None = None) -> torch.Tensor:
-    """(H, W, 3) uint8 RGB -> (3, H, W) float32 in [0, 1] (written into ``out`` if given)."""
-    u8 = torch.from_numpy(np.asarray(rgb)).permute(2, 0, 1)  # (3, H, W) uint8 view
-    if out is None:
-        out = torch.empty(u8.shape, dtype=torch.float32)
-    return torch.mul(u8, 1.0 / 255.0, out=out)  # one pass: read uint8, write float32
-
-
-def crop_grid(crop_cxcywh: torch.Tensor, width: int, height: int, size: int) -> torch.Tensor:
-    """Sampling grid of crops of the whole image (``sample_crops``' grid, context = image).
-
-    Args:
-        crop_cxcywh: (B, 4) crop regions, px.
-        width, height: image size, px.
-        size: crop side S.
-
-    Returns:
-        (B, S, S, 2) normalised coordinates (``align_corners=False``).
-    """
-    region = torch.tensor([0.5 * width, 0.5 * height, width, height], dtype=torch.float32)
-    return pairs_crop_grid(region, crop_cxcywh, size)
-
-
 def crop_pairs(
     frames: torch.Tensor, prev_slot: int, crop_cxcywh: torch.Tensor, size: int
 ) -> torch.Tensor:
     """Network inputs of all objects with one ``grid_sample`` call.
 
     Args:
-        frames: (2, 3, H, W) contiguous float in [0, 1], the two frames t-1 and t (either
-            order).
+        frames: the two frames t-1 and t (either order), either ``(2, H, W, 3)`` uint8 RGB
+            as decoded (only the window the crops read is converted to float), or
+            ``(2, 3, H, W)`` float in [0, 1].
         prev_slot: which slot of ``frames`` holds frame t-1 (the other holds t).
         crop_cxcywh: (B, 4) crop regions, px (the same region in both frames).
         size: crop side S.
 
     Returns:
-        (B, 6, S, S): channels 0-2 the t-1 crop, 3-5 the t crop; zero outside the image.
+        (B, 6, S, S) float32: channels 0-2 the t-1 crop, 3-5 the t crop, in [0, 1]; zero
+        outside the image.
     """
-    _, C, H, W = frames.shape
     B = crop_cxcywh.shape[0]
-    grid = crop_grid(crop_cxcywh, W, H, size).reshape(1, B * size, size, 2)
-    # The two frames as ONE (1, 2C, H, W) image (same memory): batch-1 grid_sample is
+    if B == 0:
+        return torch.zeros(0, 6, size, size)
+    if frames.dtype == torch.uint8:
+        if frames.dim() != 4 or frames.shape[0] != 2 or frames.shape[-1] != 3:
+            raise ValueError(
+                f"uint8 frames must be (2, H, W, 3), but got shape {tuple(frames.shape)}."
+            )
+        H, W = frames.shape[1:3]
+        window = crop_window(crop_cxcywh, W, H)
+        if window is None:  # every crop lies outside the image
+            return torch.zeros(B, 6, size, size)
+        x0, y0, x1, y1 = window
+        both = torch.empty(2, 3, y1 - y0, x1 - x0)
+        window_u8 = frames[:, y0:y1, x0:x1].permute(0, 3, 1, 2).contiguous()  # (2, 3, h, w)
+        torch.mul(window_u8, 1.0 / 255.0, out=both)
+        region = torch.tensor(
+            [0.5 * (x0 + x1), 0.5 * (y0 + y1), x1 - x0, y1 - y0], dtype=torch.float64
+        )
+    else:
+        H, W = frames.shape[-2:]
+        both = frames.float()
+        region = torch.tensor([0.5 * W, 0.5 * H, W, H], dtype=torch.float64)
+    C = both.shape[1]
+    # float64 grid, cast once: the window's offset adds no rounding of its own.
+    grid = pairs_crop_grid(region, crop_cxcywh.double(), size, torch.float64).float()
+    # The two frames as ONE (1, 2C, h, w) image (same memory): batch-1 grid_sample is
     # much faster on CPU than a batch of 2 with an expanded grid.
-    both = frames.reshape(1, 2 * C, H, W)
-    out = F.grid_sample(both, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    both = both.reshape(1, 2 * C, *both.shape[-2:])
+    out = F.grid_sample(
+        both, grid.reshape(1, B * size, size, 2), "bilinear", "zeros", align_corners=False
+    )
     out = out.reshape(2, C, B, size, size)  # (slot, C, B, S, S)
     prev, cur = out[prev_slot], out[1 - prev_slot]  # (C, B, S, S)
     return torch.cat([prev, cur], dim=0).transpose(0, 1).contiguous()  # (B, 2C, S, S)
+
+
+def crop_window(
+    crop_cxcywh: torch.Tensor, width: int, height: int, margin: int = 2
+) -> tuple[int, int, int, int] | None:
+    """The pixels the bilinear crops read: their union plus ``margin`` px, in the image.
+
+    Args:
+        crop_cxcywh: (B, 4) crop regions, px.
+        width, height: image size, px.
+        margin: px added on every side (bilinear taps reach 1 px beyond a crop's edge).
+
+    Returns:
+        ``(x0, y0, x1, y1)`` int px, half-open, inside the image; None if empty (every
+        crop is outside the image, so every crop pixel is zero).
+    """
+    rows = crop_cxcywh.tolist()  # B is small: Python floats beat tensor reductions here
+    lo_x = min(cx - 0.5 * w for cx, _, w, _ in rows)
+    lo_y = min(cy - 0.5 * h for _, cy, _, h in rows)
+    hi_x = max(cx + 0.5 * w for cx, _, w, _ in rows)
+    hi_y = max(cy + 0.5 * h for _, cy, _, h in rows)
+    if not all(map(math.isfinite, (lo_x, lo_y, hi_x, hi_y))):
+        return 0, 0, width, height  # let grid_sample zero the non-finite samples
+    x0, y0 = max(0, math.floor(lo_x) - margin), max(0, math.floor(lo_y) - margin)
+    x1, y1 = min(width, math.ceil(hi_x) + margin), min(height, math.ceil(hi_y) + margin)
+    return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
 
 
 def no_motion(x: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -202,7 +236,8 @@ class Tracker:
         """Propagate every non-lost object from frame t-1 to t in one forward pass.
 
         Args:
-            frames: (2, 3, H, W) float in [0, 1], frames t-1 and t.
+            frames: frames t-1 and t: (2, H, W, 3) uint8 RGB (as decoded; only the window
+                the crops read is converted) or (2, 3, H, W) float in [0, 1].
             prev_slot: the slot of ``frames`` holding t-1.
             K: (3, 3) intrinsics of frame t.
 
@@ -213,7 +248,7 @@ class Tracker:
         active = torch.nonzero(~s.lost).flatten()
         if self.predict is None or active.numel() == 0:
             return s
-        H, W = frames.shape[-2:]
+        H, W = frames.shape[1:3] if frames.dtype == torch.uint8 else frames.shape[-2:]
         box_prev = s.box_cxcywh[active]  # (B, 4)
         R_prev, t_prev = s.R_m2c[active], s.t_m2c[active]
         crop = G.crop_box_from_box(box_prev, self.enlarge)  # (B, 4)
@@ -243,8 +278,9 @@ class VideoTrack:
         frames: frame indices (into ``scene.im_ids``).
         states: the state after each frame.
         sources: ``"estimator"`` (an update frame) or ``"tracker"`` (propagated).
-        times_s: per-frame time, s: the estimator call on update frames, the crop +
-            forward + decode otherwise (frame decoding excluded).
+        times_s: per-frame time, s: the estimator call on update frames, the crop
+            (uint8 -> float conversion of its window included) + forward + decode
+            otherwise (reading and decoding the image file excluded).
     """
 
     name: str
@@ -318,12 +354,12 @@ def track_video(
     updates = update_frames(end, period, start)
     out = {t.name: VideoTrack(t.name) for t in trackers}
     H, W = scene.height, scene.width
-    frames = torch.zeros(2, 3, H, W)
+    frames = torch.zeros(2, H, W, 3, dtype=torch.uint8)  # t-1 and t, as decoded
     slot = 0
     for f in range(start, end):
         rgb = scene.load_rgb(f)
         cur = 1 - slot if f > start else 0
-        frame_to_tensor(rgb, frames[cur])
+        frames[cur].copy_(torch.from_numpy(np.ascontiguousarray(rgb)))
         if f in updates:
             t0 = time.perf_counter()
             est = estimator.estimate(scene, f)
