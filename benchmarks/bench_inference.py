@@ -129,7 +129,8 @@ def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 5) -> dict[i
     """Per-frame costs, s, of the framework for each object count: the decoded frame's copy
     into the tracker's uint8 buffer + the crops' window to float + batched crop + forward +
     decode for ``n`` objects of a 640 x 480 frame (what ``track_video`` times, plus the
-    copy).
+    copy). Before each frame the tracker's state is restored, untimed (a random network
+    would drift the boxes away).
 
     The counts are timed in alternating rounds of at least 20 frames (a tracker's object
     count is steady over many frames), so a slow spell of the machine hits all of them
@@ -137,7 +138,7 @@ def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 5) -> dict[i
     """
     H, W = 480, 640
     rng = np.random.default_rng(0)
-    rgb = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
+    rgb = torch.from_numpy(rng.integers(0, 255, (H, W, 3), dtype=np.uint8))
     frames = torch.zeros(2, H, W, 3, dtype=torch.uint8)
     K = np.array([[1066.778, 0, 312.9869], [0, 1067.487, 241.3109], [0, 0, 1]])
     setups = {}
@@ -149,19 +150,26 @@ def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 5) -> dict[i
         )
         R = np.repeat(np.eye(3)[None], n_obj, 0)
         t = np.stack([(cx - 320) * 0.8, np.zeros(n_obj), np.full(n_obj, 800.0)], 1)
-        setups[n_obj] = (tr, Estimate(np.arange(1, n_obj + 1), box, R, t, np.ones(n_obj)))
+        est = Estimate(np.arange(1, n_obj + 1), box, R, t, np.ones(n_obj))
+        setups[n_obj] = (tr, tr.reset(est, W, H).copy())
 
-    def frame(n_obj: int) -> None:
-        tr, est = setups[n_obj]
-        tr.reset(est, W, H)  # keep the boxes in place: a random net drifts
-        frames[1].copy_(torch.from_numpy(rgb))
-        tr.step(frames, 0, K)
+    def frames_of(n_obj: int, warmup: int, n: int) -> list[float]:
+        tr, state = setups[n_obj]
+        out = []
+        for i in range(warmup + n):
+            tr.state = state.copy()
+            t0 = time.perf_counter()
+            frames[1].copy_(rgb)
+            tr.step(frames, 0, K)
+            if i >= warmup:
+                out.append(time.perf_counter() - t0)
+        return out
 
     times: dict[int, list[float]] = {n: [] for n in counts}
     per_round = max(iters // rounds, 20)
     for _ in range(rounds):
         for n_obj in counts:
-            times[n_obj] += time_calls(lambda n=n_obj: frame(n), 5, per_round)
+            times[n_obj] += frames_of(n_obj, 5, per_round)
     return times
 
 
