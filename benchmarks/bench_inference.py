@@ -5,9 +5,12 @@ full) and inference mode (eager, bf16, compile = ``export_inference``; fast = ex
 specialisation + bf16 + AOTInductor, fast_int8 = the same with int8 weights where a
 GEMM has <= 4 rows, fast_compile = fast through torch.compile, all
 :mod:`swifttrack.tracking.fast`): batch-1 latency (mean, median, variance, fps), batched
-throughput (batch 64), and the framework's end-to-end per-frame cost (frame upload +
-one batched crop + forward + decode) for 1 and 8 objects. CPU always; a CUDA GPU when
-present (then also CUDA graphs via ``torch.compile(mode="reduce-overhead")``).
+throughput (batch 64), and the framework's end-to-end per-frame cost (the decoded
+frame's copy into the tracker's buffer + the crops' window to float + one batched crop +
+forward + decode) for 1 and 8 objects. CPU always; a CUDA GPU when present (then also
+CUDA graphs via ``torch.compile(mode="reduce-overhead")``). A model's modes are timed in
+alternating rounds (batch 1), as are the 1- and 8-object frames, so the machine's drift
+(+-20 % here) reaches the figures that are compared alike.
 
 Also this machine's roofline: peak fp32 / bf16 matmul FLOP/s (2048 x 2048) and memory
 read bandwidth (a large tensor sum), and the batch-1 bound of FlowNetS@64 full and
@@ -81,6 +84,20 @@ def time_calls(fn, warmup: int, iters: int, device: str = "cpu", budget_s: float
         times.append(time.perf_counter() - t0)
         if len(times) >= 3 and time.perf_counter() - start > budget_s:
             break
+    return times
+
+
+def interleaved(fns: dict, iters: int, device: str = "cpu", rounds: int = 5) -> dict:
+    """Per-call wall times, s, of several callables timed in alternating rounds.
+
+    Each round times every callable for ``iters / rounds`` calls (at least 10) after 3
+    warm-up calls, so machine drift between rounds reaches all of them alike.
+    """
+    times: dict = {k: [] for k in fns}
+    per_round = max(iters // rounds, 10)
+    for _ in range(rounds):
+        for k, fn in fns.items():
+            times[k] += time_calls(fn, 3, per_round, device, budget_s=2.0)
     return times
 
 
@@ -218,6 +235,7 @@ def bench(args) -> list[dict]:
                     s = model_summary(model)
                     ref = export_inference(model, "eager")
                     x1 = torch.rand(1, 6, S, S, device=device)
+                    fns, builds = {}, {}
                     for mode in modes:
                         if device == "cpu" and mode == "cudagraphs":
                             continue
@@ -226,13 +244,17 @@ def bench(args) -> list[dict]:
                             continue  # --quick compiles only the thesis network
                         try:
                             t0 = time.perf_counter()
-                            fn = make_fn(model, mode, device)
-                            build_s = time.perf_counter() - t0
+                            fns[mode] = make_fn(model, mode, device)
+                            builds[mode] = time.perf_counter() - t0
                         except (RuntimeError, ValueError) as err:  # e.g. fast on cuda
                             print(f"  {backbone}@{S} {preset} {mode}: unavailable ({err})")
-                            continue
+                    # Batch 1: the modes in alternating rounds, so a slow spell of the
+                    # machine (+-20 % here) hits them alike and their ratios hold.
+                    calls = {m: (lambda fn=fn, x1=x1: fn(x1)) for m, fn in fns.items()}
+                    batch1 = interleaved(calls, args.iters, device)
+                    for mode, fn in fns.items():
                         d_abs, d_rel = max_diff(fn, ref, x1)
-                        ts = time_calls(lambda fn=fn, x1=x1: fn(x1), 5, args.iters, device)
+                        ts = batch1[mode]
                         mean, var = statistics.mean(ts), statistics.pvariance(ts)
                         median = statistics.median(ts)
                         xb = torch.rand(args.batch, 6, S, S, device=device)
@@ -256,7 +278,7 @@ def bench(args) -> list[dict]:
                             "max_abs_diff": d_abs, "rel_diff": d_rel,
                             "tolerance": TOLERANCE.get(mode, math.nan),
                             "within_tol": d_rel <= TOLERANCE.get(mode, math.inf),
-                            "build_s": build_s, "threads": torch.get_num_threads(),
+                            "build_s": builds[mode], "threads": torch.get_num_threads(),
                         }  # fmt: skip
                         rows.append(row)
                         print(

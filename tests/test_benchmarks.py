@@ -1,0 +1,36 @@
+"""The inference benchmark runs and writes its table (structure only: times are never asserted)."""
+
+from __future__ import annotations
+
+import csv
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_bench_inference_writes_rows_for_every_mode_with_end_to_end_figures(tmp_path):
+    out = tmp_path / "bench.csv"
+    proc = subprocess.run(
+        [
+            sys.executable, str(ROOT / "benchmarks" / "bench_inference.py"), "--quick",
+            "--backbones", "flownets", "--sizes", "64", "--presets", "compact",
+            "--modes", "eager,bf16", "--iters", "10", "--batch", "4", "--csv", str(out),
+        ],
+        capture_output=True, text=True, timeout=300, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = list(csv.DictReader(out.open()))
+    models = {r["mode"]: r for r in rows if r["kind"] == "model"}
+    assert set(models) == {"eager", "bf16"}
+    for mode, r in models.items():
+        assert float(r["mean_s"]) > 0 and float(r["median_s"]) > 0, mode
+        ratio = float(r["e2e_8obj_s"]) / float(r["e2e_1obj_s"])
+        assert math.isclose(float(r["e2e_ratio"]), ratio, rel_tol=1e-9), mode
+        assert r["within_tol"] == "True", (mode, r["rel_diff"])
+    bounds = {r["mode"] for r in rows if r["kind"] == "bound" and r["preset"] == "compact"}
+    assert bounds == {"fp32", "bf16", "bf16_specialised"}
+    assert "Time inference, batch 1 (cpu, 64x64, compact, eager)" in proc.stdout
+    assert "8 objects / 1 object >=" in proc.stdout
