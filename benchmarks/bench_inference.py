@@ -142,7 +142,9 @@ def max_diff(fn, ref, x) -> tuple[float, float]:
     return d, d / max(float(b.abs().max()), 1e-12)
 
 
-def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 5) -> dict[int, list[float]]:
+def end_to_end(
+    fn, S: int, iters: int, counts=(1, 8), rounds: int = 5, network: dict | None = None
+) -> dict[int, list[float]]:
     """Per-frame costs, s, of the framework for each object count: the decoded frame's copy
     into the tracker's uint8 buffer + the crops' window to float + batched crop + forward +
     decode for ``n`` objects of a 640 x 480 frame (what ``track_video`` times, plus the
@@ -151,7 +153,8 @@ def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 5) -> dict[i
 
     The counts are timed in alternating rounds of at least 20 frames (a tracker's object
     count is steady over many frames), so a slow spell of the machine hits all of them
-    alike and their ratio stays meaningful.
+    alike and their ratio stays meaningful. If ``network`` is a dict, it receives the
+    network call's own times inside those frames, ``{n: [s, ...]}``.
     """
     H, W = 480, 640
     rng = np.random.default_rng(0)
@@ -159,8 +162,16 @@ def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 5) -> dict[i
     frames = torch.zeros(2, H, W, 3, dtype=torch.uint8)
     K = np.array([[1066.778, 0, 312.9869], [0, 1067.487, 241.3109], [0, 0, 1]])
     setups = {}
+    inner: list[float] = []
+
+    def timed(x: torch.Tensor):
+        t0 = time.perf_counter()
+        out = fn(x)
+        inner.append(time.perf_counter() - t0)
+        return out
+
     for n_obj in counts:
-        tr = Tracker(fn, S)
+        tr = Tracker(timed, S)
         cx = 80 + 60 * np.arange(n_obj)
         box = np.stack(
             [cx - 30, np.full(n_obj, 200.0), np.full(n_obj, 60.0), np.full(n_obj, 80.0)], 1
@@ -186,7 +197,10 @@ def end_to_end(fn, S: int, iters: int, counts=(1, 8), rounds: int = 5) -> dict[i
     per_round = max(iters // rounds, 20)
     for _ in range(rounds):
         for n_obj in counts:
+            inner.clear()
             times[n_obj] += frames_of(n_obj, 5, per_round)
+            if network is not None:
+                network.setdefault(n_obj, []).extend(inner[5:])
     return times
 
 
@@ -260,11 +274,13 @@ def bench(args) -> list[dict]:
                         xb = torch.rand(args.batch, 6, S, S, device=device)
                         tb = time_calls(lambda fn=fn, xb=xb: fn(xb), 1, 3 if args.quick else 10,
                                         device, 5.0)  # fmt: skip
-                        e2e, e2e_mean = {}, {}
+                        e2e, e2e_mean, net = {}, {}, {}
                         if backbone == "flownets" and S == 64 and device == "cpu":
-                            for n, ts_n in end_to_end(fn, S, args.iters).items():
+                            inside: dict[int, list[float]] = {}
+                            for n, ts_n in end_to_end(fn, S, args.iters, network=inside).items():
                                 e2e[n] = statistics.median(ts_n)
                                 e2e_mean[n] = statistics.mean(ts_n)
+                                net[n] = statistics.median(inside[n])
                         row = {
                             "device": device, "kind": "model", "backbone": backbone,
                             "input_size": S, "preset": preset, "mode": mode,
@@ -275,6 +291,8 @@ def bench(args) -> list[dict]:
                             "e2e_ratio": e2e[8] / e2e[1] if e2e else math.nan,
                             "e2e_1obj_mean_s": e2e_mean.get(1, math.nan),
                             "e2e_8obj_mean_s": e2e_mean.get(8, math.nan),
+                            "e2e_1obj_network_s": net.get(1, math.nan),
+                            "e2e_8obj_network_s": net.get(8, math.nan),
                             "max_abs_diff": d_abs, "rel_diff": d_rel,
                             "tolerance": TOLERANCE.get(mode, math.nan),
                             "within_tol": d_rel <= TOLERANCE.get(mode, math.inf),
@@ -288,7 +306,8 @@ def bench(args) -> list[dict]:
                             f"b{args.batch} {row['batch_fps']:8.1f}/s  "
                             + (
                                 f"e2e 1 obj {e2e[1] * 1e3:.2f} ms, 8 obj {e2e[8] * 1e3:.2f} ms "
-                                f"(x{row['e2e_ratio']:.2f})  "
+                                f"(x{row['e2e_ratio']:.2f}; network in the loop "
+                                f"{net[1] * 1e3:.2f} / {net[8] * 1e3:.2f} ms)  "
                                 if e2e
                                 else ""
                             )
@@ -323,7 +342,8 @@ def print_tables(rows: list[dict]) -> None:
             print(
                 f"  {r['preset']:7s} {r['mode']:8s} 1 obj {r['e2e_1obj_s'] * 1e3:.2f} ms "
                 f"({1 / r['e2e_1obj_s']:.0f} fps), 8 obj {r['e2e_8obj_s'] * 1e3:.2f} ms: "
-                f"x{r['e2e_ratio']:.2f} (target <= 2: {ok})"
+                f"x{r['e2e_ratio']:.2f} (target <= 2: {ok}); network batch 1 back to back "
+                f"{r['median_s'] * 1e3:.2f} ms, in the loop {r['e2e_1obj_network_s'] * 1e3:.2f} ms"
             )
     targets = {"full": 2.5e-3, "compact": 1.0e-3}
     print("\nTargets, batch-1 FlowNetS@64 on CPU (best mode):")

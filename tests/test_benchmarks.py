@@ -29,6 +29,8 @@ def test_bench_inference_writes_rows_for_every_mode_with_end_to_end_figures(tmp_
         assert float(r["mean_s"]) > 0 and float(r["median_s"]) > 0, mode
         ratio = float(r["e2e_8obj_s"]) / float(r["e2e_1obj_s"])
         assert math.isclose(float(r["e2e_ratio"]), ratio, rel_tol=1e-9), mode
+        # The network's own time inside the tracking loop is part of the frame's.
+        assert 0 < float(r["e2e_1obj_network_s"]) < float(r["e2e_1obj_s"]), mode
         assert r["within_tol"] == "True", (mode, r["rel_diff"])
     bounds = {r["mode"] for r in rows if r["kind"] == "bound" and r["preset"] == "compact"}
     assert bounds == {"fp32", "bf16", "bf16_specialised"}
