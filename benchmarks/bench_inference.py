@@ -50,7 +50,7 @@ from swifttrack.models import (
 )
 from swifttrack.tracking.estimators import Estimate
 from swifttrack.tracking.pipeline import make_predict
-from swifttrack.tracking.tracker import Tracker
+from swifttrack.tracking.tracker import Tracker, no_motion
 
 ROOT = Path(__file__).resolve().parents[1]
 BACKBONES = ("flownets", "lightflow", "vgg16")
@@ -119,7 +119,10 @@ def roofline(device: str, quick: bool) -> dict[str, float]:
 
 def make_fn(model: SwiftTrack, mode: str, device: str):
     """The inference callable of ``mode``: the tracker's own (``make_predict``), plus
-    ``cudagraphs`` on a GPU."""
+    ``cudagraphs`` on a GPU and ``identity`` (the identity tracker's no-op network: the
+    framework's cost without a network)."""
+    if mode == "identity":
+        return no_motion
     if mode == "cudagraphs":
         m = model.eval()
         compiled = torch.compile(m, mode="reduce-overhead")
@@ -267,7 +270,8 @@ def bench(args) -> list[dict]:
                     calls = {m: (lambda fn=fn, x1=x1: fn(x1)) for m, fn in fns.items()}
                     batch1 = interleaved(calls, args.iters, device)
                     for mode, fn in fns.items():
-                        d_abs, d_rel = max_diff(fn, ref, x1)
+                        no_net = mode == "identity"
+                        d_abs, d_rel = (math.nan, math.nan) if no_net else max_diff(fn, ref, x1)
                         ts = batch1[mode]
                         mean, var = statistics.mean(ts), statistics.pvariance(ts)
                         median = statistics.median(ts)
@@ -311,8 +315,12 @@ def bench(args) -> list[dict]:
                                 if e2e
                                 else ""
                             )
-                            + f"maxdiff {d_abs:.2e} (rel {d_rel:.1e} "
-                            f"{'<=' if row['within_tol'] else '>'} {row['tolerance']:g})",
+                            + (
+                                "(no network)"
+                                if no_net
+                                else f"maxdiff {d_abs:.2e} (rel {d_rel:.1e} "
+                                f"{'<=' if row['within_tol'] else '>'} {row['tolerance']:g})"
+                            ),
                             flush=True,
                         )
     return rows
@@ -321,7 +329,8 @@ def bench(args) -> list[dict]:
 def print_tables(rows: list[dict]) -> None:
     """Table 4.12 layout: one column per backbone; rows mean (s), variance (s), fps."""
     models = [r for r in rows if r["kind"] == "model"]
-    keys = sorted({(r["device"], r["input_size"], r["preset"], r["mode"]) for r in models})
+    nets = [r for r in models if r["mode"] != "identity"]
+    keys = sorted({(r["device"], r["input_size"], r["preset"], r["mode"]) for r in nets})
     for device, S, preset, mode in keys:
         cols = {
             r["backbone"]: r
@@ -350,7 +359,7 @@ def print_tables(rows: list[dict]) -> None:
     for preset, target in targets.items():
         cand = [
             r
-            for r in models
+            for r in nets
             if (r["device"], r["backbone"], r["input_size"], r["preset"])
             == ("cpu", "flownets", 64, preset)
         ]
@@ -367,9 +376,9 @@ def print_tables(rows: list[dict]) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="few iterations; compile only FlowNetS@64")
-    p.add_argument("--modes", default="eager,bf16,compile,fast,fast_int8",
+    p.add_argument("--modes", default="eager,bf16,compile,fast,fast_int8,identity",
                    help="comma list of eager, bf16, compile, fast, fast_int8, "
-                   "fast_compile")  # fmt: skip
+                   "fast_compile, identity (no network: the framework alone)")  # fmt: skip
     p.add_argument("--backbones", default=",".join(BACKBONES))
     p.add_argument("--sizes", default="64,128")
     p.add_argument("--presets", default="compact,full")

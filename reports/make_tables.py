@@ -305,6 +305,8 @@ def speed_tables(rep: Report, out: Path, bench_csv: Path) -> None:
         if "kind" in df:
             df = df[df["kind"] == "model"]
         df = df[df["input_size"] == 64]
+        if "mode" in df:
+            df = df[df["mode"] != "identity"]  # the framework without a network: no model row
         for (dev, preset, mode), g in df.groupby(["device", "preset", "mode"], sort=True):
             by = {r["backbone"]: r for _, r in g.iterrows()}
             for key, lab, nd in qty:

@@ -17,15 +17,20 @@ def test_bench_inference_writes_rows_for_every_mode_with_end_to_end_figures(tmp_
         [
             sys.executable, str(ROOT / "benchmarks" / "bench_inference.py"), "--quick",
             "--backbones", "flownets", "--sizes", "64", "--presets", "compact",
-            "--modes", "eager,bf16", "--iters", "10", "--batch", "4", "--csv", str(out),
+            "--modes", "eager,bf16,identity", "--iters", "10", "--batch", "4", "--csv", str(out),
         ],
         capture_output=True, text=True, timeout=300, cwd=ROOT,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = list(csv.DictReader(out.open()))
     models = {r["mode"]: r for r in rows if r["kind"] == "model"}
-    assert set(models) == {"eager", "bf16"}
+    assert set(models) == {"eager", "bf16", "identity"}
+    # identity: the framework alone (no network), the floor under every mode's frame cost.
+    assert float(models["identity"]["e2e_1obj_s"]) > 0
+    assert "(no network)" in proc.stdout
     for mode, r in models.items():
+        if mode == "identity":
+            continue
         assert float(r["mean_s"]) > 0 and float(r["median_s"]) > 0, mode
         ratio = float(r["e2e_8obj_s"]) / float(r["e2e_1obj_s"])
         assert math.isclose(float(r["e2e_ratio"]), ratio, rel_tol=1e-9), mode
