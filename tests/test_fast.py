@@ -90,15 +90,18 @@ def test_specialise_refuses_a_backbone_it_cannot_read() -> None:
 
 
 def test_bucket_sizes() -> None:
-    assert [_bucket(n, 64) for n in (1, 2, 3, 5, 8, 9, 64, 100)] == [1, 2, 4, 8, 8, 16, 64, 64]
-    assert _bucket(7, 4) == 4
+    ns = (1, 2, 3, 4, 5, 7, 8, 9, 13, 17, 25, 33, 49, 64, 100)
+    assert [_bucket(n, 64) for n in ns] == [1, 2, 3, 4, 6, 8, 8, 12, 16, 24, 32, 48, 64, 64, 64]
+    assert _bucket(7, 4) == 4 and _bucket(5, 5) == 5 and _bucket(4, 5) == 4
+    # No bucket pads more than a third of its rows.
+    assert all((_bucket(n, 10**6) - n) / _bucket(n, 10**6) < 1 / 3 + 1e-9 for n in range(1, 500))
 
 
 @pytest.mark.slow
 def test_fast_aoti_matches_fp32_and_reuses_its_cache(tmp_path) -> None:
     model = _trained_like(SwiftTrack("flownets", 64, **COMPACT))
     fast = FastInference(model, backend="aoti", cache_dir=tmp_path)
-    for n in (1, 3):  # 3 runs padded to the bucket of 4
+    for n in (1, 5):  # 5 runs padded to the bucket of 6
         x = torch.rand(n, 6, 64, 64)
         with torch.no_grad():
             ref = model(x)
@@ -107,7 +110,7 @@ def test_fast_aoti_matches_fp32_and_reuses_its_cache(tmp_path) -> None:
         R = out["R_delta"]
         assert torch.allclose(R @ R.transpose(-1, -2), torch.eye(3).expand(n, 3, 3), atol=1e-5)
     packages = sorted(p.name for p in tmp_path.glob("*.pt2"))
-    assert len(packages) == 2 and packages[0].endswith(".pt2")  # buckets 1 and 4
+    assert len(packages) == 2 and packages[0].endswith(".pt2")  # buckets 1 and 6
     again = FastInference(model, backend="aoti", cache_dir=tmp_path)  # loads, no compile
     assert sorted(p.name for p in tmp_path.glob("*.pt2")) == packages
     x = torch.rand(1, 6, 64, 64)

@@ -21,8 +21,9 @@ Three steps, each measured by ``benchmarks/bench_inference.py``:
      version, so a second run loads it in milliseconds instead of compiling (~15 s).
    - ``compile``: ``torch.compile(dynamic=False)``, compiled in-process per bucket.
 
-Batches are padded with zeros up to the next power-of-two bucket (1, 2, 4, ... up to
-``max_bucket``; larger batches run in chunks), so a tracker whose object count changes
+Batches are padded with zeros up to the next bucket (1, 2, 3, 4, 6, 8, 12, 16, ...: powers
+of two and 1.5 times them, up to ``max_bucket``; larger batches run in chunks; padding
+costs at most a third of a batch's compute), so a tracker whose object count changes
 compiles a handful of sizes, not one per count. Samples are independent (eval mode), so
 the padding does not change the real rows.
 
@@ -169,11 +170,14 @@ def _int8_small_gemms(spec: nn.Module, bucket: int) -> int:
 
 
 def _bucket(n: int, max_bucket: int) -> int:
-    """The smallest power of two >= n, at most ``max_bucket``."""
-    b = 1
-    while b < n and b < max_bucket:
-        b *= 2
-    return b
+    """The smallest bucket >= n (1, 2, 3, 4, 6, 8, 12, ...: 2^k and 3 * 2^k), at most
+    ``max_bucket``. Padding wastes at most a third of a batch's compute, not half."""
+    k = 1
+    while True:
+        for b in (k, 3 * k // 2) if k > 1 else (1,):
+            if b >= n or b >= max_bucket:
+                return min(b, max_bucket)
+        k *= 2
 
 
 def _weights_hash(module: nn.Module) -> str:
