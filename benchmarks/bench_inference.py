@@ -175,12 +175,14 @@ def end_to_end(
 
     for n_obj in counts:
         tr = Tracker(timed, S)
-        cx = 80 + 60 * np.arange(n_obj)
-        box = np.stack(
-            [cx - 30, np.full(n_obj, 200.0), np.full(n_obj, 60.0), np.full(n_obj, 80.0)], 1
-        )
+        if n_obj > 36:
+            raise ValueError(f"at most 36 objects fit the 640 x 480 frame, but got {n_obj}")
+        i = np.arange(n_obj)
+        cx = 80.0 + 60 * (i % 9)  # rows of 9 boxes of 60 x 80 px, 100 px apart
+        y0 = 200.0 + 100 * (i // 9) - 300 * (i >= 27)  # rows at y 200, 300, 400, then 100
+        box = np.stack([cx - 30, y0, np.full(n_obj, 60.0), np.full(n_obj, 80.0)], 1)
         R = np.repeat(np.eye(3)[None], n_obj, 0)
-        t = np.stack([(cx - 320) * 0.8, np.zeros(n_obj), np.full(n_obj, 800.0)], 1)
+        t = np.stack([(cx - 320) * 0.8, (y0 - 200) * 0.8, np.full(n_obj, 800.0)], 1)
         est = Estimate(np.arange(1, n_obj + 1), box, R, t, np.ones(n_obj))
         setups[n_obj] = (tr, tr.reset(est, W, H).copy())
 
@@ -281,7 +283,9 @@ def bench(args) -> list[dict]:
                         e2e, e2e_mean, net = {}, {}, {}
                         if backbone == "flownets" and S == 64 and device == "cpu":
                             inside: dict[int, list[float]] = {}
-                            for n, ts_n in end_to_end(fn, S, args.iters, network=inside).items():
+                            counts = sorted({1, 8, *args.objects})
+                            timed = end_to_end(fn, S, args.iters, counts, network=inside)
+                            for n, ts_n in timed.items():
                                 e2e[n] = statistics.median(ts_n)
                                 e2e_mean[n] = statistics.mean(ts_n)
                                 net[n] = statistics.median(inside[n])
@@ -302,6 +306,9 @@ def bench(args) -> list[dict]:
                             "within_tol": d_rel <= TOLERANCE.get(mode, math.inf),
                             "build_s": builds[mode], "threads": torch.get_num_threads(),
                         }  # fmt: skip
+                        for n in sorted(set(e2e) - {1, 8}):  # --objects beyond 1 and 8
+                            row[f"e2e_{n}obj_s"] = e2e[n]
+                            row[f"e2e_{n}obj_network_s"] = net[n]
                         rows.append(row)
                         print(
                             f"  {backbone:9s}@{S:<3d} {preset:7s} {mode:10s} "
@@ -383,6 +390,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sizes", default="64,128")
     p.add_argument("--presets", default="compact,full")
     p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--objects", default="1,8",
+                   help="object counts of the end-to-end frames (1 and 8 always; extra "
+                   "counts get CSV columns e2e_<n>obj_s)")  # fmt: skip
     p.add_argument("--iters", type=int, default=None)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
     p.add_argument("--cpu-only", action="store_true")
@@ -392,6 +402,9 @@ def main(argv: list[str] | None = None) -> int:
     args.backbones = [b for b in args.backbones.split(",") if b]
     args.sizes = [int(s) for s in args.sizes.split(",") if s]
     args.presets = [s for s in args.presets.split(",") if s]
+    args.objects = [int(n) for n in args.objects.split(",") if n]
+    if any(n < 1 for n in args.objects):
+        p.error(f"--objects must be counts >= 1, but got {args.objects}")
     args.iters = args.iters or (30 if args.quick else 200)
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
     print(

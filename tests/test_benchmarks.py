@@ -17,7 +17,8 @@ def test_bench_inference_writes_rows_for_every_mode_with_end_to_end_figures(tmp_
         [
             sys.executable, str(ROOT / "benchmarks" / "bench_inference.py"), "--quick",
             "--backbones", "flownets", "--sizes", "64", "--presets", "compact",
-            "--modes", "eager,bf16,identity", "--iters", "10", "--batch", "4", "--csv", str(out),
+            "--modes", "eager,bf16,identity", "--objects", "3", "--iters", "10", "--batch", "4",
+            "--csv", str(out),
         ],
         capture_output=True, text=True, timeout=300, cwd=ROOT,
     )  # fmt: skip
@@ -34,6 +35,7 @@ def test_bench_inference_writes_rows_for_every_mode_with_end_to_end_figures(tmp_
         assert float(r["mean_s"]) > 0 and float(r["median_s"]) > 0, mode
         ratio = float(r["e2e_8obj_s"]) / float(r["e2e_1obj_s"])
         assert math.isclose(float(r["e2e_ratio"]), ratio, rel_tol=1e-9), mode
+        assert float(r["e2e_3obj_s"]) > 0 and float(r["e2e_3obj_network_s"]) > 0, mode
         # The network's own time inside the tracking loop is part of the frame's.
         assert 0 < float(r["e2e_1obj_network_s"]) < float(r["e2e_1obj_s"]), mode
         assert r["within_tol"] == "True", (mode, r["rel_diff"])
