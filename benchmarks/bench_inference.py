@@ -403,8 +403,8 @@ def main(argv: list[str] | None = None) -> int:
     args.sizes = [int(s) for s in args.sizes.split(",") if s]
     args.presets = [s for s in args.presets.split(",") if s]
     args.objects = [int(n) for n in args.objects.split(",") if n]
-    if any(n < 1 for n in args.objects):
-        p.error(f"--objects must be counts >= 1, but got {args.objects}")
+    if any(not 1 <= n <= 36 for n in args.objects):
+        p.error(f"--objects must be counts in 1..36 (the boxes that fit), got {args.objects}")
     args.iters = args.iters or (30 if args.quick else 200)
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
     print(
