@@ -68,9 +68,9 @@ def crop_pairs(
         if window is None:  # every crop lies outside the image
             return torch.zeros(B, 6, size, size)
         x0, y0, x1, y1 = window
-        both = torch.empty(2, 3, y1 - y0, x1 - x0)
-        window_u8 = frames[:, y0:y1, x0:x1].permute(0, 3, 1, 2).contiguous()  # (2, 3, h, w)
-        torch.mul(window_u8, 1.0 / 255.0, out=both)
+        # (2, h, w, 3) -> float in one contiguous pass, seen as (2, 3, h, w) channels_last:
+        # grid_sample reads it as fast as a contiguous NCHW copy, which costs a strided pass.
+        both = torch.mul(frames[:, y0:y1, x0:x1], 1.0 / 255.0).permute(0, 3, 1, 2)
         region = torch.tensor(
             [0.5 * (x0 + x1), 0.5 * (y0 + y1), x1 - x0, y1 - y0], dtype=torch.float64
         )
