@@ -181,9 +181,10 @@ def _bucket(n: int, max_bucket: int) -> int:
 
 
 def _weights_hash(module: nn.Module) -> str:
-    """sha256 over the architecture and every parameter / buffer's bytes."""
+    """sha256 over the architecture and every parameter / buffer's bytes (non-persistent
+    buffers such as ``input_mean`` included)."""
     h = hashlib.sha256(repr(module).encode())
-    for name, t in list(module.state_dict().items()):
+    for name, t in [*module.named_parameters(), *module.named_buffers()]:
         h.update(name.encode())
         h.update(str((tuple(t.shape), t.dtype)).encode())
         flat = t.detach().cpu().contiguous().flatten()  # stride 1 also for (O, C, 1, 1)
@@ -241,20 +242,22 @@ class FastInference:
         self.in_chs, self.input_size = model.in_chs, model.input_size
         self.weights = weights
         self._spec = specialise(model).cpu()  # float32, exact; the model stays where it is
-        self.net = _Graph(copy.deepcopy(self._spec), dtype).eval()
+        # bf16: one graph for every bucket; int8: one per bucket, built by graph().
+        self.net = _Graph(copy.deepcopy(self._spec), dtype).eval() if weights == "bf16" else None
         self._tmp: tempfile.TemporaryDirectory | None = None
         if cache_dir is None and backend == "aoti":
             self._tmp = tempfile.TemporaryDirectory(prefix="swifttrack_aoti_")
             cache_dir = self._tmp.name
         self.cache_dir = Path(cache_dir) if cache_dir is not None else None
-        self._key = _weights_hash(self.net) if backend == "aoti" else ""
+        # The float32 weights identify the package; dtype and weights are in its file name.
+        self._key = _weights_hash(self._spec) if backend == "aoti" else ""
         self._nets: dict[int, nn.Module] = {}
         self._runners: dict[int, object] = {}
         self(torch.rand(warmup_batch, self.in_chs, self.input_size, self.input_size))
 
     def graph(self, bucket: int) -> nn.Module:
         """The module compiled for batch ``bucket`` (int8 layers depend on the bucket)."""
-        if self.weights == "bf16":
+        if self.net is not None:
             return self.net
         if bucket not in self._nets:
             spec = copy.deepcopy(self._spec)
