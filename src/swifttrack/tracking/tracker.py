@@ -5,10 +5,11 @@ of a frame in one batched forward pass.
 Cropping: both decoded frames (t-1, t) live in one uint8 buffer ``(2, H, W, 3)``, as
 decoded. Each step converts to float only the window of the two frames that the crops of
 its objects read (their union, plus the bilinear taps' margin, clipped to the image:
-about 130 x 100 px for one object of a 640 x 480 frame, instead of the whole frame), and
-cuts all B crops with ONE ``grid_sample`` call whose grid is the
+about 94 x 124 px for one 60 x 80 px object, instead of the whole frame), and cuts all
+B crops with ONE ``grid_sample`` call whose grid is the
 :func:`swifttrack.data.pairs.sample_crops` grid with that window as the context, stacked
-as ``(1, B*S, S, 2)``, so no per-object copy of the frame is made (``sample_crops``
+as ``(B*S, S, 2)`` and shared by the two frames (a batch of 2), so no per-object copy of
+the frame is made (``sample_crops``
 itself needs a context per object: an expanded frame there costs a 6 x H x W copy per
 object). Outside the image the crops are zero, as in training.
 """
