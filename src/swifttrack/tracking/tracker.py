@@ -9,9 +9,9 @@ about 94 x 124 px for one 60 x 80 px object, instead of the whole frame), and cu
 B crops with ONE ``grid_sample`` call whose grid is the
 :func:`swifttrack.data.pairs.sample_crops` grid with that window as the context, stacked
 as ``(B*S, S, 2)`` and shared by the two frames (a batch of 2), so no per-object copy of
-the frame is made (``sample_crops``
-itself needs a context per object: an expanded frame there costs a 6 x H x W copy per
-object). Outside the image the crops are zero, as in training.
+the frame is made (``sample_crops`` itself needs a context per object: an expanded frame
+there costs a 6 x H x W copy per object). Outside the image the crops are zero, as in
+training.
 """
 
 from __future__ import annotations
@@ -39,6 +39,18 @@ log = logging.getLogger(__name__)
 PredictFn = Callable[[torch.Tensor], dict[str, torch.Tensor]]
 
 
+def frame_size(frames: torch.Tensor) -> tuple[int, int]:
+    """``(H, W)`` of the two frames of :func:`crop_pairs`: ``(2, H, W, 3)`` uint8 as decoded,
+    or ``(2, 3, H, W)`` float."""
+    if frames.dtype == torch.uint8:
+        if frames.dim() != 4 or frames.shape[0] != 2 or frames.shape[-1] != 3:
+            raise ValueError(
+                f"uint8 frames must be (2, H, W, 3), but got shape {tuple(frames.shape)}."
+            )
+        return int(frames.shape[1]), int(frames.shape[2])
+    return int(frames.shape[-2]), int(frames.shape[-1])
+
+
 def crop_pairs(
     frames: torch.Tensor, prev_slot: int, crop_cxcywh: torch.Tensor, size: int
 ) -> torch.Tensor:
@@ -59,12 +71,8 @@ def crop_pairs(
     B = crop_cxcywh.shape[0]
     if B == 0:
         return torch.zeros(0, 6, size, size)
+    H, W = frame_size(frames)
     if frames.dtype == torch.uint8:
-        if frames.dim() != 4 or frames.shape[0] != 2 or frames.shape[-1] != 3:
-            raise ValueError(
-                f"uint8 frames must be (2, H, W, 3), but got shape {tuple(frames.shape)}."
-            )
-        H, W = frames.shape[1:3]
         window = crop_window(crop_cxcywh, W, H)
         if window is None:  # every crop lies outside the image
             return torch.zeros(B, 6, size, size)
@@ -76,7 +84,6 @@ def crop_pairs(
             [0.5 * (x0 + x1), 0.5 * (y0 + y1), x1 - x0, y1 - y0], dtype=torch.float64
         )
     else:
-        H, W = frames.shape[-2:]
         both = frames.float()
         region = torch.tensor([0.5 * W, 0.5 * H, W, H], dtype=torch.float64)
     C = both.shape[1]
@@ -248,7 +255,7 @@ class Tracker:
         active = torch.nonzero(~s.lost).flatten()
         if self.predict is None or active.numel() == 0:
             return s
-        H, W = frames.shape[1:3] if frames.dtype == torch.uint8 else frames.shape[-2:]
+        H, W = frame_size(frames)
         box_prev = s.box_cxcywh[active]  # (B, 4)
         R_prev, t_prev = s.R_m2c[active], s.t_m2c[active]
         crop = G.crop_box_from_box(box_prev, self.enlarge)  # (B, 4)
