@@ -59,6 +59,11 @@ class FlattenLinear(nn.Linear):
         return super().forward(x.flatten(1))
 
 
+def out_len(size: int, kernel: int, stride: int, padding: int = 0) -> int:
+    """Output length of a convolution or pooling along one axis (dilation 1, floor)."""
+    return (size + 2 * padding - kernel) // stride + 1
+
+
 def used_taps(size: int, kernel: int, stride: int, padding: int) -> tuple[int, int, int]:
     """The kernel taps along one axis that read inside the input.
 
@@ -70,7 +75,7 @@ def used_taps(size: int, kernel: int, stride: int, padding: int) -> tuple[int, i
         ``(first, last, out_size)``: the first and last tap (inclusive) that some output
         position reads at an index in ``[0, size)``, and the output length.
     """
-    out = (size + 2 * padding - kernel) // stride + 1
+    out = out_len(size, kernel, stride, padding)
     taps = [
         k for k in range(kernel) if any(0 <= o * stride - padding + k < size for o in range(out))
     ]
@@ -95,10 +100,9 @@ def _prune_conv(conv: nn.Conv2d, h: int, w: int) -> tuple[nn.Module, int, int, b
     bias = conv.bias.detach() if conv.bias is not None else weight.new_zeros(weight.shape[0])
     pad = (conv.padding[0] - ky0, conv.padding[1] - kx0)
     kh, kw = weight.shape[2:]
-    if (h + 2 * pad[0] - kh) // conv.stride[0] + 1 != oh or (w + 2 * pad[1] - kw) // conv.stride[
-        1
-    ] + 1 != ow:  # an asymmetric border: keep the conv whole
-        return conv, oh, ow, False
+    sh, sw = conv.stride
+    if (out_len(h, kh, sh, pad[0]), out_len(w, kw, sw, pad[1])) != (oh, ow):
+        return conv, oh, ow, False  # an asymmetric border: keep the conv whole
     if (oh, ow) == (1, 1) and pad == (0, 0) and (kh, kw) == (h, w):
         if conv.groups == 1:
             lin = FlattenLinear(weight[0].numel(), weight.shape[0])
@@ -202,7 +206,7 @@ def specialise(model: nn.Module, rtol: float = 1e-4) -> SpecialisedSwiftTrack:
             k, s = leaf.kernel_size, leaf.stride
             if not (isinstance(k, int) and isinstance(s, int)) or leaf.padding or leaf.ceil_mode:
                 raise ValueError(f"cannot specialise {leaf}: needs int kernel/stride, no padding.")
-            h, w = (h - k) // s + 1, (w - k) // s + 1
+            h, w = out_len(h, k, s), out_len(w, k, s)
         elif isinstance(leaf, _ELEMENTWISE):
             if not isinstance(leaf, (nn.Identity, nn.Dropout)):
                 out.append(leaf)
