@@ -41,8 +41,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from swifttrack.config import INFERENCE_MODES
 from swifttrack.models import (
     SwiftTrack,
+    count_macs,
     export_inference,
     model_preset,
     model_summary,
@@ -63,6 +65,9 @@ TOLERANCE = {
     "cudagraphs": 1e-3,
 }  # fmt: skip
 AOTI_CACHE = ROOT / "outputs" / "cache" / "aoti"
+MAX_OBJECTS = 36  # end-to-end boxes of 60 x 80 px: 4 rows of 9 fit a 640 x 480 frame
+# make_predict's modes (inference.mode), the no-network framework, and CUDA graphs (GPU).
+BENCH_MODES = (*INFERENCE_MODES, "identity", "cudagraphs")
 
 
 def _sync(device: str) -> None:
@@ -70,14 +75,19 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def time_calls(fn, warmup: int, iters: int, device: str = "cpu", budget_s: float = 5.0):
-    """Per-call wall times, s (stops early after ``budget_s``, at least 3 calls)."""
+def time_calls(fn, warmup: int, iters: int, device: str = "cpu", budget_s: float = 5.0, setup=None):
+    """Per-call wall times, s (stops early after ``budget_s``, at least 3 calls);
+    ``setup()``, if given, runs untimed before every call, warm-up ones included."""
     for _ in range(warmup):
+        if setup is not None:
+            setup()
         fn()
     _sync(device)
     times = []
     start = time.perf_counter()
     for _ in range(iters):
+        if setup is not None:
+            setup()
         t0 = time.perf_counter()
         fn()
         _sync(device)
@@ -173,10 +183,10 @@ def end_to_end(
         inner.append(time.perf_counter() - t0)
         return out
 
+    if not all(1 <= n <= MAX_OBJECTS for n in counts):
+        raise ValueError(f"object counts must be in 1..{MAX_OBJECTS}, but got {list(counts)}")
     for n_obj in counts:
         tr = Tracker(timed, S)
-        if n_obj > 36:
-            raise ValueError(f"at most 36 objects fit the 640 x 480 frame, but got {n_obj}")
         i = np.arange(n_obj)
         cx = 80.0 + 60 * (i % 9)  # rows of 9 boxes of 60 x 80 px, 100 px apart
         y0 = 200.0 + 100 * (i // 9) - 300 * (i >= 27)  # rows at y 200, 300, 400, then 100
@@ -186,26 +196,25 @@ def end_to_end(
         est = Estimate(np.arange(1, n_obj + 1), box, R, t, np.ones(n_obj))
         setups[n_obj] = (tr, tr.reset(est, W, H).copy())
 
-    def frames_of(n_obj: int, warmup: int, n: int) -> list[float]:
-        tr, state = setups[n_obj]
-        out = []
-        for i in range(warmup + n):
-            tr.state = state.copy()
-            t0 = time.perf_counter()
-            frames[1].copy_(rgb)
-            tr.step(frames, 0, K)
-            if i >= warmup:
-                out.append(time.perf_counter() - t0)
-        return out
+    def frame(tr: Tracker) -> None:
+        frames[1].copy_(rgb)
+        tr.step(frames, 0, K)
 
     times: dict[int, list[float]] = {n: [] for n in counts}
-    per_round = max(iters // rounds, 20)
+    per_round, warmup = max(iters // rounds, 20), 5
     for _ in range(rounds):
         for n_obj in counts:
+            tr, state = setups[n_obj]
             inner.clear()
-            times[n_obj] += frames_of(n_obj, 5, per_round)
+
+            def restore(tr=tr, state=state) -> None:
+                tr.state = state.copy()
+
+            times[n_obj] += time_calls(
+                lambda tr=tr: frame(tr), warmup, per_round, budget_s=math.inf, setup=restore
+            )
             if network is not None:
-                network.setdefault(n_obj, []).extend(inner[5:])
+                network.setdefault(n_obj, []).extend(inner[warmup:])
     return times
 
 
@@ -222,20 +231,22 @@ def bench(args) -> list[dict]:
         for preset in ("full", "compact"):
             m = SwiftTrack("flownets", 64, **model_preset(preset))
             s = model_summary(m)
-            n_spec = sum(p.numel() for p in specialise(m).parameters())
-            for name, params, nbytes, peak in (
-                ("fp32", s["params"], 4, roof["peak_fp32_flops"]),
-                ("bf16", s["params"], 2, roof["peak_bf16_flops"]),
-                ("bf16_specialised", n_spec, 2, roof["peak_bf16_flops"]),
+            spec = specialise(m)
+            n_spec = sum(p.numel() for p in spec.parameters())
+            macs_spec = count_macs(spec.forward_heads, torch.rand(1, 6, 64, 64))
+            for name, params, macs, nbytes, peak in (
+                ("fp32", s["params"], s["macs"], 4, roof["peak_fp32_flops"]),
+                ("bf16", s["params"], s["macs"], 2, roof["peak_bf16_flops"]),
+                ("bf16_specialised", n_spec, macs_spec, 2, roof["peak_bf16_flops"]),
             ):
                 wbytes = params * nbytes
-                t_flop, t_mem = 2 * s["macs"] / peak, wbytes / roof["bandwidth_Bps"]
+                t_flop, t_mem = 2 * macs / peak, wbytes / roof["bandwidth_Bps"]
                 bound = max(t_flop, t_mem)
                 ratio8 = max(8 * t_flop, t_mem) / bound
                 print(
                     f"[{device}] bound FlowNetS@64 {preset} {name}: {bound * 1e3:.3f} ms "
                     f"(compute {t_flop * 1e3:.3f} ms, weights {t_mem * 1e3:.3f} ms; "
-                    f"{2 * s['macs'] / 1e9:.3f} GFLOP, {params / 1e6:.2f} M params = "
+                    f"{2 * macs / 1e9:.3f} GFLOP, {params / 1e6:.2f} M params = "
                     f"{wbytes / 1e6:.1f} MB); 8 objects / 1 object >= x{ratio8:.2f}"
                 )
                 rows.append(
@@ -403,8 +414,11 @@ def main(argv: list[str] | None = None) -> int:
     args.sizes = [int(s) for s in args.sizes.split(",") if s]
     args.presets = [s for s in args.presets.split(",") if s]
     args.objects = [int(n) for n in args.objects.split(",") if n]
-    if any(not 1 <= n <= 36 for n in args.objects):
-        p.error(f"--objects must be counts in 1..36 (the boxes that fit), got {args.objects}")
+    if any(not 1 <= n <= MAX_OBJECTS for n in args.objects):
+        p.error(f"--objects must be counts in 1..{MAX_OBJECTS} (the boxes that fit), "
+                f"got {args.objects}")  # fmt: skip
+    if unknown := [m for m in args.modes if m not in BENCH_MODES]:
+        p.error(f"--modes: unknown {unknown}; choose from {', '.join(BENCH_MODES)}")
     args.iters = args.iters or (30 if args.quick else 200)
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
     print(

@@ -43,3 +43,14 @@ def test_bench_inference_writes_rows_for_every_mode_with_end_to_end_figures(tmp_
     assert bounds == {"fp32", "bf16", "bf16_specialised"}
     assert "Time inference, batch 1 (cpu, 64x64, compact, eager)" in proc.stdout
     assert "8 objects / 1 object >=" in proc.stdout
+
+
+def test_bench_inference_rejects_bad_modes_and_object_counts_before_any_work():
+    script = str(ROOT / "benchmarks" / "bench_inference.py")
+    bad = ((["--modes", "eager,fastest"], "--modes"), (["--objects", "1,40"], "--objects"))
+    for args, flag in bad:
+        proc = subprocess.run(
+            [sys.executable, script, *args], capture_output=True, text=True, timeout=120, cwd=ROOT
+        )
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        assert flag in proc.stderr and "roofline" not in proc.stdout
