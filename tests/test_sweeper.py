@@ -29,7 +29,7 @@ from omegaconf import OmegaConf
 from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
 from optuna.trial import TrialState
 
-from swifttrack.training.trial import TrialReporter
+from swifttrack.training.trial import TrialReporter, schema_race
 
 APP = Path(__file__).parent / "sweeper_app" / "app.py"
 
@@ -414,3 +414,21 @@ def test_hydra_discovers_search_path_plugin(tmp_path: Path) -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert ("swifttrack-sweeps" in proc.stdout) == (PROJECT_ROOT / "sweeps").is_dir()
+
+
+def test_schema_race_retries_only_a_concurrent_create_of_the_same_schema():
+    """PostgreSQL: two workers' ``CREATE TYPE studydirection`` on a fresh database (seen in CI)."""
+    from sqlalchemy.exc import IntegrityError, OperationalError, ProgrammingError
+
+    class PgError(Exception):
+        def __init__(self, sqlstate: str) -> None:
+            super().__init__(sqlstate)
+            self.sqlstate = sqlstate
+
+    def prog(code: str) -> ProgrammingError:
+        return ProgrammingError("CREATE TYPE studydirection ...", {}, PgError(code))
+
+    assert schema_race(prog("42710")) and schema_race(prog("42P07"))
+    assert not schema_race(prog("42501"))  # insufficient_privilege: a real error
+    assert schema_race(IntegrityError("INSERT", {}, Exception()))
+    assert schema_race(OperationalError("INSERT", {}, Exception()))

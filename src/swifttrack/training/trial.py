@@ -79,6 +79,24 @@ def unmask_url(url: str, env_var: str = STORAGE_ENV) -> str:
     )
 
 
+# PostgreSQL SQLSTATEs of a concurrent CREATE of the same schema object.
+_DUPLICATE_SQLSTATES = frozenset({"42710", "42P07"})  # duplicate_object, duplicate_table
+
+
+def schema_race(err: Exception) -> bool:
+    """True if ``err`` (an SQLAlchemy ``DBAPIError``) is what a process gets when another
+    creates the same storage schema at the same moment: a unique-key clash
+    (``IntegrityError``), a locked SQLite database (``OperationalError``), or PostgreSQL's
+    duplicate type or table (``ProgrammingError``, SQLSTATE 42710 / 42P07: ``CREATE TYPE
+    studydirection`` run twice)."""
+    from sqlalchemy.exc import IntegrityError, OperationalError, ProgrammingError
+
+    if isinstance(err, IntegrityError | OperationalError):
+        return True
+    code = getattr(getattr(err, "orig", None), "sqlstate", None)
+    return isinstance(err, ProgrammingError) and code in _DUPLICATE_SQLSTATES
+
+
 def open_storage(
     url: str,
     *,
@@ -115,7 +133,7 @@ def open_storage(
     engine_kwargs: dict[str, Any] = {}
     if url.startswith("sqlite"):
         engine_kwargs["connect_args"] = {"timeout": SQLITE_BUSY_TIMEOUT_S}
-    from sqlalchemy.exc import IntegrityError, OperationalError
+    from sqlalchemy.exc import DBAPIError
 
     for attempt in range(_OPEN_ATTEMPTS):
         try:
@@ -125,10 +143,10 @@ def open_storage(
                 heartbeat_interval=heartbeat_interval,
                 grace_period=grace_period,
             )
-        except (IntegrityError, OperationalError):
+        except DBAPIError as err:
             # Two processes creating the tables of a fresh database at once: one wins the
-            # schema (alembic_version) insert, the other retries and finds the tables.
-            if attempt == _OPEN_ATTEMPTS - 1:
+            # schema, the other retries and finds the tables.
+            if not schema_race(err) or attempt == _OPEN_ATTEMPTS - 1:
                 raise
             log.info("Storage %s busy being created elsewhere; retrying.", mask_secrets(url))
             time.sleep(0.5 * (attempt + 1))
