@@ -227,7 +227,9 @@ def test_three_workers_share_one_postgres_study(
     study = optuna.load_study(study_name="toy", storage=storage)
     client = MlflowClient(tracking_uri=mlflow_server)
     _check_trials_and_runs(study, client, experiment, 9)
-    assert len({t.user_attrs["job_pid"] for t in study.trials}) == 3, "a worker did nothing"
+    # Over the trials that ran: a racing worker may leave a discarded (never launched) one.
+    ran = Tally(study.trials).counted
+    assert len({t.user_attrs["job_pid"] for t in ran}) == 3, "a worker did nothing"
 
 
 def test_submitit_local_study_keeps_the_password_out(
