@@ -2,15 +2,16 @@
 
 For each backbone (flownets, lightflow, vgg16), input size (64, 128), preset (compact,
 full) and inference mode (eager, bf16, compile = ``export_inference``; fast = exact
-specialisation + bf16 + AOTInductor, fast_int8 = the same with int8 weights where a
-GEMM has <= 4 rows, fast_compile = fast through torch.compile, all
-:mod:`swifttrack.tracking.fast`): batch-1 latency (mean, median, variance, fps), batched
-throughput (batch 64), and the framework's end-to-end per-frame cost (the decoded
-frame's copy into the tracker's buffer + the crops' window to float + one batched crop +
-forward + decode) for 1 and 8 objects. CPU always; a CUDA GPU when present (then also
-CUDA graphs via ``torch.compile(mode="reduce-overhead")``). A model's modes are timed in
-alternating rounds (batch 1), as are the 1- and 8-object frames, so the machine's drift
-(+-20 % here) reaches the figures that are compared alike.
+specialisation + bf16 + AOTInductor, fast_int8 = the same with int8 weights where a GEMM
+has <= 4 rows, fast_w8a8 = int8 weights and activations in every layer, calibrated on
+uniform random crops like the benchmark's inputs, fast_compile = fast through
+torch.compile, all :mod:`swifttrack.tracking.fast`): batch-1 latency (mean, median,
+variance, fps), batched throughput (batch 64), and the framework's end-to-end per-frame
+cost (the decoded frame's copy into the tracker's buffer + the crops' window to float +
+one batched crop + forward + decode) for 1 and 8 objects. CPU always; a CUDA GPU when
+present (then also CUDA graphs via ``torch.compile(mode="reduce-overhead")``). A model's
+modes are timed in alternating rounds (batch 1), as are the 1- and 8-object frames, so
+the machine's drift (+-20 % here) reaches the figures that are compared alike.
 
 Also this machine's roofline: peak fp32 / bf16 matmul FLOP/s (2048 x 2048) and memory
 read bandwidth (a large tensor sum), and the batch-1 bound of FlowNetS@64 full and
@@ -61,10 +62,11 @@ PRESETS = ("compact", "full")
 # Max abs difference to the fp32 eager outputs, relative to their max magnitude.
 TOLERANCE = {
     "eager": 0.0, "compile": 1e-3, "bf16": 5e-2, "fast": 5e-2, "fast_int8": 5e-2,
-    "fast_compile": 5e-2,
+    "fast_w8a8": 1e-1, "fast_compile": 5e-2,
     "cudagraphs": 1e-3,
 }  # fmt: skip
 AOTI_CACHE = ROOT / "outputs" / "cache" / "aoti"
+CALIBRATION_PAIRS = 64
 MAX_OBJECTS = 36  # end-to-end boxes of 60 x 80 px: 4 rows of 9 fit a 640 x 480 frame
 # make_predict's modes (inference.mode), the no-network framework, and CUDA graphs (GPU).
 BENCH_MODES = (*INFERENCE_MODES, "identity", "cudagraphs")
@@ -142,7 +144,10 @@ def make_fn(model: SwiftTrack, mode: str, device: str):
                 return compiled(x)
 
         return fn
-    return make_predict(model, mode, device, cache_dir=AOTI_CACHE)
+    # fast_w8a8 calibrates on crops like the benchmark's inputs: uniform in [0, 1].
+    S = model.input_size
+    crops = torch.rand(CALIBRATION_PAIRS, 6, S, S, generator=torch.Generator().manual_seed(0))
+    return make_predict(model, mode, device, cache_dir=AOTI_CACHE, calibration=lambda: crops)
 
 
 def max_diff(fn, ref, x) -> tuple[float, float]:

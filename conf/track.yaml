@@ -23,7 +23,7 @@ period: 30                 # estimator every N frames (thesis: 30)
 tracker:
   min_box_px: 4            # a box leaving the image / narrower than this is lost
 inference:
-  mode: eager              # eager | bf16 | compile | fast | fast_int8 | fast_compile (README)
+  mode: eager              # eager | bf16 | compile | fast | fast_int8 | fast_w8a8 | fast_compile (README)
   device: cpu
   cache_dir: ${paths.cache_dir}/aoti   # compiled packages of the fast modes, reused
   num_threads: null        # torch intra-op threads; null = torch's default

@@ -18,6 +18,8 @@ from swifttrack.tracking.fast import (
 from swifttrack.tracking.pipeline import make_predict
 
 COMPACT = model_preset("compact")
+# w8a8 quantises every activation to 8 bits per tensor: further from fp32 than bf16.
+W8A8_REL = 0.1
 
 
 @pytest.fixture(autouse=True)
@@ -186,3 +188,43 @@ def test_make_predict_names_bad_modes() -> None:
         FastInference(model, backend="tvm")
     with pytest.raises(ValueError, match="weights"):
         FastInference(model, weights="int4")
+
+
+@pytest.mark.slow
+def test_fast_w8a8_is_calibrated_close_to_fp32_and_the_same_in_every_bucket(tmp_path) -> None:
+    model = _trained_like(SwiftTrack("flownets", 64, **COMPACT))
+    calibration = torch.rand(24, 6, 64, 64)
+    fast = FastInference(model, cache_dir=tmp_path, weights="w8a8", calibration=calibration)
+    x = torch.rand(5, 6, 64, 64)  # other crops than the calibration's; bucket 6
+    with torch.no_grad():
+        ref = model(x)
+    out = fast(x)
+    _assert_bf16_close(out, ref, rel=W8A8_REL)
+    R = out["R_delta"]
+    assert torch.allclose(R @ R.transpose(-1, -2), torch.eye(3).expand(5, 3, 3), atol=1e-5)
+    # Every bucket observed the same ranges (the calibration crops, cycled), and the int8
+    # products accumulate exactly in int32: a row does not depend on its batch.
+    one = fast(x[:1])
+    for k in ("centre", "size", "trans", "rot_raw"):
+        assert torch.allclose(one[k], out[k][:1], rtol=0, atol=1e-6), k
+    names = sorted(p.name for p in tmp_path.glob("*.pt2"))
+    assert len(names) == 2 and all("_w8a8_" in n for n in names)
+    # The calibration is part of the key: other crops, another package.
+    FastInference(model, cache_dir=tmp_path, weights="w8a8", calibration=calibration[:12])
+    assert len(list(tmp_path.glob("*.pt2"))) == 3
+
+
+def test_fast_w8a8_needs_calibration_crops_of_the_input_shape() -> None:
+    model = SwiftTrack("flownets", 64, **COMPACT)
+    with pytest.raises(ValueError, match=r"needs calibration crops \(N, 6, 64, 64\)"):
+        FastInference(model, weights="w8a8")
+    with pytest.raises(ValueError, match=r"must be \(N >= 1, 6, 64, 64\).*\(4, 6, 32, 32\)"):
+        FastInference(model, weights="w8a8", calibration=torch.rand(4, 6, 32, 32))
+    with pytest.raises(ValueError, match=r"must be \(N >= 1"):
+        FastInference(model, weights="w8a8", calibration=torch.rand(0, 6, 64, 64))
+    with pytest.raises(ValueError, match="w8a8' only"):
+        FastInference(model, weights="bf16", calibration=torch.rand(4, 6, 64, 64))
+    with pytest.raises(ValueError, match="calibrates on crop pairs, but got none"):
+        make_predict(model, "fast_w8a8")
+    with pytest.raises(ValueError, match="calibrates on crop pairs, but got none"):
+        make_predict(model, "fast_w8a8", calibration=lambda: torch.zeros(0, 6, 64, 64))

@@ -25,6 +25,7 @@ from swifttrack.tracking import (
     ResultsFormatError,
     Tracker,
     box_lost,
+    calibration_crops,
     create_estimator,
     crop_pairs,
     crop_window,
@@ -41,6 +42,8 @@ from swifttrack.tracking.propagation import evaluate_videos
 ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "conf")
 S = 64
+# fast_w8a8 (int8 activations) against eager over <= 3 propagated frames: mm, R entries.
+W8A8_MM, W8A8_R = 0.5, 5e-3  # seen: 0.07 mm, 2.3e-4
 
 
 @pytest.fixture(scope="module")
@@ -171,9 +174,11 @@ def test_track_cli(tiny_dataset, model_pt, tmp_path):
 
 
 @pytest.mark.slow
-def test_track_cli_fast_mode_matches_eager(tiny_dataset, model_pt, tmp_path):
+def test_track_cli_fast_modes_match_eager(tiny_dataset, model_pt, tmp_path):
     poses = {}
-    for mode in ("eager", "fast"):
+    # mm and rotation-entry bounds over <= 3 propagated frames: bf16, and int8 activations.
+    bounds = {"fast": (1.0, 1e-2), "fast_w8a8": (W8A8_MM, W8A8_R)}
+    for mode in ("eager", *bounds):
         out = tmp_path / mode
         cmd = [
             sys.executable, str(ROOT / "src" / "track.py"), f"checkpoint={model_pt}",
@@ -184,12 +189,34 @@ def test_track_cli_fast_mode_matches_eager(tiny_dataset, model_pt, tmp_path):
         res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
         assert res.returncode == 0, res.stderr[-3000:]
         poses[mode] = _poses(read_bop_results(out / "results.csv"))
-    assert poses["fast"].keys() == poses["eager"].keys() and len(poses["eager"]) >= 9
-    for key, (R, t) in poses["eager"].items():
-        R_fast, t_fast = poses["fast"][key]
-        assert np.abs(t_fast - t).max() < 1.0, key  # mm, bf16 over <= 3 propagated frames
-        assert np.abs(R_fast - R).max() < 1e-2, key
-    assert list((tmp_path / "aoti").glob("*.pt2"))  # the compiled package is cached
+    assert len(poses["eager"]) >= 9
+    for mode, (mm, dr) in bounds.items():
+        assert poses[mode].keys() == poses["eager"].keys(), mode
+        for key, (R, t) in poses["eager"].items():
+            R_fast, t_fast = poses[mode][key]
+            assert np.abs(t_fast - t).max() < mm, (mode, key)
+            assert np.abs(R_fast - R).max() < dr, (mode, key)
+    names = [p.name for p in (tmp_path / "aoti").glob("*.pt2")]  # compiled packages, cached
+    assert any("_bf16_b" in n for n in names) and any("_w8a8_b" in n for n in names)
+
+
+def test_calibration_crops_are_the_first_tracker_inputs_after_each_update(test_split):
+    scene = test_split.scenes[0]
+    seen: list[torch.Tensor] = []
+
+    def record(x: torch.Tensor) -> dict[str, torch.Tensor]:
+        seen.append(x.clone())
+        return no_motion(x)
+
+    period = 4
+    track_video(scene, OracleEstimator(), [Tracker(record, S)], period, max_frames=2 * period)
+    # seen[0] is frame 1's input (after the update at 0), seen[period - 1] frame period + 1's.
+    first = torch.cat([seen[0], seen[period - 1]])
+    crops = calibration_crops(scene, OracleEstimator(), S, period=period, max_pairs=len(first))
+    assert crops.shape == first.shape and torch.equal(crops, first)
+    assert len(calibration_crops(scene, OracleEstimator(), S, period=period, max_pairs=1)) == 1
+    with pytest.raises(ValueError, match="max_pairs"):
+        calibration_crops(scene, OracleEstimator(), S, max_pairs=0)
 
 
 def test_perfect_oracle_every_frame_equals_the_estimator(test_split, model):

@@ -8,4 +8,4 @@ period: 30
 videos: null             # null = every test video; an int n = the first n; or a list of scene ids
 objects: null            # null = the object each video follows (videos.json)
 max_frames: null         # null = whole video
-inference_mode: eager    # eager | bf16 | compile | fast | fast_int8 | fast_compile
+inference_mode: eager    # eager | bf16 | compile | fast | fast_int8 | fast_w8a8 | fast_compile

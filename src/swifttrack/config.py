@@ -18,7 +18,9 @@ VAL_SETS = ("ssf", "dsf", "s10f", "d10f")
 METRICS = ("iou", "add", "adds")
 PRECISIONS = ("fp32", "bf16")
 # inference.mode / evaluation.inference_mode: export_inference's modes + the fast path.
-INFERENCE_MODES = ("eager", "bf16", "compile", "fast", "fast_int8", "fast_compile")
+INFERENCE_MODES = (
+    "eager", "bf16", "compile", "fast", "fast_int8", "fast_w8a8", "fast_compile",
+)  # fmt: skip
 
 
 def project_root() -> Path:

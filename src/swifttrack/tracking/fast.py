@@ -52,27 +52,44 @@ from swifttrack.models._specialise import FlattenLinear
 log = logging.getLogger(__name__)
 
 FAST_BACKENDS: tuple[str, ...] = ("aoti", "compile")
-FAST_WEIGHTS: tuple[str, ...] = ("bf16", "int8")
+FAST_WEIGHTS: tuple[str, ...] = ("bf16", "int8", "w8a8")
+
+
+class _Normalised(nn.Module):
+    """``spec.forward_normalised`` as a module: (B, C, S, S) input minus its mean -> (B, 16)."""
+
+    def __init__(self, spec: nn.Module) -> None:
+        super().__init__()
+        self.spec = spec
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, S, S) -> (B, 16) raw head outputs."""
+        return self.spec.forward_normalised(x)
 
 
 class _Graph(nn.Module):
     """What is compiled: fp32 input -> normalise, cast, channels_last -> network -> decode.
 
+    ``net`` (default: ``spec`` in ``dtype``, channels_last) maps the normalised input to the
+    16 raw outputs; w8a8 passes its quantised network, which the decode stays outside of.
+
     Shapes: ``(B, C, S, S)`` float32 in [0, 1] -> ``raw (B, 16)`` float32 and
     ``R_delta (B, 3, 3)`` float32, the rotation head through the closed-form Cayley map.
     """
 
-    def __init__(self, spec: nn.Module, dtype: torch.dtype) -> None:
+    def __init__(self, spec: nn.Module, dtype: torch.dtype, net: nn.Module | None = None) -> None:
         super().__init__()
         self.register_buffer("mean", spec.input_mean.float().clone(), persistent=False)
-        self.spec = spec.to(dtype=dtype, memory_format=torch.channels_last)
+        if net is None:
+            net = _Normalised(spec.to(dtype=dtype, memory_format=torch.channels_last))
+        self.net = net
         self.dtype = dtype
         self.rot = slice(sum(HEADS.values()) - HEADS["rot_raw"], sum(HEADS.values()))
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, C, S, S) float32 -> (B, 16) raw, (B, 3, 3) R_delta."""
         xb = (x - self.mean).to(self.dtype).contiguous(memory_format=torch.channels_last)
-        raw = self.spec.forward_normalised(xb).float()  # (B, 16)
+        raw = self.net(xb).float()  # (B, 16)
         return raw, rotation_from_raw(raw[:, self.rot])
 
 
@@ -169,6 +186,62 @@ def _int8_small_gemms(spec: nn.Module, bucket: int) -> int:
     return n
 
 
+@contextlib.contextmanager
+def _quiet_torchao():
+    """Import torchao without its warnings that its CUDA extensions fail to load on a CPU
+    build of torch (PT2E quantisation does not use them)."""
+    torchao_log = logging.getLogger("torchao")
+    level = torchao_log.level
+    torchao_log.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        torchao_log.setLevel(level)
+
+
+CALIBRATION_BATCH = 16  # rows per calibration forward pass (w8a8)
+
+
+def _w8a8(spec: nn.Module, calibration: torch.Tensor) -> nn.Module:
+    """The :class:`_Graph` of ``spec`` with its network quantised by PT2E: int8 weights
+    (symmetric, per output channel) and uint8 activations (per tensor, ranges observed on
+    ``calibration`` by the X86 quantizer's histogram observers) around every convolution and
+    linear layer. The input's normalisation and the decode (the Cayley map's matrix
+    products) stay in float32 around it.
+
+    The network is exported with a symbolic batch and calibrated once, in fixed chunks of
+    ``CALIBRATION_BATCH`` rows, so every batch bucket compiled from it has the same scales.
+
+    Shapes: ``calibration`` ``(N, C, S, S)`` float32 crop pairs in [0, 1].
+    """
+    with _quiet_torchao():
+        from torchao.quantization.pt2e.quantize_pt2e import convert_pt2e, prepare_pt2e
+
+        # Importing the quantizer registers the inductor passes that fuse its patterns
+        # into oneDNN int8 kernels.
+        from torchao.quantization.pt2e.quantizer import x86_inductor_quantizer as xiq
+
+    quantizer = xiq.X86InductorQuantizer()
+    quantizer.set_global(xiq.get_default_x86_inductor_quantization_config())
+    spec = copy.deepcopy(spec)
+    for i, m in enumerate(spec.layers):  # the quantizer matches nn.Linear by exact type
+        if isinstance(m, FlattenLinear):
+            lin = nn.Linear(m.in_features, m.out_features)
+            lin.load_state_dict(m.state_dict())
+            spec.layers[i] = nn.Sequential(nn.Flatten(1), lin)
+    graph = _Graph(spec, torch.float32).eval()
+    crops = (calibration - graph.mean).contiguous(memory_format=torch.channels_last)
+    example = crops[torch.arange(2) % len(crops)]  # batch 2: 1 would specialise the batch
+    batch = {0: torch.export.Dim("batch", min=1, max=1 << 16)}
+    with torch.no_grad():  # the inductor patterns match inference graphs only
+        net = torch.export.export(graph.net, (example,), dynamic_shapes=(batch,)).module()
+        prepared = prepare_pt2e(net, quantizer)
+        for chunk in crops.split(CALIBRATION_BATCH):
+            prepared(chunk)
+        graph.net = convert_pt2e(prepared)
+    return graph  # in eval mode (exported modules have no train / eval switch)
+
+
 def _bucket(n: int, max_bucket: int) -> int:
     """The smallest bucket >= n (1, 2, 3, 4, 6, 8, 12, ...: 2^k and 3 * 2^k), at most
     ``max_bucket``. Padding wastes at most a third of a batch's compute, not half."""
@@ -180,15 +253,27 @@ def _bucket(n: int, max_bucket: int) -> int:
         k *= 2
 
 
+def _hash_tensor(h, t: torch.Tensor) -> None:
+    """Feed a tensor's shape, dtype and bytes to the sha256 ``h``."""
+    h.update(str((tuple(t.shape), t.dtype)).encode())
+    flat = t.detach().cpu().contiguous().flatten()  # stride 1 also for (O, C, 1, 1)
+    h.update(flat.view(torch.uint8).numpy().tobytes())
+
+
+def _tensor_hash(t: torch.Tensor) -> str:
+    """sha256 of a tensor's shape, dtype and bytes (16 hex digits)."""
+    h = hashlib.sha256()
+    _hash_tensor(h, t)
+    return h.hexdigest()[:16]
+
+
 def _weights_hash(module: nn.Module) -> str:
     """sha256 over the architecture and every parameter / buffer's bytes (non-persistent
     buffers such as ``input_mean`` included)."""
     h = hashlib.sha256(repr(module).encode())
     for name, t in [*module.named_parameters(), *module.named_buffers()]:
         h.update(name.encode())
-        h.update(str((tuple(t.shape), t.dtype)).encode())
-        flat = t.detach().cpu().contiguous().flatten()  # stride 1 also for (O, C, 1, 1)
-        h.update(flat.view(torch.uint8).numpy().tobytes())
+        _hash_tensor(h, t)
     return h.hexdigest()[:16]
 
 
@@ -207,7 +292,13 @@ class FastInference:
             has at most ``INT8_MAX_ROWS`` rows in a bucket (at batch 1: FlowNetS@64's
             conv5, conv5_1, conv6, conv6_1 and both fc layers, 73 % of its weights) read
             int8 weights with per-channel scales (:class:`Int8Linear`); the outputs move
-            further from fp32's (the benchmark prints by how much).
+            further from fp32's (the benchmark prints by how much). ``"w8a8"``: every
+            convolution and linear layer in int8 (weights per output channel, activations
+            per tensor with scales calibrated on ``calibration``; torchao's PT2E flow and
+            X86 quantizer, oneDNN's VNNI int8 kernels): the fastest, the furthest from fp32.
+        calibration: ``(N, C, S, S)`` float32 crop pairs in [0, 1] like those the network
+            will see (``weights="w8a8"`` only, where it is required): the activation ranges
+            are observed on them. Part of the package's cache key.
 
     Call:
         ``fn(x)`` with ``x: (B, 6, S, S)`` float32 crop pairs in [0, 1] returns the dict of
@@ -215,7 +306,8 @@ class FastInference:
         ``trans`` (B, 3), ``rot_raw`` (B, 9), ``R_delta`` (B, 3, 3).
 
     Raises:
-        ValueError: unknown backend or weights, or ``max_bucket`` < 1.
+        ValueError: unknown backend or weights, ``max_bucket`` < 1, or ``calibration``
+            missing for ``w8a8``, given for other weights, or of the wrong shape.
         RuntimeError: compilation failed (the message names the backend and the model).
     """
 
@@ -228,6 +320,7 @@ class FastInference:
         max_bucket: int = 64,
         warmup_batch: int = 1,
         weights: str = "bf16",
+        calibration: torch.Tensor | None = None,
     ) -> None:
         if backend not in FAST_BACKENDS:
             raise ValueError(f"Unknown fast backend {backend!r}; backends: {list(FAST_BACKENDS)}.")
@@ -241,24 +334,61 @@ class FastInference:
         self.name = f"{model.backbone_name!r}@{model.input_size}"
         self.in_chs, self.input_size = model.in_chs, model.input_size
         self.weights = weights
+        self._calibration = self._check_calibration(calibration)
         self._spec = specialise(model).cpu()  # float32, exact; the model stays where it is
-        # bf16: one graph for every bucket; int8: one per bucket, built by graph().
+        # bf16: one graph for every bucket; int8, w8a8: one per bucket, built by graph().
         self.net = _Graph(copy.deepcopy(self._spec), dtype).eval() if weights == "bf16" else None
         self._tmp: tempfile.TemporaryDirectory | None = None
         if cache_dir is None and backend == "aoti":
             self._tmp = tempfile.TemporaryDirectory(prefix="swifttrack_aoti_")
             cache_dir = self._tmp.name
         self.cache_dir = Path(cache_dir) if cache_dir is not None else None
-        # The float32 weights identify the package; dtype and weights are in its file name.
-        self._key = _weights_hash(self._spec) if backend == "aoti" else ""
+        # The float32 weights (and w8a8's calibration crops) identify the package; dtype and
+        # weights are in its file name.
+        self._key = ""
+        if backend == "aoti":
+            self._key = _weights_hash(self._spec)
+            if self._calibration is not None:
+                self._key += "_" + _tensor_hash(self._calibration)
         self._nets: dict[int, nn.Module] = {}
+        self._w8a8: nn.Module | None = None
         self._runners: dict[int, object] = {}
         self(torch.rand(warmup_batch, self.in_chs, self.input_size, self.input_size))
 
+    def _check_calibration(self, calibration: torch.Tensor | None) -> torch.Tensor | None:
+        """The calibration crops as float32 ``(N, C, S, S)``, or None where not used."""
+        if self.weights != "w8a8":
+            if calibration is not None:
+                raise ValueError(
+                    f"calibration is used by weights='w8a8' only, not {self.weights!r}."
+                )
+            return None
+        S, C = self.input_size, self.in_chs
+        if calibration is None:
+            raise ValueError(
+                f"weights='w8a8' needs calibration crops (N, {C}, {S}, {S}) for {self.name}."
+            )
+        if (
+            calibration.dim() != 4
+            or tuple(calibration.shape[1:]) != (C, S, S)
+            or not len(calibration)
+        ):
+            raise ValueError(
+                f"calibration for {self.name} must be (N >= 1, {C}, {S}, {S}), "
+                f"but got shape {tuple(calibration.shape)}."
+            )
+        return calibration.detach().float().cpu().contiguous()
+
     def graph(self, bucket: int) -> nn.Module:
-        """The module compiled for batch ``bucket`` (int8 layers depend on the bucket)."""
+        """The module compiled for batch ``bucket`` (int8 and w8a8 layers depend on it)."""
         if self.net is not None:
             return self.net
+        if self.weights == "w8a8":  # calibrated once, on the first bucket not in the cache
+            if self._w8a8 is None:
+                log.info("fast inference: w8a8 %s, %d calibration crops", self.name,
+                         len(self._calibration))  # fmt: skip
+                self._w8a8 = _w8a8(self._spec, self._calibration)
+            return self._w8a8
         if bucket not in self._nets:
             spec = copy.deepcopy(self._spec)
             n = _int8_small_gemms(spec, bucket)
@@ -347,6 +477,7 @@ def fast_inference(
     cache_dir: str | os.PathLike[str] | None = None,
     warmup_batch: int = 1,
     weights: str = "bf16",
+    calibration: torch.Tensor | None = None,
 ) -> FastInference:
     """The optimised inference callable; see :class:`FastInference`."""
     return FastInference(
@@ -356,4 +487,5 @@ def fast_inference(
         cache_dir=cache_dir,
         warmup_batch=warmup_batch,
         weights=weights,
+        calibration=calibration,
     )

@@ -9,7 +9,7 @@ import csv
 import logging
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +25,7 @@ from swifttrack.tracking.tracker import (
     Tracker,
     TrackState,
     VideoTrack,
+    calibration_crops,
     ground_truth,
     track_errors,
     track_video,
@@ -64,6 +65,7 @@ def make_predict(
     device: str = "cpu",
     cache_dir: str | os.PathLike[str] | None = None,
     warmup_batch: int = 1,
+    calibration: Callable[[], torch.Tensor] | None = None,
 ) -> PredictFn:
     """The network's inference function for the tracker.
 
@@ -72,15 +74,20 @@ def make_predict(
         mode: as ``inference.mode``: ``eager``, ``bf16``, ``compile``
             (:func:`swifttrack.models.export_inference`), or, of
             :mod:`swifttrack.tracking.fast` (CPU only), ``fast`` (AOTInductor),
-            ``fast_int8`` (the same with int8 weights in the batch-1 memory-bound layers)
-            or ``fast_compile`` (torch.compile).
+            ``fast_int8`` (the same with int8 weights in the batch-1 memory-bound layers),
+            ``fast_w8a8`` (int8 weights and activations in every layer, calibrated) or
+            ``fast_compile`` (torch.compile).
         device: ``cpu`` or ``cuda``.
         cache_dir: where ``fast`` keeps its compiled packages (None = a temporary folder).
         warmup_batch: the batch ``fast`` modes compile first (the expected object count;
             other counts compile on first use).
+        calibration: returns ``(N, 6, S, S)`` crop pairs (e.g. from
+            :func:`~swifttrack.tracking.tracker.calibration_crops`); called only by
+            ``fast_w8a8``, which needs it.
 
     Raises:
-        ValueError: unknown mode, or a ``fast`` mode on a non-CPU device.
+        ValueError: unknown mode, a ``fast`` mode on a non-CPU device, or ``fast_w8a8``
+            without calibration crops.
     """
     from swifttrack.config import INFERENCE_MODES
 
@@ -95,12 +102,22 @@ def make_predict(
     if fast:
         from swifttrack.tracking.fast import fast_inference
 
+        weights = {"fast_int8": "int8", "fast_w8a8": "w8a8"}.get(mode, "bf16")
+        crops = None
+        if weights == "w8a8":
+            crops = calibration() if calibration is not None else None
+            if crops is None or not len(crops):
+                raise ValueError(
+                    f"inference.mode={mode} calibrates on crop pairs, but got none "
+                    "(no calibration source, or the estimator reported no object in the image)."
+                )
         fn = fast_inference(
             model,
             backend="compile" if mode == "fast_compile" else "aoti",
             cache_dir=cache_dir,
             warmup_batch=warmup_batch,
-            weights="int8" if mode == "fast_int8" else "bf16",
+            weights=weights,
+            calibration=crops,
         )
     else:
         from swifttrack.models import export_inference
@@ -252,6 +269,14 @@ def run_tracking(cfg: Any, out_dir: Path | None = None) -> dict[str, float]:
         str(cfg.inference.device),
         cfg.inference.get("cache_dir"),
         warmup_batch=max(len(first), 1),
+        calibration=lambda: calibration_crops(
+            scene,
+            estimator,
+            meta["input_size"],
+            meta["enlarge"],
+            int(cfg.period),
+            min_box_px=float(cfg.tracker.min_box_px),
+        ),  # fmt: skip
     )
     if out_dir is None:
         out_dir = Path(cfg.get("output_dir") or os.getcwd())

@@ -36,6 +36,7 @@ from swifttrack.tracking.pipeline import STRIP_FRAMES, summarize_errors, write_r
 from swifttrack.tracking.tracker import (
     Tracker,
     TrackState,
+    calibration_crops,
     no_motion,
     track_errors,
     track_video,
@@ -46,6 +47,7 @@ log = logging.getLogger(__name__)
 
 METRICS = ("iou", "add", "adds")
 BASELINES = {"swifttrack": "", "estimator": "estimator_", "identity": "identity_"}
+CALIBRATION_PAIRS = 128  # fast_w8a8: crop pairs over all videos (see calibration_crops)
 
 
 def followed_objects(root: Path, split: str, scenes: list[BopScene]) -> dict[int, int]:
@@ -125,11 +127,23 @@ def evaluate_videos(
     followed = followed_objects(Path(dataset_root), str(cfg.data.test_split), scenes)
     S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
     cache = cfg.paths.cache_dir + "/aoti" if cfg.get("paths") else None
-    predict = make_predict(model.cpu(), str(ev.get("inference_mode") or "eager"), cache_dir=cache)
+
+    def follow(scene: BopScene) -> list[int]:
+        return [int(o) for o in objects] if objects is not None else [followed[scene.scene_id]]
+
+    def calibration() -> torch.Tensor:  # fast_w8a8: the videos' estimator crops, shared out
+        share = -(-CALIBRATION_PAIRS // max(len(scenes), 1))
+        return torch.cat([
+            calibration_crops(sc, OracleEstimator(obj_ids=follow(sc)), S, enlarge, period, share)
+            for sc in scenes
+        ])  # fmt: skip
+
+    mode = str(ev.get("inference_mode") or "eager")
+    predict = make_predict(model.cpu(), mode, cache_dir=cache, calibration=calibration)
     folder = Path(out_dir) / "propagation"
     res: dict[str, float] = {}
     for k, scene in enumerate(scenes, start=1):
-        obj_ids = [int(o) for o in objects] if objects is not None else [followed[scene.scene_id]]
+        obj_ids = follow(scene)
         trackers = [
             Tracker(predict, S, enlarge, name="swifttrack"),
             Tracker(None, S, enlarge, name="estimator"),

@@ -390,6 +390,46 @@ def track_video(
     return out
 
 
+def calibration_crops(
+    scene: BopScene,
+    estimator: PoseEstimator,
+    input_size: int,
+    enlarge: float = 0.5,
+    period: int = 30,
+    max_pairs: int = 128,
+    min_box_px: float = 4.0,
+) -> torch.Tensor:
+    """Crop pairs to calibrate a quantised network on (``inference.mode: fast_w8a8``).
+
+    At the estimator frames ``0, period, ...`` of ``scene``, the estimator's boxes cut the
+    pair (f, f + 1) exactly as :meth:`Tracker.step` would on the first frame after an update.
+    No network and no ground truth are used (only what tracking reads anyway), and only the
+    input statistics matter: the quantiser observes activation ranges.
+
+    Returns:
+        ``(N, 6, S, S)`` float32 in [0, 1], ``N <= max_pairs`` (0 where no estimate is in
+        the image).
+    """
+    if max_pairs < 1:
+        raise ValueError(f"max_pairs must be >= 1, but got {max_pairs=}.")
+    probe = Tracker(None, input_size, enlarge, min_box_px, name="calibration")
+    frames = torch.zeros(2, scene.height, scene.width, 3, dtype=torch.uint8)
+    out: list[torch.Tensor] = []
+    n = 0
+    for f in sorted(update_frames(scene.num_frames - 1, period)):
+        state = probe.reset(estimator.estimate(scene, f), scene.width, scene.height)
+        box = state.box_cxcywh[~state.lost][: max_pairs - n]
+        if not len(box):
+            continue
+        for slot, g in enumerate((f, f + 1)):
+            frames[slot].copy_(torch.from_numpy(np.ascontiguousarray(scene.load_rgb(g))))
+        out.append(crop_pairs(frames, 0, G.crop_box_from_box(box, enlarge), input_size))
+        n += len(box)
+        if n >= max_pairs:
+            break
+    return torch.cat(out) if out else torch.zeros(0, 6, input_size, input_size)
+
+
 def ground_truth(scene: BopScene, frame: int) -> dict[int, int]:
     """``{obj_id: instance index}`` of frame ``frame`` (the first instance per object)."""
     idx = np.flatnonzero(scene.inst_im == frame)
