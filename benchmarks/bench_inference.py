@@ -114,7 +114,8 @@ def interleaved(fns: dict, iters: int, device: str = "cpu", rounds: int = 5) -> 
 
 
 def roofline(device: str, quick: bool) -> dict[str, float]:
-    """Peak matmul FLOP/s (fp32, bf16) and memory read bandwidth (B/s) of ``device``."""
+    """Peak matmul FLOP/s (fp32, bf16; on CPU also int8: oneDNN's u8 x s8 GEMM, the kernel of
+    ``fast_w8a8``) and memory read bandwidth (B/s) of ``device``."""
     n = 2048
     res = {}
     for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
@@ -122,6 +123,18 @@ def roofline(device: str, quick: bool) -> dict[str, float]:
         b = torch.randn(n, n, device=device, dtype=dtype)
         ts = time_calls(lambda a=a, b=b: a @ b, 2, 5 if quick else 20, device, 3.0)
         res[f"peak_{name}_flops"] = 2 * n**3 / min(ts)
+    if device == "cpu":
+        x = torch.randint(0, 256, (n, n), dtype=torch.uint8)
+        w = torch.ops.onednn.qlinear_prepack(
+            torch.randint(-127, 128, (n, n), dtype=torch.int8), [n, n]
+        )
+        ws, wz = torch.ones(n), torch.zeros(n, dtype=torch.int64)
+        qlinear = torch.ops.onednn.qlinear_pointwise
+
+        def int8_mm():
+            return qlinear(x, 1.0, 128, w, ws, wz, None, 1.0, 0, torch.float32, "none", [], "")
+
+        res["peak_int8_flops"] = 2 * n**3 / min(time_calls(int8_mm, 2, 5 if quick else 20))
     numel = (64 if quick else 256) * 2**20 // 4  # fp32 elements (64 / 256 MiB)
     x = torch.rand(numel, device=device)
     ts = time_calls(lambda: x.sum(), 2, 5 if quick else 20, device, 3.0)
@@ -228,10 +241,12 @@ def bench(args) -> list[dict]:
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() and not args.cpu_only else [])
     for device in devices:
         roof = roofline(device, args.quick)
+        int8 = roof.get("peak_int8_flops")
         print(
             f"[{device}] roofline: fp32 {roof['peak_fp32_flops'] / 1e9:.1f} GFLOP/s, "
             f"bf16 {roof['peak_bf16_flops'] / 1e9:.1f} GFLOP/s, "
-            f"read {roof['bandwidth_Bps'] / 1e9:.1f} GB/s"
+            + (f"int8 {int8 / 1e9:.1f} GOP/s, " if int8 else "")
+            + f"read {roof['bandwidth_Bps'] / 1e9:.1f} GB/s"
         )
         for preset in ("full", "compact"):
             m = SwiftTrack("flownets", 64, **model_preset(preset))
@@ -239,11 +254,14 @@ def bench(args) -> list[dict]:
             spec = specialise(m)
             n_spec = sum(p.numel() for p in spec.parameters())
             macs_spec = count_macs(spec.forward_heads, torch.rand(1, 6, 64, 64))
-            for name, params, macs, nbytes, peak in (
+            kinds = [
                 ("fp32", s["params"], s["macs"], 4, roof["peak_fp32_flops"]),
                 ("bf16", s["params"], s["macs"], 2, roof["peak_bf16_flops"]),
                 ("bf16_specialised", n_spec, macs_spec, 2, roof["peak_bf16_flops"]),
-            ):
+            ]
+            if int8:  # fast_w8a8: the specialised network, one byte per weight
+                kinds.append(("int8_specialised", n_spec, macs_spec, 1, int8))
+            for name, params, macs, nbytes, peak in kinds:
                 wbytes = params * nbytes
                 t_flop, t_mem = 2 * macs / peak, wbytes / roof["bandwidth_Bps"]
                 bound = max(t_flop, t_mem)

@@ -40,7 +40,7 @@ def test_bench_inference_writes_rows_for_every_mode_with_end_to_end_figures(tmp_
         assert 0 < float(r["e2e_1obj_network_s"]) < float(r["e2e_1obj_s"]), mode
         assert r["within_tol"] == "True", (mode, r["rel_diff"])
     bounds = {r["mode"] for r in rows if r["kind"] == "bound" and r["preset"] == "compact"}
-    assert bounds == {"fp32", "bf16", "bf16_specialised"}
+    assert bounds == {"fp32", "bf16", "bf16_specialised", "int8_specialised"}
     assert "Time inference, batch 1 (cpu, 64x64, compact, eager)" in proc.stdout
     assert "8 objects / 1 object >=" in proc.stdout
 

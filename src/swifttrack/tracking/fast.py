@@ -29,6 +29,13 @@ the padding does not change the real rows.
 
 Outputs match the fp32 model to bf16 precision (8-bit mantissa: about 1e-2 of the outputs'
 scale; the benchmark prints the max abs difference, the tests allow 5e-2).
+
+Weights (``weights``): ``bf16``; ``int8``, weight-only int8 in the layers whose GEMM has at
+most 4 rows (memory-bound); ``w8a8``, every convolution and linear layer in int8, weights
+and activations, by torchao's PT2E flow and X86 quantizer, which inductor lowers to
+oneDNN's u8 x s8 kernels (AVX512-VNNI: twice bf16's MACs per instruction). The activation
+scales are calibrated once on crop pairs (:func:`~swifttrack.tracking.tracker.calibration_crops`
+in tracking); the outputs move further from fp32 (the tests allow 1e-1 of the scale).
 """
 
 from __future__ import annotations
