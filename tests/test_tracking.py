@@ -15,7 +15,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 import swifttrack.config  # noqa: F401  (resolvers)
-from swifttrack.data.bop import BopDataset
+from swifttrack.data.bop import BopDataset, BopFormatError
 from swifttrack.data.pairs import sample_crops
 from swifttrack.models import SwiftTrack
 from swifttrack.tracking import (
@@ -36,7 +36,12 @@ from swifttrack.tracking import (
     track_video,
     write_bop_results,
 )
-from swifttrack.tracking.pipeline import make_predict, track_and_write
+from swifttrack.tracking.pipeline import (
+    CALIBRATION_PAIRS,
+    make_predict,
+    split_calibration,
+    track_and_write,
+)
 from swifttrack.tracking.propagation import evaluate_videos
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -217,6 +222,18 @@ def test_calibration_crops_are_the_first_tracker_inputs_after_each_update(test_s
     assert len(calibration_crops(scene, OracleEstimator(), S, period=period, max_pairs=1)) == 1
     with pytest.raises(ValueError, match="max_pairs"):
         calibration_crops(scene, OracleEstimator(), S, max_pairs=0)
+
+
+def test_split_calibration_reads_the_training_ground_truth_and_names_a_missing_split(
+    tiny_dataset,
+):
+    crops = split_calibration(tiny_dataset, "train", S)
+    assert 0 < len(crops) <= CALIBRATION_PAIRS and crops.shape[1:] == (6, S, S)
+    assert float(crops.min()) >= 0 and float(crops.max()) <= 1 and float(crops.std()) > 0
+    # The same dataset, the same crops: a checkpoint's packages serve every video.
+    assert torch.equal(split_calibration(tiny_dataset, "train", S), crops)
+    with pytest.raises(BopFormatError, match=r"train_real: split directory not found.*data\.train"):
+        split_calibration(tiny_dataset, "train_real", S)
 
 
 def test_perfect_oracle_every_frame_equals_the_estimator(test_split, model):

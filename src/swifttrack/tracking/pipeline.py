@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from swifttrack.data.bop import BopDataset, BopScene, ObjectModel
-from swifttrack.tracking.estimators import PoseEstimator, create_estimator
+from swifttrack.data.bop import BopDataset, BopFormatError, BopScene, ObjectModel
+from swifttrack.tracking.estimators import OracleEstimator, PoseEstimator, create_estimator
 from swifttrack.tracking.io import load_checkpoint, write_bop_results
 from swifttrack.tracking.tracker import (
     PredictFn,
@@ -57,6 +57,40 @@ def summarize_errors(rows: Sequence[dict]) -> dict[str, float]:
     if not rows:
         return {k: math.nan for k in ("iou", "add", "adds", "lost")}
     return {k: float(np.mean([float(r[k]) for r in rows])) for k in ("iou", "add", "adds", "lost")}
+
+
+CALIBRATION_PAIRS = 128  # fast_w8a8: crop pairs the activation ranges are observed on
+CALIBRATION_SCENES = 4  # ... shared out over the first scenes of the split
+
+
+def split_calibration(
+    root: Path, split: str, input_size: int, enlarge: float = 0.5
+) -> torch.Tensor:
+    """``fast_w8a8``'s calibration crops: :func:`calibration_crops` with the ground truth
+    (oracle) of the first ``CALIBRATION_SCENES`` scenes of ``split`` (the training split in
+    ``track.py`` and the video protocol), ``CALIBRATION_PAIRS`` in all.
+
+    The same dataset gives the same crops, so the packages compiled for a checkpoint serve
+    every video tracked with it, and no tracked video's frames are used.
+
+    Returns:
+        ``(N, 6, S, S)`` float32.
+
+    Raises:
+        BopFormatError: the split is missing or malformed (the message names the path).
+    """
+    split_dir = Path(root) / split
+    if not split_dir.is_dir():
+        raise BopFormatError(
+            f"{split_dir}: split directory not found (fast_w8a8 calibrates on the ground truth "
+            f"of split={split!r}: data.train_split)."
+        )
+    ids = sorted(int(p.name) for p in split_dir.iterdir() if p.is_dir() and p.name.isdigit())
+    ds = BopDataset.open(Path(root), split, ids[:CALIBRATION_SCENES], load_points=False)
+    share = -(-CALIBRATION_PAIRS // max(len(ds.scenes), 1))
+    crops = [calibration_crops(sc, OracleEstimator(), input_size, enlarge, max_pairs=share)
+             for sc in ds.scenes]  # fmt: skip
+    return torch.cat(crops)[:CALIBRATION_PAIRS]
 
 
 def make_predict(
@@ -269,14 +303,9 @@ def run_tracking(cfg: Any, out_dir: Path | None = None) -> dict[str, float]:
         str(cfg.inference.device),
         cfg.inference.get("cache_dir"),
         warmup_batch=max(len(first), 1),
-        calibration=lambda: calibration_crops(
-            scene,
-            estimator,
-            meta["input_size"],
-            meta["enlarge"],
-            int(cfg.period),
-            min_box_px=float(cfg.tracker.min_box_px),
-        ),  # fmt: skip
+        calibration=lambda: split_calibration(
+            root, str(cfg.data.train_split), meta["input_size"], meta["enlarge"]
+        ),
     )
     if out_dir is None:
         out_dir = Path(cfg.get("output_dir") or os.getcwd())

@@ -32,11 +32,15 @@ import torch
 
 from swifttrack.data.bop import BopDataset, BopScene
 from swifttrack.tracking.estimators import OracleEstimator
-from swifttrack.tracking.pipeline import STRIP_FRAMES, summarize_errors, write_rows_csv
+from swifttrack.tracking.pipeline import (
+    STRIP_FRAMES,
+    split_calibration,
+    summarize_errors,
+    write_rows_csv,
+)
 from swifttrack.tracking.tracker import (
     Tracker,
     TrackState,
-    calibration_crops,
     no_motion,
     track_errors,
     track_video,
@@ -47,7 +51,6 @@ log = logging.getLogger(__name__)
 
 METRICS = ("iou", "add", "adds")
 BASELINES = {"swifttrack": "", "estimator": "estimator_", "identity": "identity_"}
-CALIBRATION_PAIRS = 128  # fast_w8a8: crop pairs over all videos (see calibration_crops)
 
 
 def followed_objects(root: Path, split: str, scenes: list[BopScene]) -> dict[int, int]:
@@ -96,7 +99,8 @@ def evaluate_videos(
     every test video, an int = the first n, or a list of scene ids), ``max_frames`` (null =
     whole videos), optional ``objects`` (null = the followed object of ``videos.json``, or a
     list of obj_ids to follow in every video), optional ``inference_mode`` (default
-    ``eager``); ``cfg.data.test_split``, ``cfg.data.enlarge``, ``cfg.input_size``.
+    ``eager``); ``cfg.data.test_split``, ``cfg.data.enlarge``, ``cfg.input_size``;
+    ``cfg.data.train_split`` for ``fast_w8a8``'s calibration crops.
 
     Logs ``video<k>/{iou,add,adds,lost}``, ``video<k>/estimator_{iou,add,adds}``,
     ``video<k>/identity_{iou,add,adds}`` and the means over videos ``video/...``; artifacts:
@@ -128,22 +132,17 @@ def evaluate_videos(
     S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
     cache = cfg.paths.cache_dir + "/aoti" if cfg.get("paths") else None
 
-    def follow(scene: BopScene) -> list[int]:
-        return [int(o) for o in objects] if objects is not None else [followed[scene.scene_id]]
-
-    def calibration() -> torch.Tensor:  # fast_w8a8: the videos' estimator crops, shared out
-        share = -(-CALIBRATION_PAIRS // max(len(scenes), 1))
-        return torch.cat([
-            calibration_crops(sc, OracleEstimator(obj_ids=follow(sc)), S, enlarge, period, share)
-            for sc in scenes
-        ])  # fmt: skip
-
     mode = str(ev.get("inference_mode") or "eager")
-    predict = make_predict(model.cpu(), mode, cache_dir=cache, calibration=calibration)
+    predict = make_predict(
+        model.cpu(), mode, cache_dir=cache,
+        calibration=lambda: split_calibration(
+            Path(dataset_root), str(cfg.data.train_split), S, enlarge
+        ),
+    )  # fmt: skip
     folder = Path(out_dir) / "propagation"
     res: dict[str, float] = {}
     for k, scene in enumerate(scenes, start=1):
-        obj_ids = follow(scene)
+        obj_ids = [int(o) for o in objects] if objects is not None else [followed[scene.scene_id]]
         trackers = [
             Tracker(predict, S, enlarge, name="swifttrack"),
             Tracker(None, S, enlarge, name="estimator"),
