@@ -25,7 +25,7 @@ tracker:
 inference:
   mode: eager              # eager | bf16 | compile | fast | fast_int8 | fast_w8a8 | fast_compile (README)
   device: cpu
-  cache_dir: ${paths.cache_dir}/aoti   # compiled packages of the fast modes, reused
+  cache_dir: ${paths.aoti_dir}   # compiled packages of the fast modes, reused
   num_threads: null        # torch intra-op threads; null = torch's default
 outputs:
   video: true              # annotated MP4 (mp4v)

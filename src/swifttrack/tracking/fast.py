@@ -34,8 +34,9 @@ Weights (``weights``): ``bf16``; ``int8``, weight-only int8 in the layers whose 
 most 4 rows (memory-bound); ``w8a8``, every convolution and linear layer in int8, weights
 and activations, by torchao's PT2E flow and X86 quantizer, which inductor lowers to
 oneDNN's u8 x s8 kernels (AVX512-VNNI: twice bf16's MACs per instruction). The activation
-scales are calibrated once on crop pairs (:func:`~swifttrack.tracking.tracker.calibration_crops`
-in tracking); the outputs move further from fp32 (the tests allow 1e-1 of the scale).
+scales are calibrated once on crop pairs (in tracking:
+:func:`~swifttrack.tracking.pipeline.split_calibration`, the training split's ground truth);
+the outputs move further from fp32 (the tests allow 1e-1 of the scale).
 """
 
 from __future__ import annotations
@@ -343,7 +344,8 @@ class FastInference:
         self.weights = weights
         self._calibration = self._check_calibration(calibration)
         self._spec = specialise(model).cpu()  # float32, exact; the model stays where it is
-        # bf16: one graph for every bucket; int8, w8a8: one per bucket, built by graph().
+        # bf16: one graph for every bucket, built now; w8a8: one for every bucket, quantised
+        # by graph() when a package is first compiled; int8: one per bucket.
         self.net = _Graph(copy.deepcopy(self._spec), dtype).eval() if weights == "bf16" else None
         self._tmp: tempfile.TemporaryDirectory | None = None
         if cache_dir is None and backend == "aoti":
@@ -387,10 +389,10 @@ class FastInference:
         return calibration.detach().float().cpu().contiguous()
 
     def graph(self, bucket: int) -> nn.Module:
-        """The module compiled for batch ``bucket`` (int8 and w8a8 layers depend on it)."""
+        """The module compiled for batch ``bucket`` (int8's layers depend on the bucket)."""
         if self.net is not None:
             return self.net
-        if self.weights == "w8a8":  # calibrated once, on the first bucket not in the cache
+        if self.weights == "w8a8":  # calibrated once, for the first bucket not in the cache
             if self._w8a8 is None:
                 log.info("fast inference: w8a8 %s, %d calibration crops", self.name,
                          len(self._calibration))  # fmt: skip

@@ -130,7 +130,7 @@ def evaluate_videos(
     scenes = _select_scenes(ds, videos)
     followed = followed_objects(Path(dataset_root), str(cfg.data.test_split), scenes)
     S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
-    cache = cfg.paths.cache_dir + "/aoti" if cfg.get("paths") else None
+    cache = cfg.paths.aoti_dir if cfg.get("paths") else None
 
     mode = str(ev.get("inference_mode") or "eager")
     predict = make_predict(
