@@ -14,6 +14,7 @@ from swifttrack.tracking.fast import (
     Int8Linear,
     _bucket,
     _int8_small_gemms,
+    _w8a8,
 )
 from swifttrack.tracking.pipeline import make_predict
 
@@ -212,6 +213,25 @@ def test_fast_w8a8_is_calibrated_close_to_fp32_and_the_same_in_every_bucket(tmp_
     # The calibration is part of the key: other crops, another package.
     FastInference(model, cache_dir=tmp_path, weights="w8a8", calibration=calibration[:12])
     assert len(list(tmp_path.glob("*.pt2"))) == 3
+
+
+def test_w8a8_quantises_every_conv_and_linear_but_the_heads() -> None:
+    model = _trained_like(SwiftTrack("flownets", 64, **COMPACT))
+    spec = specialise(model)
+    graph = _w8a8(spec, torch.rand(20, 6, 64, 64))
+    targets = [n.target for n in graph.net.graph.nodes if n.op == "call_function"]
+    per_channel = torch.ops.quantized_decomposed.dequantize_per_channel.default
+    layers = [m for m in spec.modules() if isinstance(m, nn.Conv2d | nn.Linear)]
+    # One int8 weight per layer (the 1 x 1-output convs, FlattenLinear, included); the
+    # heads' Linear keeps its float32 weight.
+    assert targets.count(per_channel) == len(layers) - 1
+    assert graph.net.get_parameter("spec.head.weight").dtype == torch.float32
+    x = torch.rand(3, 6, 64, 64)
+    with torch.no_grad():
+        raw, R = graph(x)
+        ref = spec.forward_heads(x)
+    assert raw.shape == (3, 16) and R.shape == (3, 3, 3)
+    assert (raw - ref).abs().max() <= W8A8_REL * ref.abs().max()
 
 
 def test_fast_w8a8_needs_calibration_crops_of_the_input_shape() -> None:

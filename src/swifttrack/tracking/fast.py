@@ -47,6 +47,7 @@ import hashlib
 import logging
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
 import torch
@@ -197,14 +198,18 @@ def _int8_small_gemms(spec: nn.Module, bucket: int) -> int:
 @contextlib.contextmanager
 def _quiet_torchao():
     """Import torchao without its warnings that its CUDA extensions fail to load on a CPU
-    build of torch (PT2E quantisation does not use them)."""
-    torchao_log = logging.getLogger("torchao")
-    level = torchao_log.level
-    torchao_log.setLevel(logging.ERROR)
+    build of torch (PT2E quantisation does not use them) and that an Enum it registers with
+    torch's pytree is now supported natively."""
+    # torchao's loader, and torch's pytree on an Enum that torchao registers.
+    loggers = [logging.getLogger(n) for n in ("torchao", "torch.utils._pytree")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.ERROR)
     try:
         yield
     finally:
-        torchao_log.setLevel(level)
+        for lg, level in zip(loggers, levels, strict=True):
+            lg.setLevel(level)
 
 
 CALIBRATION_BATCH = 16  # rows per calibration forward pass (w8a8)
@@ -214,8 +219,8 @@ def _w8a8(spec: nn.Module, calibration: torch.Tensor) -> nn.Module:
     """The :class:`_Graph` of ``spec`` with its network quantised by PT2E: int8 weights
     (symmetric, per output channel) and uint8 activations (per tensor, ranges observed on
     ``calibration`` by the X86 quantizer's histogram observers) around every convolution and
-    linear layer. The input's normalisation and the decode (the Cayley map's matrix
-    products) stay in float32 around it.
+    linear layer but the heads. The input's normalisation, the heads and the decode (the
+    Cayley map's matrix products) stay in float32.
 
     The network is exported with a symbolic batch and calibrated once, in fixed chunks of
     ``CALIBRATION_BATCH`` rows, so every batch bucket compiled from it has the same scales.
@@ -231,6 +236,10 @@ def _w8a8(spec: nn.Module, calibration: torch.Tensor) -> nn.Module:
 
     quantizer = xiq.X86InductorQuantizer()
     quantizer.set_global(xiq.get_default_x86_inductor_quantization_config())
+    # The heads (512 -> 16, 8 k MACs) stay float32: quantising their input and weights put
+    # most of the error onto the outputs (a trained compact model on real crops: 3.3e-3 of
+    # the outputs' scale quantised, 6.9e-4 kept; bf16's is 3.3e-3).
+    quantizer.set_module_name_qconfig("spec.head", None)
     spec = copy.deepcopy(spec)
     for i, m in enumerate(spec.layers):  # the quantizer matches nn.Linear by exact type
         if isinstance(m, FlattenLinear):
@@ -438,7 +447,9 @@ class FastInference:
             ep = torch.export.export(self.graph(bucket), (example,))
             tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.pt2")
             try:
-                with inductor_config.patch(freezing=True):
+                with inductor_config.patch(freezing=True), warnings.catch_warnings():
+                    # inductor's int8 lowering copies a tensor with torch.tensor (w8a8).
+                    warnings.filterwarnings("ignore", "To copy construct from a tensor")
                     torch._inductor.aoti_compile_and_package(ep, package_path=str(tmp))
                 os.replace(tmp, path)  # atomic: a concurrent process sees all or nothing
             finally:
