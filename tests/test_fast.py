@@ -6,6 +6,7 @@ import pytest
 import torch
 from torch import nn
 
+import swifttrack.tracking.fast as fast_module
 from swifttrack.models import SwiftTrack, list_backbones, model_preset, specialise
 from swifttrack.models._specialise import FlattenLinear, used_taps
 from swifttrack.tracking.fast import (
@@ -101,7 +102,7 @@ def test_bucket_sizes() -> None:
 
 
 @pytest.mark.slow
-def test_fast_aoti_matches_fp32_and_reuses_its_cache(tmp_path) -> None:
+def test_fast_aoti_matches_fp32_and_reuses_its_cache(tmp_path, monkeypatch) -> None:
     model = _trained_like(SwiftTrack("flownets", 64, **COMPACT))
     fast = FastInference(model, backend="aoti", cache_dir=tmp_path)
     for n in (1, 5):  # 5 runs padded to the bucket of 6
@@ -122,6 +123,10 @@ def test_fast_aoti_matches_fp32_and_reuses_its_cache(tmp_path) -> None:
     other = SwiftTrack("flownets", 64, **COMPACT).eval()
     FastInference(other, backend="aoti", cache_dir=tmp_path)
     assert len(list(tmp_path.glob("*.pt2"))) == 3
+    # Other code (what is compiled, or how), another package: an old one is never loaded.
+    monkeypatch.setattr(fast_module, "CODE_HASH", "0" * 8)
+    FastInference(model, backend="aoti", cache_dir=tmp_path)
+    assert len(list(tmp_path.glob(f"*_{'0' * 8}_*.pt2"))) == 1
     with pytest.raises(ValueError, match=r"\(B, 6, 64, 64\)"):
         fast(torch.rand(1, 6, 32, 32))
     assert fast(torch.rand(0, 6, 64, 64))["trans"].shape == (0, 3)

@@ -17,8 +17,9 @@ Three steps, each measured by ``benchmarks/bench_inference.py``:
    - ``aoti`` (default): AOTInductor (``torch.export`` + ``aoti_compile_and_package``), a
      shared library called from C++: no Dynamo guards and no Python wrapper per call,
      the lowest batch-1 latency. One package per batch bucket, cached on disk under
-     ``cache_dir`` by a hash of the weights, the architecture, the bucket and the torch
-     version, so a second run loads it in milliseconds instead of compiling (~15 s).
+     ``cache_dir`` by a hash of the weights, the architecture, the compiled code
+     (:data:`CODE_HASH`), the bucket and the torch version, so a second run loads it in
+     milliseconds instead of compiling (~15 s).
    - ``compile``: ``torch.compile(dynamic=False)``, compiled in-process per bucket.
 
 Batches are padded with zeros up to the next bucket (1, 2, 3, 4, 6, 8, 12, 16, ...: powers
@@ -44,6 +45,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import hashlib
+import inspect
 import logging
 import os
 import tempfile
@@ -59,6 +61,19 @@ from swifttrack.models import HEADS, SwiftTrack, specialise
 from swifttrack.models._specialise import FlattenLinear
 
 log = logging.getLogger(__name__)
+
+
+def _code_hash() -> str:
+    """sha256 of the sources whose code is compiled into a package: this module (the graph,
+    the int8 and w8a8 recipes), the specialised network's and the rotation decode's."""
+    h = hashlib.sha256()
+    for fn in (_code_hash, specialise, rotation_from_raw):
+        h.update(Path(inspect.getsourcefile(fn)).read_bytes())
+    return h.hexdigest()[:8]
+
+
+# A change to what is compiled, or how, must not load a package built by the old code.
+CODE_HASH = _code_hash()
 
 FAST_BACKENDS: tuple[str, ...] = ("aoti", "compile")
 FAST_WEIGHTS: tuple[str, ...] = ("bf16", "int8", "w8a8")
@@ -361,11 +376,11 @@ class FastInference:
             self._tmp = tempfile.TemporaryDirectory(prefix="swifttrack_aoti_")
             cache_dir = self._tmp.name
         self.cache_dir = Path(cache_dir) if cache_dir is not None else None
-        # The float32 weights (and w8a8's calibration crops) identify the package; dtype and
-        # weights are in its file name.
+        # The float32 weights (and w8a8's calibration crops) identify the package, with this
+        # file's code (what it compiles, how it quantises); dtype and weights are in its name.
         self._key = ""
         if backend == "aoti":
-            self._key = _weights_hash(self._spec)
+            self._key = f"{_weights_hash(self._spec)}_{CODE_HASH}"
             if self._calibration is not None:
                 self._key += "_" + _tensor_hash(self._calibration)
         self._nets: dict[int, nn.Module] = {}
