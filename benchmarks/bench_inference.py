@@ -62,7 +62,7 @@ PRESETS = ("compact", "full")
 # Max abs difference to the fp32 eager outputs, relative to their max magnitude.
 TOLERANCE = {
     "eager": 0.0, "compile": 1e-3, "bf16": 5e-2, "fast": 5e-2, "fast_int8": 5e-2,
-    "fast_w8a8": 1e-1, "fast_compile": 5e-2,
+    "fast_w8a8": 5e-2, "fast_compile": 5e-2,
     "cudagraphs": 1e-3,
 }  # fmt: skip
 AOTI_CACHE = ROOT / "outputs" / "cache" / "aoti"

@@ -20,8 +20,8 @@ from swifttrack.tracking.fast import (
 from swifttrack.tracking.pipeline import make_predict
 
 COMPACT = model_preset("compact")
-# w8a8 quantises every activation to 8 bits per tensor: further from fp32 than bf16.
-W8A8_REL = 0.1
+# w8a8 quantises every activation but the heads' input to 8 bits per tensor.
+W8A8_REL = 0.05
 
 
 @pytest.fixture(autouse=True)
