@@ -115,9 +115,8 @@ def make_predict(
         cache_dir: where ``fast`` keeps its compiled packages (None = a temporary folder).
         warmup_batch: the batch ``fast`` modes compile first (the expected object count;
             other counts compile on first use).
-        calibration: returns ``(N, 6, S, S)`` crop pairs (e.g. from
-            :func:`~swifttrack.tracking.tracker.calibration_crops`); called only by
-            ``fast_w8a8``, which needs it.
+        calibration: returns ``(N, 6, S, S)`` crop pairs (e.g. :func:`split_calibration`);
+            called only by ``fast_w8a8``, which needs it.
 
     Raises:
         ValueError: unknown mode, a ``fast`` mode on a non-CPU device, or ``fast_w8a8``
@@ -143,7 +142,7 @@ def make_predict(
             if crops is None or not len(crops):
                 raise ValueError(
                     f"inference.mode={mode} calibrates on crop pairs, but got none "
-                    "(no calibration source, or the estimator reported no object in the image)."
+                    "(no calibration source, or no object of its split lies in the image)."
                 )
         fn = fast_inference(
             model,
