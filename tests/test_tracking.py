@@ -401,6 +401,23 @@ def test_evaluate_videos_logs_the_protocol(tiny_dataset, model, tmp_path):
     assert exact["video1/iou"] == pytest.approx(100.0) and exact["video1/add"] < 1e-9
 
 
+@pytest.mark.slow
+def test_evaluate_videos_in_fast_w8a8_calibrates_on_the_training_split(
+    tiny_dataset, model, tmp_path
+):
+    eager = evaluate_videos(_eval_cfg(10, 24), model, tiny_dataset, None, tmp_path / "eager")
+    cfg = _eval_cfg(10, 24)
+    cfg.evaluation.inference_mode = "fast_w8a8"
+    cfg.data.train_split = "train"
+    res = evaluate_videos(cfg, model, tiny_dataset, None, tmp_path / "w8a8")
+    assert abs(res["video1/add"] - eager["video1/add"]) < W8A8_MM
+    assert abs(res["video1/iou"] - eager["video1/iou"]) < 1.0
+    assert res["video1/estimator_add"] == eager["video1/estimator_add"]  # no network
+    cfg.data.train_split = "train_real"  # missing: the error names the split's path
+    with pytest.raises(BopFormatError, match="train_real: split directory not found"):
+        evaluate_videos(cfg, model, tiny_dataset, None, tmp_path / "missing")
+
+
 @pytest.mark.parametrize("estimator", ["oracle", "bop_csv"])
 def test_track_config_composes(estimator, model_pt):
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
