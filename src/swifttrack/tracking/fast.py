@@ -37,7 +37,8 @@ and activations, by torchao's PT2E flow and X86 quantizer, which inductor lowers
 oneDNN's u8 x s8 kernels (AVX512-VNNI: twice bf16's MACs per instruction). The activation
 scales are calibrated once on crop pairs (in tracking:
 :func:`~swifttrack.tracking.pipeline.split_calibration`, the training split's ground truth);
-the outputs move further from fp32 (the tests allow 1e-1 of the scale).
+the heads stay float32, which keeps the outputs as close to fp32 as bf16's (the tests
+allow 5e-2 of the scale).
 """
 
 from __future__ import annotations
@@ -94,19 +95,17 @@ class _Normalised(nn.Module):
 class _Graph(nn.Module):
     """What is compiled: fp32 input -> normalise, cast, channels_last -> network -> decode.
 
-    ``net`` (default: ``spec`` in ``dtype``, channels_last) maps the normalised input to the
-    16 raw outputs; w8a8 passes its quantised network, which the decode stays outside of.
+    ``net`` (``spec`` in ``dtype``, channels_last) maps the normalised input to the 16 raw
+    outputs; w8a8 replaces it by its quantised network, which the decode stays outside of.
 
     Shapes: ``(B, C, S, S)`` float32 in [0, 1] -> ``raw (B, 16)`` float32 and
     ``R_delta (B, 3, 3)`` float32, the rotation head through the closed-form Cayley map.
     """
 
-    def __init__(self, spec: nn.Module, dtype: torch.dtype, net: nn.Module | None = None) -> None:
+    def __init__(self, spec: nn.Module, dtype: torch.dtype) -> None:
         super().__init__()
         self.register_buffer("mean", spec.input_mean.float().clone(), persistent=False)
-        if net is None:
-            net = _Normalised(spec.to(dtype=dtype, memory_format=torch.channels_last))
-        self.net = net
+        self.net = _Normalised(spec.to(dtype=dtype, memory_format=torch.channels_last))
         self.dtype = dtype
         self.rot = slice(sum(HEADS.values()) - HEADS["rot_raw"], sum(HEADS.values()))
 
@@ -327,7 +326,8 @@ class FastInference:
             further from fp32's (the benchmark prints by how much). ``"w8a8"``: every
             convolution and linear layer in int8 (weights per output channel, activations
             per tensor with scales calibrated on ``calibration``; torchao's PT2E flow and
-            X86 quantizer, oneDNN's VNNI int8 kernels): the fastest, the furthest from fp32.
+            X86 quantizer, oneDNN's VNNI int8 kernels; the heads stay float32): the
+            fastest for the full model.
         calibration: ``(N, C, S, S)`` float32 crop pairs in [0, 1] like those the network
             will see (``weights="w8a8"`` only, where it is required): the activation ranges
             are observed on them. Part of the package's cache key.
@@ -369,7 +369,7 @@ class FastInference:
         self._calibration = self._check_calibration(calibration)
         self._spec = specialise(model).cpu()  # float32, exact; the model stays where it is
         # bf16: one graph for every bucket, built now; w8a8: one for every bucket, quantised
-        # by graph() when a package is first compiled; int8: one per bucket.
+        # by graph() when a package is first compiled; int8: one per bucket (self._nets).
         self.net = _Graph(copy.deepcopy(self._spec), dtype).eval() if weights == "bf16" else None
         self._tmp: tempfile.TemporaryDirectory | None = None
         if cache_dir is None and backend == "aoti":
@@ -384,7 +384,6 @@ class FastInference:
             if self._calibration is not None:
                 self._key += "_" + _tensor_hash(self._calibration)
         self._nets: dict[int, nn.Module] = {}
-        self._w8a8: nn.Module | None = None
         self._runners: dict[int, object] = {}
         self(torch.rand(warmup_batch, self.in_chs, self.input_size, self.input_size))
 
@@ -414,14 +413,12 @@ class FastInference:
 
     def graph(self, bucket: int) -> nn.Module:
         """The module compiled for batch ``bucket`` (int8's layers depend on the bucket)."""
+        if self.net is None and self.weights == "w8a8":  # once, for the first uncached bucket
+            log.info("fast inference: w8a8 %s, %d calibration crops", self.name,
+                     len(self._calibration))  # fmt: skip
+            self.net = _w8a8(self._spec, self._calibration)
         if self.net is not None:
             return self.net
-        if self.weights == "w8a8":  # calibrated once, for the first bucket not in the cache
-            if self._w8a8 is None:
-                log.info("fast inference: w8a8 %s, %d calibration crops", self.name,
-                         len(self._calibration))  # fmt: skip
-                self._w8a8 = _w8a8(self._spec, self._calibration)
-            return self._w8a8
         if bucket not in self._nets:
             spec = copy.deepcopy(self._spec)
             n = _int8_small_gemms(spec, bucket)
