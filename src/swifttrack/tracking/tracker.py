@@ -239,6 +239,20 @@ class Tracker:
         self.state.lost = box_lost(self.state.box_cxcywh, width, height, self.min_box_px)
         return self.state
 
+    def inputs(
+        self, frames: torch.Tensor, prev_slot: int, active: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The crop regions and network inputs of the objects ``active`` (indices; None =
+        every non-lost one): ``(B, 4)`` px, each t-1 box enlarged, and ``(B, 6, S, S)``.
+
+        Args:
+            frames, prev_slot: as :meth:`step`.
+        """
+        if active is None:
+            active = torch.nonzero(~self.state.lost).flatten()
+        crop = G.crop_box_from_box(self.state.box_cxcywh[active], self.enlarge)  # (B, 4)
+        return crop, crop_pairs(frames, prev_slot, crop, self.input_size)
+
     def step(self, frames: torch.Tensor, prev_slot: int, K: np.ndarray) -> TrackState:
         """Propagate every non-lost object from frame t-1 to t in one forward pass.
 
@@ -258,8 +272,7 @@ class Tracker:
         H, W = frame_size(frames)
         box_prev = s.box_cxcywh[active]  # (B, 4)
         R_prev, t_prev = s.R_m2c[active], s.t_m2c[active]
-        crop = G.crop_box_from_box(box_prev, self.enlarge)  # (B, 4)
-        x = crop_pairs(frames, prev_slot, crop, self.input_size)  # (B, 6, S, S)
+        crop, x = self.inputs(frames, prev_slot, active)
         out = self.predict(x)
         out = {k: v.detach().to("cpu", torch.float64) for k, v in out.items()}
         B = active.numel()
@@ -402,7 +415,8 @@ def calibration_crops(
     """Crop pairs to calibrate a quantised network on (``inference.mode: fast_w8a8``).
 
     At the estimator frames ``0, period, ...`` of ``scene``, the estimator's boxes cut the
-    pair (f, f + 1) exactly as :meth:`Tracker.step` would on the first frame after an update.
+    pair (f, f + 1) as :meth:`Tracker.step` does on the first frame after an update (both
+    through :meth:`Tracker.inputs`).
     No network and no ground truth are used (only what tracking reads anyway), and only the
     input statistics matter: the quantiser observes activation ranges.
 
@@ -418,13 +432,13 @@ def calibration_crops(
     n = 0
     for f in sorted(update_frames(scene.num_frames - 1, period)):
         state = probe.reset(estimator.estimate(scene, f), scene.width, scene.height)
-        box = state.box_cxcywh[~state.lost][: max_pairs - n]
-        if not len(box):
+        active = torch.nonzero(~state.lost).flatten()[: max_pairs - n]
+        if not len(active):
             continue
         for slot, g in enumerate((f, f + 1)):
             frames[slot].copy_(torch.from_numpy(np.ascontiguousarray(scene.load_rgb(g))))
-        out.append(crop_pairs(frames, 0, G.crop_box_from_box(box, enlarge), input_size))
-        n += len(box)
+        out.append(probe.inputs(frames, 0, active)[1])
+        n += len(active)
         if n >= max_pairs:
             break
     return torch.cat(out) if out else torch.zeros(0, 6, input_size, input_size)
