@@ -280,3 +280,10 @@ def test_ycbv_table():
     with pytest.raises(KeyError):
         ycbv_object(22)
     assert YCBV_K[0, 0] == 1066.778 and cv2 is not None
+
+
+def test_max_scenes_opens_the_first_scenes_by_id(tiny_dataset: Path):
+    every = BopDataset.open(tiny_dataset, "train", load_points=False)
+    assert len(every.scenes) >= 2
+    first = BopDataset.open(tiny_dataset, "train", load_points=False, max_scenes=1)
+    assert [s.scene_id for s in first.scenes] == [every.scenes[0].scene_id] == [1]

@@ -756,6 +756,7 @@ class BopDataset:
         split: str,
         scene_ids: list[int] | None = None,
         load_points: bool = True,
+        max_scenes: int | None = None,
     ) -> BopDataset:
         """Opens and validates a split.
 
@@ -764,6 +765,7 @@ class BopDataset:
             split: Split directory name.
             scene_ids: Scenes to load; all numeric scene directories if None.
             load_points: Read model PLY vertices (see :func:`load_models`).
+            max_scenes: Load at most this many scenes (the first by id; None = all).
 
         Returns:
             The dataset.
@@ -793,6 +795,7 @@ class BopDataset:
             for d in dirs:
                 if not d.is_dir():
                     raise BopFormatError(f"{d}: scene directory not found (split={split!r}).")
+        dirs = dirs[:max_scenes]
         if not dirs:
             raise BopFormatError(f"{split_dir}: no scene directories (expected <scene_id:06d>/).")
         scenes = [load_scene(d, models, image_size) for d in dirs]

@@ -79,14 +79,12 @@ def split_calibration(
     Raises:
         BopFormatError: the split is missing or malformed (the message names the path).
     """
-    split_dir = Path(root) / split
-    if not split_dir.is_dir():
+    try:
+        ds = BopDataset.open(root, split, load_points=False, max_scenes=CALIBRATION_SCENES)
+    except BopFormatError as err:
         raise BopFormatError(
-            f"{split_dir}: split directory not found (fast_w8a8 calibrates on the ground truth "
-            f"of split={split!r}: data.train_split)."
-        )
-    ids = sorted(int(p.name) for p in split_dir.iterdir() if p.is_dir() and p.name.isdigit())
-    ds = BopDataset.open(Path(root), split, ids[:CALIBRATION_SCENES], load_points=False)
+            f"{err} fast_w8a8 calibrates on the ground truth of this split (data.train_split)."
+        ) from err
     share = -(-CALIBRATION_PAIRS // max(len(ds.scenes), 1))
     crops = [calibration_crops(sc, OracleEstimator(), input_size, enlarge, max_pairs=share)
              for sc in ds.scenes]  # fmt: skip
