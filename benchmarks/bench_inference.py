@@ -157,10 +157,12 @@ def make_fn(model: SwiftTrack, mode: str, device: str):
                 return compiled(x)
 
         return fn
-    # fast_w8a8 calibrates on crops like the benchmark's inputs: uniform in [0, 1].
     S = model.input_size
-    crops = torch.rand(CALIBRATION_PAIRS, 6, S, S, generator=torch.Generator().manual_seed(0))
-    return make_predict(model, mode, device, cache_dir=AOTI_CACHE, calibration=lambda: crops)
+
+    def calibration() -> torch.Tensor:  # fast_w8a8: crops like the benchmark's inputs
+        return torch.rand(CALIBRATION_PAIRS, 6, S, S, generator=torch.Generator().manual_seed(0))
+
+    return make_predict(model, mode, device, cache_dir=AOTI_CACHE, calibration=calibration)
 
 
 def max_diff(fn, ref, x) -> tuple[float, float]:
@@ -184,7 +186,8 @@ def end_to_end(
 
     The counts are timed in alternating rounds of at least 20 frames (a tracker's object
     count is steady over many frames), so a slow spell of the machine hits all of them
-    alike and their ratio stays meaningful. If ``network`` is a dict, it receives the
+    alike and their ratio stays meaningful. ``counts`` lie in 1..``MAX_OBJECTS`` (``main``
+    checks ``--objects`` before any work). If ``network`` is a dict, it receives the
     network call's own times inside those frames, ``{n: [s, ...]}``.
     """
     H, W = 480, 640
@@ -201,8 +204,6 @@ def end_to_end(
         inner.append(time.perf_counter() - t0)
         return out
 
-    if not all(1 <= n <= MAX_OBJECTS for n in counts):
-        raise ValueError(f"object counts must be in 1..{MAX_OBJECTS}, but got {list(counts)}")
     for n_obj in counts:
         tr = Tracker(timed, S)
         i = np.arange(n_obj)
@@ -418,8 +419,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="few iterations; compile only FlowNetS@64")
     p.add_argument("--modes", default="eager,bf16,compile,fast,fast_int8,identity",
-                   help="comma list of eager, bf16, compile, fast, fast_int8, "
-                   "fast_compile, identity (no network: the framework alone)")  # fmt: skip
+                   help=f"comma list of {', '.join(BENCH_MODES)} (identity: no network, the "
+                   "framework alone; cudagraphs: GPU only)")  # fmt: skip
     p.add_argument("--backbones", default=",".join(BACKBONES))
     p.add_argument("--sizes", default="64,128")
     p.add_argument("--presets", default="compact,full")
