@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from pathlib import Path
 
 import cv2
@@ -256,6 +257,54 @@ def test_gt_im_id_not_in_camera(ds_root: Path):
     _edit_json(_scene_dir(ds_root) / "scene_gt.json", lambda c: c.update({"5": []}))
     msg = _open_error(ds_root)
     assert 'scene_gt.json["5"]' in msg and "scene_camera.json" in msg
+
+
+@pytest.mark.parametrize(
+    ("file", "im_id", "key", "value"),
+    [
+        ("scene_gt.json", "1", "cam_t_m2c", [0.0, math.nan, 800.0]),
+        ("scene_gt.json", "0", "cam_R_m2c", [1, 0, 0, 0, 1, 0, 0, 0, math.inf]),
+        ("scene_camera.json", "1", "cam_K", [1066.8, 0, 312.9, 0, 1067.5, 241.3, 0, 0, math.nan]),
+        ("scene_gt_info.json", "0", "bbox_obj", [290, 200, -math.inf, 80]),
+    ],
+)
+def test_non_finite_number_rejected_at_open(
+    ds_root: Path, file: str, im_id: str, key: str, value: list
+):
+    def put(c: dict) -> None:  # json writes NaN / Infinity, as a careless exporter does
+        (c[im_id] if file == "scene_camera.json" else c[im_id][0])[key] = value
+
+    _edit_json(_scene_dir(ds_root) / file, put)
+    msg = _open_error(ds_root)
+    where = f'["{im_id}"]' if file == "scene_camera.json" else f'["{im_id}"][0]'
+    assert f'{file}{where}["{key}"]' in msg and "expected finite numbers" in msg
+    assert str(_scene_dir(ds_root) / file) in msg
+
+
+def test_non_finite_models_info_rejected(ds_root: Path):
+    _edit_json(ds_root / "models" / "models_info.json", lambda c: c["1"].update(diameter=1e400))
+    with pytest.raises(BopFormatError, match=r'models_info.json\["1"\].*expected finite'):
+        load_models(ds_root)
+
+
+@pytest.mark.parametrize(
+    ("key", "box"), [("bbox_obj", [290, 200, -53, 80]), ("bbox_visib", [290, 200, 53, -1])]
+)
+def test_negative_box_size_is_a_format_error(ds_root: Path, key: str, box: list):
+    _edit_json(_scene_dir(ds_root) / "scene_gt_info.json", lambda c: c["1"][0].update({key: box}))
+    msg = _open_error(ds_root)
+    assert f'scene_gt_info.json["1"][0]["{key}"]' in msg and "w >= 0 and h >= 0" in msg
+    assert str(box[2]) in msg and "scene_gt_info.json" in msg
+
+
+def test_bop_box_of_an_invisible_instance_is_accepted(ds_root: Path):
+    def hide(c: dict) -> None:
+        c["1"][0].update(bbox_visib=[-1, -1, -1, -1], visib_fract=0.0, px_count_visib=0)
+
+    _edit_json(_scene_dir(ds_root) / "scene_gt_info.json", hide)
+    s = BopDataset.open(ds_root, "test").scenes[0]
+    np.testing.assert_array_equal(s.bbox_visib[1], [-1, -1, -1, -1])
+    assert s.visib_fract[1] == 0.0
 
 
 def test_models_info_missing_field(ds_root: Path):

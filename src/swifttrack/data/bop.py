@@ -156,14 +156,22 @@ def _field(container: Any, key: str | int, file: Path, where: str, expected: str
 
 
 def _numbers(value: Any, n: int, file: Path, where: str) -> np.ndarray:
-    """Converts a JSON list of ``n`` numbers to float64, else raises a BopFormatError."""
+    """Converts a JSON list of ``n`` finite numbers to float64, else raises a BopFormatError.
+
+    Python's ``json`` reads ``NaN`` and ``Infinity``; they are rejected here, so no
+    non-finite pose, intrinsic or box reaches training.
+    """
     if isinstance(value, list) and len(value) == n:
         try:
             arr = np.array(value, dtype=np.float64)
         except (TypeError, ValueError):
             arr = None
-        if arr is not None and arr.shape == (n,):
+        if arr is not None and arr.shape == (n,) and np.isfinite(arr).all():
             return arr
+        if arr is not None and arr.shape == (n,):
+            raise BopFormatError(
+                f"{file.name}{where}: expected finite numbers, got {value!r} ({file})."
+            )
         got = f"non-numeric values {value!r}"
     elif isinstance(value, list):
         got = f"{len(value)} values"
@@ -379,7 +387,8 @@ class BopScene:
         R_m2c: (N, 3, 3) float64 rotation, model to camera.
         t_m2c: (N, 3) float64 translation, model to camera, mm.
         bbox_obj: (N, 4) float64 box of the full model projection, xywh px (may extend
-            outside the image).
+            outside the image; -1s if the instance has no pixels). Widths and heights are
+            >= 0 except in that ``[-1, -1, -1, -1]`` box (checked at load).
         bbox_visib: (N, 4) float64 box of the visible part, xywh px (-1s if invisible).
         visib_fract: (N,) float64 visible fraction of the model silhouette, [0, 1].
         px_count_all: (N,) int64 silhouette pixels (-1 if unknown).
@@ -495,6 +504,24 @@ def _bbox_from_points(uv: np.ndarray) -> np.ndarray:
     """xywh box of (P, 2) pixel points."""
     lo, hi = uv.min(0), uv.max(0)
     return np.array([lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]], dtype=np.float64)
+
+
+_NO_BOX = (-1.0, -1.0, -1.0, -1.0)
+"""BOP's box of an instance without pixels (``bbox_visib`` of a fully occluded one)."""
+
+
+def _check_box(box: np.ndarray, path: Path, where: str) -> None:
+    """Raises a BopFormatError if an xywh px box has a negative width or height.
+
+    ``[-1, -1, -1, -1]`` is BOP's box of an instance without (visible) pixels and is
+    accepted; ``visib_fract`` = 0 then keeps it out of the pairs.
+    """
+    if box[2] >= 0 and box[3] >= 0 or tuple(box) == _NO_BOX:
+        return
+    raise BopFormatError(
+        f"{path.name}{where}: expected [x, y, w, h] px with w >= 0 and h >= 0 (or BOP's "
+        f"[-1, -1, -1, -1] for an instance without pixels), got {box.tolist()} ({path})."
+    )
 
 
 def _check_rotations(R: np.ndarray, path: Path, im_ids: list, gt_idx: list) -> None:
@@ -665,6 +692,8 @@ def load_scene(
                     info_path,
                     wi + '["bbox_visib"]',
                 )
+                _check_box(bo, info_path, wi + '["bbox_obj"]')
+                _check_box(bv, info_path, wi + '["bbox_visib"]')
                 vf = _numbers(
                     [_field(e, "visib_fract", info_path, wi, "a number in [0, 1]")],
                     1,
