@@ -230,8 +230,11 @@ def write_ply(path: Path, mesh: PlyMesh, binary: bool = True) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    PlyData(elements, text=not binary).write(str(tmp))
-    os.replace(tmp, path)
+    try:
+        PlyData(elements, text=not binary).write(str(tmp))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def read_ply(path: Path) -> PlyMesh:
@@ -438,16 +441,21 @@ class BopScene:
             (H, W, 3) uint8 RGB image.
 
         Raises:
-            BopFormatError: If the file is missing, cannot be decoded, or its size is not
-                the scene's ``width`` x ``height``.
+            BopFormatError: If the file is missing, cannot be decoded, is truncated, or its
+                size is not the scene's ``width`` x ``height``.
         """
         path = self.rgb_paths[i]
-        if not path.is_file():
-            raise BopFormatError(f"{path}: image missing (im_id {int(self.im_ids[i])}).")
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
+        try:
+            data = path.read_bytes()
+        except FileNotFoundError:
+            raise BopFormatError(f"{path}: image missing (im_id {int(self.im_ids[i])}).") from None
+        except OSError as e:
+            raise BopFormatError(f"{path}: cannot read image ({e}).") from None
+        bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None or not _encoded_image_complete(data):
             raise BopFormatError(
-                f"{path}: unreadable image (im_id {int(self.im_ids[i])}); expected a PNG/JPEG."
+                f"{path}: unreadable image (im_id {int(self.im_ids[i])}): corrupt or "
+                "truncated; expected a complete PNG/JPEG."
             )
         if bgr.shape[:2] != (self.height, self.width):
             raise BopFormatError(
@@ -456,6 +464,18 @@ class BopScene:
                 f"{self.height} (camera.json width/height or the first image)."
             )
         return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _encoded_image_complete(data: bytes) -> bool:
+    """False for a JPEG cut short: no end-of-image marker after its last scan.
+
+    OpenCV decodes a truncated JPEG with a warning and grey fill instead of failing
+    (a truncated PNG fails to decode). Entropy-coded data byte-stuffs 0xFF, so an
+    ``FF D9`` after the last ``FF DA`` (start of scan) is the real end of the image.
+    """
+    if data[:2] != b"\xff\xd8":
+        return True
+    return data.rfind(b"\xff\xd9") > data.rfind(b"\xff\xda") >= 0
 
 
 def _image_size_from_header(path: Path) -> tuple[int, int] | None:

@@ -36,6 +36,7 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from swifttrack import geometry as G
+from swifttrack.data.bop import save_json
 
 log = logging.getLogger(__name__)
 
@@ -223,10 +224,7 @@ def build_pairs(
             f"{dataset.root}/{dataset.split}: no pairs at gap {gap} with visib_fract >= {min_visib}"
         )
     if manifest is not None and chosen is None:
-        manifest.parent.mkdir(parents=True, exist_ok=True)
-        tmp = manifest.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"gap": gap, "pairs": keys}))
-        os.replace(tmp, manifest)
+        save_json(manifest, {"gap": gap, "pairs": keys})  # atomic, no partial file left
     elif chosen is not None and len(keys) != len(chosen):
         log.warning(
             "%s: %d of %d manifest pairs found in the dataset", manifest, len(keys), len(chosen)
@@ -291,48 +289,101 @@ class ContextCache:
             context_scale: context size over box size; must leave room for the crop
                 (``1 + enlarge``) plus the jitter.
             resolution: side Sc of a stored context crop, px.
-            path: ``.npy`` file for the memory map; built into ``path`` atomically and
-                reused when it exists with the right shape. ``None`` keeps it in memory.
+            path: ``.npy`` file for the memory map; built into ``path`` atomically (a
+                failure leaves neither a partial ``.npy`` nor its temporary file) and
+                reused when it exists with the right shape and its sidecar
+                ``<path>.sources.json`` matches the size and mtime of every image it was
+                cut from. ``None`` keeps it in memory.
+
+        Raises:
+            BopFormatError: If an image is missing, corrupt or truncated (naming its path).
         """
         n = len(pairs)
         region = pairs.box_prev.copy()
         region[:, 2:] *= context_scale
         shape = (n, 6, resolution, resolution)
-        if path is not None and path.exists():
-            data = np.load(path, mmap_mode="r")
-            if data.shape == shape:
-                return cls(data, region)
-            log.warning("%s has shape %s, expected %s: rebuilding", path, data.shape, shape)
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-            data = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=shape)
-        else:
+        needs = _frames_needed(pairs)
+        if path is None:
             data = np.zeros(shape, dtype=np.uint8)
-        # frame (scene, index) -> list of (pair, side)
-        needs: dict[tuple[int, int], list[tuple[int, int]]] = {}
-        for i in range(n):
-            needs.setdefault((int(pairs.scene_index[i]), int(pairs.im_prev[i])), []).append((i, 0))
-            needs.setdefault((int(pairs.scene_index[i]), int(pairs.im_cur[i])), []).append((i, 1))
-        S = resolution
-        for (si, fi), uses in tqdm(
-            sorted(needs.items()),
-            desc=f"context crops gap {pairs.gap}",
-            disable=not progress,
-            unit="frame",
-            leave=False,
-        ):
-            pyramid = [dataset.scenes[si].load_rgb(fi)]
-            for i, side in uses:
-                data[i, 3 * side : 3 * side + 3] = _cut_context(pyramid, region[i], S).transpose(
-                    2, 0, 1
-                )
-        if path is not None:
-            data.flush()
-            del data
-            os.replace(tmp, path)
+            _cut_all(dataset, needs, region, data, pairs.gap, progress)
+            return cls(data, region)
+        sources = _sources_key(dataset, needs)
+        data = _reuse(path, shape, sources)
+        if data is None:
+            _build_file(dataset, needs, region, shape, path, sources, pairs.gap, progress)
             data = np.load(path, mmap_mode="r")
         return cls(data, region)
+
+
+def _frames_needed(pairs: PairSet) -> dict[tuple[int, int], list[tuple[int, int]]]:
+    """Frame (scene index, frame index) -> the (pair, side) uses of it, sorted by frame."""
+    needs: dict[tuple[int, int], list[tuple[int, int]]] = {}
+    for i in range(len(pairs)):
+        needs.setdefault((int(pairs.scene_index[i]), int(pairs.im_prev[i])), []).append((i, 0))
+        needs.setdefault((int(pairs.scene_index[i]), int(pairs.im_cur[i])), []).append((i, 1))
+    return dict(sorted(needs.items()))
+
+
+def _sources_key(dataset, needs: dict[tuple[int, int], list]) -> str:
+    """Hash of the path, size and mtime (ns) of every image a context cache is cut from."""
+    stats = []
+    for si, fi in needs:
+        p = dataset.scenes[si].rgb_paths[fi]
+        st = os.stat(p)
+        stats.append((str(p), st.st_size, st.st_mtime_ns))
+    return cache_key("context-sources", stats)
+
+
+def _sources_path(path: Path) -> Path:
+    return path.with_name(path.name + ".sources.json")
+
+
+def _reuse(path: Path, shape: tuple[int, ...], sources: str) -> np.ndarray | None:
+    """The memory map at ``path`` if it has ``shape`` and was cut from ``sources``."""
+    if not path.exists():
+        return None
+    data = np.load(path, mmap_mode="r")
+    stamp = _sources_path(path)
+    built_from = json.loads(stamp.read_text()).get("sources") if stamp.is_file() else None
+    if data.shape == shape and built_from == sources:
+        return data
+    why = f"shape {data.shape}, expected {shape}" if data.shape != shape else "images changed"
+    log.warning("%s: %s since it was built: rebuilding", path, why)
+    return None
+
+
+def _build_file(dataset, needs, region, shape, path, sources, gap, progress) -> None:
+    """Cut the crops into a temporary ``.npy`` and move it to ``path``; on any failure
+    the temporary file is removed and ``path`` is left as it was."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    stamp = _sources_path(path)
+    try:
+        data = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=shape)
+        _cut_all(dataset, needs, region, data, gap, progress)
+        data.flush()
+        del data
+        stamp.unlink(missing_ok=True)  # a .npy without its stamp is never reused
+        os.replace(tmp, path)
+        save_json(stamp, {"sources": sources})
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _cut_all(dataset, needs, region: np.ndarray, data: np.ndarray, gap: int, progress) -> None:
+    """Decode each needed frame once and write the context crops of its pairs into data."""
+    S = data.shape[-1]
+    for (si, fi), uses in tqdm(
+        needs.items(),
+        desc=f"context crops gap {gap}",
+        disable=not progress,
+        unit="frame",
+        leave=False,
+    ):
+        pyramid = [dataset.scenes[si].load_rgb(fi)]
+        for i, side in uses:
+            crop = _cut_context(pyramid, region[i], S)  # (S, S, 3)
+            data[i, 3 * side : 3 * side + 3] = crop.transpose(2, 0, 1)
 
 
 def _cut_context(pyramid: list[np.ndarray], region: np.ndarray, S: int) -> np.ndarray:

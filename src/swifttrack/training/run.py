@@ -64,14 +64,21 @@ def dataset_root(cfg: DictConfig, progress: bool = True) -> Path:
     return ensure_dataset(Path(cfg.paths.data_dir), syn, progress=progress)
 
 
+_DATASET_FILES = ("camera.json", "models/*", "*/*/scene_*.json", "*/*/rgb/*")
+"""Globs of every file a dataset's caches are built from (annotations, models, images)."""
+
+
 def dataset_fingerprint(root: Path) -> str:
-    """Short hash of a dataset's identity: its path and the size and mtime of every
-    annotation file, so caches of a regenerated or edited dataset are never reused."""
+    """Short hash of a dataset's identity: its path and the size and mtime (ns) of every
+    file the caches are built from (:data:`_DATASET_FILES`: annotations, models and
+    images), so caches of a regenerated, edited or re-imaged dataset are never reused.
+    One ``stat`` per file, no file is read."""
     root = Path(root).resolve()
     parts: list = [str(root)]
-    for f in sorted(root.glob("*/*/scene_*.json")) + sorted(root.glob("models/models_info.json")):
-        st = f.stat()
-        parts.append((str(f.relative_to(root)), st.st_size, st.st_mtime_ns))
+    for pattern in _DATASET_FILES:
+        for f in sorted(root.glob(pattern)):
+            st = f.stat()
+            parts.append((str(f.relative_to(root)), st.st_size, st.st_mtime_ns))
     return cache_key(parts)
 
 

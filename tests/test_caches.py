@@ -1,0 +1,87 @@
+"""Caches built from a BOP dataset: nothing partial left by a failure, nothing stale reused."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from swifttrack.data.bop import BopDataset, BopFormatError
+from swifttrack.data.pairs import ContextCache, build_pairs
+from swifttrack.training.run import dataset_fingerprint
+from test_bop import _make_dataset
+
+
+@pytest.fixture()
+def ds_root(tmp_path: Path) -> Path:
+    return _make_dataset(tmp_path / "ds")
+
+
+def _context(root: Path, path: Path) -> ContextCache:
+    ds = BopDataset.open(root, "test", load_points=False)
+    pairs = build_pairs(ds, 1, min_visib=0.0)
+    return ContextCache.build(
+        ds, pairs, context_scale=2.0, resolution=16, path=path, progress=False
+    )
+
+
+def _replace_image(path: Path, rgb_value: tuple[int, int, int]) -> None:
+    """Overwrite an image with a uniform one and move its mtime on by a second."""
+    st = path.stat()
+    img = np.empty((480, 640, 3), np.uint8)
+    img[:] = rgb_value[::-1]  # BGR on disk
+    assert cv2.imwrite(str(path), img)
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
+
+
+@pytest.mark.parametrize("garbage", [b"not an image at all", "truncated"])
+def test_corrupt_image_fails_naming_it_and_leaves_no_partial_cache(
+    ds_root: Path, tmp_path: Path, garbage
+):
+    image = ds_root / "test" / "000001" / "rgb" / "000001.png"
+    data = image.read_bytes()
+    image.write_bytes(data[: len(data) // 2] if garbage == "truncated" else garbage)
+    cache_dir = tmp_path / "cache"
+    with pytest.raises(BopFormatError, match="000001.png: unreadable image"):
+        _context(ds_root, cache_dir / "context.npy")
+    assert sorted(p.name for p in cache_dir.iterdir()) == []
+
+
+def test_truncated_jpeg_is_rejected(tmp_path: Path):
+    root = _make_dataset(tmp_path / "ds", ext=".jpg")
+    image = root / "test" / "000001" / "rgb" / "000000.jpg"
+    image.write_bytes(image.read_bytes()[:-600])  # cv2 would decode it with grey fill
+    s = BopDataset.open(root, "test", load_points=False).scenes[0]
+    with pytest.raises(BopFormatError, match="000000.jpg: unreadable image.*truncated"):
+        s.load_rgb(0)
+    assert s.load_rgb(1).shape == (480, 640, 3)
+
+
+def test_replaced_image_rebuilds_the_context_cache(ds_root: Path, tmp_path: Path):
+    path = tmp_path / "cache" / "context.npy"
+    before = _context(ds_root, path).data
+    assert before[0, 0].max() == before[0, 3].max() == 200  # red, frame t-1 and t
+    _replace_image(ds_root / "test" / "000001" / "rgb" / "000001.png", (0, 90, 0))
+    after = _context(ds_root, path).data
+    assert after[0, 0].max() == 200 and after[0, 3].max() == 0 and after[0, 4].max() == 90
+    assert sorted(p.name for p in path.parent.iterdir()) == [
+        "context.npy",
+        "context.npy.sources.json",
+    ]
+    again = _context(ds_root, path)  # unchanged images: reused, not rebuilt
+    np.testing.assert_array_equal(again.data, after)
+
+
+def test_dataset_fingerprint_covers_images_and_models(ds_root: Path):
+    first = dataset_fingerprint(ds_root)
+    assert dataset_fingerprint(ds_root) == first
+    _replace_image(ds_root / "test" / "000001" / "rgb" / "000000.png", (10, 20, 30))
+    second = dataset_fingerprint(ds_root)
+    assert second != first
+    ply = ds_root / "models" / "obj_000001.ply"
+    st = ply.stat()
+    os.utime(ply, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
+    assert dataset_fingerprint(ds_root) != second
