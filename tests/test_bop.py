@@ -314,6 +314,28 @@ def test_models_info_missing_field(ds_root: Path):
     assert 'models_info.json["1"]' in str(e.value) and "size_y" in str(e.value)
 
 
+def test_models_info_disagreeing_with_the_mesh_warns_with_the_numbers(ds_root: Path, caplog):
+    with caplog.at_level(logging.WARNING):
+        load_models(ds_root)
+    assert "models_info.json" not in caplog.text  # the fixture's info matches its PLY
+    mdir = ds_root / "models"
+    (mdir / "obj_000002.ply").write_bytes((mdir / "obj_000001.ply").read_bytes())  # shared
+
+    def second(c: dict) -> None:  # listed as twice the size of the PLY they share
+        c["2"] = {k: 2 * v for k, v in c["1"].items()}
+
+    _edit_json(mdir / "models_info.json", second)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        models = load_models(ds_root)
+    assert sorted(models) == [1, 2]
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 3 and all("obj_id 2" in m and "obj_000002.ply" in m for m in lines)
+    diam = next(m for m in lines if "diameter" in m)
+    assert "149.666" in diam and "74.833" in diam  # listed and measured, mm
+    assert any("size_x|y|z = [80.0, 120.0, 40.0]" in m and "[40.0, 60.0, 20.0]" in m for m in lines)
+
+
 def test_load_scene_directly(ds_root: Path):
     models = load_models(ds_root, load_points=False)
     s = load_scene(_scene_dir(ds_root), models)

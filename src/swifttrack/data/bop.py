@@ -30,6 +30,8 @@ from typing import Any
 import cv2
 import numpy as np
 from plyfile import PlyData, PlyElement
+from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial.distance import pdist
 
 __all__ = [
     "BopDataset",
@@ -354,6 +356,7 @@ def load_models(dataset_root: Path, load_points: bool = True) -> dict[int, Objec
             ply_path = mdir / f"obj_{obj_id:06d}.ply"
             if ply_path.is_file():
                 points = read_ply(ply_path).vertices_mm
+                _check_info_against_mesh(obj_id, ply_path, points, diameter, min_mm, size_mm)
             else:
                 missing_ply.append(obj_id)
         models[obj_id] = ObjectModel(
@@ -364,6 +367,61 @@ def load_models(dataset_root: Path, load_points: bool = True) -> dict[int, Objec
             "%s: %d model PLY(s) missing, points_mm=None: %s", mdir, len(missing_ply), missing_ply
         )
     return dict(sorted(models.items()))
+
+
+_INFO_TOL = 0.03
+"""Largest models_info / PLY disagreement accepted silently, a fraction of the diameter."""
+
+
+def _points_diameter_mm(points: np.ndarray) -> float:
+    """Largest distance between two of (P, 3) points, mm (over the convex hull)."""
+    pts = np.asarray(points, dtype=np.float64)
+    try:
+        pts = pts[ConvexHull(pts).vertices]
+    except (QhullError, ValueError):  # flat or tiny point sets: all pairs
+        pts = pts[:2000]
+    return float(pdist(pts).max()) if len(pts) > 1 else 0.0
+
+
+def _check_info_against_mesh(
+    obj_id: int,
+    ply_path: Path,
+    points: np.ndarray,
+    diameter_mm: float,
+    min_mm: np.ndarray,
+    size_mm: np.ndarray,
+) -> None:
+    """Logs a warning where models_info's diameter, min or size disagree with the PLY.
+
+    Metrics (ADD < 0.1 d) and boxes read models_info while points come from the PLY; a
+    mismatch (a wrong or shared PLY, a rescaled model) silently skews both.
+
+    Args:
+        points: (P, 3) PLY vertices, mm.
+        diameter_mm, min_mm, size_mm: the listed values, mm ((3,) for min and size).
+    """
+    if not len(points):
+        return
+    lo = points.min(0).astype(np.float64)
+    ply = {
+        "diameter": np.array([_points_diameter_mm(points)]),
+        "min_x|y|z": lo,
+        "size_x|y|z": points.max(0).astype(np.float64) - lo,
+    }
+    listed = {"diameter": np.array([diameter_mm]), "min_x|y|z": min_mm, "size_x|y|z": size_mm}
+    tol = _INFO_TOL * max(diameter_mm, float(ply["diameter"][0]))
+    for name, want in listed.items():
+        if np.abs(ply[name] - want).max() > tol:
+            log.warning(
+                "models_info.json obj_id %d: %s = %s mm, but %s gives %s mm (more than %.0f %% "
+                "of the diameter apart); check the model file and its models_info entry.",
+                obj_id,
+                name,
+                np.round(want, 3).tolist(),
+                ply_path,
+                np.round(ply[name], 3).tolist(),
+                100 * _INFO_TOL,
+            )
 
 
 # --------------------------------------------------------------------------------------
