@@ -137,6 +137,44 @@ def test_model_names_and_symmetry(ds_root: Path):
     assert load_models(ds_root, load_points=False)[1].name == "from_info"
 
 
+def test_symmetries_keep_transforms_axes_and_offsets(ds_root: Path):
+    flip_z = [-1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1, 10, 0, 0, 0, 1]  # 180 deg about z, t_z 10 mm
+    cont = [{"axis": [0, 0, 2], "offset": [1, 2, 3]}]
+    _edit_json(
+        ds_root / "models" / "models_info.json",
+        lambda c: c["1"].update(symmetries_discrete=[flip_z], symmetries_continuous=cont),
+    )
+    m = load_models(ds_root, load_points=False)[1]
+    assert m.symmetric
+    np.testing.assert_array_equal(m.symmetries_discrete, np.reshape(flip_z, (1, 4, 4)))
+    np.testing.assert_array_equal(m.symmetry_axes, [[0, 0, 1]])  # unit length
+    np.testing.assert_array_equal(m.symmetry_offsets_mm, [[1, 2, 3]])
+    R, t = m.symmetry_transformations(max_sym_disc_step=0.5)  # ceil(pi / 0.5) = 7 steps
+    assert R.shape == (2 * 7, 3, 3) and t.shape == (2 * 7, 3)
+    np.testing.assert_allclose(R[0], np.eye(3)) and np.testing.assert_allclose(t[0], 0)
+    np.testing.assert_allclose(R[7], np.diag([-1.0, -1, 1]), atol=1e-12)  # the flip itself
+    np.testing.assert_allclose(t[7], [0, 0, 10], atol=1e-12)
+    offset = np.array([1.0, 2, 3])  # points on the axis stay fixed by every transform
+    np.testing.assert_allclose(R[:7] @ offset + t[:7], np.broadcast_to(offset, (7, 3)))
+    assert not load_models(_make_dataset(ds_root.parent / "plain"))[1].symmetric
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "field"),
+    [
+        ("symmetries_discrete", [[1, 0, 0, 0, 0, 2, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]], "4x4 rigid"),
+        ("symmetries_discrete", [[1, 0, 0]], "16 numbers"),
+        ("symmetries_continuous", [{"axis": [0, 0, 0], "offset": [0, 0, 0]}], "non-zero axis"),
+        ("symmetries_continuous", [{"offset": [0, 0, 0]}], "axis"),
+    ],
+)
+def test_bad_symmetry_is_a_format_error(ds_root: Path, key: str, value: list, field: str):
+    _edit_json(ds_root / "models" / "models_info.json", lambda c: c["1"].update({key: value}))
+    with pytest.raises(BopFormatError) as e:
+        load_models(ds_root, load_points=False)
+    assert f'models_info.json["1"]["{key}"][0]' in str(e.value) and field in str(e.value)
+
+
 def test_missing_scene_gt_info_falls_back_to_projection(ds_root: Path, caplog):
     (_scene_dir(ds_root) / "scene_gt_info.json").unlink()
     with caplog.at_level(logging.WARNING):

@@ -8,8 +8,18 @@ import numpy as np
 import pytest
 import torch
 
+from swifttrack.data._symmetry import symmetry_transformations
 from swifttrack.geometry import axis_angle_to_rotation, box_corners_3d, random_rotation_small
-from swifttrack.metrics import accuracy_within, add, add_sym, adi, auc, iou
+from swifttrack.metrics import (
+    accuracy_within,
+    add,
+    add_min_over_symmetries,
+    add_sym,
+    adi,
+    auc,
+    iou,
+    mssd,
+)
 
 
 def _poses(B: int, seed: int = 0) -> tuple[torch.Tensor, ...]:
@@ -90,6 +100,49 @@ def test_adi_invariant_to_box_symmetry_and_add_sym() -> None:
     e = add_sym(R_est, t_gt, R_gt, t_gt, corners, sym)
     assert e[0].item() == pytest.approx(e_adi[0].item(), abs=1e-9)
     assert e[1].item() == pytest.approx(e_add[1].item())
+
+
+def _np_mssd(R_e, t_e, R_g, t_g, pts, syms):  # bop_toolkit pose_error.mssd
+    pe = (R_e @ pts.T + t_e.reshape(3, 1)).T
+    es = []
+    for R_s, t_s in zip(*syms):
+        pg = ((R_g @ R_s) @ pts.T + (R_g @ t_s + t_g).reshape(3, 1)).T
+        es.append(np.linalg.norm(pe - pg, axis=1).max())
+    return min(es)
+
+
+def test_symmetry_aware_errors_are_zero_for_a_listed_symmetry() -> None:
+    pts = torch.randn(40, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) * 30
+    flip = np.array([[-1, 0, 0, 5], [0, -1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])  # about x=2.5
+    R_s, t_s = symmetry_transformations(flip[None], np.zeros((0, 3)), np.zeros((0, 3)))
+    _, _, R_gt, t_gt = _poses(3, seed=4)
+    R_est = R_gt @ torch.from_numpy(R_s[1])
+    t_est = (R_gt @ torch.from_numpy(t_s[1])) + t_gt  # (3, 3) @ (3,) -> (B, 3)
+    zero = torch.zeros(3, dtype=torch.float64)
+    assert torch.allclose(add_min_over_symmetries(R_est, t_est, R_gt, t_gt, pts, R_s, t_s), zero)
+    assert torch.allclose(mssd(R_est, t_est, R_gt, t_gt, pts, R_s, t_s), zero)
+    assert bool((add(R_est, t_est, R_gt, t_gt, pts) > 10).all())
+    only_identity = add_min_over_symmetries(R_est, t_est, R_gt, t_gt, pts, R_s[:1], t_s[:1])
+    assert torch.allclose(only_identity, add(R_est, t_est, R_gt, t_gt, pts))
+
+
+def test_continuous_symmetry_and_mssd_against_bop_toolkit() -> None:
+    pts = torch.randn(25, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(2)) * 30
+    axis, offset = np.array([[0.0, 0.6, 0.8]]), np.array([[3.0, 0.0, 0.0]])
+    R_s, t_s = symmetry_transformations(np.zeros((0, 4, 4)), axis, offset, 0.05)
+    R_est, t_est, R_gt, t_gt = _poses(4, seed=5)
+    e = mssd(R_est, t_est, R_gt, t_gt, pts, R_s, t_s)
+    for b in range(4):
+        args = [a[b].numpy() for a in (R_est, t_est, R_gt, t_gt)]
+        assert e[b].item() == pytest.approx(_np_mssd(*args, pts.numpy(), (R_s, t_s)), rel=1e-10)
+    # Turned about the axis by an angle between two samples: within the sampling step.
+    turn = axis_angle_to_rotation(torch.from_numpy(axis[0] * 1.234))  # (3, 3), 1.234 rad
+    R_sym = R_gt @ turn
+    t_sym = R_gt @ (torch.from_numpy(offset[0]) - turn @ torch.from_numpy(offset[0])) + t_gt
+    diameter = float(torch.pdist(pts).max())
+    e_sym = add_min_over_symmetries(R_sym, t_sym, R_gt, t_gt, pts, R_s, t_s)
+    assert bool((e_sym < 0.05 * diameter).all())
+    assert bool((add(R_sym, t_sym, R_gt, t_gt, pts) > 0.2 * diameter).all())
 
 
 def test_iou() -> None:

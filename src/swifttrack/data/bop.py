@@ -33,6 +33,8 @@ from plyfile import PlyData, PlyElement
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.distance import pdist
 
+from swifttrack.data._symmetry import symmetry_transformations
+
 __all__ = [
     "BopDataset",
     "BopFormatError",
@@ -291,9 +293,12 @@ class ObjectModel:
         diameter_mm: Model diameter, mm.
         min_mm: (3,) float64 minimum corner of the model box, mm.
         size_mm: (3,) float64 model box size, mm.
-        symmetric: True if models_info lists ``symmetries_discrete`` or
-            ``symmetries_continuous``.
         points_mm: (P, 3) float32 PLY vertices, mm, or None if not loaded / no PLY.
+        symmetries_discrete: (S, 4, 4) float64 model-frame transforms from models_info's
+            ``symmetries_discrete`` (row-major 4x4; rotation, translation in mm); S = 0
+            where none are listed.
+        symmetry_axes: (C, 3) float64 unit axes of ``symmetries_continuous``, model frame.
+        symmetry_offsets_mm: (C, 3) float64 a point on each of those axes, mm.
     """
 
     obj_id: int
@@ -301,8 +306,38 @@ class ObjectModel:
     diameter_mm: float
     min_mm: np.ndarray
     size_mm: np.ndarray
-    symmetric: bool
     points_mm: np.ndarray | None = field(default=None, repr=False, compare=False)
+    symmetries_discrete: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, 4, 4)), repr=False, compare=False
+    )
+    symmetry_axes: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, 3)), repr=False, compare=False
+    )
+    symmetry_offsets_mm: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, 3)), repr=False, compare=False
+    )
+
+    @property
+    def symmetric(self) -> bool:
+        """True if models_info lists a discrete or continuous symmetry."""
+        return bool(len(self.symmetries_discrete) or len(self.symmetry_axes))
+
+    def symmetry_transformations(
+        self, max_sym_disc_step: float = 0.01
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Every symmetry transform, continuous ones sampled (bop_toolkit's
+        ``get_symmetry_transformations``, see :func:`symmetry_transformations`).
+
+        Returns:
+            ``(R, t)``: (T, 3, 3) rotations and (T, 3) translations in mm, identity first;
+            ``(R_gt R_s, R_gt t_s + t_gt)`` is a pose indistinguishable from ``(R_gt, t_gt)``.
+        """
+        return symmetry_transformations(
+            self.symmetries_discrete,
+            self.symmetry_axes,
+            self.symmetry_offsets_mm,
+            max_sym_disc_step,
+        )
 
     @property
     def corners_mm(self) -> np.ndarray:
@@ -347,9 +382,7 @@ def load_models(dataset_root: Path, load_points: bool = True) -> dict[int, Objec
         sizes = [_field(entry, f"size_{a}", info_path, w, exp) for a in "xyz"]
         min_mm = _numbers(mins, 3, info_path, w + '["min_x|y|z"]')
         size_mm = _numbers(sizes, 3, info_path, w + '["size_x|y|z"]')
-        symmetric = bool(entry.get("symmetries_discrete")) or bool(
-            entry.get("symmetries_continuous")
-        )
+        discrete, axes, offsets = _symmetries(entry, info_path, w)
         name = entry.get("name") or names.get(key) or f"obj_{obj_id:06d}"
         points = None
         if load_points:
@@ -360,7 +393,15 @@ def load_models(dataset_root: Path, load_points: bool = True) -> dict[int, Objec
             else:
                 missing_ply.append(obj_id)
         models[obj_id] = ObjectModel(
-            obj_id, str(name), diameter, min_mm, size_mm, symmetric, points
+            obj_id,
+            str(name),
+            diameter,
+            min_mm,
+            size_mm,
+            points,
+            symmetries_discrete=discrete,
+            symmetry_axes=axes,
+            symmetry_offsets_mm=offsets,
         )
     if missing_ply:
         log.warning(
@@ -368,6 +409,44 @@ def load_models(dataset_root: Path, load_points: bool = True) -> dict[int, Objec
         )
     return dict(sorted(models.items()))
 
+
+def _symmetries(entry: dict, path: Path, where: str) -> tuple[np.ndarray, ...]:
+    """A models_info entry's symmetries: (S, 4, 4) discrete transforms (mm), (C, 3) unit
+    continuous axes and (C, 3) offsets (mm; 0 where ``offset`` is absent).
+
+    Raises:
+        BopFormatError: A symmetry that is not a list of 16 numbers forming a rigid
+            transform, or a continuous one without a non-zero 3-number ``axis``.
+    """
+    disc_list = entry.get("symmetries_discrete") or []
+    cont_list = entry.get("symmetries_continuous") or []
+    for key, value in (("symmetries_discrete", disc_list), ("symmetries_continuous", cont_list)):
+        if not isinstance(value, list):
+            raise BopFormatError(f"{path.name}{where}[{key!r}]: expected a list ({path}).")
+    discrete = np.zeros((len(disc_list), 4, 4))
+    for k, m in enumerate(disc_list):
+        wk = where + _where("symmetries_discrete", k)
+        discrete[k] = _numbers(m, 16, path, wk).reshape(4, 4)
+        R = discrete[k, :3, :3]
+        rigid = np.abs(R @ R.T - np.eye(3)).max() <= _ORTHO_TOL
+        if not rigid or abs(np.linalg.det(R) - 1) > _ORTHO_TOL or (discrete[k, 3] != _ROW4).any():
+            raise BopFormatError(
+                f"{path.name}{wk}: expected a row-major 4x4 rigid transform (rotation, "
+                f"translation in mm, last row 0 0 0 1), got {m!r} ({path})."
+            )
+    axes, offsets = np.zeros((len(cont_list), 3)), np.zeros((len(cont_list), 3))
+    for k, c in enumerate(cont_list):
+        wk = where + _where("symmetries_continuous", k)
+        axis = _numbers(_field(c, "axis", path, wk, "3 numbers"), 3, path, wk + '["axis"]')
+        if not np.linalg.norm(axis) > 0:
+            raise BopFormatError(f'{path.name}{wk}["axis"]: expected a non-zero axis ({path}).')
+        axes[k] = axis / np.linalg.norm(axis)
+        if isinstance(c, dict) and "offset" in c:
+            offsets[k] = _numbers(c["offset"], 3, path, wk + '["offset"]')
+    return discrete, axes, offsets
+
+
+_ROW4 = np.array([0.0, 0.0, 0.0, 1.0])
 
 _INFO_TOL = 0.03
 """Largest models_info / PLY disagreement accepted silently, a fraction of the diameter."""

@@ -135,6 +135,94 @@ def add_sym(
     return torch.where(sym.to(e_add.device), e_adi, e_add)
 
 
+def _symmetry_reduced(
+    R_est: ArrayLike,
+    t_est: ArrayLike,
+    R_gt: ArrayLike,
+    t_gt: ArrayLike,
+    pts: ArrayLike,
+    sym_R: ArrayLike,
+    sym_t: ArrayLike,
+    over_points: str,
+) -> torch.Tensor:
+    """``min_s reduce_i ||(R_est x_i + t_est) - (R_gt (R_s x_i + t_s) + t_gt)||_2`` with
+    ``reduce`` the mean or max over points (shapes as :func:`add_min_over_symmetries`)."""
+    R_est, t_est, R_gt, t_gt, pts, single = _batch_pose(R_est, t_est, R_gt, t_gt, pts)
+    B, P = pts.shape[:2]
+    sR, st = _t(sym_R, pts.dtype), _t(sym_t, pts.dtype)
+    if sR.dim() == 3:
+        sR, st = sR[None].expand(B, -1, -1, -1), st[None].expand(B, -1, -1)
+    if sR.dim() != 4 or sR.shape[0] != B or sR.shape[2:] != (3, 3) or st.shape != sR.shape[:3]:
+        raise ValueError(
+            f"sym_R, sym_t must be (T, 3, 3), (T, 3) or (B={B}, T, 3, 3), (B, T, 3), got "
+            f"{tuple(sR.shape)} and {tuple(st.shape)}"
+        )
+    p_est = _transform(pts, R_est, t_est)  # (B, P, 3)
+    step = max(1, _CDIST_CHUNK // max(1, sR.shape[1] * P * 3))
+    out = []
+    for s in range(0, B, step):
+        b = slice(s, s + step)
+        p_sym = pts[b, None] @ sR[b].transpose(-1, -2) + st[b, :, None]  # (b, T, P, 3)
+        p_gt = p_sym @ R_gt[b, None].transpose(-1, -2) + t_gt[b, None, None]  # (b, T, P, 3)
+        d = (p_gt - p_est[b, None]).norm(dim=-1)  # (b, T, P)
+        d = d.mean(dim=-1) if over_points == "mean" else d.amax(dim=-1)  # (b, T)
+        out.append(d.amin(dim=-1))
+    e = torch.cat(out)
+    return e[0] if single else e
+
+
+def add_min_over_symmetries(
+    R_est: ArrayLike,
+    t_est: ArrayLike,
+    R_gt: ArrayLike,
+    t_gt: ArrayLike,
+    pts: ArrayLike,
+    sym_R: ArrayLike,
+    sym_t: ArrayLike,
+) -> torch.Tensor:
+    """ADD to the closest symmetric equivalent of the ground truth.
+
+    ``min_s mean_i ||(R_est x_i + t_est) - (R_gt (R_s x_i + t_s) + t_gt)||_2`` over the
+    object's symmetry transforms (``ObjectModel.symmetry_transformations``, identity
+    included). Unlike ADD-S (:func:`adi`), which matches each point to its nearest
+    neighbour whatever the object, this keeps point correspondences and forgives only the
+    listed symmetries; it is zero for a pose rotated by one of them. With only the
+    identity it is :func:`add`.
+
+    Args:
+        as :func:`add`, plus
+        sym_R: (T, 3, 3) symmetry rotations shared by the batch, or (B, T, 3, 3) (pad
+            with identities for objects with fewer transforms).
+        sym_t: (T, 3) or (B, T, 3) symmetry translations, mm.
+
+    Returns:
+        (B,) errors, mm (0-dim for an unbatched call).
+    """
+    return _symmetry_reduced(R_est, t_est, R_gt, t_gt, pts, sym_R, sym_t, "mean")
+
+
+def mssd(
+    R_est: ArrayLike,
+    t_est: ArrayLike,
+    R_gt: ArrayLike,
+    t_gt: ArrayLike,
+    pts: ArrayLike,
+    sym_R: ArrayLike,
+    sym_t: ArrayLike,
+) -> torch.Tensor:
+    """Maximum Symmetry-aware Surface Distance (BOP; bop_toolkit ``mssd``).
+
+    ``min_s max_i ||(R_est x_i + t_est) - (R_gt (R_s x_i + t_s) + t_gt)||_2``.
+
+    Args:
+        as :func:`add_min_over_symmetries`.
+
+    Returns:
+        (B,) errors, mm.
+    """
+    return _symmetry_reduced(R_est, t_est, R_gt, t_gt, pts, sym_R, sym_t, "max")
+
+
 def iou(box_a_xyxy: ArrayLike, box_b_xyxy: ArrayLike) -> torch.Tensor:
     """Intersection over Union of axis-aligned boxes (thesis eq. 4.3).
 
