@@ -319,6 +319,17 @@ def test_non_finite_number_rejected_at_open(
     assert str(_scene_dir(ds_root) / file) in msg
 
 
+def test_non_finite_counts_and_camera_size_rejected(ds_root: Path):
+    _edit_json(
+        _scene_dir(ds_root) / "scene_gt_info.json",
+        lambda c: c["1"][0].update(px_count_visib=math.nan),
+    )
+    assert 'scene_gt_info.json["1"][0]["px_count_visib"]: expected finite' in _open_error(ds_root)
+    _make_dataset(ds_root)  # restore
+    _edit_json(ds_root / "camera.json", lambda c: c.update(width=math.inf))
+    assert 'camera.json["width|height"]: expected finite' in _open_error(ds_root)
+
+
 def test_non_finite_models_info_rejected(ds_root: Path):
     _edit_json(ds_root / "models" / "models_info.json", lambda c: c["1"].update(diameter=1e400))
     with pytest.raises(BopFormatError, match=r'models_info.json\["1"\].*expected finite'):

@@ -860,8 +860,9 @@ def load_scene(
                 bbox_obj.append(bo)
                 bbox_visib.append(bv)
                 visib.append(vf)
-                pxa.append(int(e.get("px_count_all", -1)))
-                pxv.append(int(e.get("px_count_visib", -1)))
+                for counts, key in ((pxa, "px_count_all"), (pxv, "px_count_visib")):
+                    n_px = _numbers([e.get(key, -1)], 1, info_path, wi + _where(key))[0]
+                    counts.append(int(n_px))
     if no_gt:
         log.info("%s: %d of %d images have no scene_gt entry (no instances).", scene_dir, no_gt, F)
 
@@ -970,7 +971,8 @@ class BopDataset:
         if cam_path.is_file():
             cam = load_json(cam_path)
             if isinstance(cam, dict) and "width" in cam and "height" in cam:
-                image_size = (int(cam["width"]), int(cam["height"]))
+                wh = _numbers([cam["width"], cam["height"]], 2, cam_path, '["width|height"]')
+                image_size = (int(wh[0]), int(wh[1]))
         if scene_ids is None:
             dirs = sorted(
                 (p for p in split_dir.iterdir() if p.is_dir() and p.name.isdigit()),
