@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from pathlib import Path
 
 import cv2
@@ -136,6 +137,44 @@ def test_model_names_and_symmetry(ds_root: Path):
     assert load_models(ds_root, load_points=False)[1].name == "from_info"
 
 
+def test_symmetries_keep_transforms_axes_and_offsets(ds_root: Path):
+    flip_z = [-1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1, 10, 0, 0, 0, 1]  # 180 deg about z, t_z 10 mm
+    cont = [{"axis": [0, 0, 2], "offset": [1, 2, 3]}]
+    _edit_json(
+        ds_root / "models" / "models_info.json",
+        lambda c: c["1"].update(symmetries_discrete=[flip_z], symmetries_continuous=cont),
+    )
+    m = load_models(ds_root, load_points=False)[1]
+    assert m.symmetric
+    np.testing.assert_array_equal(m.symmetries_discrete, np.reshape(flip_z, (1, 4, 4)))
+    np.testing.assert_array_equal(m.symmetry_axes, [[0, 0, 1]])  # unit length
+    np.testing.assert_array_equal(m.symmetry_offsets_mm, [[1, 2, 3]])
+    R, t = m.symmetry_transformations(max_sym_disc_step=0.5)  # ceil(pi / 0.5) = 7 steps
+    assert R.shape == (2 * 7, 3, 3) and t.shape == (2 * 7, 3)
+    np.testing.assert_allclose(R[0], np.eye(3)) and np.testing.assert_allclose(t[0], 0)
+    np.testing.assert_allclose(R[7], np.diag([-1.0, -1, 1]), atol=1e-12)  # the flip itself
+    np.testing.assert_allclose(t[7], [0, 0, 10], atol=1e-12)
+    offset = np.array([1.0, 2, 3])  # points on the axis stay fixed by every transform
+    np.testing.assert_allclose(R[:7] @ offset + t[:7], np.broadcast_to(offset, (7, 3)))
+    assert not load_models(_make_dataset(ds_root.parent / "plain"))[1].symmetric
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "field"),
+    [
+        ("symmetries_discrete", [[1, 0, 0, 0, 0, 2, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]], "4x4 rigid"),
+        ("symmetries_discrete", [[1, 0, 0]], "16 numbers"),
+        ("symmetries_continuous", [{"axis": [0, 0, 0], "offset": [0, 0, 0]}], "non-zero axis"),
+        ("symmetries_continuous", [{"offset": [0, 0, 0]}], "axis"),
+    ],
+)
+def test_bad_symmetry_is_a_format_error(ds_root: Path, key: str, value: list, field: str):
+    _edit_json(ds_root / "models" / "models_info.json", lambda c: c["1"].update({key: value}))
+    with pytest.raises(BopFormatError) as e:
+        load_models(ds_root, load_points=False)
+    assert f'models_info.json["1"]["{key}"][0]' in str(e.value) and field in str(e.value)
+
+
 def test_missing_scene_gt_info_falls_back_to_projection(ds_root: Path, caplog):
     (_scene_dir(ds_root) / "scene_gt_info.json").unlink()
     with caplog.at_level(logging.WARNING):
@@ -258,11 +297,92 @@ def test_gt_im_id_not_in_camera(ds_root: Path):
     assert 'scene_gt.json["5"]' in msg and "scene_camera.json" in msg
 
 
+@pytest.mark.parametrize(
+    ("file", "im_id", "key", "value"),
+    [
+        ("scene_gt.json", "1", "cam_t_m2c", [0.0, math.nan, 800.0]),
+        ("scene_gt.json", "0", "cam_R_m2c", [1, 0, 0, 0, 1, 0, 0, 0, math.inf]),
+        ("scene_camera.json", "1", "cam_K", [1066.8, 0, 312.9, 0, 1067.5, 241.3, 0, 0, math.nan]),
+        ("scene_gt_info.json", "0", "bbox_obj", [290, 200, -math.inf, 80]),
+    ],
+)
+def test_non_finite_number_rejected_at_open(
+    ds_root: Path, file: str, im_id: str, key: str, value: list
+):
+    def put(c: dict) -> None:  # json writes NaN / Infinity, as a careless exporter does
+        (c[im_id] if file == "scene_camera.json" else c[im_id][0])[key] = value
+
+    _edit_json(_scene_dir(ds_root) / file, put)
+    msg = _open_error(ds_root)
+    where = f'["{im_id}"]' if file == "scene_camera.json" else f'["{im_id}"][0]'
+    assert f'{file}{where}["{key}"]' in msg and "expected finite numbers" in msg
+    assert str(_scene_dir(ds_root) / file) in msg
+
+
+def test_non_finite_counts_and_camera_size_rejected(ds_root: Path):
+    _edit_json(
+        _scene_dir(ds_root) / "scene_gt_info.json",
+        lambda c: c["1"][0].update(px_count_visib=math.nan),
+    )
+    assert 'scene_gt_info.json["1"][0]["px_count_visib"]: expected finite' in _open_error(ds_root)
+    _make_dataset(ds_root)  # restore
+    _edit_json(ds_root / "camera.json", lambda c: c.update(width=math.inf))
+    assert 'camera.json["width|height"]: expected finite' in _open_error(ds_root)
+
+
+def test_non_finite_models_info_rejected(ds_root: Path):
+    _edit_json(ds_root / "models" / "models_info.json", lambda c: c["1"].update(diameter=1e400))
+    with pytest.raises(BopFormatError, match=r'models_info.json\["1"\].*expected finite'):
+        load_models(ds_root)
+
+
+@pytest.mark.parametrize(
+    ("key", "box"), [("bbox_obj", [290, 200, -53, 80]), ("bbox_visib", [290, 200, 53, -1])]
+)
+def test_negative_box_size_is_a_format_error(ds_root: Path, key: str, box: list):
+    _edit_json(_scene_dir(ds_root) / "scene_gt_info.json", lambda c: c["1"][0].update({key: box}))
+    msg = _open_error(ds_root)
+    assert f'scene_gt_info.json["1"][0]["{key}"]' in msg and "w >= 0 and h >= 0" in msg
+    assert str(box[2]) in msg and "scene_gt_info.json" in msg
+
+
+def test_bop_box_of_an_invisible_instance_is_accepted(ds_root: Path):
+    def hide(c: dict) -> None:
+        c["1"][0].update(bbox_visib=[-1, -1, -1, -1], visib_fract=0.0, px_count_visib=0)
+
+    _edit_json(_scene_dir(ds_root) / "scene_gt_info.json", hide)
+    s = BopDataset.open(ds_root, "test").scenes[0]
+    np.testing.assert_array_equal(s.bbox_visib[1], [-1, -1, -1, -1])
+    assert s.visib_fract[1] == 0.0
+
+
 def test_models_info_missing_field(ds_root: Path):
     _edit_json(ds_root / "models" / "models_info.json", lambda c: c["1"].pop("size_y"))
     with pytest.raises(BopFormatError) as e:
         load_models(ds_root)
     assert 'models_info.json["1"]' in str(e.value) and "size_y" in str(e.value)
+
+
+def test_models_info_disagreeing_with_the_mesh_warns_with_the_numbers(ds_root: Path, caplog):
+    with caplog.at_level(logging.WARNING):
+        load_models(ds_root)
+    assert "models_info.json" not in caplog.text  # the fixture's info matches its PLY
+    mdir = ds_root / "models"
+    (mdir / "obj_000002.ply").write_bytes((mdir / "obj_000001.ply").read_bytes())  # shared
+
+    def second(c: dict) -> None:  # listed as twice the size of the PLY they share
+        c["2"] = {k: 2 * v for k, v in c["1"].items()}
+
+    _edit_json(mdir / "models_info.json", second)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        models = load_models(ds_root)
+    assert sorted(models) == [1, 2]
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 3 and all("obj_id 2" in m and "obj_000002.ply" in m for m in lines)
+    diam = next(m for m in lines if "diameter" in m)
+    assert "149.666" in diam and "74.833" in diam  # listed and measured, mm
+    assert any("size_x|y|z = [80.0, 120.0, 40.0]" in m and "[40.0, 60.0, 20.0]" in m for m in lines)
 
 
 def test_load_scene_directly(ds_root: Path):

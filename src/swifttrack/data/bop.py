@@ -30,6 +30,10 @@ from typing import Any
 import cv2
 import numpy as np
 from plyfile import PlyData, PlyElement
+from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial.distance import pdist
+
+from swifttrack.data._symmetry import symmetry_transformations
 
 __all__ = [
     "BopDataset",
@@ -156,14 +160,22 @@ def _field(container: Any, key: str | int, file: Path, where: str, expected: str
 
 
 def _numbers(value: Any, n: int, file: Path, where: str) -> np.ndarray:
-    """Converts a JSON list of ``n`` numbers to float64, else raises a BopFormatError."""
+    """Converts a JSON list of ``n`` finite numbers to float64, else raises a BopFormatError.
+
+    Python's ``json`` reads ``NaN`` and ``Infinity``; they are rejected here, so no
+    non-finite pose, intrinsic or box reaches training.
+    """
     if isinstance(value, list) and len(value) == n:
         try:
             arr = np.array(value, dtype=np.float64)
         except (TypeError, ValueError):
             arr = None
-        if arr is not None and arr.shape == (n,):
+        if arr is not None and arr.shape == (n,) and np.isfinite(arr).all():
             return arr
+        if arr is not None and arr.shape == (n,):
+            raise BopFormatError(
+                f"{file.name}{where}: expected finite numbers, got {value!r} ({file})."
+            )
         got = f"non-numeric values {value!r}"
     elif isinstance(value, list):
         got = f"{len(value)} values"
@@ -222,8 +234,11 @@ def write_ply(path: Path, mesh: PlyMesh, binary: bool = True) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    PlyData(elements, text=not binary).write(str(tmp))
-    os.replace(tmp, path)
+    try:
+        PlyData(elements, text=not binary).write(str(tmp))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def read_ply(path: Path) -> PlyMesh:
@@ -278,9 +293,12 @@ class ObjectModel:
         diameter_mm: Model diameter, mm.
         min_mm: (3,) float64 minimum corner of the model box, mm.
         size_mm: (3,) float64 model box size, mm.
-        symmetric: True if models_info lists ``symmetries_discrete`` or
-            ``symmetries_continuous``.
         points_mm: (P, 3) float32 PLY vertices, mm, or None if not loaded / no PLY.
+        symmetries_discrete: (S, 4, 4) float64 model-frame transforms from models_info's
+            ``symmetries_discrete`` (row-major 4x4; rotation, translation in mm); S = 0
+            where none are listed.
+        symmetry_axes: (C, 3) float64 unit axes of ``symmetries_continuous``, model frame.
+        symmetry_offsets_mm: (C, 3) float64 a point on each of those axes, mm.
     """
 
     obj_id: int
@@ -288,8 +306,38 @@ class ObjectModel:
     diameter_mm: float
     min_mm: np.ndarray
     size_mm: np.ndarray
-    symmetric: bool
     points_mm: np.ndarray | None = field(default=None, repr=False, compare=False)
+    symmetries_discrete: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, 4, 4)), repr=False, compare=False
+    )
+    symmetry_axes: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, 3)), repr=False, compare=False
+    )
+    symmetry_offsets_mm: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, 3)), repr=False, compare=False
+    )
+
+    @property
+    def symmetric(self) -> bool:
+        """True if models_info lists a discrete or continuous symmetry."""
+        return bool(len(self.symmetries_discrete) or len(self.symmetry_axes))
+
+    def symmetry_transformations(
+        self, max_sym_disc_step: float = 0.01
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Every symmetry transform, continuous ones sampled (bop_toolkit's
+        ``get_symmetry_transformations``, see :func:`symmetry_transformations`).
+
+        Returns:
+            ``(R, t)``: (T, 3, 3) rotations and (T, 3) translations in mm, identity first;
+            ``(R_gt R_s, R_gt t_s + t_gt)`` is a pose indistinguishable from ``(R_gt, t_gt)``.
+        """
+        return symmetry_transformations(
+            self.symmetries_discrete,
+            self.symmetry_axes,
+            self.symmetry_offsets_mm,
+            max_sym_disc_step,
+        )
 
     @property
     def corners_mm(self) -> np.ndarray:
@@ -334,25 +382,125 @@ def load_models(dataset_root: Path, load_points: bool = True) -> dict[int, Objec
         sizes = [_field(entry, f"size_{a}", info_path, w, exp) for a in "xyz"]
         min_mm = _numbers(mins, 3, info_path, w + '["min_x|y|z"]')
         size_mm = _numbers(sizes, 3, info_path, w + '["size_x|y|z"]')
-        symmetric = bool(entry.get("symmetries_discrete")) or bool(
-            entry.get("symmetries_continuous")
-        )
+        discrete, axes, offsets = _symmetries(entry, info_path, w)
         name = entry.get("name") or names.get(key) or f"obj_{obj_id:06d}"
         points = None
         if load_points:
             ply_path = mdir / f"obj_{obj_id:06d}.ply"
             if ply_path.is_file():
                 points = read_ply(ply_path).vertices_mm
+                _check_info_against_mesh(obj_id, ply_path, points, diameter, min_mm, size_mm)
             else:
                 missing_ply.append(obj_id)
         models[obj_id] = ObjectModel(
-            obj_id, str(name), diameter, min_mm, size_mm, symmetric, points
+            obj_id,
+            str(name),
+            diameter,
+            min_mm,
+            size_mm,
+            points,
+            symmetries_discrete=discrete,
+            symmetry_axes=axes,
+            symmetry_offsets_mm=offsets,
         )
     if missing_ply:
         log.warning(
             "%s: %d model PLY(s) missing, points_mm=None: %s", mdir, len(missing_ply), missing_ply
         )
     return dict(sorted(models.items()))
+
+
+def _symmetries(entry: dict, path: Path, where: str) -> tuple[np.ndarray, ...]:
+    """A models_info entry's symmetries: (S, 4, 4) discrete transforms (mm), (C, 3) unit
+    continuous axes and (C, 3) offsets (mm; 0 where ``offset`` is absent).
+
+    Raises:
+        BopFormatError: A symmetry that is not a list of 16 numbers forming a rigid
+            transform, or a continuous one without a non-zero 3-number ``axis``.
+    """
+    disc_list = entry.get("symmetries_discrete") or []
+    cont_list = entry.get("symmetries_continuous") or []
+    for key, value in (("symmetries_discrete", disc_list), ("symmetries_continuous", cont_list)):
+        if not isinstance(value, list):
+            raise BopFormatError(f"{path.name}{where}[{key!r}]: expected a list ({path}).")
+    discrete = np.zeros((len(disc_list), 4, 4))
+    for k, m in enumerate(disc_list):
+        wk = where + _where("symmetries_discrete", k)
+        discrete[k] = _numbers(m, 16, path, wk).reshape(4, 4)
+        R = discrete[k, :3, :3]
+        rigid = np.abs(R @ R.T - np.eye(3)).max() <= _ORTHO_TOL
+        if not rigid or abs(np.linalg.det(R) - 1) > _ORTHO_TOL or (discrete[k, 3] != _ROW4).any():
+            raise BopFormatError(
+                f"{path.name}{wk}: expected a row-major 4x4 rigid transform (rotation, "
+                f"translation in mm, last row 0 0 0 1), got {m!r} ({path})."
+            )
+    axes, offsets = np.zeros((len(cont_list), 3)), np.zeros((len(cont_list), 3))
+    for k, c in enumerate(cont_list):
+        wk = where + _where("symmetries_continuous", k)
+        axis = _numbers(_field(c, "axis", path, wk, "3 numbers"), 3, path, wk + '["axis"]')
+        if not np.linalg.norm(axis) > 0:
+            raise BopFormatError(f'{path.name}{wk}["axis"]: expected a non-zero axis ({path}).')
+        axes[k] = axis / np.linalg.norm(axis)
+        if isinstance(c, dict) and "offset" in c:
+            offsets[k] = _numbers(c["offset"], 3, path, wk + '["offset"]')
+    return discrete, axes, offsets
+
+
+_ROW4 = np.array([0.0, 0.0, 0.0, 1.0])
+
+_INFO_TOL = 0.03
+"""Largest models_info / PLY disagreement accepted silently, a fraction of the diameter."""
+
+
+def _points_diameter_mm(points: np.ndarray) -> float:
+    """Largest distance between two of (P, 3) points, mm (over the convex hull)."""
+    pts = np.asarray(points, dtype=np.float64)
+    try:
+        pts = pts[ConvexHull(pts).vertices]
+    except (QhullError, ValueError):  # flat or tiny point sets: all pairs
+        pts = pts[:2000]
+    return float(pdist(pts).max()) if len(pts) > 1 else 0.0
+
+
+def _check_info_against_mesh(
+    obj_id: int,
+    ply_path: Path,
+    points: np.ndarray,
+    diameter_mm: float,
+    min_mm: np.ndarray,
+    size_mm: np.ndarray,
+) -> None:
+    """Logs a warning where models_info's diameter, min or size disagree with the PLY.
+
+    Metrics (ADD < 0.1 d) and boxes read models_info while points come from the PLY; a
+    mismatch (a wrong or shared PLY, a rescaled model) silently skews both.
+
+    Args:
+        points: (P, 3) PLY vertices, mm.
+        diameter_mm, min_mm, size_mm: the listed values, mm ((3,) for min and size).
+    """
+    if not len(points):
+        return
+    lo = points.min(0).astype(np.float64)
+    ply = {
+        "diameter": np.array([_points_diameter_mm(points)]),
+        "min_x|y|z": lo,
+        "size_x|y|z": points.max(0).astype(np.float64) - lo,
+    }
+    listed = {"diameter": np.array([diameter_mm]), "min_x|y|z": min_mm, "size_x|y|z": size_mm}
+    tol = _INFO_TOL * max(diameter_mm, float(ply["diameter"][0]))
+    for name, want in listed.items():
+        if np.abs(ply[name] - want).max() > tol:
+            log.warning(
+                "models_info.json obj_id %d: %s = %s mm, but %s gives %s mm (more than %.0f %% "
+                "of the diameter apart); check the model file and its models_info entry.",
+                obj_id,
+                name,
+                np.round(want, 3).tolist(),
+                ply_path,
+                np.round(ply[name], 3).tolist(),
+                100 * _INFO_TOL,
+            )
 
 
 # --------------------------------------------------------------------------------------
@@ -379,7 +527,8 @@ class BopScene:
         R_m2c: (N, 3, 3) float64 rotation, model to camera.
         t_m2c: (N, 3) float64 translation, model to camera, mm.
         bbox_obj: (N, 4) float64 box of the full model projection, xywh px (may extend
-            outside the image).
+            outside the image; -1s if the instance has no pixels). Widths and heights are
+            >= 0 except in that ``[-1, -1, -1, -1]`` box (checked at load).
         bbox_visib: (N, 4) float64 box of the visible part, xywh px (-1s if invisible).
         visib_fract: (N,) float64 visible fraction of the model silhouette, [0, 1].
         px_count_all: (N,) int64 silhouette pixels (-1 if unknown).
@@ -429,16 +578,21 @@ class BopScene:
             (H, W, 3) uint8 RGB image.
 
         Raises:
-            BopFormatError: If the file is missing, cannot be decoded, or its size is not
-                the scene's ``width`` x ``height``.
+            BopFormatError: If the file is missing, cannot be decoded, is truncated, or its
+                size is not the scene's ``width`` x ``height``.
         """
         path = self.rgb_paths[i]
-        if not path.is_file():
-            raise BopFormatError(f"{path}: image missing (im_id {int(self.im_ids[i])}).")
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
+        try:
+            data = path.read_bytes()
+        except FileNotFoundError:
+            raise BopFormatError(f"{path}: image missing (im_id {int(self.im_ids[i])}).") from None
+        except OSError as e:
+            raise BopFormatError(f"{path}: cannot read image ({e}).") from None
+        bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None or not _encoded_image_complete(data):
             raise BopFormatError(
-                f"{path}: unreadable image (im_id {int(self.im_ids[i])}); expected a PNG/JPEG."
+                f"{path}: unreadable image (im_id {int(self.im_ids[i])}): corrupt or "
+                "truncated; expected a complete PNG/JPEG."
             )
         if bgr.shape[:2] != (self.height, self.width):
             raise BopFormatError(
@@ -447,6 +601,18 @@ class BopScene:
                 f"{self.height} (camera.json width/height or the first image)."
             )
         return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _encoded_image_complete(data: bytes) -> bool:
+    """False for a JPEG cut short: no end-of-image marker after its last scan.
+
+    OpenCV decodes a truncated JPEG with a warning and grey fill instead of failing
+    (a truncated PNG fails to decode). Entropy-coded data byte-stuffs 0xFF, so an
+    ``FF D9`` after the last ``FF DA`` (start of scan) is the real end of the image.
+    """
+    if data[:2] != b"\xff\xd8":
+        return True
+    return data.rfind(b"\xff\xd9") > data.rfind(b"\xff\xda") >= 0
 
 
 def _image_size_from_header(path: Path) -> tuple[int, int] | None:
@@ -495,6 +661,24 @@ def _bbox_from_points(uv: np.ndarray) -> np.ndarray:
     """xywh box of (P, 2) pixel points."""
     lo, hi = uv.min(0), uv.max(0)
     return np.array([lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]], dtype=np.float64)
+
+
+_NO_BOX = (-1.0, -1.0, -1.0, -1.0)
+"""BOP's box of an instance without pixels (``bbox_visib`` of a fully occluded one)."""
+
+
+def _check_box(box: np.ndarray, path: Path, where: str) -> None:
+    """Raises a BopFormatError if an xywh px box has a negative width or height.
+
+    ``[-1, -1, -1, -1]`` is BOP's box of an instance without (visible) pixels and is
+    accepted; ``visib_fract`` = 0 then keeps it out of the pairs.
+    """
+    if box[2] >= 0 and box[3] >= 0 or tuple(box) == _NO_BOX:
+        return
+    raise BopFormatError(
+        f"{path.name}{where}: expected [x, y, w, h] px with w >= 0 and h >= 0 (or BOP's "
+        f"[-1, -1, -1, -1] for an instance without pixels), got {box.tolist()} ({path})."
+    )
 
 
 def _check_rotations(R: np.ndarray, path: Path, im_ids: list, gt_idx: list) -> None:
@@ -665,6 +849,8 @@ def load_scene(
                     info_path,
                     wi + '["bbox_visib"]',
                 )
+                _check_box(bo, info_path, wi + '["bbox_obj"]')
+                _check_box(bv, info_path, wi + '["bbox_visib"]')
                 vf = _numbers(
                     [_field(e, "visib_fract", info_path, wi, "a number in [0, 1]")],
                     1,
@@ -674,8 +860,9 @@ def load_scene(
                 bbox_obj.append(bo)
                 bbox_visib.append(bv)
                 visib.append(vf)
-                pxa.append(int(e.get("px_count_all", -1)))
-                pxv.append(int(e.get("px_count_visib", -1)))
+                for counts, key in ((pxa, "px_count_all"), (pxv, "px_count_visib")):
+                    n_px = _numbers([e.get(key, -1)], 1, info_path, wi + _where(key))[0]
+                    counts.append(int(n_px))
     if no_gt:
         log.info("%s: %d of %d images have no scene_gt entry (no instances).", scene_dir, no_gt, F)
 
@@ -784,7 +971,8 @@ class BopDataset:
         if cam_path.is_file():
             cam = load_json(cam_path)
             if isinstance(cam, dict) and "width" in cam and "height" in cam:
-                image_size = (int(cam["width"]), int(cam["height"]))
+                wh = _numbers([cam["width"], cam["height"]], 2, cam_path, '["width|height"]')
+                image_size = (int(wh[0]), int(wh[1]))
         if scene_ids is None:
             dirs = sorted(
                 (p for p in split_dir.iterdir() if p.is_dir() and p.name.isdigit()),
