@@ -24,12 +24,12 @@ def _plt():
     return plt
 
 
-def instance_pairs(scene, gap: int) -> tuple[np.ndarray, np.ndarray]:
+def instance_pairs(scene, gap: int, models: dict) -> tuple[np.ndarray, np.ndarray]:
     """Instance indices ``(a, b)`` of the same object ``gap`` image ids apart, both at least
     partly visible (the pairs :func:`swifttrack.data.synthetic.centre_shifts` measures)."""
     from swifttrack.data.pairs import instance_pairs as _all_pairs
 
-    a, b = _all_pairs(scene, gap)
+    a, b = _all_pairs(scene, gap, models)
     keep = (scene.visib_fract[a] > 0) & (scene.visib_fract[b] > 0)
     return a[keep], b[keep]
 
@@ -69,7 +69,7 @@ def crop_stats(root: Path, split: str, gaps=(1, 10, 20), enlarges=(10, 30, 50)) 
     for gap in gaps:
         prev, now = [], []
         for s in ds.scenes:
-            a, b = instance_pairs(s, gap)
+            a, b = instance_pairs(s, gap, ds.models)
             prev.append(s.bbox_obj[a])
             now.append(s.bbox_obj[b])
         P = np.concatenate(prev) if prev else np.zeros((0, 4))
@@ -95,7 +95,7 @@ def shift_histograms(root: Path, split: str, out_dir: Path, gaps=(1, 10, 20)) ->
     ds = BopDataset.open(Path(root), split, load_points=False)
     res = {}
     for fig_no, gap in zip((2, 3, 4), gaps, strict=False):
-        sh = np.concatenate([centre_shifts(s, gap) for s in ds.scenes] or [np.zeros(0)])
+        sh = np.concatenate([centre_shifts(s, gap, ds.models) for s in ds.scenes] or [np.zeros(0)])
         path = out_dir / f"fig_4_{fig_no}_shift_gap{gap}.png"
         fig, ax = plt.subplots(figsize=(5, 3.2), dpi=110)
         if len(sh):

@@ -36,10 +36,11 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from swifttrack import geometry as G
+from swifttrack.data.identity import instance_matches
 
 log = logging.getLogger(__name__)
 
-PAIRS_VERSION = 1
+PAIRS_VERSION = 2  # 2: pairs by instance identity, manifest keys with gt indices
 
 
 @dataclass(frozen=True)
@@ -106,9 +107,9 @@ class PairSet:
     corners: np.ndarray  # (N, 8, 3) mm
     diameter: np.ndarray  # (N,) mm
     symmetric: np.ndarray  # (N,) bool
-    keys: list[tuple[int, int, int, int]] = field(
-        default_factory=list
-    )  # scene_id, im_id prev, cur, obj
+    # scene_id, im_id prev, im_id cur, obj_id, gt index prev, gt index cur (the instances'
+    # positions in their images' scene_gt lists: copies of one object differ there)
+    keys: list[tuple[int, int, int, int, int, int]] = field(default_factory=list)
 
     def __len__(self) -> int:
         return int(self.obj_id.shape[0])
@@ -119,26 +120,22 @@ def _box_cxcywh(xywh: np.ndarray) -> np.ndarray:
     return np.stack([x + 0.5 * w, y + 0.5 * h, w, h], axis=-1)
 
 
-def instance_pairs(scene, gap: int) -> tuple[np.ndarray, np.ndarray]:
-    """Instances of the same object ``gap`` image ids apart in one scene.
+def instance_pairs(scene, gap: int, models) -> tuple[np.ndarray, np.ndarray]:
+    """Instances of the same physical object ``gap`` image ids apart in one scene.
+
+    Identity follows :mod:`swifttrack.data.identity`: per obj_id a one-to-one assignment
+    by translation (gt order where it agrees), matches beyond the gate dropped; several
+    copies of one object give one pair each, never all copies paired to one.
 
     Args:
         scene: a :class:`swifttrack.data.bop.BopScene`.
         gap: image-id difference k >= 1.
+        models: ``{obj_id: ObjectModel}`` of the dataset (diameters set the gate).
 
     Returns:
         ``(a, b)``: (M,) instance indices at t-k and at t, in scene order.
     """
-    index_of = {int(v): i for i, v in enumerate(scene.im_ids)}
-    inst_at = {(int(f), int(o)): n for n, (f, o) in enumerate(zip(scene.inst_im, scene.obj_id))}
-    a, b = [], []
-    for n, (f, o) in enumerate(zip(scene.inst_im, scene.obj_id)):
-        f_cur = index_of.get(int(scene.im_ids[f]) + gap)
-        m = None if f_cur is None else inst_at.get((f_cur, int(o)))
-        if m is not None:
-            a.append(n)
-            b.append(m)
-    return np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
+    return instance_matches(scene, gap, models)
 
 
 def build_pairs(
@@ -154,10 +151,12 @@ def build_pairs(
 ) -> PairSet:
     """Select pairs (t-k, t) of every visible object instance.
 
-    A pair needs the same obj_id in both frames, ``visib_fract >= min_visib`` in both and a
-    box of at least ``min_box_px`` in both sides. With ``max_pairs_per_scene`` a random
-    subset per video is taken (thesis 4.1); the selection is recorded in ``manifest`` (JSON)
-    and re-read from it when it exists, so every experiment sees the same samples.
+    A pair is one physical instance at t-k and t (:func:`instance_pairs`: copies of one
+    object are told apart by :mod:`swifttrack.data.identity`), with ``visib_fract >=
+    min_visib`` in both and a box of at least ``min_box_px`` in both sides. With
+    ``max_pairs_per_scene`` a random subset per video is taken (thesis 4.1); the selection
+    is recorded in ``manifest`` (JSON, one key per pair: ``PairSet.keys``) and re-read from
+    it when it exists, so every experiment sees the same samples.
 
     Args:
         dataset: a :class:`swifttrack.data.bop.BopDataset`.
@@ -171,32 +170,41 @@ def build_pairs(
         raise ValueError(f"pairs gap must be >= 1, got {gap=}")
     if box not in ("obj", "visib"):
         raise ValueError(f"data.box must be 'obj' or 'visib', got {box!r}")
-    chosen: set[tuple[int, int, int, int]] | None = None
+    chosen: set[tuple[int, ...]] | None = None
     if manifest is not None and manifest.exists():
         try:
             rows = json.loads(manifest.read_text())["pairs"]
-        except (json.JSONDecodeError, KeyError) as err:
+            chosen = {tuple(int(v) for v in r) for r in rows}
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
             raise ValueError(
-                f"{manifest}: field 'pairs' expected a list of 4-tuples ({err})"
+                f"{manifest}: field 'pairs' expected a list of 6-tuples of ints ({err})"
             ) from err
-        chosen = {tuple(int(v) for v in r) for r in rows}
+        bad = next((r for r in chosen if len(r) != 6), None)
+        if bad is not None:
+            raise ValueError(
+                f"{manifest}: field 'pairs' expected 6-tuples (scene_id, im_id prev, im_id cur, "
+                f"obj_id, gt index prev, gt index cur), got {list(bad)}"
+            )
 
     rng = np.random.default_rng(seed)
     cols: dict[str, list] = {k: [] for k in ("si", "ip", "ic", "ip_inst", "ic_inst")}
-    keys: list[tuple[int, int, int, int]] = []
+    keys: list[tuple[int, int, int, int, int, int]] = []
     n_low_visib = 0
     for si, scene in enumerate(dataset.scenes):
         im_ids = np.asarray(scene.im_ids)
         boxes = scene.bbox_obj if box == "obj" else scene.bbox_visib
         scene_rows = []
-        for n, m in zip(*instance_pairs(scene, gap)):
+        for n, m in zip(*instance_pairs(scene, gap, dataset.models)):
             f, f_cur, o = int(scene.inst_im[n]), int(scene.inst_im[m]), int(scene.obj_id[n])
             ok_visib = scene.visib_fract[n] >= min_visib and scene.visib_fract[m] >= min_visib
             ok_size = min(boxes[n][2:].min(), boxes[m][2:].min()) >= min_box_px
             if not (ok_visib and ok_size):
                 n_low_visib += 1
                 continue
-            key = (int(scene.scene_id), int(im_ids[f]), int(im_ids[f_cur]), int(o))
+            key = (
+                int(scene.scene_id), int(im_ids[f]), int(im_ids[f_cur]), int(o),
+                int(scene.inst_gt[n]), int(scene.inst_gt[m]),
+            )  # fmt: skip
             if chosen is not None and key not in chosen:
                 continue
             scene_rows.append((n, m, int(f), int(f_cur), key))

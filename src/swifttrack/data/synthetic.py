@@ -605,12 +605,13 @@ def ensure_dataset(cache_root: Path, cfg: SyntheticConfig, progress: bool = True
 # --------------------------------------------------------------------------------------
 
 
-def centre_shifts(scene: Any, gap: int) -> np.ndarray:
+def centre_shifts(scene: Any, gap: int, models: dict) -> np.ndarray:
     """Box-centre shifts between frames ``gap`` apart, per object track.
 
     Args:
         scene: A :class:`~swifttrack.data.bop.BopScene`.
         gap: Frame gap (im_id difference).
+        models: ``{obj_id: ObjectModel}`` (the identity gate, :func:`instance_pairs`).
 
     Returns:
         (M,) float64 shifts of the bbox_obj centre, px, over instance pairs whose both
@@ -618,7 +619,7 @@ def centre_shifts(scene: Any, gap: int) -> np.ndarray:
     """
     from swifttrack.data.pairs import instance_pairs
 
-    a, b = instance_pairs(scene, gap)
+    a, b = instance_pairs(scene, gap, models)
     keep = (scene.visib_fract[a] > 0) & (scene.visib_fract[b] > 0)
     a, b = a[keep], b[keep]
     c = scene.bbox_obj[:, :2] + scene.bbox_obj[:, 2:] / 2
@@ -646,8 +647,8 @@ def dataset_stats(root: Path) -> dict[str, Any]:
     )
     for split in splits:
         ds = BopDataset.open(root, split, load_points=False)
-        s1 = np.concatenate([centre_shifts(s, 1) for s in ds.scenes])
-        s10 = np.concatenate([centre_shifts(s, 10) for s in ds.scenes])
+        s1 = np.concatenate([centre_shifts(s, 1, ds.models) for s in ds.scenes])
+        s10 = np.concatenate([centre_shifts(s, 10, ds.models) for s in ds.scenes])
         vf = np.concatenate([s.visib_fract for s in ds.scenes])
 
         def _m(x: np.ndarray, fn: Any) -> float:
