@@ -1,4 +1,5 @@
-"""Instance identity: copies of one object are paired as themselves.
+"""Instance identity: copies of one object are paired, tracked and scored as themselves
+(training pairs, the oracle, a BOP CSV estimator, the video protocol).
 
 The fixture writes a tiny BOP scene with the project's writer: three copies of one object
 on distinct straight paths plus one single object, gt order shuffled in most images, so
@@ -8,14 +9,22 @@ each instance's physical copy is known by construction.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
+from omegaconf import OmegaConf
 
 from swifttrack.data.bop import BopDataset, PlyMesh, SceneWriter, write_camera, write_models
-from swifttrack.data.identity import match_translations
+from swifttrack.data.identity import followed_instances, match_translations
 from swifttrack.data.pairs import build_pairs, instance_pairs
 from swifttrack.data.ycbv import YCBV_K
+from swifttrack.models import SwiftTrack
+from swifttrack.tracking.estimators import BopCsvEstimator, OracleEstimator
+from swifttrack.tracking.io import PoseResult, write_bop_results
+from swifttrack.tracking.propagation import evaluate_videos
+from swifttrack.tracking.tracker import Tracker, track_errors, track_video
 
 FRAMES = 8
 COPIES = 3
@@ -133,3 +142,60 @@ def test_match_translations_trusts_gt_order_only_where_it_is_optimal():
     # Fewer copies at t: the nearest ones are paired.
     i, j = match_translations(t, t[[2]] + 1, 50.0)
     np.testing.assert_array_equal(i, [2])
+
+
+def test_the_oracle_and_the_scored_ground_truth_follow_one_copy(repeated):
+    ds, label = repeated
+    scene = ds.scenes[0]
+    followed = followed_instances(scene, ds.models)[REPEATED]
+    assert (_copies(scene, label, followed) == 0).all()  # copy 0 is first in frame 0
+    oracle = OracleEstimator(ds.models)
+    for f in range(FRAMES):
+        e = oracle.estimate(scene, f)
+        assert sorted(e.obj_id.tolist()) == [REPEATED, SINGLE]
+        np.testing.assert_allclose(e.t_m2c[e.obj_id == REPEATED][0], _copy_t(0, f), atol=1e-6)
+    # The estimator-only tracker holds copy 0's pose; it is scored against copy 0.
+    period = 4
+    track = track_video(scene, oracle, [Tracker(None, 64, name="held")], period)["held"]
+    errs = [r for r in track_errors(scene, track, ds.models) if r["obj_id"] == REPEATED]
+    assert len(errs) == FRAMES
+    for r in errs:
+        held = _copy_t(0, r["frame"] - r["frame"] % period)
+        expected = np.linalg.norm(_copy_t(0, r["frame"]) - held)  # identity rotations
+        assert r["add"] == pytest.approx(expected, abs=1e-4)
+
+
+def test_bop_csv_gives_the_row_nearest_to_the_tracked_copy(repeated, tmp_path: Path):
+    ds, _ = repeated
+    scene = ds.scenes[0]
+    # Every frame lists all three copies; copy 2 scores best on frame 0, copy 0 on the rest.
+    rows = [
+        PoseResult(1, f, REPEATED, 0.9 if c == (2 if f == 0 else 0) else 0.5, np.eye(3),
+                   _copy_t(c, f), 0.01)
+        for f in range(FRAMES) for c in range(COPIES)
+    ]  # fmt: skip
+    path = write_bop_results(tmp_path / "copies.csv", rows)
+    est = BopCsvEstimator(path, scene, ds.models)
+    np.testing.assert_allclose(est.estimate(scene, 3).t_m2c[0], _copy_t(0, 3), atol=1e-5)
+    track = track_video(scene, est, [Tracker(None, 64, name="held")], period=2)["held"]
+    for f, s in zip(track.frames, track.states, strict=True):
+        np.testing.assert_allclose(s.t_m2c[0].numpy(), _copy_t(2, f - f % 2), atol=1e-5)
+
+
+def test_the_video_protocol_follows_and_scores_one_copy(repeated, tmp_path: Path):
+    ds, _ = repeated
+    period = 4
+    cfg = OmegaConf.create(
+        {
+            "evaluation": {"period": period, "videos": None, "max_frames": None},
+            "data": {"test_split": "test", "enlarge": 0.5},
+            "input_size": 64,
+        }
+    )
+    torch.manual_seed(0)
+    model = SwiftTrack("flownets", 64, width=0.125, fc_dim=64).eval()
+    res = evaluate_videos(cfg, model, ds.root, None, tmp_path)
+    # The followed object is the repeated one (most instances); held between updates,
+    # copy 0's pose is scored against copy 0 (identity rotations: ADD = the shift).
+    shift = [np.linalg.norm(_copy_t(0, f) - _copy_t(0, f - f % period)) for f in range(FRAMES)]
+    assert res["video1/estimator_add"] == pytest.approx(np.mean(shift), abs=1e-4)

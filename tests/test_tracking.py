@@ -121,8 +121,8 @@ def test_track_end_to_end_python_api(test_split, model, model_pt, tmp_path):
     loaded, meta = load_checkpoint(model_pt)
     assert meta["input_size"] == S and meta["enlarge"] == 0.5
     out = track_and_write(
-        scene, test_split.models, OracleEstimator(), make_predict(loaded), S, tmp_path,
-        period=5, max_frames=12,
+        scene, test_split.models, OracleEstimator(test_split.models), make_predict(loaded), S,
+        tmp_path, period=5, max_frames=12,
     )  # fmt: skip
     assert set(out.paths) == {"results", "errors", "video", "strip"}
     for p in out.paths.values():
@@ -214,14 +214,15 @@ def test_calibration_crops_are_the_first_tracker_inputs_after_each_update(test_s
         return no_motion(x)
 
     period = 4
-    track_video(scene, OracleEstimator(), [Tracker(record, S)], period, max_frames=2 * period)
+    oracle = OracleEstimator(test_split.models)
+    track_video(scene, oracle, [Tracker(record, S)], period, max_frames=2 * period)
     # seen[0] is frame 1's input (after the update at 0), seen[period - 1] frame period + 1's.
     first = torch.cat([seen[0], seen[period - 1]])
-    crops = calibration_crops(scene, OracleEstimator(), S, period=period, max_pairs=len(first))
+    crops = calibration_crops(scene, oracle, S, period=period, max_pairs=len(first))
     assert crops.shape == first.shape and torch.equal(crops, first)
-    assert len(calibration_crops(scene, OracleEstimator(), S, period=period, max_pairs=1)) == 1
+    assert len(calibration_crops(scene, oracle, S, period=period, max_pairs=1)) == 1
     with pytest.raises(ValueError, match="max_pairs"):
-        calibration_crops(scene, OracleEstimator(), S, max_pairs=0)
+        calibration_crops(scene, oracle, S, max_pairs=0)
 
 
 def test_split_calibration_reads_the_training_ground_truth_and_names_a_missing_split(
@@ -239,7 +240,9 @@ def test_split_calibration_reads_the_training_ground_truth_and_names_a_missing_s
 def test_perfect_oracle_every_frame_equals_the_estimator(test_split, model):
     scene = test_split.scenes[0]
     trackers = [Tracker(make_predict(model), S, name="swifttrack"), Tracker(None, S, name="est")]
-    tracks = track_video(scene, OracleEstimator(), trackers, period=1, max_frames=10)
+    tracks = track_video(
+        scene, OracleEstimator(test_split.models), trackers, period=1, max_frames=10
+    )
     ours = track_errors(scene, tracks["swifttrack"], test_split.models)
     theirs = track_errors(scene, tracks["est"], test_split.models)
     assert len(ours) == len(theirs) > 0
@@ -251,16 +254,20 @@ def test_perfect_oracle_every_frame_equals_the_estimator(test_split, model):
 
 def test_oracle_noise_is_bounded_and_reproducible(test_split):
     scene = test_split.scenes[0]
-    exact = OracleEstimator().estimate(scene, 3)
-    a = OracleEstimator(noise_t_mm=5, noise_r_deg=2, noise_box_px=3, seed=1).estimate(scene, 3)
-    b = OracleEstimator(noise_t_mm=5, noise_r_deg=2, noise_box_px=3, seed=1).estimate(scene, 3)
+    exact = OracleEstimator(test_split.models).estimate(scene, 3)
+    a = OracleEstimator(
+        test_split.models, noise_t_mm=5, noise_r_deg=2, noise_box_px=3, seed=1
+    ).estimate(scene, 3)
+    b = OracleEstimator(
+        test_split.models, noise_t_mm=5, noise_r_deg=2, noise_box_px=3, seed=1
+    ).estimate(scene, 3)
     np.testing.assert_array_equal(a.t_m2c, b.t_m2c)
     d = np.abs(a.t_m2c - exact.t_m2c)
     assert (d <= 5 + 1e-9).all() and d.max() > 0
     cos = (np.einsum("nij,nij->n", a.R_m2c, exact.R_m2c) - 1) / 2
     assert (np.degrees(np.arccos(np.clip(cos, -1, 1))) <= 2 + 1e-6).all()
     with pytest.raises(ValueError, match="noise_t_mm"):
-        OracleEstimator(noise_t_mm=-1)
+        OracleEstimator(test_split.models, noise_t_mm=-1)
 
 
 def _gt_results(scene, frames) -> list[PoseResult]:
@@ -287,7 +294,7 @@ def test_bop_csv_estimator_feeds_the_tracker(test_split, model, tmp_path):
     est = create_estimator({"name": "bop_csv", "path": str(path)}, scene, test_split.models)
     assert isinstance(est, BopCsvEstimator) and est.frames() == [0, 5]
     e = est.estimate(scene, 5)
-    gt = OracleEstimator().estimate(scene, 5)
+    gt = OracleEstimator(test_split.models).estimate(scene, 5)
     order = np.argsort(gt.obj_id)
     gt = gt.select(order)
     np.testing.assert_array_equal(e.obj_id, gt.obj_id)
@@ -335,7 +342,7 @@ def _fly_away(x: torch.Tensor) -> dict[str, torch.Tensor]:
 
 def test_lost_object_is_reported_and_recovers_at_the_next_update(test_split, tmp_path):
     scene = test_split.scenes[0]
-    est = OracleEstimator(obj_ids=[3])
+    est = OracleEstimator(test_split.models, obj_ids=[3])
     tracks = track_video(scene, est, [Tracker(_fly_away, S)], period=4, max_frames=9)
     lost = [bool(s.lost[0]) for s in tracks["swifttrack"].states]
     assert lost == [False, True, True, True, False, True, True, True, False]

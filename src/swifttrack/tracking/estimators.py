@@ -5,7 +5,11 @@
 - ``bop_csv``: estimates read from a BOP results CSV (GDR-Net's and other BOP methods'
   output); the 2D box is the projection of the model at the estimated pose.
 
-Each estimator answers :meth:`PoseEstimator.estimate` for one frame of one scene.
+Each estimator answers :meth:`PoseEstimator.estimate` for one frame of one scene, one
+estimate per obj_id. Where a scene holds several copies of one object, the estimate is of
+the instance the video follows: the oracle's is the identity chain of
+:func:`swifttrack.data.identity.followed_instances`; a CSV's is the row nearest to the
+tracked pose (``prior``).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import torch
 
 from swifttrack import geometry as G
 from swifttrack.data.bop import BopScene, ObjectModel
+from swifttrack.data.identity import followed_instances_cached
 from swifttrack.tracking.io import ResultsFormatError, read_bop_results
 
 
@@ -69,8 +74,16 @@ class PoseEstimator(Protocol):
 
     name: str
 
-    def estimate(self, scene: BopScene, frame: int) -> Estimate:
-        """Estimates for frame index ``frame`` (into ``scene.im_ids``) of ``scene``."""
+    def estimate(
+        self, scene: BopScene, frame: int, prior: dict[int, np.ndarray] | None = None
+    ) -> Estimate:
+        """Estimates for frame index ``frame`` (into ``scene.im_ids``) of ``scene``.
+
+        Args:
+            prior: ``{obj_id: (3,) t_m2c mm}``, the poses being tracked (None = none yet):
+                where an estimator has several candidates of one object it returns the
+                one that continues the track.
+        """
         ...
 
 
@@ -96,15 +109,22 @@ def projected_box_xywh(
 class OracleEstimator:
     """The ground truth (``bbox_obj`` and ``cam_R_m2c``/``cam_t_m2c``), optionally noisy.
 
+    One instance per object: the one the video follows
+    (:func:`~swifttrack.data.identity.followed_instances`, the identity chain from the
+    first image where the object appears), the instance the errors are measured against.
+    ``prior`` is not needed: the ground truth knows the identity.
+
     Noise is uniform: translation per axis in ``[-noise_t_mm, noise_t_mm]`` mm; rotation
     by an angle in ``[0, noise_r_deg]`` degrees about a random axis (applied on the left,
     camera frame); box centre per axis and width/height in ``[-noise_box_px, noise_box_px]``
     px. The draw for (scene, frame) is reproducible from ``seed``.
 
     Args:
+        models: ``{obj_id: ObjectModel}`` of the dataset (diameters gate the identity).
         noise_t_mm, noise_r_deg, noise_box_px: noise bounds (0 = exact ground truth).
         seed: noise seed.
-        min_visib: objects with ``visib_fract`` below this are not reported.
+        min_visib: objects whose followed instance has ``visib_fract`` below this are not
+            reported.
         obj_ids: report only these objects (None = all).
     """
 
@@ -112,6 +132,7 @@ class OracleEstimator:
 
     def __init__(
         self,
+        models: dict[int, ObjectModel],
         noise_t_mm: float = 0.0,
         noise_r_deg: float = 0.0,
         noise_box_px: float = 0.0,
@@ -126,6 +147,7 @@ class OracleEstimator:
         ):
             if not v >= 0:
                 raise ValueError(f"estimator.{key} must be >= 0, but got {key}={v}.")
+        self.models = models
         self.noise_t_mm = float(noise_t_mm)
         self.noise_r_deg = float(noise_r_deg)
         self.noise_box_px = float(noise_box_px)
@@ -133,14 +155,16 @@ class OracleEstimator:
         self.min_visib = float(min_visib)
         self.obj_ids = None if obj_ids is None else {int(o) for o in obj_ids}
 
-    def estimate(self, scene: BopScene, frame: int) -> Estimate:
-        idx = np.flatnonzero(scene.inst_im == frame)
-        idx = idx[scene.visib_fract[idx] >= self.min_visib]
-        if self.obj_ids is not None:
-            idx = idx[np.isin(scene.obj_id[idx], list(self.obj_ids))]
-        # One estimate per obj_id (the first instance).
-        _, first = np.unique(scene.obj_id[idx], return_index=True)
-        idx = idx[np.sort(first)]
+    def estimate(
+        self, scene: BopScene, frame: int, prior: dict[int, np.ndarray] | None = None
+    ) -> Estimate:
+        followed = followed_instances_cached(scene, self.models)
+        idx = np.array(
+            [int(c[frame]) for o, c in followed.items()
+             if c[frame] >= 0 and (self.obj_ids is None or o in self.obj_ids)],
+            np.int64,
+        )  # fmt: skip
+        idx = np.sort(idx[scene.visib_fract[idx] >= self.min_visib])
         est = Estimate(
             scene.obj_id[idx].astype(np.int64),
             scene.bbox_obj[idx].astype(np.float64).copy(),
@@ -168,9 +192,11 @@ class OracleEstimator:
 class BopCsvEstimator:
     """Estimates from a BOP results CSV, validated against the scene it will serve.
 
-    For each (im_id, obj_id) the row with the highest score is used (rows below
-    ``min_score`` are dropped). Rows of other scenes are ignored. The 2D box is the
-    projection of the model at the estimated pose (BOP results carry no box).
+    For each (im_id, obj_id) one row is used (rows below ``min_score`` are dropped): where
+    the CSV lists several (copies of one object), the one nearest (translation, mm) to the
+    tracked pose ``prior`` of that object, else (no prior) the highest score. Rows of
+    other scenes are ignored. The 2D box is the projection of the model at the estimated
+    pose (BOP results carry no box).
 
     Args:
         path: the CSV.
@@ -199,7 +225,7 @@ class BopCsvEstimator:
         self.scene_id = int(scene.scene_id)
         frame_of = {int(im): i for i, im in enumerate(scene.im_ids)}
         keep = None if obj_ids is None else {int(o) for o in obj_ids}
-        best: dict[tuple[int, int], Any] = {}
+        rows: dict[tuple[int, int], list[Any]] = {}
         for r in read_bop_results(self.path):
             if r.obj_id not in models:
                 raise ResultsFormatError(
@@ -216,25 +242,27 @@ class BopCsvEstimator:
                 )
             if r.score < min_score or (keep is not None and r.obj_id not in keep):
                 continue
-            key = (frame_of[r.im_id], r.obj_id)
-            if key not in best or r.score > best[key].score:
-                best[key] = r
-        self._by_frame: dict[int, list[Any]] = {}
-        for (frame, _), r in sorted(best.items()):
-            self._by_frame.setdefault(frame, []).append(r)
+            rows.setdefault((frame_of[r.im_id], r.obj_id), []).append(r)
+        # frame -> [candidates of one obj_id, best score first], obj_ids ascending
+        self._by_frame: dict[int, list[list[Any]]] = {}
+        for (frame, _), cand in sorted(rows.items()):
+            cand.sort(key=lambda r: -r.score)
+            self._by_frame.setdefault(frame, []).append(cand)
         self._K = scene.K
 
     def frames(self) -> list[int]:
         """Frame indices that have at least one estimate."""
         return sorted(self._by_frame)
 
-    def estimate(self, scene: BopScene, frame: int) -> Estimate:
+    def estimate(
+        self, scene: BopScene, frame: int, prior: dict[int, np.ndarray] | None = None
+    ) -> Estimate:
         if int(scene.scene_id) != self.scene_id:
             raise ValueError(
                 f"{self.path} was validated for scene {self.scene_id}, but got "
                 f"scene {scene.scene_id}."
             )
-        rows = self._by_frame.get(int(frame), [])
+        rows = [_nearest(c, prior) for c in self._by_frame.get(int(frame), [])]
         if not rows:
             return Estimate.empty()
         K = scene.K[frame]
@@ -249,11 +277,22 @@ class BopCsvEstimator:
         )
 
 
+def _nearest(candidates: list[Any], prior: dict[int, np.ndarray] | None) -> Any:
+    """The candidate (rows of one obj_id, best score first) nearest to the prior's pose of
+    that object, or the best-scored one without a prior."""
+    t = None if prior is None else prior.get(int(candidates[0].obj_id))
+    if t is None or len(candidates) == 1:
+        return candidates[0]
+    d = [float(np.linalg.norm(np.asarray(r.t_m2c) - np.asarray(t))) for r in candidates]
+    return candidates[int(np.argmin(d))]
+
+
 ESTIMATORS: dict[str, Callable[..., PoseEstimator]] = {}
 
 
 def _oracle(cfg: dict, scene: BopScene, models: dict, obj_ids) -> PoseEstimator:
     return OracleEstimator(
+        models,
         noise_t_mm=float(cfg.get("noise_t_mm", 0.0)),
         noise_r_deg=float(cfg.get("noise_r_deg", 0.0)),
         noise_box_px=float(cfg.get("noise_box_px", 0.0)),

@@ -86,7 +86,7 @@ def split_calibration(
             f"{err} fast_w8a8 calibrates on the ground truth of this split (data.train_split)."
         ) from err
     share = -(-CALIBRATION_PAIRS // max(len(ds.scenes), 1))
-    crops = [calibration_crops(sc, OracleEstimator(), input_size, enlarge, max_pairs=share)
+    crops = [calibration_crops(sc, OracleEstimator(ds.models), input_size, enlarge, max_pairs=share)
              for sc in ds.scenes]  # fmt: skip
     return torch.cat(crops)[:CALIBRATION_PAIRS]
 
@@ -293,7 +293,7 @@ def run_tracking(cfg: Any, out_dir: Path | None = None) -> dict[str, float]:
     est_cfg = OmegaConf.to_container(cfg.estimator, resolve=True)
     estimator = create_estimator(est_cfg, scene, ds.models, obj_ids)
     # The fast modes compile per batch bucket: warm up with frame 0's object count.
-    first = [o for o in ground_truth(scene, 0) if obj_ids is None or o in obj_ids]
+    first = [o for o in ground_truth(scene, 0, ds.models) if obj_ids is None or o in obj_ids]
     predict = make_predict(
         model,
         str(cfg.inference.mode),

@@ -2,7 +2,9 @@
 the oracle: exact ground truth) resets the followed object every ``period`` frames and
 SwiftTrack propagates its own output in between. Reported per video ``k`` (1, 2, ...):
 IoU (%) and ADD / ADD-S (mm, over the 8 model box corners, as the thesis) averaged over
-the frames, for the followed object.
+the frames, for the followed object: with several copies of it in the video, one copy,
+the identity chain of :func:`swifttrack.data.identity.followed_instances` (the oracle
+resets to it and the errors are measured against it).
 
 Three trackers run on the same loop over the same decoded frames:
 
@@ -150,9 +152,8 @@ def evaluate_videos(
         ]
         tiles: list[np.ndarray] = []
         on_frame = _strip_collector(tiles, scene, ds.models, set(obj_ids))
-        tracks = track_video(
-            scene, OracleEstimator(obj_ids=obj_ids), trackers, period, max_frames, 0, on_frame
-        )
+        oracle = OracleEstimator(ds.models, obj_ids=obj_ids)
+        tracks = track_video(scene, oracle, trackers, period, max_frames, 0, on_frame)
         rows = []
         for name, prefix in BASELINES.items():
             errs = track_errors(scene, tracks[name], ds.models)

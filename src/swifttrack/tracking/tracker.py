@@ -28,6 +28,7 @@ import torch.nn.functional as F
 
 from swifttrack import geometry as G
 from swifttrack.data.bop import BopScene, ObjectModel
+from swifttrack.data.identity import followed_instances_cached
 from swifttrack.data.pairs import crop_grid as pairs_crop_grid
 from swifttrack.losses import decode_prediction
 from swifttrack.metrics import add, adi, iou
@@ -382,7 +383,7 @@ def track_video(
         frames[cur].copy_(torch.from_numpy(np.ascontiguousarray(rgb)))
         if f in updates:
             t0 = time.perf_counter()
-            est = estimator.estimate(scene, f)
+            est = estimator.estimate(scene, f, prior=tracked_poses(trackers[0].state))
             dt_est = time.perf_counter() - t0
             for t in trackers:
                 t.reset(est, W, H)
@@ -444,13 +445,20 @@ def calibration_crops(
     return torch.cat(out) if out else torch.zeros(0, 6, input_size, input_size)
 
 
-def ground_truth(scene: BopScene, frame: int) -> dict[int, int]:
-    """``{obj_id: instance index}`` of frame ``frame`` (the first instance per object)."""
-    idx = np.flatnonzero(scene.inst_im == frame)
-    res: dict[int, int] = {}
-    for i in idx:
-        res.setdefault(int(scene.obj_id[i]), int(i))
-    return res
+def tracked_poses(state: TrackState) -> dict[int, np.ndarray] | None:
+    """``{obj_id: (3,) t_m2c mm}`` of a state (lost objects' frozen poses included), the
+    estimator's ``prior``; None for an empty state."""
+    if not len(state.obj_id):
+        return None
+    return {int(o): state.t_m2c[j].numpy() for j, o in enumerate(state.obj_id)}
+
+
+def ground_truth(scene: BopScene, frame: int, models: dict[int, ObjectModel]) -> dict[int, int]:
+    """``{obj_id: instance index}`` of frame ``frame``: per object the instance the video
+    follows (:func:`swifttrack.data.identity.followed_instances`; with copies of one
+    object, one identity chain, the one the oracle reports)."""
+    followed = followed_instances_cached(scene, models)
+    return {o: int(c[frame]) for o, c in followed.items() if c[frame] >= 0}
 
 
 def frame_errors(
@@ -464,7 +472,7 @@ def frame_errors(
     Returns:
         rows with ``frame``, ``im_id``, ``obj_id``, ``lost``, ``iou``, ``add``, ``adds``.
     """
-    gt = ground_truth(scene, frame)
+    gt = ground_truth(scene, frame, models)
     keep = [j for j, o in enumerate(state.obj_id) if int(o) in gt]
     if not keep:
         return []

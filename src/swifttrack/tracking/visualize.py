@@ -80,7 +80,7 @@ def draw_frame(
     img = np.ascontiguousarray(rgb).copy()
     K = scene.K[frame]
     tracked = set() if state is None else {int(o) for o in state.obj_id}
-    for obj, i in ground_truth(scene, frame).items():
+    for obj, i in ground_truth(scene, frame, models).items():
         if (obj_ids is not None and obj not in obj_ids) or (obj_ids is None and obj not in tracked):
             continue
         draw_box_3d(img, _project(models[obj], scene.R_m2c[i], scene.t_m2c[i], K), GT_3D, thickness)
