@@ -67,41 +67,57 @@ def frame_instances(scene) -> list[np.ndarray]:
     return [order[bounds[f] : bounds[f + 1]] for f in range(scene.num_frames)]
 
 
-def match_frames(
-    scene,
-    prev: np.ndarray,
-    cur: np.ndarray,
-    gap: int,
-    models: Mapping,
+def _scene_matches(
+    scene, f_next: np.ndarray, gap: np.ndarray, models: Mapping
 ) -> tuple[np.ndarray, np.ndarray, int]:
-    """Matches between the instances of two frames, per obj_id (the module's rule).
+    """Matches (the module's rule) from each frame f to frame ``f_next[f]``.
+
+    An object with one instance in both frames (the common case) is matched in one
+    vectorised step (gate only); an object with copies on either side by
+    :func:`match_translations` on its instances.
 
     Args:
         scene: a :class:`swifttrack.data.bop.BopScene`.
-        prev, cur: instance indices of frames t-k and t (:func:`frame_instances`).
-        gap: image-id difference k >= 1 (scales the gate).
+        f_next: (F,) int64 frame index each frame is matched to, -1 for none.
+        gap: (F,) image-id difference to that frame (scales the gate).
         models: ``{obj_id: ObjectModel}`` (``diameter_mm`` sets the gate).
 
     Returns:
-        ``(a, b, unmatched)``: (M,) instance indices at t-k and t, sorted by ``a``, and
-        the number of instances at t-k that found no partner though their object is at t.
+        ``(a, b, dropped)``: (M,) int64 instance indices in frame f and in ``f_next[f]``,
+        sorted by ``a``, and the number of instances whose object is in ``f_next[f]`` but
+        that found no partner.
     """
-    a, b, unmatched = [], [], 0
-    for o in np.unique(scene.obj_id[prev]):
-        p = prev[scene.obj_id[prev] == o]
-        c = cur[scene.obj_id[cur] == o]
-        if not len(c):
-            continue
-        gate = GATE_DIAMETERS_PER_GAP * float(models[int(o)].diameter_mm) * gap
-        i, j = match_translations(scene.t_m2c[p], scene.t_m2c[c], gate)
-        a.append(p[i])
-        b.append(c[j])
-        unmatched += len(p) - len(i)
-    if not a:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), unmatched
-    a_arr, b_arr = np.concatenate(a), np.concatenate(b)
-    order = np.argsort(a_arr, kind="stable")
-    return a_arr[order], b_arr[order], unmatched
+    none = np.zeros(0, np.int64)
+    if not scene.num_instances:
+        return none, none, 0
+    n_obj = int(scene.obj_id.max()) + 1
+    diameter = np.zeros(n_obj)
+    for o in np.unique(scene.obj_id):
+        diameter[o] = float(models[int(o)].diameter_mm)
+    key = scene.inst_im * n_obj + scene.obj_id  # (N,) one key per (frame, object)
+    uniq, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+    order = np.lexsort((scene.inst_gt, key))  # by (frame, object), gt order inside
+    first = np.searchsorted(key[order], uniq)  # members of uniq[u]: order[first[u]:][:counts[u]]
+    nxt = f_next[scene.inst_im]
+    key_next = nxt * n_obj + scene.obj_id
+    u_next = np.minimum(np.searchsorted(uniq, key_next), len(uniq) - 1)
+    present = (nxt >= 0) & (uniq[u_next] == key_next)
+    gate = GATE_DIAMETERS_PER_GAP * diameter[scene.obj_id] * gap[scene.inst_im]  # (N,) mm
+    single = present & (counts[inv] == 1) & (counts[u_next] == 1)
+    a = np.flatnonzero(single)
+    b = order[first[u_next[a]]]
+    keep = np.linalg.norm(scene.t_m2c[a] - scene.t_m2c[b], axis=1) <= gate[a]
+    a_list, b_list = [a[keep]], [b[keep]]
+    for u in np.unique(inv[present & ~single]):  # (frame, object) groups with copies
+        p = order[first[u] : first[u] + counts[u]]
+        v = u_next[p[0]]
+        c = order[first[v] : first[v] + counts[v]]
+        i, j = match_translations(scene.t_m2c[p], scene.t_m2c[c], float(gate[p[0]]))
+        a_list.append(p[i])
+        b_list.append(c[j])
+    a, b = np.concatenate(a_list), np.concatenate(b_list)
+    by_a = np.argsort(a, kind="stable")
+    return a[by_a], b[by_a], int(present.sum()) - len(a)
 
 
 def instance_matches(scene, gap: int, models: Mapping) -> tuple[np.ndarray, np.ndarray]:
@@ -117,46 +133,37 @@ def instance_matches(scene, gap: int, models: Mapping) -> tuple[np.ndarray, np.n
         whose object is at t but that have no partner within the gate are left out (the
         count is logged).
     """
-    per_frame = frame_instances(scene)
-    index_of = {int(v): i for i, v in enumerate(scene.im_ids)}
-    a, b, dropped = [], [], 0
-    for f, im_id in enumerate(scene.im_ids):
-        f_cur = index_of.get(int(im_id) + gap)
-        if f_cur is None or not len(per_frame[f]) or not len(per_frame[f_cur]):
-            continue
-        fa, fb, n = match_frames(scene, per_frame[f], per_frame[f_cur], gap, models)
-        a.append(fa)
-        b.append(fb)
-        dropped += n
+    im_ids = np.asarray(scene.im_ids, np.int64)
+    pos = np.minimum(np.searchsorted(im_ids, im_ids + gap), len(im_ids) - 1)
+    f_next = np.where(im_ids[pos] == im_ids + gap, pos, -1)
+    a, b, dropped = _scene_matches(scene, f_next, np.full(len(im_ids), gap), models)
     if dropped:
         log.info(
             "scene %s gap %d: %d instances have a copy of their object at t but no match "
             "within %.1f diameters per image id (not paired)",
             scene.scene_id, gap, dropped, GATE_DIAMETERS_PER_GAP,
         )  # fmt: skip
-    if not a:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    return np.concatenate(a), np.concatenate(b)
+    return a, b
 
 
 def instance_tracks(scene, models: Mapping) -> np.ndarray:
     """Identity chains over consecutive images: a track id per instance.
 
-    Consecutive images (by index into ``im_ids``; the gate scales with their im_id
-    difference) are matched with :func:`match_frames`; a matched instance continues its
-    partner's track, an unmatched one starts a new track.
+    Each image is matched to the next one (by index into ``im_ids``; the gate scales with
+    their im_id difference); a matched instance continues its partner's track, an
+    unmatched one starts a new track.
 
     Returns:
         (N,) int64 track id of each instance: the index of the track's first instance.
     """
-    per_frame = frame_instances(scene)
+    im_ids = np.asarray(scene.im_ids, np.int64)
+    F = len(im_ids)
+    f_next = np.where(np.arange(F) + 1 < F, np.arange(F) + 1, -1)
+    gap = np.append(np.diff(im_ids), 1)
+    a, b, _ = _scene_matches(scene, f_next, gap, models)
     track = np.arange(scene.num_instances, dtype=np.int64)
-    for f in range(1, scene.num_frames):
-        gap = int(scene.im_ids[f]) - int(scene.im_ids[f - 1])
-        if not len(per_frame[f - 1]) or not len(per_frame[f]):
-            continue
-        a, b, _ = match_frames(scene, per_frame[f - 1], per_frame[f], gap, models)
-        track[b] = track[a]
+    for n, m in zip(a.tolist(), b.tolist(), strict=True):  # a ascends: frames in order
+        track[m] = track[n]
     return track
 
 
