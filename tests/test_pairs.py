@@ -199,3 +199,15 @@ def test_the_video_protocol_follows_and_scores_one_copy(repeated, tmp_path: Path
     # copy 0's pose is scored against copy 0 (identity rotations: ADD = the shift).
     shift = [np.linalg.norm(_copy_t(0, f) - _copy_t(0, f - f % period)) for f in range(FRAMES)]
     assert res["video1/estimator_add"] == pytest.approx(np.mean(shift), abs=1e-4)
+
+
+def test_matches_beyond_the_gate_are_dropped_and_counted(repeated, monkeypatch, caplog):
+    ds, label = repeated
+    scene = ds.scenes[0]
+    # A gate of 0.1 diameter (7.5 mm) per image id: the copies move 12-16 mm per image,
+    # the single object stands still.
+    monkeypatch.setattr("swifttrack.data.identity.GATE_DIAMETERS_PER_GAP", 0.1)
+    with caplog.at_level("INFO", logger="swifttrack.data.identity"):
+        a, b = instance_pairs(scene, 1, ds.models)
+    assert (_copies(scene, label, a) == COPIES).all() and len(a) == FRAMES - 1
+    assert f"{COPIES * (FRAMES - 1)} instances have a copy of their object" in caplog.text
