@@ -6,7 +6,7 @@ specialisation + bf16 + AOTInductor, fast_int8 = the same with int8 weights wher
 has <= 4 rows, fast_w8a8 = int8 weights and activations in every layer, calibrated on
 uniform random crops like the benchmark's inputs, fast_compile = fast through
 torch.compile, all :mod:`swifttrack.tracking.fast`): batch-1 latency (mean, median,
-variance, fps), batched throughput (batch 64), and the framework's end-to-end per-frame
+sd, fps), batched throughput (batch 64), and the framework's end-to-end per-frame
 cost (the decoded frame's copy into the tracker's buffer + the crops' window to float +
 one batched crop + forward + decode) for 1 and 8 objects. CPU always; a CUDA GPU when
 present (then also CUDA graphs via ``torch.compile(mode="reduce-overhead")``). A model's
@@ -310,8 +310,8 @@ def bench(args) -> list[dict]:
                         no_net = mode == "identity"
                         d_abs, d_rel = (math.nan, math.nan) if no_net else max_diff(fn, ref, x1)
                         ts = batch1[mode]
-                        mean, var = statistics.mean(ts), statistics.pvariance(ts)
-                        median = statistics.median(ts)
+                        mean, median = statistics.mean(ts), statistics.median(ts)
+                        sd = statistics.stdev(ts) if len(ts) > 1 else math.nan
                         xb = torch.rand(args.batch, 6, S, S, device=device)
                         tb = time_calls(lambda fn=fn, xb=xb: fn(xb), 1, 3 if args.quick else 10,
                                         device, 5.0)  # fmt: skip
@@ -328,7 +328,7 @@ def bench(args) -> list[dict]:
                             "device": device, "kind": "model", "backbone": backbone,
                             "input_size": S, "preset": preset, "mode": mode,
                             "params_M": s["params"] / 1e6, "gmacs": s["macs"] / 1e9,
-                            "mean_s": mean, "median_s": median, "var_s": var, "fps": 1 / mean,
+                            "mean_s": mean, "median_s": median, "sd_s": sd, "fps": 1 / mean,
                             "batch": args.batch, "batch_fps": args.batch / statistics.median(tb),
                             "e2e_1obj_s": e2e.get(1, math.nan), "e2e_8obj_s": e2e.get(8, math.nan),
                             "e2e_ratio": e2e[8] / e2e[1] if e2e else math.nan,
@@ -347,7 +347,7 @@ def bench(args) -> list[dict]:
                         rows.append(row)
                         print(
                             f"  {backbone:9s}@{S:<3d} {preset:7s} {mode:10s} "
-                            f"{mean * 1e3:8.3f} ms (median {median * 1e3:.3f})  var {var:.2e} s^2  "
+                            f"{mean * 1e3:8.3f} ms (median {median * 1e3:.3f}, sd {sd * 1e3:.3f})  "
                             f"{1 / mean:7.1f} fps  "
                             f"b{args.batch} {row['batch_fps']:8.1f}/s  "
                             + (
@@ -369,7 +369,7 @@ def bench(args) -> list[dict]:
 
 
 def print_tables(rows: list[dict]) -> None:
-    """Table 4.12 layout: one column per backbone; rows mean (s), variance (s), fps."""
+    """Table 4.12 layout: one column per backbone; rows mean (s), sd (s), fps."""
     models = [r for r in rows if r["kind"] == "model"]
     nets = [r for r in models if r["mode"] != "identity"]
     keys = sorted({(r["device"], r["input_size"], r["preset"], r["mode"]) for r in nets})
@@ -383,7 +383,7 @@ def print_tables(rows: list[dict]) -> None:
         print(f"\nTime inference, batch 1 ({device}, {S}x{S}, {preset}, {mode})")
         print("\t" + "\t".join(names))
         print("Average Inference (s)\t" + "\t".join(f"{cols[b]['mean_s']:.5f}" for b in names))
-        print("Inference Variance (s)\t" + "\t".join(f"{cols[b]['var_s']:.5f}" for b in names))
+        print("Inference sd (s)\t" + "\t".join(f"{cols[b]['sd_s']:.5f}" for b in names))
         print("Average Inference (fps)\t" + "\t".join(f"{cols[b]['fps']:.0f}" for b in names))
     e2e = [r for r in models if not math.isnan(r["e2e_1obj_s"])]
     if e2e:

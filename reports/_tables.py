@@ -308,6 +308,15 @@ def cell(r: RowResult, col: str) -> str:
     return f"{m:.2f} ± {s:.2f}" if math.isfinite(s) else f"{m:.2f}"
 
 
+def source_label(source: str, r: RowResult) -> str:
+    """The "source" cell of a row: ``ours (mean ± sd, n=3)``, ``ours (n=1)`` (one seed: the
+    cells show the value alone, no ±) or ``ours (missing: ...)``; a note is appended."""
+    if r.missing:
+        return f"{source} ({r.note})"
+    label = f"{source} (mean ± sd, n={r.n})" if r.n >= 2 else f"{source} (n={r.n})"
+    return f"{label}; {r.note}" if r.note else label
+
+
 def long_frame(
     spec: TableSpec, ours: list[RowResult], ident: list[RowResult], thesis: dict
 ) -> pd.DataFrame:
@@ -376,13 +385,10 @@ def table_body(
     body = []
     by_row = {r.row: r for r in ident}
     for r in ours:
-        n = f"ours (mean ± sd, n={r.n})" if not r.missing else f"ours ({r.note})"
-        if r.note and not r.missing:
-            n += f"; {r.note}"
-        body.append([r.label, n] + [cell(r, c) for c in spec.columns])
+        body.append([r.label, source_label("ours", r)] + [cell(r, c) for c in spec.columns])
         if r.row in by_row and not r.missing:
             body.append(
-                ["", "identity tracker (same runs)"]
+                ["", source_label("identity tracker (same runs)", by_row[r.row])]
                 + [cell(by_row[r.row], c) for c in spec.columns]
             )
         th = thesis.get(r.row, {})

@@ -46,45 +46,59 @@ def default_tracking_uri() -> str:
     return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{_outputs() / 'mlflow.db'}"
 
 
+#: The HTML report's stylesheet: bordered tables, figures at their own width at most.
+REPORT_CSS = """
+body { font-family: system-ui, sans-serif; max-width: 1200px; margin: 2em auto;
+       padding: 0 1em; line-height: 1.45; color: #222; }
+h1, h2, h3 { line-height: 1.2; }
+h2 { border-bottom: 1px solid #ccc; padding-bottom: .2em; margin-top: 2em; }
+table { border-collapse: collapse; margin: 1em 0; font-size: 0.9em; }
+th, td { border: 1px solid #999; padding: .25em .6em; text-align: left; }
+th { background: #eee; }
+tr:nth-child(even) td { background: #fafafa; }
+code { background: #f3f3f3; padding: 0 .2em; border-radius: 3px; }
+img { max-width: 100%; height: auto; display: block; margin: 1em 0 .3em; }
+"""
+
+
+def markdown_to_html(md: str, title: str) -> str:
+    """A standalone HTML page of a Markdown text (Python-Markdown, ``tables`` extension)."""
+    import markdown
+
+    body = markdown.markdown(md, extensions=["tables"], output_format="html")
+    return (
+        f"<!doctype html>\n<html><head><meta charset='utf-8'><title>{html.escape(title)}"
+        f"</title>\n<style>{REPORT_CSS}</style></head>\n<body>\n{body}\n</body></html>\n"
+    )
+
+
 class Report:
-    """Collects sections of REPORT.md (Markdown) and REPORT.html."""
+    """Collects the sections of REPORT.md; REPORT.html is the same Markdown rendered."""
+
+    title = "SwiftTrack thesis tables"
 
     def __init__(self, out: Path):
         self.out = out
         self.md: list[str] = []
-        self.html: list[str] = []
 
     def heading(self, text: str, level: int = 2) -> None:
         self.md.append("#" * level + " " + text + "\n")
-        self.html.append(f"<h{level}>{html.escape(text)}</h{level}>")
 
     def para(self, text: str) -> None:
         self.md.append(text + "\n")
-        self.html.append(f"<p>{html.escape(text)}</p>")
 
     def table(self, header: list[str], body: list[list[str]]) -> None:
         self.md.append(markdown_table(header, body) + "\n")
-        rows = "".join(
-            "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in body
-        )
-        head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
-        self.html.append(f"<table border=1 cellpadding=3><tr>{head}</tr>{rows}</table>")
 
     def image(self, path: Path, caption: str) -> None:
         rel = path.relative_to(self.out).as_posix()
         self.md.append(f"![{caption}]({rel})\n\n*{caption}*\n")
-        self.html.append(
-            f"<figure><img src='{rel}' style='max-width:100%'>"
-            f"<figcaption>{html.escape(caption)}</figcaption></figure>"
-        )
 
     def write(self) -> Path:
         path = self.out / "REPORT.md"
-        path.write_text("\n".join(self.md))
-        (self.out / "REPORT.html").write_text(
-            "<!doctype html><meta charset='utf-8'><title>SwiftTrack thesis tables</title>"
-            "<body style='font-family:sans-serif;max-width:1200px'>" + "\n".join(self.html)
-        )
+        text = "\n".join(self.md)
+        path.write_text(text)
+        (self.out / "REPORT.html").write_text(markdown_to_html(text, self.title))
         return path
 
 
@@ -282,9 +296,64 @@ def table_4_9(rep: Report, out: Path, runs: pd.DataFrame, n_seeds: int) -> None:
 # --------------------------------------------------------------------------------------
 
 
+#: Table 4.12 / 4.13 rows: (key, label, decimals). ``sd_s`` is a standard deviation in s:
+#: ours from the benchmark, the thesis's the square root of its printed variance (s²).
+SPEED_ROWS = (
+    ("mean_s", "Average Inference (s)", 5),
+    ("sd_s", "Inference sd (s)", 5),
+    ("fps", "Average Inference (fps)", 0),
+)
+
+
 def _speed(x: float, key: str, nd: int) -> str:
-    """A timing cell: variances too small for the thesis's 5 decimals in scientific form."""
-    return f"{x:.2e}" if key == "var_s" and 0 < x < 1e-4 else fmt(x, nd)
+    """A timing cell: spreads too small for the thesis's 5 decimals in scientific form."""
+    return f"{x:.2e}" if key in ("sd_s", "var_s2") and 0 < x < 1e-4 else fmt(x, nd)
+
+
+def bench_sd_s(row: pd.Series) -> float:
+    """A benchmark row's standard deviation of the batch-1 times (s): ``sd_s``, or the square
+    root of ``var_s`` (a variance in s²) in CSVs written before ``sd_s`` existed."""
+    if "sd_s" in row and pd.notna(row["sd_s"]):
+        return float(row["sd_s"])
+    return math.sqrt(float(row["var_s"])) if "var_s" in row else math.nan
+
+
+def thesis_speed_rows(
+    values: dict[str, dict], columns: tuple[str, ...], who: str = "thesis"
+) -> list[list[str]]:
+    """The thesis's timing rows for ``columns`` of ``values`` (``TV.TABLE_4_12`` / ``_13``):
+    mean, sd (the square root of its variance, derived), fps, and the variance as printed;
+    ``who`` names the source in each row label."""
+    rows = []
+    for key, lab, nd in SPEED_ROWS:
+        if key == "sd_s":
+            cells = [_speed(math.sqrt(values[c]["var_s2"]), key, nd) for c in columns]
+            rows.append([f"{lab}, {who}: √ of its variance (derived)", *cells])
+        else:
+            rows.append([f"{lab}, {who}", *(fmt(values[c][key], nd) for c in columns)])
+    rows.append(
+        [f"Inference variance (s²), {who} as printed ('Inference Variance (s)')"]
+        + [_speed(values[c]["var_s2"], "var_s2", 5) for c in columns]
+    )
+    return rows
+
+
+def _bench_rows(df: pd.DataFrame, backbones: tuple[str, ...]) -> tuple[list, list]:
+    """Table 4.12's rows and CSV lines from the benchmark's 64x64 model rows."""
+    body, rows_csv = [], []
+    for (dev, preset, mode), g in df.groupby(["device", "preset", "mode"], sort=True):
+        by = {r["backbone"]: r for _, r in g.iterrows()}
+        for key, lab, nd in SPEED_ROWS:
+            val = (lambda r: bench_sd_s(r)) if key == "sd_s" else (lambda r, k=key: float(r[k]))
+            body.append(
+                [f"{lab}, ours {dev} {preset} {mode}"]
+                + [_speed(val(by[b]), key, nd) if b in by else "not measured" for b in backbones]
+            )
+        rows_csv += [
+            {"source": f"ours {dev} {preset} {mode}", **r.to_dict(), "sd_s": bench_sd_s(r)}
+            for _, r in g.iterrows()
+        ]
+    return body, rows_csv
 
 
 def speed_tables(rep: Report, out: Path, bench_csv: Path) -> None:
@@ -293,11 +362,6 @@ def speed_tables(rep: Report, out: Path, bench_csv: Path) -> None:
     backbones = ("vgg16", "flownets", "lightflow")
     names = {"vgg16": "VGG16", "flownets": "FlowNet Simple", "lightflow": "Light Flow"}
     header = ["", *(names[b] for b in backbones)]
-    qty = (
-        ("mean_s", "Average Inference (s)", 5),
-        ("var_s", "Inference Variance (s)", 5),
-        ("fps", "Average Inference (fps)", 0),
-    )
     body = []
     rows_csv = []
     if bench_csv.is_file():
@@ -307,42 +371,26 @@ def speed_tables(rep: Report, out: Path, bench_csv: Path) -> None:
         df = df[df["input_size"] == 64]
         if "mode" in df:
             df = df[df["mode"] != "identity"]  # the framework without a network: no model row
-        for (dev, preset, mode), g in df.groupby(["device", "preset", "mode"], sort=True):
-            by = {r["backbone"]: r for _, r in g.iterrows()}
-            for key, lab, nd in qty:
-                body.append(
-                    [f"{lab}, ours {dev} {preset} {mode}"]
-                    + [
-                        _speed(float(by[b][key]), key, nd) if b in by else "not measured"
-                        for b in backbones
-                    ]
-                )
-            rows_csv += [
-                {"source": f"ours {dev} {preset} {mode}", **r.to_dict()} for _, r in g.iterrows()
-            ]
+        body, rows_csv = _bench_rows(df, backbones)
         src = f"benchmark CSV `{bench_csv}`"
     else:
         body.append(["ours"] + ["not measured"] * len(backbones))
         src = f"not measured: `{bench_csv}` absent (run benchmarks/bench_inference.py)"
-    for key, lab, nd in qty:
-        body.append([f"{lab}, thesis (GPU)"] + [fmt(TV.TABLE_4_12[b][key], nd) for b in backbones])
+    body += thesis_speed_rows(TV.TABLE_4_12, backbones, "thesis (GPU)")
     rows_csv += [{"source": "thesis", "backbone": b, **TV.TABLE_4_12[b]} for b in backbones]
     write_simple(out, "table_4_12", header, body, caption, pd.DataFrame(rows_csv))
     rep.table(header, body)
     rep.para(
-        f"Source: {src}. CPU timings on a shared machine are not comparable with the thesis's GPU."
+        f"Source: {src}. CPU timings on a shared machine are not comparable with the thesis's "
+        "GPU. The thesis prints Excel's variance of the per-image times with the unit s; "
+        "its unit is s², so its square root is the row comparable with our sd."
     )
     caption = "Table 4.13: GDR-Net vs SwiftTrack (thesis, NVIDIA GeForce GTX 1080)"
     rep.heading(caption, 3)
     header = ["", "GDR-Net thesis", "SwiftTrack thesis", "GDR-Net ours"]
     body = [
-        [
-            lab,
-            fmt(TV.TABLE_4_13["GDR-Net"][k], nd),
-            fmt(TV.TABLE_4_13["SwiftTrack"][k], nd),
-            "not measured (no GDR-Net here)",
-        ]
-        for k, lab, nd in qty
+        [*r, "not measured (no GDR-Net here)"]
+        for r in thesis_speed_rows(TV.TABLE_4_13, ("GDR-Net", "SwiftTrack"))
     ]
     csv = pd.DataFrame([{"source": "thesis", "model": m, **v} for m, v in TV.TABLE_4_13.items()])
     write_simple(out, "table_4_13", header, body, caption, csv)
@@ -465,8 +513,9 @@ def main(argv: list[str] | None = None) -> int:
     rep.heading("SwiftTrack: thesis chapter 4 tables, regenerated", 1)
     rep.para(
         f"MLflow store `{uri}`, experiment `{args.experiment}`: {len(runs)} table run(s). "
-        "Each row of Tables 4.3-4.11 is summarised over seeds as 'ours (mean ± sd, n)' from "
-        "FINISHED runs (one per seed, sample sd), with the identity tracker (no-motion "
+        "Each row of Tables 4.3-4.11 is summarised over the FINISHED runs (one per seed) as "
+        "'ours (mean ± sd, n=N)' with the sample sd when N >= 2, and as 'ours (n=1)', the "
+        "value alone, when one seed finished; with the identity tracker (no-motion "
         "baseline on the same runs) and the thesis's published value (one run) beneath. "
         "A row with fewer finished seeds than required is shown as missing with the reason; "
         "failed runs are excluded and counted."

@@ -120,17 +120,20 @@ TABLE_4_11 = {
     "bb_lightflow": _videos(81.45, 17.58, 85.44, 23.88, 86.25, 27.80),
 }
 
-#: Table 4.12: batch-1 inference time on a GPU (GTX 1080, as Table 4.13 says).
+#: Table 4.12: batch-1 inference time on a GPU (GTX 1080, as Table 4.13 says). ``var_s2``
+#: is the row the thesis prints as "Inference Variance (s)": Excel's variance of the
+#: per-image times (thesis 3.3: "the average and variance"), so its unit is s², not s;
+#: the report compares its square root with our standard deviation.
 TABLE_4_12 = {
-    "flownets": {"mean_s": 0.00391, "var_s": 0.00040, "fps": 256},
-    "lightflow": {"mean_s": 0.00498, "var_s": 0.00022, "fps": 201},
-    "vgg16": {"mean_s": 0.00519, "var_s": 0.00039, "fps": 193},
+    "flownets": {"mean_s": 0.00391, "var_s2": 0.00040, "fps": 256},
+    "lightflow": {"mean_s": 0.00498, "var_s2": 0.00022, "fps": 201},
+    "vgg16": {"mean_s": 0.00519, "var_s2": 0.00039, "fps": 193},
 }
 
 #: Table 4.13: GDR-Net vs SwiftTrack (FlowNetS), NVIDIA GeForce GTX 1080.
 TABLE_4_13 = {
-    "GDR-Net": {"mean_s": 0.01447, "var_s": 0.00019, "fps": 70},
-    "SwiftTrack": {"mean_s": 0.00391, "var_s": 0.00040, "fps": 256},
+    "GDR-Net": {"mean_s": 0.01447, "var_s2": 0.00019, "fps": 70},
+    "SwiftTrack": {"mean_s": 0.00391, "var_s2": 0.00040, "fps": 256},
 }
 
 #: Everything keyed by table id, for the report.

@@ -184,6 +184,62 @@ def test_aggregation_excludes_failed_runs_and_flags_missing_seeds(tmp_path):
     assert "not measured" in (out / "table_4_12.md").read_text()
     assert "missing: no runs" in (out / "table_4_3.md").read_text()
     assert "38.7 M" in (out / "REPORT.md").read_text()  # Table 4.9's whole-FlowNetS note
+    # The headers say n, and ± only from n = 2: aug_no has 3 seeds.
+    assert "ours (mean ± sd, n=3); 1 failed run(s) excluded" in md
+
+
+def test_source_label_says_n_and_shows_sd_only_from_two_seeds():
+    one = _tables.RowResult("aug_no", "No", n=1, mean={"ssf/iou": 90.0}, sd={"ssf/iou": math.nan})
+    three = _tables.RowResult("aug_no", "No", n=3, mean={"ssf/iou": 90.0}, sd={"ssf/iou": 1.5})
+    gone = _tables.RowResult("aug_no", "No", missing="no runs")
+    assert _tables.source_label("ours", one) == "ours (n=1)"
+    assert _tables.cell(one, "ssf/iou") == "90.00"
+    assert _tables.source_label("ours", three) == "ours (mean ± sd, n=3)"
+    assert _tables.cell(three, "ssf/iou") == "90.00 ± 1.50"
+    assert _tables.source_label("ours", gone) == "ours (missing: no runs)"
+
+
+def test_report_html_is_rendered_markdown(tmp_path):
+    rep = make_tables.Report(tmp_path)
+    rep.heading("Dataset", 2)
+    rep.para("Computed from `data/x`. *Found*: inside the crop.")
+    rep.table(["row", "a|b"], [["L_ess, θ=0.17", "93.00 ± 3.61"]])
+    (tmp_path / "figures").mkdir()
+    rep.image(tmp_path / "figures" / "f.png", "Fig. 4.9: video 1")
+    rep.write()
+    page = (tmp_path / "REPORT.html").read_text()
+    assert "<h2>Dataset</h2>" in page
+    assert "<code>data/x</code>" in page and "<em>Found</em>" in page
+    assert "`" not in page and "*Found*" not in page  # no raw Markdown left
+    assert "<th>a|b</th>" in page and "<td>93.00 ± 3.61</td>" in page
+    assert '<img alt="Fig. 4.9: video 1" src="figures/f.png"' in page
+    assert "<style>" in page and "border" in page  # bordered tables
+
+
+def test_speed_table_reports_sd_in_seconds_beside_the_thesis_variance(tmp_path):
+    rows = [
+        {"kind": "model", "device": "cpu", "backbone": b, "input_size": 64, "preset": "full",
+         "mode": "eager", "mean_s": 0.01, "sd_s": 0.002, "fps": 100.0}
+        for b in ("vgg16", "flownets", "lightflow")
+    ]  # fmt: skip
+    bench = tmp_path / "bench.csv"
+    pd.DataFrame(rows).to_csv(bench, index=False)
+    rep = make_tables.Report(tmp_path)
+    make_tables.speed_tables(rep, tmp_path, bench)
+    md = (tmp_path / "table_4_12.md").read_text()
+    assert "Variance (s) " not in md.replace("'Inference Variance (s)'", "")
+    assert "| Inference sd (s), ours cpu full eager | 0.00200 | 0.00200 | 0.00200 |" in md
+    # The thesis's printed "variance" (s²) and its square root, the sd comparable with ours.
+    sd_fl = math.sqrt(TV.TABLE_4_12["flownets"]["var_s2"])
+    assert f"| {sd_fl:.5f} |" in md and "Inference variance (s²), thesis (GPU) as printed" in md
+    # A CSV from before sd_s holds var_s, a variance in s²: its square root is the sd.
+    old = pd.DataFrame(rows).drop(columns="sd_s").assign(var_s=4e-6)
+    old.to_csv(bench, index=False)
+    make_tables.speed_tables(rep, tmp_path, bench)
+    assert (
+        "| Inference sd (s), ours cpu full eager | 0.00200 |"
+        in (tmp_path / "table_4_12.md").read_text()
+    )
 
 
 def test_crop_outcomes_found_partial_missed():
