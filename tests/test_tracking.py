@@ -43,6 +43,8 @@ from swifttrack.tracking.pipeline import (
     track_and_write,
 )
 from swifttrack.tracking.propagation import evaluate_videos
+from swifttrack.tracking.tracker import VideoTrack
+from swifttrack.tracking.visualize import LEGEND, LEGEND_H, strip_image, strip_labels
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "conf")
@@ -137,9 +139,9 @@ def test_track_end_to_end_python_api(test_split, model, model_pt, tmp_path):
         np.testing.assert_allclose(back[k][1], t, atol=2e-6)
     rows = read_bop_results(out.paths["results"])
     assert all(r.scene_id == scene.scene_id and r.time_s >= 0 for r in rows)
-    # The strip: 8 frames as 2 rows of 4 half-size tiles.
+    # The strip: 8 frames as 2 rows of 4 half-size tiles, and the legend bar under them.
     strip = cv2.imread(str(out.paths["strip"]))
-    assert strip.shape == (2 * scene.height // 2, 4 * scene.width // 2, 3)
+    assert strip.shape == (2 * scene.height // 2 + LEGEND_H, 4 * scene.width // 2, 3)
     cap = cv2.VideoCapture(str(out.paths["video"]))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 12
     cap.release()
@@ -395,7 +397,7 @@ def test_evaluate_videos_logs_the_protocol(tiny_dataset, model, tmp_path):
     kinds = {a for _, a in run.artifacts}
     assert kinds == {"strips", "propagation"}
     strip = next(p for p, a in run.artifacts if a == "strips")
-    assert cv2.imread(str(strip)).shape == (480, 1280, 3)
+    assert cv2.imread(str(strip)).shape == (480 + LEGEND_H, 1280, 3)
     # With the estimator on every frame everything is exact.
     exact = evaluate_videos(_eval_cfg(1, 6), model, tiny_dataset, None, tmp_path / "p1")
     assert exact["video1/iou"] == pytest.approx(100.0) and exact["video1/add"] < 1e-9
@@ -428,3 +430,26 @@ def test_track_config_composes(estimator, model_pt):
     assert cfg.estimator.name == estimator  # file name == command-line value == registry key
     assert cfg.period == 30 and cfg.inference.mode == "eager"
     OmegaConf.to_container(cfg.video, resolve=True)
+
+
+def test_strip_has_a_legend_and_names_each_frame_and_its_source():
+    sources = ["estimator", "tracker", "tracker"]
+    track = VideoTrack("swifttrack", frames=[30, 31, 32], sources=sources)
+    labels = strip_labels(track, [30, 31, 32])
+    assert labels == ["frame 30: estimator", "frame 31: propagated", "frame 32: propagated"]
+    tiles = [np.full((120, 160, 3), 128, np.uint8) for _ in labels]
+    strip = strip_image(tiles, cols=3, scale=1.0, labels=labels)
+    assert strip.shape == (120 + LEGEND_H, 480, 3)
+    # Each tile's caption: a dark band with white text at its top left.
+    for k in range(3):
+        band = strip[2:14, 160 * k + 2 : 160 * k + 100]
+        assert (band == 0).all(axis=-1).any() and (band == 255).all(axis=-1).any()
+    assert (strip[60, 100:] == 128).all()  # the image below the caption is untouched
+    # The legend bar: every colour of the key is drawn in it, with black label text.
+    bar = strip[120:]
+    for colour, _ in LEGEND:
+        assert (bar == colour).all(axis=-1).any(), colour
+    assert (bar == 0).all(axis=-1).any()
+    assert strip_image(tiles, cols=3, scale=1.0, legend=False).shape == (120, 480, 3)
+    with pytest.raises(ValueError, match="2 labels for 3 tiles"):
+        strip_image(tiles, labels=labels[:2])

@@ -30,7 +30,13 @@ from swifttrack.tracking.tracker import (
     track_errors,
     track_video,
 )
-from swifttrack.tracking.visualize import VideoWriter, draw_frame, strip_image, write_png
+from swifttrack.tracking.visualize import (
+    VideoWriter,
+    draw_frame,
+    strip_image,
+    strip_labels,
+    write_png,
+)
 
 log = logging.getLogger(__name__)
 
@@ -252,7 +258,9 @@ def track_and_write(
     if writer is not None:
         paths["video"] = writer.path
     if strip and tiles:
-        paths["strip"] = write_png(out_dir / f"{prefix}strip.png", strip_image(tiles))
+        labels = strip_labels(track, list(range(s0, s0 + len(tiles))))
+        strip_png = strip_image(tiles, labels=labels)
+        paths["strip"] = write_png(out_dir / f"{prefix}strip.png", strip_png)
     return TrackOutputs(track, errors, summary, paths)
 
 

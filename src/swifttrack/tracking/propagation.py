@@ -45,7 +45,7 @@ from swifttrack.tracking.tracker import (
     track_errors,
     track_video,
 )
-from swifttrack.tracking.visualize import draw_frame, strip_image, write_png
+from swifttrack.tracking.visualize import draw_frame, strip_image, strip_labels, write_png
 
 log = logging.getLogger(__name__)
 
@@ -163,7 +163,8 @@ def evaluate_videos(
             if name == "swifttrack":
                 res[f"video{k}/lost"] = summ["lost"]
         csv_path = write_rows_csv(folder / f"video{k}_errors.csv", rows)
-        strip_path = write_png(folder / f"video{k}_strip.png", strip_image(tiles))
+        labels = strip_labels(tracks["swifttrack"], list(range(len(tiles))))  # frames 0..7
+        strip_path = write_png(folder / f"video{k}_strip.png", strip_image(tiles, labels=labels))
         if run is not None:
             run.log_artifact(strip_path, "strips")
             run.log_artifact(csv_path, "propagation")

@@ -1,5 +1,6 @@
 """Drawings in the style of thesis Figs. 4.9-4.11: ground truth 2D box green and 3D box
-(the projected model box, 12 edges) light blue; predictions red and pink.
+(the projected model box, 12 edges) light blue; predictions red and pink. A strip says so in
+a legend bar under its tiles, and each tile names its frame and whether the estimator fed it.
 Images are RGB uint8 here; BGR only at the cv2 file boundary.
 """
 
@@ -14,13 +15,23 @@ import torch
 
 from swifttrack import geometry as G
 from swifttrack.data.bop import BopScene, ObjectModel
-from swifttrack.tracking.tracker import TrackState, ground_truth
+from swifttrack.tracking.tracker import TrackState, VideoTrack, ground_truth
 
 # RGB colours.
 GT_BOX = (0, 200, 0)  # green
 GT_3D = (135, 206, 250)  # light (sky) blue
 PRED_BOX = (230, 0, 0)  # red
 PRED_3D = (255, 105, 180)  # pink
+
+#: The strip's legend, left to right: (colour, label).
+LEGEND: tuple[tuple[tuple[int, int, int], str], ...] = (
+    (GT_BOX, "ground truth 2D box"),
+    (GT_3D, "ground truth 3D box"),
+    (PRED_BOX, "prediction 2D box"),
+    (PRED_3D, "prediction 3D box"),
+)
+LEGEND_H = 28  # px, height of the legend bar under a strip
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 # The 12 edges of a box whose 8 corners are indexed by 3 bits: corners differing in one bit.
 BOX_EDGES: tuple[tuple[int, int], ...] = tuple(
@@ -97,28 +108,83 @@ def draw_frame(
     return img
 
 
-def strip_image(tiles: list[np.ndarray], cols: int = 4, scale: float = 0.5) -> np.ndarray:
+def strip_labels(track: VideoTrack, frames: list[int]) -> list[str]:
+    """Tile captions of a strip: each frame's number and what fed the tracker there.
+
+    Args:
+        track: the tracker's record of the video (its ``sources`` say ``"estimator"`` on
+            update frames, ``"tracker"`` on propagated ones).
+        frames: the strip's frame indices, in tile order.
+
+    Returns:
+        e.g. ``["frame 0: estimator", "frame 1: propagated", ...]``.
+    """
+    source = dict(zip(track.frames, track.sources, strict=True))
+    what = {"estimator": "estimator", "tracker": "propagated"}
+    return [f"frame {f}: {what[source[f]]}" for f in frames]
+
+
+def _caption(tile: np.ndarray, text: str) -> None:
+    """Write ``text`` on a dark band at the tile's top left, in place."""
+    (w, h), base = cv2.getTextSize(text, _FONT, 0.5, 1)
+    cv2.rectangle(tile, (0, 0), (w + 8, h + base + 6), (0, 0, 0), cv2.FILLED)
+    cv2.putText(tile, text, (4, h + 3), _FONT, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+
+
+def legend_bar(width: int) -> np.ndarray:
+    """The colour key of :data:`LEGEND` on a white bar.
+
+    Returns:
+        (LEGEND_H, width, 3) uint8.
+    """
+    bar = np.full((LEGEND_H, width, 3), 255, np.uint8)
+    x = 8
+    for colour, label in LEGEND:
+        cv2.line(bar, (x, LEGEND_H // 2), (x + 22, LEGEND_H // 2), colour, 3, cv2.LINE_AA)
+        cv2.putText(bar, label, (x + 28, LEGEND_H // 2 + 5), _FONT, 0.45, (0, 0, 0), 1,
+                    cv2.LINE_AA)  # fmt: skip
+        x += 36 + cv2.getTextSize(label, _FONT, 0.45, 1)[0][0]
+    return bar
+
+
+def strip_image(
+    tiles: list[np.ndarray],
+    cols: int = 4,
+    scale: float = 0.5,
+    labels: list[str] | None = None,
+    legend: bool = True,
+) -> np.ndarray:
     """Tile frames left to right, top to bottom (8 frames: 2 rows of 4, as Figs. 4.9-4.11).
 
     Args:
         tiles: (H, W, 3) uint8 frames of one size.
         scale: each tile resized by this factor.
+        labels: one caption per tile, written at its top left after resizing (e.g.
+            :func:`strip_labels`); None = no captions.
+        legend: add :func:`legend_bar` (the box colours) under the tiles.
 
     Returns:
-        (rows * round(H * scale), cols * round(W * scale), 3) uint8 (missing tiles black).
+        (rows * round(H * scale) + LEGEND_H if legend else 0, cols * round(W * scale), 3)
+        uint8 (missing tiles black).
+
+    Raises:
+        ValueError: no tiles, or ``labels`` of another length than ``tiles``.
     """
     if not tiles:
         raise ValueError("strip_image needs at least one frame.")
+    if labels is not None and len(labels) != len(tiles):
+        raise ValueError(f"strip_image: {len(labels)} labels for {len(tiles)} tiles.")
     H, W = tiles[0].shape[:2]
     h, w = int(round(H * scale)), int(round(W * scale))
     rows = -(-len(tiles) // cols)
     out = np.zeros((rows * h, cols * w, 3), np.uint8)
     for k, t in enumerate(tiles):
         r, c = divmod(k, cols)
-        out[r * h : (r + 1) * h, c * w : (c + 1) * w] = cv2.resize(
-            t, (w, h), interpolation=cv2.INTER_AREA
-        )
-    return out
+        tile = cv2.resize(t, (w, h), interpolation=cv2.INTER_AREA)
+        if labels is not None:
+            _caption(tile, labels[k])
+        out[r * h : (r + 1) * h, c * w : (c + 1) * w] = tile
+    return np.concatenate([out, legend_bar(cols * w)]) if legend else out
 
 
 def write_png(path: Path, rgb: np.ndarray) -> Path:
