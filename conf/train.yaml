@@ -14,7 +14,6 @@ defaults:
   - trainer: default
   - logger: mlflow
   - evaluation: default
-  - experiment: null
   - sweeps: null
   - debug: null
   - override hydra/job_logging: default
