@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import inspect
 import math
+from pathlib import Path
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 from torch import nn
 
 from swifttrack.geometry import (
@@ -27,6 +30,14 @@ from swifttrack.losses import (
 )
 from swifttrack.losses.balancers import _has_cvxpy
 from swifttrack.metrics import add
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+
+
+def _conf(group: str, name: str) -> dict:
+    """The settings of ``conf/<group>/<name>.yaml`` (its ``name`` key dropped)."""
+    cfg = OmegaConf.to_container(OmegaConf.load(CONF / group / f"{name}.yaml"))
+    return {k: v for k, v in cfg.items() if k != "name"}
 
 
 def _batch(B: int = 4, seed: int = 0) -> dict:
@@ -96,7 +107,7 @@ def test_multifaceted_zero_at_target_and_validates() -> None:
     out["trans"] = out["trans"] + 0.1
     assert loss(out, no_tg)["trans"].item() == pytest.approx(0.1)
     with pytest.raises(ValueError, match=r"loss\.beta must be >= 0, got -1"):
-        MultifacetedLoss(beta=-1)
+        MultifacetedLoss(alpha=1.0, beta=-1, gamma=1.0, delta=1.0)
 
 
 def test_essential_components_and_validation() -> None:
@@ -135,7 +146,7 @@ def test_losses_backpropagate_through_the_heads() -> None:
         for k, n in (("centre", 2), ("size", 2), ("trans", 3))
     }
     out = {**heads, "rot_raw": raw, "R_delta": rotation_from_raw(raw)}
-    for loss in (EssentialLoss(0.3), MultifacetedLoss()):
+    for loss in (EssentialLoss(0.3), create_loss("multifaceted", **_conf("loss", "multifaceted"))):
         total = loss.weighted_sum(loss(out, b))
         grads = torch.autograd.grad(total, [raw, *heads.values()], retain_graph=True)
         assert all(torch.isfinite(gr).all() and gr.abs().sum() > 0 for gr in grads)
@@ -163,7 +174,7 @@ def test_every_balancer_backward(name: str, n_tasks: int, use_features: bool) ->
     torch.manual_seed(0)
     model = _Tiny(n_tasks)
     own = {f"task{i}": 1.0 + i for i in range(n_tasks)}
-    bal = create_balancer(name, n_tasks, weights=own)
+    bal = create_balancer(name, n_tasks, weights=own, **_conf("balancer", name))
     shared = list(model.shared.parameters())
     heads = list(model.heads.parameters())
     for _ in range(2):  # two steps (stateful balancers)
@@ -188,7 +199,7 @@ def test_fixed_weights_are_the_loss_weights() -> None:
     assert bal.backward(losses) == pytest.approx({"bbox": 0.3, "pose": 0.7})
     assert bal.total(losses).item() == pytest.approx(0.3 * 2 + 0.7 * 3)
     assert losses["bbox"].grad.item() == pytest.approx(0.3)
-    assert not bal.is_gradient_method and create_balancer("cagrad", 2).is_gradient_method
+    assert not bal.is_gradient_method and create_balancer("cagrad", 2, c=0.4).is_gradient_method
 
 
 def test_rlw_weights_sum_to_one_and_change() -> None:
@@ -242,7 +253,7 @@ def test_cagrad_backends_agree_and_validation() -> None:
         create_balancer("nope", 2)
     with pytest.raises(ValueError, match=r"balancer\.weights"):
         create_balancer("fixed", 2, weights={"a": 1.0})
-    with pytest.raises(ValueError, match="unexpected settings"):
+    with pytest.raises(ValueError, match=r"unknown settings \['c'\]"):
         create_balancer("fixed", 2, c=0.4)
 
 
@@ -276,3 +287,29 @@ def test_scipy_projector_upgrad_matches_torchjd_example_and_removes_conflict() -
     J = torch.tensor([[1.0, 0.0], [-0.9, 0.3]], dtype=torch.float64)  # conflicting rows
     g = agg(J)
     assert bool((J @ g >= -1e-6).all())  # no task is made worse to first order
+
+
+@pytest.mark.parametrize(
+    "group, name", [("loss", n) for n in list_losses()] + [("balancer", n) for n in _NAMES]
+)
+def test_defaults_live_only_in_the_config(group: str, name: str) -> None:
+    """Every setting conf/<group>/<name>.yaml holds is a required constructor argument (one
+    default per number, in the config), and leaving one out names it."""
+    from swifttrack.losses._base import _LOSSES
+    from swifttrack.losses.balancers import _BALANCERS
+
+    cls = (_LOSSES if group == "loss" else _BALANCERS)[name]
+    params = inspect.signature(cls.__init__).parameters
+    settings = _conf(group, name)
+    for key in settings:
+        assert key in params, f"conf/{group}/{name}.yaml: {key} is no argument of {cls.__name__}"
+        assert params[key].default is inspect.Parameter.empty, (
+            f"{cls.__name__}({key}={params[key].default!r}) repeats conf/{group}/{name}.yaml's "
+            f"{key}: {settings[key]!r}"
+        )
+    build = create_loss if group == "loss" else lambda n, **p: create_balancer(n, 2, **p)
+    build(name, **settings)  # the config's settings are enough
+    for key in settings:
+        rest = {k: v for k, v in settings.items() if k != key}
+        with pytest.raises(ValueError, match=rf"{group} '{name}': missing settings \['{key}'\]"):
+            build(name, **rest)

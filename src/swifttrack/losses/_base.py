@@ -138,6 +138,30 @@ def register_loss(name: str) -> Callable[[type[PairLoss]], type[PairLoss]]:
     return deco
 
 
+def check_params(group: str, name: str, cls: type, params: Mapping[str, object]) -> None:
+    """The settings ``params`` of ``<group>=<name>`` are the ones ``cls`` takes, none missing.
+
+    The defaults live in ``conf/<group>/<name>.yaml`` only, so a constructor's settings are
+    required arguments; this names what is missing or unknown instead of a ``TypeError``.
+
+    Raises:
+        ValueError: naming the group, the missing or unknown keys and the config file.
+    """
+    import inspect
+
+    sig = inspect.signature(cls.__init__)
+    skip = {"self", "n_tasks", "weights"}
+    known = [p for p in sig.parameters.values() if p.name not in skip]
+    required = [p.name for p in known if p.default is inspect.Parameter.empty]
+    missing = [k for k in required if k not in params]
+    unknown = sorted(set(params) - {p.name for p in known})
+    if missing or unknown:
+        raise ValueError(
+            f"{group} {name!r}: missing settings {missing}, unknown settings {unknown} "
+            f"(takes {[p.name for p in known]}; conf/{group}/{name}.yaml holds the defaults)"
+        )
+
+
 def list_losses() -> list[str]:
     """Names accepted by :func:`create_loss`."""
     return sorted(_LOSSES)
@@ -151,8 +175,9 @@ def create_loss(name: str, **params: float) -> PairLoss:
         **params: the loss's coefficients (``alpha``, ``beta``, ... or ``theta``).
 
     Raises:
-        ValueError: unknown name.
+        ValueError: unknown name, a missing or unknown coefficient, or an invalid value.
     """
     if name not in _LOSSES:
         raise ValueError(f"loss name must be one of {list_losses()}, got {name!r}")
+    check_params("loss", name, _LOSSES[name], params)
     return _LOSSES[name](**params)

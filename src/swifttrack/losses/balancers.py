@@ -40,7 +40,7 @@ parameters get the plain gradient of ``sum_i w_i L_i`` (each head only sees its 
 - ``cagrad``: ``torchjd.aggregation.CAGrad(c)`` (Liu et al., 2021) when its optional
   dependencies (cvxpy, clarabel) are installed; otherwise :class:`ScipyCAGradWeighting`,
   the same weighting solved with ``scipy.optimize`` (SLSQP), wrapped in a
-  ``torchjd.aggregation.GramianWeightedAggregator``. ``c >= 0`` (default 0.4).
+  ``torchjd.aggregation.GramianWeightedAggregator``. ``c >= 0`` (``conf/balancer/cagrad.yaml``).
 - ``pcgrad`` (``PCGrad``), ``mgda`` (``MGDA``), ``imtlg`` (``IMTLG``), ``alignedmtl``
   (``AlignedMTL``).
 - ``upgrad`` (``UPGrad``), ``dualproj`` (``DualProj``): with torchjd's quadprog projector
@@ -63,6 +63,8 @@ from torchjd import aggregation, scalarization
 from torchjd.autojac import backward as jd_backward
 from torchjd.autojac import jac_to_grad, mtl_backward
 from torchjd.linalg import DualConeProjector
+
+from swifttrack.losses._base import check_params
 
 log = logging.getLogger(__name__)
 
@@ -252,7 +254,7 @@ class DWABalancer(_ScalarizerBalancer):
     """Dynamic Weight Average (``torchjd.scalarization.DWA``); call :meth:`epoch_end`.
 
     Args:
-        temperature: DWA's T > 0 (default 2.0).
+        temperature: DWA's T > 0 (``conf/balancer/dwa.yaml`` holds the default).
 
     :meth:`total` uses the weights of the last :meth:`backward` (uniform ones before).
     """
@@ -260,7 +262,7 @@ class DWABalancer(_ScalarizerBalancer):
     name = "dwa"
 
     def __init__(
-        self, n_tasks: int, weights: Mapping[str, float] | None = None, temperature: float = 2.0
+        self, n_tasks: int, weights: Mapping[str, float] | None = None, *, temperature: float
     ) -> None:
         if not temperature > 0:
             raise ValueError(f"balancer.temperature must be > 0, got {temperature}")
@@ -434,7 +436,8 @@ class CAGradBalancer(_AggregatorBalancer):
     """Conflict-Averse Gradient descent (``torchjd.aggregation.CAGrad`` or the scipy twin).
 
     Args:
-        c: ball radius scale, >= 0 (default 0.4, the paper's choice).
+        c: ball radius scale, >= 0 (``conf/balancer/cagrad.yaml`` holds the default, the
+            paper's 0.4).
         backend: ``auto`` (torchjd's cvxpy solver when installed, else scipy), ``cvxpy`` or
             ``scipy``.
     """
@@ -445,7 +448,8 @@ class CAGradBalancer(_AggregatorBalancer):
         self,
         n_tasks: int,
         weights: Mapping[str, float] | None = None,
-        c: float = 0.4,
+        *,
+        c: float,
         backend: str = "auto",
     ) -> None:
         if not (isinstance(c, int | float) and math.isfinite(c) and c >= 0):
@@ -481,7 +485,8 @@ class NashMTLBalancer(_AggregatorBalancer):
     """Nash-MTL (``torchjd.aggregation.NashMTL``); needs cvxpy.
 
     Args:
-        max_norm, update_weights_every, optim_niter: as in torchjd's ``NashMTL``.
+        max_norm, update_weights_every, optim_niter: as in torchjd's ``NashMTL``
+            (``conf/balancer/nashmtl.yaml`` holds ``max_norm``).
     """
 
     name = "nashmtl"
@@ -490,7 +495,8 @@ class NashMTLBalancer(_AggregatorBalancer):
         self,
         n_tasks: int,
         weights: Mapping[str, float] | None = None,
-        max_norm: float = 1.0,
+        *,
+        max_norm: float,
         update_weights_every: int = 1,
         optim_niter: int = 20,
     ) -> None:
@@ -508,7 +514,8 @@ class NashMTLBalancer(_AggregatorBalancer):
 
 
 class MGDABalancer(_AggregatorBalancer):
-    """MGDA (``torchjd.aggregation.MGDA``). Args: epsilon > 0, max_iters >= 1."""
+    """MGDA (``torchjd.aggregation.MGDA``). Args: epsilon > 0 (``conf/balancer/mgda.yaml``
+    holds it), max_iters >= 1."""
 
     name = "mgda"
 
@@ -516,7 +523,8 @@ class MGDABalancer(_AggregatorBalancer):
         self,
         n_tasks: int,
         weights: Mapping[str, float] | None = None,
-        epsilon: float = 1e-3,
+        *,
+        epsilon: float,
         max_iters: int = 100,
     ) -> None:
         if not epsilon > 0:
@@ -571,7 +579,5 @@ def create_balancer(
     if name not in _BALANCERS:
         raise ValueError(f"balancer name must be one of {list_balancers()}, got {name!r}")
     cls = _BALANCERS[name]
-    try:
-        return cls(n_tasks, weights, **params)
-    except TypeError as err:
-        raise ValueError(f"balancer {name!r} got unexpected settings {sorted(params)}") from err
+    check_params("balancer", name, cls, params)
+    return cls(n_tasks, weights, **params)

@@ -29,7 +29,8 @@ class EssentialLoss(PairLoss):
     ``(theta, 1 - theta)``.
 
     Args:
-        theta: weight of the box term, in [0, 1]. Default 0.3 (the thesis' best, Table 4.4).
+        theta: weight of the box term, in [0, 1]; no default here: ``conf/loss/essential.yaml``
+            holds it (0.17, the thesis's best, Tables 4.3 / 4.4).
 
     Raises:
         ValueError: ``theta`` outside [0, 1] (``loss.theta must be in [0, 1]``).
@@ -37,7 +38,7 @@ class EssentialLoss(PairLoss):
 
     components = ("bbox", "pose")
 
-    def __init__(self, theta: float = 0.3) -> None:
+    def __init__(self, theta: float) -> None:
         super().__init__()
         self.theta = check_weight("theta", theta, 0.0, 1.0)
 

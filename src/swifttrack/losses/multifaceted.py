@@ -29,8 +29,8 @@ class MultifacetedLoss(PairLoss):
 
     Args:
         alpha, beta, gamma, delta: non-negative coefficients of the centre, size,
-            translation and rotation terms. Defaults: the thesis' best setting (alpha = 1,
-            beta = 1.6, gamma = 900, delta = 460, Table 4.4).
+            translation and rotation terms; no defaults here: ``conf/loss/multifaceted.yaml``
+            holds them (the table sweeps set the thesis's rows, Table 4.3).
 
     Raises:
         ValueError: a negative or non-finite coefficient, e.g. ``loss.beta must be >= 0``.
@@ -38,9 +38,7 @@ class MultifacetedLoss(PairLoss):
 
     components = ("centre", "size", "trans", "rot")
 
-    def __init__(
-        self, alpha: float = 1.0, beta: float = 1.6, gamma: float = 900.0, delta: float = 460.0
-    ) -> None:
+    def __init__(self, alpha: float, beta: float, gamma: float, delta: float) -> None:
         super().__init__()
         self.alpha = check_weight("alpha", alpha)
         self.beta = check_weight("beta", beta)
