@@ -34,6 +34,11 @@ tags: {}
 optuna_trial: null
 
 hydra:
+  callbacks:
+    # An impossible value fails when the run or multirun starts, in one line
+    # (swifttrack.cli; HYDRA_FULL_ERROR=1 for the traceback).
+    validate:
+      _target_: swifttrack.cli.ValidateCallback
   job:
     chdir: false
   run:

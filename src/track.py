@@ -1,7 +1,9 @@
 """Track a video: ``python src/track.py checkpoint=<model.pt | MLflow run id> [...]``.
 
 A thin Hydra entry: compose ``conf/track.yaml``, call
-:func:`swifttrack.tracking.pipeline.run_tracking`, return the mean IoU (%).
+:func:`swifttrack.tracking.pipeline.run_tracking`, return the mean IoU (%). A bad input (a
+``ValueError`` such as a ``BopFormatError``, a missing file) prints one line, ``Error:
+<message>``, and exits 1 (the traceback with ``HYDRA_FULL_ERROR=1``): :mod:`swifttrack.cli`.
 """
 
 import logging
@@ -17,11 +19,13 @@ import swifttrack.config  # noqa: F401  (registers the ${swifttrack_*:} resolver
 def main(cfg: DictConfig) -> float:
     from hydra.core.hydra_config import HydraConfig
 
+    from swifttrack.cli import one_line_errors
     from swifttrack.tracking.pipeline import run_tracking
 
     logging.getLogger("swifttrack").setLevel(logging.INFO)
     out_dir = Path(cfg.output_dir or HydraConfig.get().runtime.output_dir)
-    return run_tracking(cfg, out_dir)["iou"]
+    with one_line_errors(ValueError, FileNotFoundError):
+        return run_tracking(cfg, out_dir)["iou"]
 
 
 if __name__ == "__main__":

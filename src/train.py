@@ -1,7 +1,10 @@
 """Train SwiftTrack: ``python src/train.py [group=option ...]`` or ``-m`` for sweeps.
 
 A thin Hydra entry: compose the config, call :func:`swifttrack.training.run.train`, return
-the configured objective (what the swifttrack_optuna sweeper optimises).
+the configured objective (what the swifttrack_optuna sweeper optimises). An impossible
+config value prints one line, ``Error: <message naming the key>``, and exits 1 before a job
+starts (the traceback with ``HYDRA_FULL_ERROR=1``): ``hydra.callbacks.validate``,
+:mod:`swifttrack.cli`.
 """
 
 import logging

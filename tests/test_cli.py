@@ -1,0 +1,64 @@
+"""An impossible config value ends src/train.py and src/track.py with one line naming the
+key (exit 1), before a run or a multirun's first job starts; HYDRA_FULL_ERROR=1 keeps the
+traceback."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+THETA = "Error: config key 'loss.theta' must be a number in [0, 1], got "
+
+
+def _run(tmp_path: Path, script: str, *args: str, full_error: bool = False):
+    env = {
+        **os.environ,
+        "SWIFTTRACK_OUTPUTS": str(tmp_path / "outputs"),
+        "SWIFTTRACK_DATA": str(tmp_path / "data"),
+    }
+    env.pop("HYDRA_FULL_ERROR", None)
+    if full_error:
+        env["HYDRA_FULL_ERROR"] = "1"
+    cmd = [sys.executable, str(ROOT / "src" / script), *args]
+    return subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+
+
+def _lines(text: str) -> list[str]:
+    return [line for line in text.splitlines() if line.strip()]
+
+
+@pytest.mark.parametrize(
+    "args, bad",
+    [
+        (["debug=smoke", "loss.theta=2"], "2"),
+        (["-m", "debug=smoke", "loss.theta=2", "seed=0,1"], "2 (job debug=smoke loss.theta=2"),
+        (["-m", "debug=smoke", "loss.theta=0.5,3", "seed=0"], "3 (job debug=smoke loss.theta=3"),
+    ],
+    ids=["run", "multirun", "swept value"],
+)
+def test_train_impossible_value_is_one_line_before_any_job(tmp_path, args, bad):
+    proc = _run(tmp_path, "train.py", *args)
+    assert proc.returncode == 1
+    lines = _lines(proc.stderr)
+    assert len(lines) == 1 and lines[0].startswith(THETA + bad), proc.stderr
+    assert "Traceback" not in proc.stdout + proc.stderr
+    assert not (tmp_path / "outputs").exists()  # no run folder, no multirun, no dataset
+
+
+def test_full_hydra_error_keeps_the_traceback(tmp_path):
+    proc = _run(tmp_path, "train.py", "debug=smoke", "loss.theta=2", full_error=True)
+    assert proc.returncode == 1
+    assert "Traceback" in proc.stderr
+    assert _lines(proc.stderr)[-1].startswith("ValueError: config key 'loss.theta'")
+
+
+def test_track_bad_checkpoint_is_one_line(tmp_path):
+    proc = _run(tmp_path, "track.py", f"checkpoint={tmp_path / 'none.pt'}")
+    assert proc.returncode == 1
+    assert _lines(proc.stderr) == [f"Error: {tmp_path / 'none.pt'}: checkpoint not found "
+                                   "(expected model.pt or a run id)."]  # fmt: skip
