@@ -119,3 +119,15 @@ def test_relative_rotation_composes():
     Rp, Rc = _rand_rotations(10, 3), _rand_rotations(10, 4)
     Rd = G.relative_rotation(Rp, Rc)
     assert torch.allclose(Rd @ Rp, Rc, atol=1e-12)
+
+
+def test_rotation_angle_is_exact_from_tiny_to_large_angles():
+    """RoMa's Rodrigues and geodesic distance: the angle of a rotation vector comes back,
+    also below 1e-7 rad where arccos((tr R - 1) / 2) rounds to 0."""
+    axis = torch.tensor([[1.0, -2.0, 0.5]], dtype=torch.float64)
+    axis = axis / axis.norm()
+    for angle in (1e-9, 1e-8, 1e-5, 0.3, 3.0):
+        R = G.axis_angle_to_rotation(axis * angle)
+        ref = torch.from_numpy(Rotation.from_rotvec((axis * angle).numpy()).as_matrix())
+        torch.testing.assert_close(R, ref, atol=1e-12, rtol=0)
+        assert G.rotation_angle(R).item() == pytest.approx(angle, rel=1e-6), angle

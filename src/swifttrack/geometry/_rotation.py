@@ -1,11 +1,13 @@
 """Rotations: the Cayley transform used by SwiftTrack's rotation head, and small
-random rotations for jitter augmentation.
+random rotations for jitter augmentation; Rodrigues and the rotation angle come from
+RoMa (``roma``).
 
 All functions are batch-first torch functions; angles are in radians.
 """
 
 from __future__ import annotations
 
+import roma
 import torch
 
 
@@ -96,7 +98,7 @@ def raw_from_rotation(R: torch.Tensor) -> torch.Tensor:
 
 
 def axis_angle_to_rotation(axis_angle: torch.Tensor) -> torch.Tensor:
-    """Rodrigues' formula.
+    """Rodrigues' formula (``roma.rotvec_to_rotmat``; first order below 1e-6 rad).
 
     Args:
         axis_angle: (..., 3) rotation vectors, angle in radians as the norm.
@@ -104,18 +106,13 @@ def axis_angle_to_rotation(axis_angle: torch.Tensor) -> torch.Tensor:
     Returns:
         (..., 3, 3) rotations.
     """
-    theta = axis_angle.norm(dim=-1, keepdim=True).unsqueeze(-1)  # (..., 1, 1)
-    K = skew(axis_angle)
-    eye = torch.eye(3, dtype=axis_angle.dtype, device=axis_angle.device).expand_as(K)
-    small = theta < 1e-8
-    theta_safe = torch.where(small, torch.ones_like(theta), theta)
-    a = torch.where(small, 1.0 - theta**2 / 6.0, torch.sin(theta_safe) / theta_safe)
-    b = torch.where(small, 0.5 - theta**2 / 24.0, (1.0 - torch.cos(theta_safe)) / theta_safe**2)
-    return eye + a * K + b * (K @ K)
+    return roma.rotvec_to_rotmat(axis_angle)
 
 
 def rotation_angle(R: torch.Tensor) -> torch.Tensor:
-    """Rotation angle of rotation matrices.
+    """Rotation angle of rotation matrices: the geodesic distance to the identity
+    (``roma.rotmat_geodesic_distance``, ``2 asin(||R - I||_F / (2 sqrt 2))``, which keeps
+    small angles exact where ``arccos((tr R - 1) / 2)`` loses them to rounding).
 
     Args:
         R: (..., 3, 3) rotations.
@@ -123,8 +120,8 @@ def rotation_angle(R: torch.Tensor) -> torch.Tensor:
     Returns:
         (...,) angles in radians, in [0, pi].
     """
-    tr = R.diagonal(dim1=-2, dim2=-1).sum(-1)
-    return torch.arccos(((tr - 1.0) / 2.0).clamp(-1.0, 1.0))
+    eye = torch.eye(3, dtype=R.dtype, device=R.device).expand_as(R)
+    return roma.rotmat_geodesic_distance(R, eye)
 
 
 def random_rotation_small(
