@@ -338,6 +338,27 @@ def test_multi_objective_writes_pareto_front(tmp_path: Path) -> None:
     assert {r.number for r in front.trials} == {t.number for t in study.best_trials}
 
 
+def test_naming_the_metrics_warns_nothing() -> None:
+    """set_metric_names (what optuna-dashboard reads) is experimental in Optuna: a sweep
+    names its objectives without printing an ExperimentalWarning."""
+    import types
+    import warnings
+
+    from hydra_plugins.swifttrack_sweeper import sweeper as sweeper_module
+
+    study = optuna.create_study(directions=["minimize", "maximize"])
+    fake = types.SimpleNamespace(
+        config=OmegaConf.create({"objective": ["d10f/add", "d10f/iou"]}),
+        params={},
+        directions=["minimize", "maximize"],
+    )
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sweeper_module.SwiftTrackOptunaSweeper._name_metrics(fake, study)
+    assert not [w for w in caught if issubclass(w.category, optuna.exceptions.ExperimentalWarning)]
+    assert study.metric_names == ["d10f/add", "d10f/iou"]
+
+
 @pytest.mark.slow
 def test_optuna_dashboard_lists_study(tmp_path: Path) -> None:
     _run_sweep(tmp_path, "hydra.sweeper.n_trials=2", "epochs=1")

@@ -414,7 +414,11 @@ class SwiftTrackOptunaSweeper(Sweeper):
             names = [str(n) for n in raw]
         if len(names) == len(self.directions):
             try:
-                study.set_metric_names(names)
+                # Experimental since Optuna 3.2 but what optuna-dashboard reads (study.
+                # metric_names): the warning it gives every sweep is silenced here only.
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                    study.set_metric_names(names)
             except Exception as err:  # noqa: BLE001 - cosmetic; never stop a sweep for it
                 log.warning("could not name the study's metrics %s: %s", names, err)
 
