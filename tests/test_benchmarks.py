@@ -33,6 +33,7 @@ def test_bench_inference_writes_rows_for_every_mode_with_end_to_end_figures(tmp_
         if mode == "identity":
             continue
         assert float(r["mean_s"]) > 0 and float(r["median_s"]) > 0, mode
+        assert float(r["sd_s"]) >= 0 and "var_s" not in r, mode  # a spread in s, not s²
         ratio = float(r["e2e_8obj_s"]) / float(r["e2e_1obj_s"])
         assert math.isclose(float(r["e2e_ratio"]), ratio, rel_tol=1e-9), mode
         assert float(r["e2e_3obj_s"]) > 0 and float(r["e2e_3obj_network_s"]) > 0, mode
