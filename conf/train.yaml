@@ -14,7 +14,6 @@ defaults:
   - trainer: default
   - logger: mlflow
   - evaluation: default
-  - experiment: null
   - sweeps: null
   - debug: null
   - override hydra/job_logging: default
@@ -35,6 +34,11 @@ tags: {}
 optuna_trial: null
 
 hydra:
+  callbacks:
+    # An impossible value fails when the run or multirun starts, in one line
+    # (swifttrack.cli; HYDRA_FULL_ERROR=1 for the traceback).
+    validate:
+      _target_: swifttrack.cli.ValidateCallback
   job:
     chdir: false
   run:
