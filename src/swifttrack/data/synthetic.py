@@ -36,7 +36,6 @@ import fcntl
 import hashlib
 import json
 import logging
-import multiprocessing as mp
 import os
 import shutil
 import time
@@ -53,6 +52,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from swifttrack.data import _render
+from swifttrack.data._pool import run_jobs
 from swifttrack.data.bop import (
     BopDataset,
     SceneWriter,
@@ -535,10 +535,13 @@ def generate(
                 for job in jobs:
                     bar.update(_scene_job(job)[2])
             else:
-                ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-                with ctx.Pool(workers) as pool:
-                    for _, _, n in pool.imap_unordered(_scene_job, jobs):
-                        bar.update(n)
+                run_jobs(
+                    _scene_job,
+                    jobs,
+                    workers,
+                    on_result=lambda r: bar.update(r[2]),
+                    describe=lambda j: f"{j[2]} scene {j[3]} of {out_dir}",
+                )
         info = {
             "generator_version": GENERATOR_VERSION,
             "config": dataclasses.asdict(cfg),
