@@ -196,7 +196,8 @@ def _collect(fn, jobs, pool, todo, results, on_result, describe) -> None:
         except (EOFError, OSError):
             _died(fn, jobs, w, results, describe)
         if not ok:
-            raise value from RemoteTraceback(f"{describe(jobs[index])}:\n{tb}")
+            where = f"{_name(fn)} on job {describe(jobs[index])} in a worker"
+            raise value from RemoteTraceback(f"{where}:\n{tb}")
         results[index] = value
         if on_result is not None:
             on_result(value)
@@ -206,10 +207,14 @@ def _collect(fn, jobs, pool, todo, results, on_result, describe) -> None:
             _died(fn, jobs, w, results, describe)
 
 
+def _name(fn: Callable[..., Any]) -> str:
+    return f"{fn.__module__}.{fn.__qualname__}"
+
+
 def _died(fn, jobs, w: _Worker, results, describe) -> None:
     running = "no job (idle)" if w.job is None else f"job {describe(jobs[w.job])}"
     raise WorkerDied(
-        f"{fn.__module__}.{fn.__qualname__}: worker process {w.proc.pid} {_death(w)} while "
+        f"{_name(fn)}: worker process {w.proc.pid} {_death(w)} while "
         f"running {running}; {len(results)} of {len(jobs)} jobs had finished. The other "
         "workers were stopped."
     )
