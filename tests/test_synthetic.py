@@ -2,14 +2,23 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import multiprocessing as mp
+import os
+import signal
+import subprocess
+import sys
+import tempfile
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from swifttrack.data import synthetic
+from swifttrack.data._pool import WorkerDied
 from swifttrack.data.bop import BopDataset
 from swifttrack.data.synthetic import (
     SyntheticConfig,
@@ -226,3 +235,155 @@ def test_cli_prints_stats(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsy
     assert (
         stats["splits"]["train"]["scenes"] == 1 and "shift_gap1_median_px" in stats["splits"]["val"]
     )
+
+
+def _run_python(code: str, timeout_s: float) -> tuple[int, str, set[int]]:
+    """Runs ``python -c code`` in its own session, watching its descendants.
+
+    Returns:
+        (exit code, stderr, pids of the session's processes other than the top one that
+        were seen catching SIGTERM). On timeout the whole session is killed (a hung
+        generation leaves no worker behind) and the test fails.
+    """
+    catchers: set[int] = set()
+    deadline = time.monotonic() + timeout_s
+    with tempfile.TemporaryFile(mode="w+") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-c", code],
+            stderr=err,
+            stdout=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+        try:
+            while proc.poll() is None:
+                if time.monotonic() > deadline:
+                    err.seek(0)
+                    pytest.fail(f"hung for {timeout_s} s; stderr:\n{err.read()[-3000:]}")
+                catchers |= _sigterm_catchers(proc.pid) - {proc.pid}
+                time.sleep(0.05)
+        finally:
+            _kill_session(proc.pid)
+        err.seek(0)
+        return proc.returncode, err.read(), catchers
+
+
+def _sigterm_catchers(pgid: int) -> set[int]:
+    """Pids of process group ``pgid`` whose SIGTERM disposition is a handler (Linux /proc)."""
+    found = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if int(fields[2]) != pgid:  # fields after "(comm)": state, ppid, pgrp, ...
+                continue
+            status = (stat.parent / "status").read_text()
+        except (OSError, IndexError, ValueError):
+            continue  # the process ended meanwhile
+        caught = int(status.split("SigCgt:")[1].split()[0], 16)
+        if caught & (1 << (signal.SIGTERM - 1)):
+            found.add(int(stat.parent.name))
+    return found
+
+
+def _kill_session(pgid: int) -> None:
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(pgid, signal.SIGKILL)
+
+
+def _session_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+_MULTI = dict(  # 2 workers, a few seconds
+    name="multi",
+    train_scenes=4,
+    train_frames=2,
+    val_scenes=2,
+    val_frames=2,
+    test_videos=1,
+    test_frames=4,
+    workers=2,
+)
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="reads /proc")
+@pytest.mark.timeout(180)
+def test_multi_worker_generation_under_a_training_runs_sigterm_handler(tmp_path: Path):
+    # What a sweep's first training job did (issue 13): generate with workers under the
+    # SIGTERM handler training/run.py installs. The forked Pool's workers inherited it (seen
+    # in /proc as SIGTERM caught), so Pool.terminate() made them raise RunKilled inside the
+    # queue lock and the pool hung.
+    code = f"""
+import signal
+from swifttrack.data.synthetic import SyntheticConfig, generate
+from swifttrack.training.run import _on_sigterm
+signal.signal(signal.SIGTERM, _on_sigterm)
+generate({str(tmp_path / "ds")!r}, SyntheticConfig.tiny(**{_MULTI!r}), progress=False)
+"""
+    rc, err, catchers = _run_python(code, timeout_s=150)
+    assert rc == 0, err[-3000:]
+    assert not catchers, f"generation processes {catchers} run the caller's SIGTERM handler"
+    assert "RunKilled" not in err and "Traceback" not in err, err[-3000:]
+    ds = BopDataset.open(tmp_path / "ds", "train", load_points=False)
+    assert [s.scene_id for s in ds.scenes] == [1, 2, 3, 4]
+    assert (tmp_path / "ds" / "dataset_info.json").is_file()
+    assert [p.name for p in tmp_path.iterdir()] == ["ds"]  # no temporary folder left
+
+
+def _kill_a_worker_when_started(pids: list[int], stop: threading.Event) -> None:
+    while not stop.is_set():
+        children = mp.active_children()
+        if children:
+            os.kill(children[0].pid, signal.SIGKILL)
+            pids.append(children[0].pid)
+            return
+        time.sleep(0.05)
+
+
+@pytest.mark.timeout(120)
+def test_a_killed_worker_fails_generation_and_leaves_nothing(tmp_path: Path):
+    killed: list[int] = []
+    stop = threading.Event()
+    killer = threading.Thread(target=_kill_a_worker_when_started, args=(killed, stop))
+    killer.start()
+    try:
+        with pytest.raises(WorkerDied, match=r"killed by SIGKILL.*(train|val|test) scene \d"):
+            synthetic.generate(tmp_path / "ds", _micro(workers=2, train_scenes=4), progress=False)
+    finally:
+        stop.set()
+        killer.join()
+    assert killed
+    assert list(tmp_path.iterdir()) == []  # neither the dataset nor its temporary folder
+    assert mp.active_children() == []  # the other worker was stopped
+
+
+@pytest.mark.timeout(240)
+def test_a_killed_generation_blocks_no_other_process(tmp_path: Path):
+    # Process A generates with 2 workers and is SIGKILLed mid-way (its cleanup cannot run).
+    # The cache lock dies with A (its workers hold no copy), so this process generates the
+    # dataset itself, removes A's temporary folder, and A's workers are gone.
+    multi = {**_MULTI, "test_frames": 60}  # A is killed while rendering
+    code = f"""
+from swifttrack.data.synthetic import SyntheticConfig, ensure_dataset
+ensure_dataset({str(tmp_path)!r}, SyntheticConfig.tiny(**{multi!r}), progress=False)
+"""
+    proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(tmp_path.glob(".synthetic_multi_*.tmp-*/*/000001")):
+            assert proc.poll() is None and time.monotonic() < deadline, "A never started"
+            time.sleep(0.1)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        root = ensure_dataset(tmp_path, SyntheticConfig.tiny(**multi), progress=False)
+        assert (root / "dataset_info.json").is_file()
+        assert not list(tmp_path.glob(".*tmp*")), list(tmp_path.iterdir())
+        deadline = time.monotonic() + 30
+        while _session_alive(proc.pid):  # A's workers die with it
+            assert time.monotonic() < deadline, "A's workers outlived it"
+            time.sleep(0.1)
+    finally:
+        _kill_session(proc.pid)

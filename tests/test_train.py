@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -241,3 +242,34 @@ def test_every_balancer_trains(tiny_dataset, out_dir, balancer):
     _, runs = _runs(out_dir)
     assert runs[0].info.status == "FINISHED" and runs[0].data.tags["balancer"] == balancer
     assert any(k.startswith("train/weight_") for k in runs[0].data.metrics)
+
+
+@pytest.mark.timeout(300)
+def test_training_generates_a_multi_worker_dataset_before_its_run(out_dir, monkeypatch):
+    # A sweep's first job on a fresh machine (issue 13): the synthetic dataset is generated
+    # with several workers, before the MLflow run starts and its SIGTERM handler is set.
+    from swifttrack.data import synthetic
+    from swifttrack.training.run import train
+
+    monkeypatch.setitem(
+        synthetic.PRESETS, "tiny", lambda **kw: synthetic.SyntheticConfig.tiny(workers=2, **kw)
+    )
+    seen = []
+    real_generate = synthetic.generate
+
+    def recording_generate(*args, **kwargs):
+        seen.append((signal.getsignal(signal.SIGTERM), (out_dir / "mlflow.db").exists()))
+        return real_generate(*args, **kwargs)
+
+    monkeypatch.setattr(synthetic, "generate", recording_generate)
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose("train", overrides=["debug=smoke", "evaluation.propagation=false"])
+    assert cfg.data.root is None and cfg.data.preset == "tiny"
+    before = signal.getsignal(signal.SIGTERM)
+    train(cfg)
+    assert seen == [(before, False)]  # the caller's handler, and no MLflow run yet
+    _, runs = _runs(out_dir)
+    assert len(runs) == 1 and runs[0].info.status == "FINISHED"
+    root = Path(runs[0].data.tags["dataset_root"])
+    assert root.parent == out_dir.parent / "data" and (root / "dataset_info.json").is_file()
+    assert not list(root.parent.glob(".*tmp*"))

@@ -7,11 +7,14 @@ sends SIGTERM) made a worker raise inside its queue lock, and the next worker an
 pool's ``join`` waited on that lock for ever; a worker that dies mid-job makes a Pool
 wait for its result for ever too. Here:
 
-- workers are started by a fresh interpreter (``forkserver``, else ``spawn``), never
-  forked from the caller, so they inherit none of its signal handlers, threads, locks or
-  open files (an ``fcntl`` lock on the dataset cache included);
+- workers are fresh interpreters (``spawn``), never forks of the caller, so they inherit
+  none of its signal handlers, threads, locks or open files (an ``fcntl`` lock on the
+  dataset cache included). Not ``forkserver``: its workers are the server's children and
+  keep it alive, so they could not die with the caller;
 - each worker restores SIGTERM's default action, ignores SIGINT (the caller handles
-  Ctrl-C and stops the workers) and, on Linux, is killed when its parent dies;
+  Ctrl-C and stops the workers) and, on Linux, is killed when the caller dies (a killed
+  run's workers would otherwise finish their job, writing into a folder that is no longer
+  anyone's);
 - every worker runs one job at a time through its own pipe, so a worker that dies is
   seen at once (its process sentinel) and reported with the job it was running;
 - workers stop by end-of-file on success, and are terminated, then killed, when the
@@ -24,6 +27,7 @@ import contextlib
 import ctypes
 import logging
 import multiprocessing as mp
+import os
 import signal
 import sys
 import time
@@ -41,7 +45,7 @@ J = TypeVar("J")
 R = TypeVar("R")
 
 #: How workers are started: a fresh interpreter, never a fork of the caller.
-START_METHOD = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+START_METHOD = "spawn"
 _JOIN_S = 5.0  # seconds a stopping worker gets before it is killed
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
@@ -57,20 +61,22 @@ class RemoteTraceback(Exception):
         return "\n" + str(self.args[0])
 
 
-def _init_worker() -> None:
-    """Default signal dispositions in a worker; on Linux, die with the parent."""
+def _init_worker(parent_pid: int) -> None:
+    """Default signal dispositions in a worker; on Linux, SIGKILL when the parent dies."""
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if sys.platform == "linux":
+    if sys.platform == "linux":  # fires when the starting thread ends (run_jobs' caller waits)
         ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        if os.getppid() != parent_pid:  # it died before prctl took effect
+            os._exit(1)
 
 
-def _serve(fn: Callable[[Any], Any], conn: Connection) -> None:
+def _serve(fn: Callable[[Any], Any], conn: Connection, parent_pid: int) -> None:
     """Worker loop: receive ``(index, job)``, send ``(index, ok, result or error, tb)``.
 
     Returns on end-of-file (the parent closed its end or died).
     """
-    _init_worker()
+    _init_worker(parent_pid)
     while True:
         try:
             index, job = conn.recv()
@@ -162,7 +168,7 @@ def run_jobs(
     try:
         for _ in range(min(workers, len(jobs))):
             parent_end, child_end = ctx.Pipe()
-            proc = ctx.Process(target=_serve, args=(fn, child_end), daemon=True)
+            proc = ctx.Process(target=_serve, args=(fn, child_end, os.getpid()), daemon=True)
             proc.start()
             child_end.close()
             pool.append(_Worker(proc, parent_end))

@@ -593,14 +593,54 @@ def ensure_dataset(cache_root: Path, cfg: SyntheticConfig, progress: bool = True
         return root
     lock_path = cache_root / f".{root.name}.lock"
     with open(lock_path, "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+        _lock(lock, lock_path)
         try:
             if not (root / "dataset_info.json").is_file():
+                _remove_stale(root)
                 log.info("Synthetic cache miss: generating %s.", root)
                 generate(root, cfg, progress=progress, overwrite=root.exists())
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
     return root  # the lock file stays: unlinking it would let a third caller lock a new inode
+
+
+def _lock(lock: Any, lock_path: Path) -> None:
+    """Takes the exclusive ``fcntl`` lock, saying so when another process holds it.
+
+    The kernel releases the lock when its holder dies (generation workers never hold a
+    copy: they are not forked from the holder).
+    """
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        log.info("Waiting for another process that generates the same dataset (%s).", lock_path)
+        fcntl.flock(lock, fcntl.LOCK_EX)
+
+
+def _remove_stale(root: Path) -> None:
+    """Removes what a killed generation of ``root`` left: its temporary and trash folders.
+
+    Called under the dataset's lock; a folder whose process (the pid in its name) still
+    runs on this machine is left alone (a direct :func:`generate` of the same path).
+    """
+    for p in root.parent.glob(f".{root.name}.*-*"):
+        kind, _, rest = p.name[len(root.name) + 2 :].partition("-")
+        if kind not in ("tmp", "old") or not p.is_dir():
+            continue
+        if kind == "tmp" and _pid_alive(rest.split("-")[0]):
+            continue
+        log.info("Removing %s, left by an interrupted generation.", p)
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def _pid_alive(pid: str) -> bool:
+    try:
+        os.kill(int(pid), 0)
+    except (ValueError, ProcessLookupError):
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
 
 
 # --------------------------------------------------------------------------------------

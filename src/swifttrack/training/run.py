@@ -75,10 +75,14 @@ def dataset_fingerprint(root: Path) -> str:
     return cache_key(parts)
 
 
-def build_data(cfg: DictConfig, progress: bool = True) -> TrainData:
-    """Open the dataset, select pairs (manifests), build or reuse the context caches."""
+def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None) -> TrainData:
+    """Open the dataset, select pairs (manifests), build or reuse the context caches.
+
+    ``root`` is the dataset folder when the caller already has it (else
+    :func:`dataset_root`).
+    """
     d = cfg.data
-    root = dataset_root(cfg, progress)
+    root = dataset_root(cfg, progress) if root is None else Path(root)
     S = int(cfg.input_size)
     resolution = int(round(S * d.context_scale / (1 + d.enlarge)))
     cache_dir = Path(cfg.paths.cache_dir) / f"{root.name}_{dataset_fingerprint(root)}"
@@ -199,6 +203,8 @@ def _on_sigterm(signum, frame):  # pragma: no cover - exercised by the soak benc
 def train(cfg: DictConfig) -> float | list[float]:
     """Train SwiftTrack as configured; return the configured objective(s).
 
+    The dataset is generated (or found in its cache) first, before the MLflow run starts
+    and before the run's SIGTERM handler is installed: preparing inputs is not part of a run.
     The MLflow run is FINISHED on success, KILLED when pruned or terminated and FAILED with
     a ``failure_reason`` tag when anything raises (a NaN loss included); whatever it logged
     before stays.
@@ -223,6 +229,7 @@ def train(cfg: DictConfig) -> float | list[float]:
     # Build what can fail on config before the data: the network checks the input size.
     model = _build_model(cfg)
     loss, balancer = _loss_and_balancer(cfg)
+    root = dataset_root(cfg, progress=bool(cfg.trainer.progress))
     out_dir = _output_dir(cfg)
     reporter = TrialReporter.from_config(cfg)
 
@@ -263,7 +270,7 @@ def train(cfg: DictConfig) -> float | list[float]:
         )
         run.set_tags({"model_parameters_M": f"{summary['params'] / 1e6:.3f}"})
 
-        data = build_data(cfg, progress=bool(cfg.trainer.progress))
+        data = build_data(cfg, progress=bool(cfg.trainer.progress), root=root)
         run.set_tags({"dataset_root": str(data.root), "train_pairs": str(len(data.train))})
         val_names = list(data.val)
         module = SwiftTrackModule(
