@@ -244,6 +244,7 @@ def test_every_balancer_trains(tiny_dataset, out_dir, balancer):
     assert any(k.startswith("train/weight_") for k in runs[0].data.metrics)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_training_generates_a_multi_worker_dataset_before_its_run(out_dir, monkeypatch):
     # A sweep's first job on a fresh machine (issue 13): the synthetic dataset is generated

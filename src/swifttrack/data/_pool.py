@@ -32,7 +32,7 @@ import signal
 import sys
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from typing import Any, TypeVar
@@ -142,7 +142,7 @@ def run_jobs(
 
     Args:
         fn: A module-level function (workers import it by name). As with any
-            ``spawn`` / ``forkserver`` pool, the main script must guard its entry with
+            ``spawn`` pool, the main script must guard its entry with
             ``if __name__ == "__main__":`` (workers import it).
         jobs: Picklable job arguments.
         workers: Number of processes (>= 1; at most ``len(jobs)`` are started).
@@ -182,7 +182,7 @@ def run_jobs(
         _stop(pool, graceful)
 
 
-def _give(w: _Worker, todo: Any, jobs: Sequence[Any]) -> None:
+def _give(w: _Worker, todo: Iterator[int], jobs: Sequence[Any]) -> None:
     """Sends the next job to an idle worker, if any is left."""
     w.job = next(todo, None)
     if w.job is not None:
@@ -190,7 +190,15 @@ def _give(w: _Worker, todo: Any, jobs: Sequence[Any]) -> None:
             w.conn.send((w.job, jobs[w.job]))
 
 
-def _collect(fn, jobs, pool, todo, results, on_result, describe) -> None:
+def _collect(
+    fn: Callable[[Any], Any],
+    jobs: Sequence[Any],
+    pool: list[_Worker],
+    todo: Iterator[int],
+    results: dict[int, Any],
+    on_result: Callable[[Any], None] | None,
+    describe: Callable[[Any], str],
+) -> None:
     """Waits for one or more results (or a death) and hands out the next jobs."""
     by_conn = {w.conn: w for w in pool}
     by_sentinel = {w.proc.sentinel: w for w in pool}
@@ -217,7 +225,14 @@ def _name(fn: Callable[..., Any]) -> str:
     return f"{fn.__module__}.{fn.__qualname__}"
 
 
-def _died(fn, jobs, w: _Worker, results, describe) -> None:
+def _died(
+    fn: Callable[[Any], Any],
+    jobs: Sequence[Any],
+    w: _Worker,
+    results: dict[int, Any],
+    describe: Callable[[Any], str],
+) -> None:
+    """Raises WorkerDied for ``w``, naming the job it was running."""
     running = "no job (idle)" if w.job is None else f"job {describe(jobs[w.job])}"
     raise WorkerDied(
         f"{_name(fn)}: worker process {w.proc.pid} {_death(w)} while "

@@ -487,7 +487,9 @@ def generate(
     """Generates the synthetic dataset as a BOP dataset.
 
     Writes into a temporary sibling directory and renames it to ``out_dir`` at the end, so
-    an interrupted generation never leaves a complete-looking dataset.
+    an interrupted generation never leaves a complete-looking dataset. Scenes are rendered
+    by ``cfg.workers`` fresh processes (:func:`swifttrack.data._pool.run_jobs`), which
+    inherit nothing the caller installed (a training run's SIGTERM handler included).
 
     Args:
         out_dir: Dataset root to create.
@@ -497,6 +499,11 @@ def generate(
 
     Returns:
         ``out_dir``.
+
+    Raises:
+        FileExistsError: ``out_dir`` exists and ``overwrite`` is False.
+        WorkerDied: a worker process died (killed, out of memory); the message names its
+            scene. The temporary directory is removed, as on any error.
     """
     out_dir = Path(out_dir)
     if out_dir.exists() and not overwrite:
@@ -576,7 +583,8 @@ def ensure_dataset(cache_root: Path, cfg: SyntheticConfig, progress: bool = True
     The directory name ``synthetic_{cfg.name}_{config_hash(cfg)}`` covers every
     output-relevant setting and GENERATOR_VERSION, so a changed setting makes a new
     cache. Concurrent callers serialise on an ``fcntl`` lock file; the loser waits and
-    reuses the winner's dataset.
+    reuses the winner's dataset. The kernel drops the lock of a killed winner; the next
+    holder then removes its temporary folder and generates the dataset itself.
 
     Args:
         cache_root: Directory holding cached datasets (created).
