@@ -36,7 +36,6 @@ import fcntl
 import hashlib
 import json
 import logging
-import multiprocessing as mp
 import os
 import shutil
 import time
@@ -53,6 +52,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from swifttrack.data import _render
+from swifttrack.data._pool import run_jobs
 from swifttrack.data.bop import (
     BopDataset,
     SceneWriter,
@@ -487,7 +487,9 @@ def generate(
     """Generates the synthetic dataset as a BOP dataset.
 
     Writes into a temporary sibling directory and renames it to ``out_dir`` at the end, so
-    an interrupted generation never leaves a complete-looking dataset.
+    an interrupted generation never leaves a complete-looking dataset. Scenes are rendered
+    by ``cfg.workers`` fresh processes (:func:`swifttrack.data._pool.run_jobs`), which
+    inherit nothing the caller installed (a training run's SIGTERM handler included).
 
     Args:
         out_dir: Dataset root to create.
@@ -497,6 +499,11 @@ def generate(
 
     Returns:
         ``out_dir``.
+
+    Raises:
+        FileExistsError: ``out_dir`` exists and ``overwrite`` is False.
+        WorkerDied: a worker process died (killed, out of memory); the message names its
+            scene. The temporary directory is removed, as on any error.
     """
     out_dir = Path(out_dir)
     if out_dir.exists() and not overwrite:
@@ -535,10 +542,13 @@ def generate(
                 for job in jobs:
                     bar.update(_scene_job(job)[2])
             else:
-                ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-                with ctx.Pool(workers) as pool:
-                    for _, _, n in pool.imap_unordered(_scene_job, jobs):
-                        bar.update(n)
+                run_jobs(
+                    _scene_job,
+                    jobs,
+                    workers,
+                    on_result=lambda r: bar.update(r[2]),
+                    describe=lambda j: f"{j[2]} scene {j[3]} of {out_dir}",
+                )
         info = {
             "generator_version": GENERATOR_VERSION,
             "config": dataclasses.asdict(cfg),
@@ -573,7 +583,8 @@ def ensure_dataset(cache_root: Path, cfg: SyntheticConfig, progress: bool = True
     The directory name ``synthetic_{cfg.name}_{config_hash(cfg)}`` covers every
     output-relevant setting and GENERATOR_VERSION, so a changed setting makes a new
     cache. Concurrent callers serialise on an ``fcntl`` lock file; the loser waits and
-    reuses the winner's dataset.
+    reuses the winner's dataset. The kernel drops the lock of a killed winner; the next
+    holder then removes its temporary folder and generates the dataset itself.
 
     Args:
         cache_root: Directory holding cached datasets (created).
@@ -590,14 +601,54 @@ def ensure_dataset(cache_root: Path, cfg: SyntheticConfig, progress: bool = True
         return root
     lock_path = cache_root / f".{root.name}.lock"
     with open(lock_path, "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+        _lock(lock, lock_path)
         try:
             if not (root / "dataset_info.json").is_file():
+                _remove_stale(root)
                 log.info("Synthetic cache miss: generating %s.", root)
                 generate(root, cfg, progress=progress, overwrite=root.exists())
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
     return root  # the lock file stays: unlinking it would let a third caller lock a new inode
+
+
+def _lock(lock: Any, lock_path: Path) -> None:
+    """Takes the exclusive ``fcntl`` lock, saying so when another process holds it.
+
+    The kernel releases the lock when its holder dies (generation workers never hold a
+    copy: they are not forked from the holder).
+    """
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        log.info("Waiting for another process that generates the same dataset (%s).", lock_path)
+        fcntl.flock(lock, fcntl.LOCK_EX)
+
+
+def _remove_stale(root: Path) -> None:
+    """Removes what a killed generation of ``root`` left: its temporary and trash folders.
+
+    Called under the dataset's lock; a folder whose process (the pid in its name) still
+    runs on this machine is left alone (a direct :func:`generate` of the same path).
+    """
+    for p in root.parent.glob(f".{root.name}.*-*"):
+        kind, _, rest = p.name[len(root.name) + 2 :].partition("-")
+        if kind not in ("tmp", "old") or not p.is_dir():
+            continue
+        if kind == "tmp" and _pid_alive(rest.split("-")[0]):
+            continue
+        log.info("Removing %s, left by an interrupted generation.", p)
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def _pid_alive(pid: str) -> bool:
+    try:
+        os.kill(int(pid), 0)
+    except (ValueError, ProcessLookupError):
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
 
 
 # --------------------------------------------------------------------------------------
