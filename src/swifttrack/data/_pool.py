@@ -19,6 +19,11 @@ wait for its result for ever too. Here:
   seen at once (its process sentinel) and reported with the job it was running;
 - workers stop by end-of-file on success, and are terminated, then killed, when the
   caller fails or is interrupted: nothing waits on a lock a dead process holds.
+
+``concurrent.futures.ProcessPoolExecutor`` gets the first two right (a spawn context and
+an initializer) and notices a dead worker, but its ``BrokenProcessPool`` does not say
+which job died, and on Python 3.11 it cannot stop busy workers (``shutdown`` waits for
+the running jobs: a test video's scene takes minutes) without its private ``_processes``.
 """
 
 from __future__ import annotations
