@@ -213,13 +213,21 @@ class _Builder:
         self.textures.append(make_texture(self.rng, h, w, self.palette))
         return len(self.textures) - 1
 
-    def face(self, poly: np.ndarray, anchor: np.ndarray, src: np.ndarray, tex: int, n: np.ndarray):
-        """Adds a face: polygon (k, 3), anchors (4, 3) <-> src (4, 2) texture px."""
+    def face(
+        self, poly: np.ndarray, anchor: np.ndarray, src: np.ndarray, tex: int, outward: np.ndarray
+    ):
+        """Adds a face: polygon (k, 3), anchors (4, 3) <-> src (4, 2) texture px.
+
+        The normal is the polygon's own (Newell's method), turned to the side of
+        ``outward`` (3,): culling then follows the geometry that is drawn and meshed (a
+        radial hint is not normal to the sides of an elliptic prism).
+        """
         self.polys.append(self._add_verts(poly))
         self.anchors.append(self._add_verts(anchor))
         self.srcs.append(np.asarray(src, np.float32))
         self.texs.append(tex)
-        self.normals.append(n / np.linalg.norm(n))
+        n = np.cross(poly, np.roll(poly, -1, axis=0)).sum(0)  # (3,) twice the area vector
+        self.normals.append(np.copysign(1.0, n @ outward) * n / np.linalg.norm(n))
 
     def mesh_grid(self, corners: np.ndarray, src: np.ndarray, tex: int) -> None:
         """Dense triangulated grid over a planar quad (4, 3), coloured from its texture."""
@@ -400,6 +408,124 @@ class RenderOutput:
     px_count_visib: np.ndarray
 
 
+def _project_faces(
+    a: ObjectAsset,
+    R: np.ndarray,
+    t: np.ndarray,
+    K: np.ndarray,
+    light_c: np.ndarray,
+    gain: float,
+    ambient: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Projects an object and picks its front faces.
+
+    Args:
+        a: The asset.
+        R: (3, 3) rotation, model to camera.
+        t: (3,) translation, mm.
+        K: (3, 3) intrinsics, px.
+        light_c: (3,) unit direction towards the light, camera frame.
+        gain: Global brightness factor.
+        ambient: Ambient shading term.
+
+    Returns:
+        ``(uv, front, shade)``: (M, 2) projected vertices, px; (Ff,) front faces, far to
+        near (drawing order); (Fc,) shading factor per face.
+    """
+    X = a.vertices_mm @ R.T + t  # (M, 3) camera frame, mm
+    if X[:, 2].min() < 10.0:
+        raise ValueError(f"Object {a.obj.name} reaches behind the camera: {X[:, 2].min()=:.1f} mm.")
+    x = X @ K.T
+    uv = x[:, :2] / x[:, 2:]
+    n_c = a.face_normal @ R.T
+    c_c = a.face_centre @ R.T + t
+    front = np.flatnonzero(np.einsum("ij,ij->i", n_c, c_c) < 0)
+    front = front[np.argsort(-np.linalg.norm(c_c[front], axis=1), kind="stable")]
+    diffuse = 1.0 - ambient + 0.15
+    shade = gain * (ambient + diffuse * np.clip(n_c @ light_c, 0.0, None))
+    return uv, front, shade
+
+
+def _rasterise(
+    uv: np.ndarray, polys: list[np.ndarray]
+) -> tuple[np.ndarray, np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+    """Rasterises faces, each in its own window, never clipped to the image.
+
+    The silhouette is the union of these very face masks, and the image is painted
+    through crops of them, so an object's visible pixels are a subset of its
+    silhouette by construction.
+
+    Args:
+        uv: (M, 2) projected vertices, px.
+        polys: Per face, (k,) vertex indices of a convex polygon.
+
+    Returns:
+        ``(lo, sil, faces)``: (2,) int64 top-left (x, y) of the silhouette window, px;
+        (h, w) uint8 silhouette (0/1); per face ``(top-left (2,), (hf, wf) uint8 mask)``.
+    """
+    uv16 = np.round(uv * _ONE).astype(np.int64)
+    faces = []
+    for p in polys:
+        lo = np.floor(uv[p].min(0)).astype(np.int64) - 1
+        hi = np.ceil(uv[p].max(0)).astype(np.int64) + 2
+        mask = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
+        cv2.fillConvexPoly(mask, (uv16[p] - lo * _ONE).astype(np.int32), 1, cv2.LINE_8, _SHIFT)
+        faces.append((lo, mask))
+    lo = np.min([f_lo for f_lo, _ in faces], axis=0)
+    hi = np.max([f_lo + m.shape[::-1] for f_lo, m in faces], axis=0)
+    sil = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
+    for f_lo, m in faces:
+        x, y = f_lo - lo
+        view = sil[y : y + m.shape[0], x : x + m.shape[1]]
+        np.bitwise_or(view, m, out=view)
+    return lo, sil, faces
+
+
+def _paint_face(
+    img: np.ndarray,
+    ids: np.ndarray,
+    a: ObjectAsset,
+    f: int,
+    f_lo: np.ndarray,
+    mask: np.ndarray,
+    uv: np.ndarray,
+    shade: float,
+    label: int,
+) -> None:
+    """Warps face ``f``'s texture into ``img`` and ``label`` into ``ids`` through its mask.
+
+    Args:
+        img: (H, W, 3) uint8 image, painted in place.
+        ids: (H, W) uint8 object labels, painted in place.
+        a: The asset.
+        f: Face index.
+        f_lo: (2,) top-left (x, y) of ``mask``, px (may lie outside the image).
+        mask: (hf, wf) uint8 face mask from :func:`_rasterise`.
+        uv: (M, 2) projected vertices, px.
+        shade: Brightness factor of the face.
+        label: Value written to ``ids``.
+    """
+    H, W = ids.shape
+    x0, y0 = max(int(f_lo[0]), 0), max(int(f_lo[1]), 0)
+    x1, y1 = min(int(f_lo[0]) + mask.shape[1], W), min(int(f_lo[1]) + mask.shape[0], H)
+    if x1 <= x0 or y1 <= y0:
+        return
+    m = mask[y0 - f_lo[1] : y1 - f_lo[1], x0 - f_lo[0] : x1 - f_lo[0]].view(bool)
+    Hm = cv2.getPerspectiveTransform(
+        a.face_src[f], (uv[a.face_anchor[f]] - (x0, y0)).astype(np.float32)
+    )
+    warp = cv2.warpPerspective(
+        a.textures[a.face_tex[f]],
+        Hm,
+        (x1 - x0, y1 - y0),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+    )
+    warp = cv2.convertScaleAbs(warp, alpha=shade)
+    np.copyto(img[y0:y1, x0:x1], warp, where=m[..., None])
+    np.copyto(ids[y0:y1, x0:x1], np.uint8(label), where=m)
+
+
 def render_frame(
     background: np.ndarray,
     assets: list[ObjectAsset],
@@ -431,63 +557,20 @@ def render_frame(
     N = len(assets)
     bbox_obj = np.zeros((N, 4), np.int64)
     px_all = np.zeros(N, np.int64)
-    diffuse = 1.0 - ambient + 0.15
     order = np.argsort(-np.asarray(t_m2c)[:, 2], kind="stable")  # far to near
     clip_rects = np.zeros((N, 4), np.int64)
     for k in order:
         a = assets[k]
-        R, t = R_m2c[k], t_m2c[k]
-        X = a.vertices_mm @ R.T + t  # (M, 3) camera frame, mm
-        if X[:, 2].min() < 10.0:
-            raise ValueError(
-                f"Object {a.obj.name} reaches behind the camera: {X[:, 2].min()=:.1f} mm."
-            )
-        x = X @ K.T
-        uv = x[:, :2] / x[:, 2:]
-        uv16 = np.round(uv * _ONE).astype(np.int64)
-        n_c = a.face_normal @ R.T
-        c_c = a.face_centre @ R.T + t
-        front = np.flatnonzero(np.einsum("ij,ij->i", n_c, c_c) < 0)
-        front = front[np.argsort(-np.linalg.norm(c_c[front], axis=1), kind="stable")]
-        shade = gain * (ambient + diffuse * np.clip(n_c @ light_c, 0.0, None))
-        # Full silhouette (for bbox_obj and px_count_all), possibly beyond the image.
-        poly_idx = np.concatenate([a.face_poly[f] for f in front])
-        lo = np.floor(uv[poly_idx].min(0)).astype(np.int64) - 1
-        hi = np.ceil(uv[poly_idx].max(0)).astype(np.int64) + 2
-        sil = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
-        for f in front:
-            cv2.fillConvexPoly(
-                sil, (uv16[a.face_poly[f]] - lo * _ONE).astype(np.int32), 1, cv2.LINE_8, _SHIFT
-            )
+        uv, front, shade = _project_faces(a, R_m2c[k], t_m2c[k], K, light_c, gain, ambient)
+        # Full silhouette (bbox_obj, px_count_all), possibly beyond the image.
+        lo, sil, faces = _rasterise(uv, [a.face_poly[f] for f in front])
         bx, by, bw, bh = cv2.boundingRect(sil)
         bbox_obj[k] = (bx + lo[0], by + lo[1], bw - 1, bh - 1)
         px_all[k] = cv2.countNonZero(sil)
+        hi = lo + sil.shape[::-1]
         clip_rects[k] = (max(lo[0], 0), max(lo[1], 0), min(hi[0], W), min(hi[1], H))
-        for f in front:
-            p = uv[a.face_poly[f]]
-            x0, y0 = np.maximum(np.floor(p.min(0)).astype(int) - 1, 0)
-            x1, y1 = np.minimum(np.ceil(p.max(0)).astype(int) + 2, (W, H))
-            if x1 <= x0 or y1 <= y0:
-                continue
-            mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
-            off = np.array([x0, y0]) * _ONE
-            cv2.fillConvexPoly(
-                mask, (uv16[a.face_poly[f]] - off).astype(np.int32), 1, cv2.LINE_8, _SHIFT
-            )
-            m = mask.view(bool)
-            Hm = cv2.getPerspectiveTransform(
-                a.face_src[f], (uv[a.face_anchor[f]] - (x0, y0)).astype(np.float32)
-            )
-            warp = cv2.warpPerspective(
-                a.textures[a.face_tex[f]],
-                Hm,
-                (x1 - x0, y1 - y0),
-                flags=cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT,
-            )
-            warp = cv2.convertScaleAbs(warp, alpha=float(shade[f]))
-            np.copyto(img[y0:y1, x0:x1], warp, where=m[..., None])
-            np.copyto(ids[y0:y1, x0:x1], np.uint8(k + 1), where=m)
+        for f, (f_lo, mask) in zip(front, faces, strict=True):
+            _paint_face(img, ids, a, f, f_lo, mask, uv, float(shade[f]), k + 1)
     bbox_visib = np.full((N, 4), -1, np.int64)
     px_vis = np.zeros(N, np.int64)
     for k in range(N):

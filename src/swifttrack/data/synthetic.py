@@ -88,7 +88,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: Bump whenever the generator's output changes for a given config (invalidates caches).
-GENERATOR_VERSION = 5
+GENERATOR_VERSION = 6
 SPLITS = ("train", "val", "test")
 _BG_SIZE = (1152, 1536)  # background texture (h, w), px
 
