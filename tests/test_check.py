@@ -2,19 +2,123 @@
 
 from __future__ import annotations
 
+import json
+import re
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from swifttrack.data import _render
+from swifttrack.data import _render, synthetic
 from swifttrack.data._check import (
     BBOX_OBJ_TOL_PX,
+    DatasetCheckError,
+    check_dataset,
     projected_boxes,
 )
-from swifttrack.data.synthetic import SyntheticConfig, plan_scene
+from swifttrack.data.synthetic import SyntheticConfig, generate, plan_scene
 from swifttrack.data.ycbv import YCBV_K
 
 COMPOSITE = (5, 11, 12)  # mustard bottle, pitcher base, bleach cleanser: elliptic prisms
+
+
+def _all_objects(**kw) -> SyntheticConfig:
+    """3 train scenes x 7 objects: the scene offsets (0, 7, 14) cover all 21 objects."""
+    base = dict(
+        name="all_objects",
+        train_scenes=3,
+        train_frames=11,
+        train_keyframes=(0, 5, 10),
+        val_scenes=1,
+        val_frames=2,
+        test_videos=2,
+        test_frames=3,
+        min_objects=7,
+        max_objects=7,
+    )
+    return SyntheticConfig.tiny(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def all_objects_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return generate(tmp_path_factory.mktemp("check") / "all", _all_objects(), progress=False)
+
+
+def _info(root: Path, scene: str = "train/000001") -> tuple[Path, dict]:
+    path = root / scene / "scene_gt_info.json"
+    return path, json.loads(path.read_text())
+
+
+def test_check_passes_on_all_objects(all_objects_dataset: Path):
+    train = {int(o) for s in range(1, 4) for o in plan_scene(_all_objects(), "train", s).obj_ids}
+    assert set(COMPOSITE) <= train
+    report = check_dataset(all_objects_dataset)
+    assert report.ok, report.summary()
+    assert report.instances["train"] == 3 * 3 * 7 and set(report.instances) == set(synthetic.SPLITS)
+    assert report.bbox_unchecked == 0
+
+
+def test_check_names_planted_defects(all_objects_dataset: Path, tmp_path: Path):
+    root = shutil.copytree(all_objects_dataset, tmp_path / "bad")
+    path, info = _info(root)
+    e = info["5"][2]
+    e["px_count_visib"] = e["px_count_all"] + 7  # more visible than the whole silhouette
+    info["10"][1]["bbox_obj"][1] += 8  # box shifted 8 px down
+    path.write_text(json.dumps(info))
+    report = check_dataset(root)
+    assert not report.ok
+    assert report.counts["px_count"] == 1 and report.counts["bbox_obj"] == 1
+    assert report.counts["visib_fract"] == 1  # the stored fraction no longer matches
+    by_check = {v.check: v for v in report.examples}
+    assert (by_check["px_count"].im_id, by_check["px_count"].gt_idx) == (5, 2)
+    assert (by_check["bbox_obj"].im_id, by_check["bbox_obj"].gt_idx) == (10, 1)
+    text = report.summary()
+    assert f'{path}["5"][2]' in text and f'{path}["10"][1]' in text
+    assert "px_count_visib" in by_check["px_count"].message
+    apart = float(re.search(r"\(([0-9.]+) px apart", by_check["bbox_obj"].message)[1])
+    assert 8 - BBOX_OBJ_TOL_PX <= apart <= 8 + BBOX_OBJ_TOL_PX
+    with pytest.raises(DatasetCheckError, match="bbox_obj"):
+        report.raise_if_failed()
+
+
+def test_check_bbox_visib_and_visib_fract(all_objects_dataset: Path, tmp_path: Path):
+    root = shutil.copytree(all_objects_dataset, tmp_path / "bad")
+    path, info = _info(root)
+    e = info["0"][0]
+    e["visib_fract"] = 1.0055
+    e["bbox_visib"] = [e["bbox_obj"][0] - 3, *e["bbox_obj"][1:]]  # starts left of bbox_obj
+    path.write_text(json.dumps(info))
+    report = check_dataset(root, splits=["train"])
+    assert report.counts == {"px_count": 0, "visib_fract": 1, "bbox_obj": 0, "bbox_visib": 1}
+    assert list(report.instances) == ["train"]
+
+
+def test_cli_check_reports_an_existing_root(all_objects_dataset: Path, tmp_path: Path, capsys):
+    assert synthetic.main(["--out", str(all_objects_dataset), "--check"]) == 0
+    assert ": ok" in capsys.readouterr().out
+    root = shutil.copytree(all_objects_dataset, tmp_path / "bad")
+    path, info = _info(root)
+    info["0"][0]["px_count_visib"] = info["0"][0]["px_count_all"] + 1
+    path.write_text(json.dumps(info))
+    assert synthetic.main(["--out", str(root), "--check"]) == 1
+    assert f'{path}["0"][0]' in capsys.readouterr().out
+
+
+def test_generate_refuses_bad_ground_truth(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    real = _render.render_frame
+
+    def shifted(*args, **kwargs):
+        out = real(*args, **kwargs)
+        out.bbox_obj[:, 0] += 8
+        return out
+
+    monkeypatch.setattr(_render, "render_frame", shifted)
+    cfg = _all_objects(train_scenes=1, val_scenes=1, test_videos=1, test_frames=1)
+    with pytest.raises(DatasetCheckError, match=r"scene_gt_info.json.*bbox_obj"):
+        generate(tmp_path / "ds", cfg, progress=False)
+    assert list(tmp_path.iterdir()) == []
 
 
 def _render_one(obj_id: int, R: np.ndarray, t: np.ndarray) -> _render.RenderOutput:

@@ -25,7 +25,11 @@ video, kept near the image centre, so it is never occluded (it may touch the bor
 Command line::
 
     python -m swifttrack.data.synthetic --out DIR [--preset tiny|default] [--seed N]
-        [--video-frames N] [--stats]
+        [--video-frames N] [--stats] [--check]
+
+Every generation ends with a self-check of the written ground truth against the model
+PLYs (:func:`~swifttrack.data._check.check_dataset`); ``--check`` prints its report, and
+on an existing ``--out`` (without ``--overwrite``) checks that dataset instead.
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from swifttrack.data import _render
+from swifttrack.data._check import check_dataset
 from swifttrack.data.bop import (
     BopDataset,
     SceneWriter,
@@ -487,7 +492,9 @@ def generate(
     """Generates the synthetic dataset as a BOP dataset.
 
     Writes into a temporary sibling directory and renames it to ``out_dir`` at the end, so
-    an interrupted generation never leaves a complete-looking dataset.
+    an interrupted generation never leaves a complete-looking dataset. Before the rename,
+    :func:`~swifttrack.data._check.check_dataset` reads back what was written and checks
+    every instance's counts, visible fraction and boxes against the model PLYs.
 
     Args:
         out_dir: Dataset root to create.
@@ -497,6 +504,9 @@ def generate(
 
     Returns:
         ``out_dir``.
+
+    Raises:
+        DatasetCheckError: If the self-check fails (nothing is left behind).
     """
     out_dir = Path(out_dir)
     if out_dir.exists() and not overwrite:
@@ -545,6 +555,7 @@ def generate(
             "config_hash": config_hash(cfg),
         }
         (tmp / "dataset_info.json").write_text(json.dumps(info, indent=2, sort_keys=True))
+        check_dataset(tmp).raise_if_failed()  # ground truth vs the written PLYs
         if out_dir.exists():
             trash = out_dir.parent / f".{out_dir.name}.old-{uuid.uuid4().hex[:8]}"
             os.rename(out_dir, trash)
@@ -679,8 +690,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=None, help="processes (0 = all cores)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     ap.add_argument("--stats", action="store_true", help="print dataset statistics")
+    ap.add_argument(
+        "--check",
+        action="store_true",
+        help="print the ground-truth self-check's report (an existing --out without "
+        "--overwrite is checked, not generated; exit status 1 if it fails)",
+    )
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if args.check and args.out.exists() and not args.overwrite:
+        return _print_check(args.out)
     overrides: dict[str, Any] = {}
     if args.seed is not None:
         overrides["seed"] = args.seed
@@ -696,7 +715,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"generated {args.out} ({n} frames) in {dt:.1f} s = {n / dt:.1f} frames/s")
     if args.stats:
         print(json.dumps(dataset_stats(args.out), indent=2))
-    return 0
+    return _print_check(args.out) if args.check else 0
+
+
+def _print_check(root: Path) -> int:
+    """Prints :func:`check_dataset`'s report on ``root``; 0 if it passed, else 1."""
+    report = check_dataset(root)
+    print(report.summary())
+    return 0 if report.ok else 1
 
 
 if __name__ == "__main__":
