@@ -95,6 +95,13 @@ def test_check_bbox_visib_and_visib_fract(all_objects_dataset: Path, tmp_path: P
     assert list(report.instances) == ["train"]
 
 
+def test_check_skips_scenes_without_gt_info(all_objects_dataset: Path, tmp_path: Path):
+    root = shutil.copytree(all_objects_dataset, tmp_path / "no_info")
+    (root / "train" / "000002" / "scene_gt_info.json").unlink()
+    report = check_dataset(root, splits=["train"])
+    assert report.ok and report.instances == {"train": 2 * 3 * 7}
+
+
 def test_cli_check_reports_an_existing_root(all_objects_dataset: Path, tmp_path: Path, capsys):
     assert synthetic.main(["--out", str(all_objects_dataset), "--check"]) == 0
     assert ": ok" in capsys.readouterr().out

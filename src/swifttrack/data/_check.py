@@ -283,8 +283,12 @@ def check_dataset(
     kept = dict.fromkeys(CHECKS, 0)
     for split in _splits(root) if splits is None else splits:
         ds = BopDataset.open(root, split, load_points=False)
-        report.instances[split] = sum(s.num_instances for s in ds.scenes)
+        report.instances[split] = 0
         for s in ds.scenes:
+            if not (s.scene_dir / "scene_gt_info.json").is_file():
+                log.warning("%s: no scene_gt_info.json, nothing to check.", s.scene_dir)
+                continue
+            report.instances[split] += s.num_instances
             found = _count_checks(s)
             bad, msgs, unchecked = _bbox_obj_checks(s, hulls, bbox_tol_px)
             found["bbox_obj"] = (bad, msgs)
@@ -298,7 +302,7 @@ def check_dataset(
                     kept[check] += 1
     report.examples.sort(key=lambda v: CHECKS.index(v.check))
     report.seconds = time.perf_counter() - t0
-    log.info("%s", report.summary())
+    log.info("%s", report.summary().split("\n", 1)[0])
     return report
 
 
