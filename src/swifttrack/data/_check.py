@@ -45,8 +45,9 @@ log = logging.getLogger(__name__)
 
 #: The checks, in report order (one list: the report, the errors and the tests use it).
 CHECKS = ("px_count", "visib_fract", "bbox_obj", "bbox_visib")
-#: Default tolerance between bbox_obj and the projected PLY box, px per side.
-BBOX_OBJ_TOL_PX = 1.5
+#: Default tolerance between bbox_obj and the projected PLY box, px per side: a raster
+#: box lies within half a pixel (plus the 1/16 px fixed-point rounding) of the projection.
+BBOX_OBJ_TOL_PX = 1.0
 #: Tolerance between visib_fract and px_count_visib / px_count_all (writers round it).
 VISIB_FRACT_TOL = 1e-5
 _MIN_DEPTH_MM = 1e-3
