@@ -153,6 +153,63 @@ def test_distributions_ask_tell_without_objective() -> None:
     assert len(study.get_trials(states=(TrialState.COMPLETE,))) == 10
 
 
+def _sweeper(sampler: dict, **kw: object):
+    from hydra_plugins.swifttrack_sweeper.sweeper import SwiftTrackOptunaSweeper
+
+    args = dict(
+        sampler=sampler,
+        direction="minimize",
+        storage=None,
+        study_name="toy",
+        n_trials=6,
+        n_jobs=1,
+        max_failure_rate=0.5,
+        pruner=None,
+        params=None,
+        custom_search_space=None,
+        heartbeat_interval=60,
+        grace_period=180,
+        poll_interval=0.1,
+        sweep_dir=None,
+        mlflow_parent=False,
+        mlflow_experiment=None,
+        mlflow_tracking_uri="",
+    )
+    args.update(kw)
+    return SwiftTrackOptunaSweeper(**args)
+
+
+def _restarted_draws(storage: str, target: str, n: int) -> dict[int, tuple]:
+    """``n`` trials, each asked by a fresh sampler (a restarted or cooperating process)."""
+    space = _space(theta="interval(0.01, 0.99)", k="int(interval(1, 1000))")
+    sweeper = _sweeper({"_target_": target, "seed": 0})
+    optuna.create_study(study_name="toy", storage=storage)
+    draws = {}
+    for _ in range(n):
+        study = optuna.load_study(
+            study_name="toy", storage=storage, sampler=sweeper._make_sampler(space)
+        )
+        trial = study.ask(fixed_distributions=space.distributions)
+        study.tell(trial, trial.params["theta"])
+        draws[trial.number] = (trial.params["theta"], trial.params["k"])
+    return draws
+
+
+@pytest.mark.parametrize(
+    "target",
+    [
+        "optuna.samplers.TPESampler",
+        "optuna.samplers.RandomSampler",
+        "optuna.samplers.NSGAIISampler",
+    ],
+)
+def test_restarted_seeded_sampler_draws_distinct_reproducible_points(tmp_path, target) -> None:
+    first = _restarted_draws(f"sqlite:///{tmp_path}/a.db", target, 6)
+    assert len(set(first.values())) == 6, first
+    # The same experiment again: the same point per trial number.
+    assert _restarted_draws(f"sqlite:///{tmp_path}/b.db", target, 6) == first
+
+
 # ----------------------------------------------------------------------------- job side
 
 

@@ -22,6 +22,7 @@ from hydra.core.utils import JobReturn, JobStatus
 from hydra.plugins.launcher import Launcher
 from hydra.plugins.sweeper import Sweeper
 from hydra.types import HydraContext, TaskFunction
+from hydra_plugins.swifttrack_sweeper.sampler import seeded_per_trial
 from hydra_plugins.swifttrack_sweeper.search_space import (
     SearchSpace,
     SearchSpaceError,
@@ -399,7 +400,8 @@ class SwiftTrackOptunaSweeper(Sweeper):
         target = str(cfg.get("_target_", ""))
         if target.endswith("GridSampler") and "search_space" not in cfg:
             cfg["search_space"] = _grid_from_space(space)
-        return instantiate(cfg)
+        # Every sweep process builds its own sampler: a seeded one draws per (seed, trial number).
+        return seeded_per_trial(instantiate(cfg), cfg.get("seed"))
 
     def _name_metrics(self, study: optuna.Study) -> None:
         """Name the study's objectives after the task's ``objective`` key (a swept fixed
