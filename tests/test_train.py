@@ -125,9 +125,39 @@ def test_input_size_the_backbone_cannot_take(tiny_dataset, out_dir):
     assert not (out_dir / "mlflow.db").exists()  # failed before any run was started
 
 
-def test_smoke_training_logs_everything(tiny_dataset, out_dir):
-    from swifttrack.training.run import train
+def test_run_names_tell_runs_apart(tiny_dataset):
+    from types import SimpleNamespace
 
+    from swifttrack.training.run import run_name
+
+    names = {
+        run_name(_cfg(tiny_dataset, f"backbone={b}", "seed=0")) for b in ("vgg16", "lightflow")
+    }
+    assert len(names) == 2
+    row = _cfg(tiny_dataset, "seed=1", "+tags.table='4.3'", "+tags.row=ess_0.5")
+    assert run_name(row) == "table4.3-ess_0.5-s1"
+    trial = SimpleNamespace(study_name="essential_theta", number=4)
+    assert run_name(_cfg(tiny_dataset), trial) == "essential_theta-t4"
+    assert run_name(_cfg(tiny_dataset, "logger.run_name=mine"), trial) == "mine"
+
+
+def test_repeated_run_name_gets_a_suffix(tmp_path):
+    from swifttrack.training.tracking_store import init_store, unique_run_name
+
+    client, exp_id = init_store(f"sqlite:///{tmp_path}/mlflow.db", "e", tmp_path / "outputs")
+    assert unique_run_name(client, exp_id, "vgg16-s0") == "vgg16-s0"
+    client.create_run(exp_id, run_name="vgg16-s0")
+    client.create_run(exp_id, run_name="vgg16-s0-2")
+    assert unique_run_name(client, exp_id, "vgg16-s0") == "vgg16-s0-3"
+
+
+def test_smoke_training_logs_everything(tiny_dataset, out_dir, tmp_path, monkeypatch):
+    from swifttrack.training.run import train
+    from swifttrack.training.tracking_store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG
+
+    cwd = tmp_path / "elsewhere"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)  # artifacts go under outputs/, whatever the working directory
     cfg = _cfg(tiny_dataset)
     value = train(cfg)
     assert isinstance(value, float) and value == value
@@ -161,6 +191,13 @@ def test_smoke_training_logs_everything(tiny_dataset, out_dir):
     assert len(client.get_metric_history(run.info.run_id, "val_loss")) == 2
     arts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert "config_resolved.yaml" in arts and "model" in arts
+    assert not list(cwd.iterdir())  # no ./mlruns
+    exp = client.get_experiment(run.info.experiment_id)
+    assert exp.artifact_location == (out_dir / "mlartifacts" / "swifttrack").as_uri()
+    assert list((out_dir / "mlartifacts" / "swifttrack").rglob("config_resolved.yaml"))
+    # Opens as a model-training experiment (runs table), not MLflow 3's GenAI view.
+    assert exp.tags[EXPERIMENT_KIND_TAG] == EXPERIMENT_KIND
+    assert run.info.run_name == f"lightflow-essential-{cfg.balancer.name}-s{cfg.seed}"
 
 
 def test_nan_loss_marks_run_failed_and_keeps_its_logs(tiny_dataset, out_dir, monkeypatch):
@@ -209,6 +246,8 @@ def test_multirun_over_backbones_leaves_three_runs(tiny_dataset, tmp_path):
     _, runs = _runs(tmp_path / "out")
     assert sorted(r.data.tags["backbone"] for r in runs) == ["flownets", "lightflow", "vgg16"]
     assert all(r.info.status == "FINISHED" for r in runs)
+    assert len({r.info.run_name for r in runs}) == 3  # same seed, distinct names
+    assert not (tmp_path / "mlruns").exists()
     cfgs = list((tmp_path / "out" / "multirun").rglob("config_resolved.yaml"))
     assert len(cfgs) == 3
     assert OmegaConf.load(cfgs[0]).trainer.max_epochs == 2

@@ -192,6 +192,28 @@ def _output_dir(cfg: DictConfig) -> Path:
         return out
 
 
+def run_name(cfg: DictConfig, reporter: Any = None) -> str:
+    """The MLflow run's name: ``logger.run_name`` if set, else what tells the run apart.
+
+    A study trial is ``<study>-t<number>``, a table row ``table<table>-<row>-s<seed>``
+    (``tags.table`` / ``tags.row`` of ``sweeps/``), any other run
+    ``<backbone>-<loss>-<balancer>-s<seed>``. MLflow's own random names would all be equal:
+    ``seed_everything`` seeds the generator it draws them from.
+
+    Args:
+        cfg: the composed config.
+        reporter: the run's ``TrialReporter`` inside a study, else None.
+    """
+    if cfg.logger.get("run_name"):
+        return str(cfg.logger.run_name)
+    if reporter is not None:
+        return f"{reporter.study_name}-t{reporter.number}"
+    tags = cfg.get("tags") or {}
+    if tags.get("table") is not None and tags.get("row") is not None:
+        return f"table{tags.table}-{tags.row}-s{cfg.seed}"
+    return f"{cfg.backbone.name}-{cfg.loss.name}-{cfg.balancer.name}-s{cfg.seed}"
+
+
 def _on_sigterm(signum, frame):  # pragma: no cover - exercised by the soak benchmark
     raise RunKilled(f"received signal {signum}")
 
@@ -213,7 +235,7 @@ def train(cfg: DictConfig) -> float | list[float]:
     from swifttrack.models import model_summary
     from swifttrack.training.callbacks import MlflowEpochLogger
     from swifttrack.training.module import SwiftTrackModule
-    from swifttrack.training.tracking_store import RunLogger, init_store
+    from swifttrack.training.tracking_store import RunLogger, init_store, unique_run_name
     from swifttrack.training.trial import TrialReporter
 
     validate(cfg)
@@ -226,7 +248,9 @@ def train(cfg: DictConfig) -> float | list[float]:
     out_dir = _output_dir(cfg)
     reporter = TrialReporter.from_config(cfg)
 
-    client, exp_id = init_store(cfg.logger.tracking_uri, cfg.logger.experiment)
+    client, exp_id = init_store(
+        cfg.logger.tracking_uri, cfg.logger.experiment, Path(cfg.paths.output_dir)
+    )
     tags = {k: str(cfg[k].name) if k != "input_size" else str(cfg.input_size) for k in TAG_KEYS}
     tags.update(
         seed=str(cfg.seed),
@@ -240,7 +264,7 @@ def train(cfg: DictConfig) -> float | list[float]:
     run = RunLogger.start(
         client,
         exp_id,
-        cfg.logger.run_name,
+        unique_run_name(client, exp_id, run_name(cfg, reporter)),
         tags,
         parent_run_id=reporter.mlflow_parent_run_id if reporter else None,
     )

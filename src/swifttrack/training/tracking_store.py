@@ -67,34 +67,112 @@ def _store_lock(uri: str) -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-def init_store(tracking_uri: str, experiment: str):
+#: Experiment tag from which the MLflow 3 UI picks an experiment's view; without it an empty
+#: experiment opens in the GenAI view ("send your first trace") and runs under "Evaluations".
+EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
+#: The tag's value for model training: the experiment opens on its runs table.
+EXPERIMENT_KIND = "custom_model_development"
+#: Folder of the experiments' artifacts under the outputs folder: ``<outputs>/mlartifacts/<exp>``.
+ARTIFACTS_DIR = "mlartifacts"
+#: Tracking URI schemes whose server chooses where artifacts go (no client-side location).
+_SERVER_SCHEMES = ("http://", "https://", "databricks")
+
+
+def artifact_location(tracking_uri: str, experiment: str, output_dir: Path | None) -> str | None:
+    """The ``file://`` URI of an experiment's artifacts, or None where the server decides.
+
+    Args:
+        tracking_uri: MLflow tracking URI.
+        experiment: experiment name (one folder under ``<output_dir>/mlartifacts``).
+        output_dir: the outputs folder (``paths.output_dir``); None: beside a SQLite store's
+            file, else MLflow's default (``./mlruns`` of the working directory).
+    """
+    if tracking_uri.startswith(_SERVER_SCHEMES):
+        return None
+    if output_dir is None:
+        db = _sqlite_path(tracking_uri)
+        if db is None:
+            return None
+        output_dir = db.parent
+    folder = experiment.replace("/", "_").replace("\\", "_")
+    return (Path(output_dir).absolute() / ARTIFACTS_DIR / folder).as_uri()
+
+
+def _get_or_create_experiment(client, experiment: str, location: str | None) -> str:
+    exp = retry_call(client.get_experiment_by_name, experiment)
+    if exp is not None:
+        return exp.experiment_id
+    try:
+        return client.create_experiment(
+            experiment,
+            artifact_location=location,
+            tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND},
+        )
+    except Exception:  # created meanwhile by another host on a server store
+        exp = retry_call(client.get_experiment_by_name, experiment)
+        if exp is None:
+            raise
+        return exp.experiment_id
+
+
+def _check_experiment(client, exp_id: str, location: str | None) -> None:
+    """Tag an older experiment as model training; warn when its artifacts live elsewhere."""
+    exp = retry_call(client.get_experiment, exp_id)
+    if EXPERIMENT_KIND_TAG not in exp.tags:
+        retry_call(client.set_experiment_tag, exp_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
+    if location is not None and exp.artifact_location.rstrip("/") != location.rstrip("/"):
+        log.warning(
+            "MLflow experiment %r (id %s) keeps its artifacts at %s, not %s: it was created "
+            "before, or by another outputs folder; runs still log there.",
+            exp.name,
+            exp_id,
+            exp.artifact_location,
+            location,
+        )
+
+
+def init_store(tracking_uri: str, experiment: str, output_dir: Path | None = None):
     """Create the store (once) and the experiment; return ``(client, experiment_id)``.
+
+    A new experiment keeps its artifacts under ``<output_dir>/mlartifacts/<experiment>``
+    (local stores; a server chooses its own) and is tagged as model training, so the MLflow
+    UI opens it on its runs table.
 
     Args:
         tracking_uri: MLflow tracking URI (``sqlite:///...``, ``http://...``, a folder).
         experiment: experiment name.
+        output_dir: the outputs folder (``paths.output_dir``); see :func:`artifact_location`.
     """
     import mlflow
     from mlflow.tracking import MlflowClient
 
+    location = artifact_location(tracking_uri, experiment, output_dir)
     with _store_lock(tracking_uri):
         mlflow.set_tracking_uri(tracking_uri)
         client = MlflowClient(tracking_uri=tracking_uri)
-        exp = retry_call(client.get_experiment_by_name, experiment)
-        if exp is None:
-            try:
-                exp_id = client.create_experiment(experiment)
-            except Exception:  # created meanwhile by another host on a server store
-                exp = retry_call(client.get_experiment_by_name, experiment)
-                if exp is None:
-                    raise
-                exp_id = exp.experiment_id
-        else:
-            exp_id = exp.experiment_id
+        exp_id = _get_or_create_experiment(client, experiment, location)
+        _check_experiment(client, exp_id, location)
     log.info(
         "MLflow store %s, experiment %r (id %s)", mask_secrets(tracking_uri), experiment, exp_id
     )
     return client, exp_id
+
+
+def unique_run_name(client, experiment_id: str, name: str) -> str:
+    """``name``, or ``name-2``, ``name-3``... when the experiment has a run of that name."""
+    runs = retry_call(
+        client.search_runs,
+        [experiment_id],
+        filter_string=f"attributes.run_name LIKE '{name.replace(chr(39), '')}%'",
+        max_results=5000,
+    )
+    taken = {r.info.run_name for r in runs}
+    if name not in taken:
+        return name
+    n = 2
+    while f"{name}-{n}" in taken:
+        n += 1
+    return f"{name}-{n}"
 
 
 class RunLogger:
