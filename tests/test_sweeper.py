@@ -66,6 +66,22 @@ def _load(tmp_path: Path, name: str = "toy") -> optuna.Study:
     return optuna.load_study(study_name=name, storage=f"sqlite:///{tmp_path}/optuna.db")
 
 
+def _parent_overrides(tmp_path: Path) -> tuple[str, ...]:
+    """Sweep overrides that give the study a parent MLflow run in ``tmp_path/mlflow.db``."""
+    return (
+        "hydra.sweeper.mlflow_parent=true",
+        f"hydra.sweeper.mlflow_tracking_uri='sqlite:///{tmp_path}/mlflow.db'",
+        "hydra.sweeper.mlflow_experiment=toy_exp",
+    )
+
+
+def _parent_run(tmp_path: Path):
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
+    return client, client.get_run(_load(tmp_path).user_attrs["mlflow_parent_run_id"])
+
+
 def _free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -303,10 +319,14 @@ def test_raise_counts_as_fail_and_failure_rate_stops_sweep(tmp_path: Path) -> No
         "hydra.sweeper.max_failure_rate=0.3",
         "raise_on=0",
         "nan_on=1",
+        *_parent_overrides(tmp_path),
         check=False,
     )
     assert proc.returncode != 0
     assert "max_failure_rate=0.3" in proc.stderr
+    _, parent = _parent_run(tmp_path)
+    assert parent.info.status == "FAILED"
+    assert "max_failure_rate=0.3" in parent.data.tags["failure_reason"]
     trials = _load(tmp_path).get_trials()
     assert len(trials) < 6
     assert trials[0].state == TrialState.FAIL
@@ -388,11 +408,19 @@ def test_multi_objective_writes_pareto_front(tmp_path: Path) -> None:
         "multi=true",
         "epochs=1",
         "hydra.sweeper.direction=[minimize,maximize]",
+        *_parent_overrides(tmp_path),
     )
     study = _load(tmp_path)
     assert len(study.directions) == 2
     front = OmegaConf.load(tmp_path / "multirun" / "toy" / "pareto_front.yaml")
     assert {r.number for r in front.trials} == {t.number for t in study.best_trials}
+    # The parent run carries the front as a table and its size as a metric.
+    client, parent = _parent_run(tmp_path)
+    assert parent.data.metrics["pareto_front/size"] == len(study.best_trials)
+    csv_path = client.download_artifacts(parent.info.run_id, "pareto_front.csv", str(tmp_path))
+    rows = Path(csv_path).read_text().splitlines()
+    assert rows[0] == "number,value_0,value_1,params.x,params.y"
+    assert len(rows) == 1 + len(study.best_trials)
 
 
 @pytest.mark.slow
@@ -453,6 +481,16 @@ def test_mlflow_parent_run_created_once_and_passed_to_jobs(tmp_path: Path) -> No
     run = client.get_run(run_id)
     assert run.info.run_name == "toy"
     assert client.get_experiment(run.info.experiment_id).name == "toy_exp"
+    # Settings as params; the best value and params as the study goes.
+    assert run.info.status == "FINISHED"
+    assert run.data.params["sampler"] == "optuna.samplers.RandomSampler"
+    assert "space/x" in run.data.params
+    best = study.best_trial
+    assert run.data.metrics["best/value"] == pytest.approx(best.value)
+    assert run.data.metrics["best/x"] == pytest.approx(best.params["x"])
+    assert run.data.metrics["trials/complete"] == 2
+    history = client.get_metric_history(run_id, "best/value")
+    assert [h.step for h in history] == [1, 2]
     # A resumed (bigger) study reuses the parent run.
     _run_sweep(tmp_path, "hydra.sweeper.n_trials=3", *mlflow_overrides)
     study = _load(tmp_path)

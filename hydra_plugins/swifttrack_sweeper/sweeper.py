@@ -22,6 +22,7 @@ from hydra.core.utils import JobReturn, JobStatus
 from hydra.plugins.launcher import Launcher
 from hydra.plugins.sweeper import Sweeper
 from hydra.types import HydraContext, TaskFunction
+from hydra_plugins.swifttrack_sweeper import parent_run
 from hydra_plugins.swifttrack_sweeper.sampler import seeded_per_trial
 from hydra_plugins.swifttrack_sweeper.search_space import (
     SearchSpace,
@@ -487,7 +488,33 @@ class SwiftTrackOptunaSweeper(Sweeper):
         )
         return ahead >= self.n_trials
 
-    def _mlflow_parent_run_id(self, study: optuna.Study, created: bool) -> tuple[str, str]:
+    def _output_dir(self) -> Path | None:
+        """The task's ``paths.output_dir`` (experiment artifacts go under it), if it has one."""
+        assert self.config is not None
+        try:
+            value = OmegaConf.select(self.config, "paths.output_dir")
+        except Exception:  # noqa: BLE001 - an app without the project's paths group
+            return None
+        return Path(str(value)) if value else None
+
+    def _settings(self, space: SearchSpace) -> dict[str, Any]:
+        """The study's fixed settings, logged once as params of its parent run."""
+        sampler = _to_container(self.sampler_cfg) or {}
+        pruner = _to_container(self.pruner_cfg) or {}
+        settings: dict[str, Any] = {
+            "study_name": self.study_name,
+            "directions": ",".join(self.directions),
+            "sampler": sampler.get("_target_", "optuna.samplers.TPESampler"),
+            "sampler_seed": sampler.get("seed"),
+            "pruner": pruner.get("_target_", "none"),
+        }
+        settings.update({f"space/{k}": str(d) for k, d in space.distributions.items()})
+        settings.update({f"fixed/{o.split('=', 1)[0]}": o.split("=", 1)[-1] for o in space.fixed})
+        return settings
+
+    def _mlflow_parent_run_id(
+        self, study: optuna.Study, created: bool, space: SearchSpace
+    ) -> tuple[str, str]:
         """Get or create the study's parent MLflow run; returns (run id, tracking URI).
 
         The process that created the study in the storage creates the parent run and
@@ -513,19 +540,10 @@ class SwiftTrackOptunaSweeper(Sweeper):
                     )
                     break
                 time.sleep(0.2)
-        from mlflow.exceptions import MlflowException
-        from mlflow.tracking import MlflowClient
+        from swifttrack.training.tracking_store import init_store, unique_run_name
 
-        client = MlflowClient(tracking_uri=uri)
         name = self.mlflow_experiment or self.study_name
-        experiment = client.get_experiment_by_name(name)
-        if experiment is not None:
-            experiment_id = experiment.experiment_id
-        else:
-            try:
-                experiment_id = client.create_experiment(name)
-            except MlflowException:  # Created by a cooperating process meanwhile.
-                experiment_id = client.get_experiment_by_name(name).experiment_id
+        client, experiment_id = init_store(uri, name, self._output_dir())
         runs = (
             []
             if created
@@ -543,13 +561,14 @@ class SwiftTrackOptunaSweeper(Sweeper):
         else:
             run_id = client.create_run(
                 experiment_id,
-                run_name=self.study_name,
+                run_name=unique_run_name(client, experiment_id, self.study_name),
                 tags={
                     "swifttrack.optuna_study": self.study_name,
                     "swifttrack.role": "optuna_parent",
                 },
             ).info.run_id
             log.info("Created MLflow parent run %s in experiment %r.", run_id, name)
+            parent_run.log_settings(uri, run_id, self._settings(space))
         study.set_user_attr(MLFLOW_PARENT_ATTR, run_id)
         return run_id, uri
 
@@ -671,7 +690,11 @@ class SwiftTrackOptunaSweeper(Sweeper):
             )
         study.set_user_attr(PRUNER_ATTR, _to_container(self.pruner_cfg))
         self._name_metrics(study)
-        mlflow = self._mlflow_parent_run_id(study, created) if self.mlflow_parent else ("", "")
+        mlflow = (
+            self._mlflow_parent_run_id(study, created, space) if self.mlflow_parent else ("", "")
+        )
+        if mlflow[0]:
+            parent_run.reopen(mlflow[1], mlflow[0])
 
         sweep_dir = self._sweep_dir()
         sweep_dir.mkdir(parents=True, exist_ok=True)
@@ -690,11 +713,14 @@ class SwiftTrackOptunaSweeper(Sweeper):
             self._run(study, space, custom_fn, storage_url, sweep_dir, mlflow, heartbeat)
             self._close_orphan_runs(study)
             if mlflow[0]:
-                from mlflow.tracking import MlflowClient
-
-                # The study total is reached: close the parent run (a resume reopens nothing,
+                # The study total is reached: close the parent run (a resume reopens it,
                 # MLflow accepts children of a finished parent).
-                MlflowClient(tracking_uri=mlflow[1]).set_terminated(mlflow[0], "FINISHED")
+                parent_run.end(mlflow[1], mlflow[0], "FINISHED")
+        except BaseException as err:
+            if mlflow[0]:
+                status = "FAILED" if isinstance(err, Exception) else "KILLED"
+                parent_run.end(mlflow[1], mlflow[0], status, f"{type(err).__name__}: {err}")
+            raise
         finally:
             heartbeat.stop()
             self._write_results(study, sweep_dir)
@@ -775,6 +801,8 @@ class SwiftTrackOptunaSweeper(Sweeper):
                     # Another process judged the trial stale (missed heartbeats) and
                     # re-enqueued it; its outcome here is dropped.
                     log.warning("Trial %d already finished elsewhere: %s", trial.number, exc)
+            if mlflow[0]:
+                parent_run.log_progress(mlflow[1], mlflow[0], study, sweep_dir)
 
     def _write_results(self, study: optuna.Study, sweep_dir: Path) -> None:
         tally = Tally(study.get_trials(deepcopy=False))
