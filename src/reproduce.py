@@ -39,6 +39,13 @@ def _run(name: str, cmd: list[str], log: list[tuple[str, float, int]]) -> int:
     return rc
 
 
+def _mlflow_url(outputs: Path) -> str:
+    """The runs table of the project's experiment in the MLflow UI (Model-training view)."""
+    from swifttrack.training.tracking_store import ui_url
+
+    return ui_url(f"sqlite:///{outputs / 'mlflow.db'}", "swifttrack")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--full", action="store_true", help="3 seeds, default training budget")
@@ -102,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         f"MLflow runs:     mlflow ui --backend-store-uri sqlite:///{outputs / 'mlflow.db'}"
         " --host 127.0.0.1"
     )
+    print(f"                 then open {_mlflow_url(outputs)}")
     return 0 if all(rc == 0 for _, _, rc in log) else 1
 
 

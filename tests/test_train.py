@@ -151,6 +151,20 @@ def test_repeated_run_name_gets_a_suffix(tmp_path):
     assert unique_run_name(client, exp_id, "vgg16-s0") == "vgg16-s0-3"
 
 
+def test_ui_url_opens_the_runs_table_in_the_training_view(tmp_path):
+    from swifttrack.training.tracking_store import init_store, ui_url
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    assert ui_url(f"sqlite:///{tmp_path}/none.db", "e").endswith(
+        "/#/experiments?workflowType=machine_learning"
+    )
+    assert not (tmp_path / "none.db").exists()
+    _, exp_id = init_store(uri, "e", tmp_path / "outputs")
+    assert ui_url(uri, "e", "http://h:1/") == (
+        f"http://h:1/#/experiments/{exp_id}/runs?workflowType=machine_learning"
+    )
+
+
 def test_smoke_training_logs_everything(tiny_dataset, out_dir, tmp_path, monkeypatch):
     from swifttrack.training.run import train
     from swifttrack.training.tracking_store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG

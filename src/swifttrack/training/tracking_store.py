@@ -72,6 +72,9 @@ def _store_lock(uri: str) -> Iterator[None]:
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
 #: The tag's value for model training: the experiment opens on its runs table.
 EXPERIMENT_KIND = "custom_model_development"
+#: Query of the MLflow 3 UI's Model-training view: its GenAI / Model training switch is a
+#: setting of the browser (``workflowType``, default GenAI) that the experiment tag does not move.
+UI_TRAINING_VIEW = "workflowType=machine_learning"
 #: Folder of the experiments' artifacts under the outputs folder: ``<outputs>/mlartifacts/<exp>``.
 ARTIFACTS_DIR = "mlartifacts"
 #: Tracking URI schemes whose server chooses where artifacts go (no client-side location).
@@ -156,6 +159,27 @@ def init_store(tracking_uri: str, experiment: str, output_dir: Path | None = Non
         "MLflow store %s, experiment %r (id %s)", mask_secrets(tracking_uri), experiment, exp_id
     )
     return client, exp_id
+
+
+def ui_url(tracking_uri: str, experiment: str, base: str = "http://127.0.0.1:5000") -> str:
+    """Address of ``experiment``'s runs table in the MLflow UI at ``base`` (Model-training view).
+
+    Falls back to the experiment list when the store has no such experiment (yet).
+    """
+    from mlflow.tracking import MlflowClient
+
+    base = base.rstrip("/")
+    db = _sqlite_path(tracking_uri)
+    if db is not None and not db.exists():  # opening it would create an empty store
+        return f"{base}/#/experiments?{UI_TRAINING_VIEW}"
+    try:
+        exp = MlflowClient(tracking_uri=tracking_uri).get_experiment_by_name(experiment)
+    except Exception as err:  # noqa: BLE001 - an address to print, never a reason to fail
+        log.warning("MLflow store %s: %s", mask_secrets(tracking_uri), err)
+        exp = None
+    if exp is None:
+        return f"{base}/#/experiments?{UI_TRAINING_VIEW}"
+    return f"{base}/#/experiments/{exp.experiment_id}/runs?{UI_TRAINING_VIEW}"
 
 
 def unique_run_name(client, experiment_id: str, name: str) -> str:
