@@ -218,8 +218,18 @@ def test_essential_theta_study_end_to_end(tiny_dataset, tmp_path, env):
         assert int(tags["optuna_trial"]) == t.number  # run -> trial
         assert tags["mlflow.parentRunId"] == parent_id
         assert run.info.status == "FINISHED"
+        assert run.info.run_name == f"essential_theta-t{t.number}"
         assert float(run.data.params["loss.theta"]) == pytest.approx(t.params["loss.theta"])
         assert t.value == pytest.approx(run.data.metrics["d10f/add"])
+        assert run.info.artifact_uri.startswith((tmp_path / "out" / "mlartifacts").as_uri())
+    # The parent run: the study's name, its best value and params so far.
+    assert parent.info.run_name == "essential_theta"
+    assert parent.data.metrics["best/d10f/add"] == pytest.approx(study.best_value)
+    assert parent.data.metrics["best/loss.theta"] == pytest.approx(study.best_params["loss.theta"])
+    assert parent.data.params["space/loss.theta"].startswith("FloatDistribution")
+    # Seeded TPE: three distinct draws (restarted processes included).
+    assert len({t.params["loss.theta"] for t in trials}) == 3
+    assert not (tmp_path / "mlruns").exists()
     best = yaml.safe_load(
         next((tmp_path / "out" / "multirun").rglob("essential_theta/best.yaml")).read_text()
     )

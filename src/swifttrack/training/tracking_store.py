@@ -67,8 +67,8 @@ def _store_lock(uri: str) -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-#: Experiment tag from which the MLflow 3 UI picks an experiment's view; without it an empty
-#: experiment opens in the GenAI view ("send your first trace") and runs under "Evaluations".
+#: Experiment tag of the kind of an experiment (GenAI or model training) in MLflow 3; without
+#: it the UI guesses one from the experiment's runs and traces and may write it back.
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
 #: The tag's value for model training: the experiment opens on its runs table.
 EXPERIMENT_KIND = "custom_model_development"
