@@ -151,6 +151,20 @@ def test_repeated_run_name_gets_a_suffix(tmp_path):
     assert unique_run_name(client, exp_id, "vgg16-s0") == "vgg16-s0-3"
 
 
+def test_older_experiment_is_tagged_and_its_other_location_warned(tmp_path, caplog):
+    from mlflow.tracking import MlflowClient
+
+    from swifttrack.training.tracking_store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG, init_store
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    old = MlflowClient(tracking_uri=uri).create_experiment("e", artifact_location=str(tmp_path))
+    with caplog.at_level("WARNING", logger="swifttrack.training.tracking_store"):
+        client, exp_id = init_store(uri, "e", tmp_path / "outputs")
+    assert exp_id == old
+    assert client.get_experiment(exp_id).tags[EXPERIMENT_KIND_TAG] == EXPERIMENT_KIND
+    assert "keeps its artifacts at" in caplog.text and "mlartifacts" in caplog.text
+
+
 def test_ui_url_opens_the_runs_table_in_the_training_view(tmp_path):
     from swifttrack.training.tracking_store import init_store, ui_url
 
