@@ -66,6 +66,22 @@ def _load(tmp_path: Path, name: str = "toy") -> optuna.Study:
     return optuna.load_study(study_name=name, storage=f"sqlite:///{tmp_path}/optuna.db")
 
 
+def _parent_overrides(tmp_path: Path) -> tuple[str, ...]:
+    """Sweep overrides that give the study a parent MLflow run in ``tmp_path/mlflow.db``."""
+    return (
+        "hydra.sweeper.mlflow_parent=true",
+        f"hydra.sweeper.mlflow_tracking_uri='sqlite:///{tmp_path}/mlflow.db'",
+        "hydra.sweeper.mlflow_experiment=toy_exp",
+    )
+
+
+def _parent_run(tmp_path: Path):
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
+    return client, client.get_run(_load(tmp_path).user_attrs["mlflow_parent_run_id"])
+
+
 def _free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -151,6 +167,63 @@ def test_distributions_ask_tell_without_objective() -> None:
         assert trial.params["k"] in {0, 5}
         study.tell(trial, trial.params["x"] ** 2)
     assert len(study.get_trials(states=(TrialState.COMPLETE,))) == 10
+
+
+def _sweeper(sampler: dict, **kw: object):
+    from hydra_plugins.swifttrack_sweeper.sweeper import SwiftTrackOptunaSweeper
+
+    args = dict(
+        sampler=sampler,
+        direction="minimize",
+        storage=None,
+        study_name="toy",
+        n_trials=6,
+        n_jobs=1,
+        max_failure_rate=0.5,
+        pruner=None,
+        params=None,
+        custom_search_space=None,
+        heartbeat_interval=60,
+        grace_period=180,
+        poll_interval=0.1,
+        sweep_dir=None,
+        mlflow_parent=False,
+        mlflow_experiment=None,
+        mlflow_tracking_uri="",
+    )
+    args.update(kw)
+    return SwiftTrackOptunaSweeper(**args)
+
+
+def _restarted_draws(storage: str, target: str, n: int) -> dict[int, tuple]:
+    """``n`` trials, each asked by a fresh sampler (a restarted or cooperating process)."""
+    space = _space(theta="interval(0.01, 0.99)", k="int(interval(1, 1000))")
+    sweeper = _sweeper({"_target_": target, "seed": 0})
+    optuna.create_study(study_name="toy", storage=storage)
+    draws = {}
+    for _ in range(n):
+        study = optuna.load_study(
+            study_name="toy", storage=storage, sampler=sweeper._make_sampler(space)
+        )
+        trial = study.ask(fixed_distributions=space.distributions)
+        study.tell(trial, trial.params["theta"])
+        draws[trial.number] = (trial.params["theta"], trial.params["k"])
+    return draws
+
+
+@pytest.mark.parametrize(
+    "target",
+    [
+        "optuna.samplers.TPESampler",
+        "optuna.samplers.RandomSampler",
+        "optuna.samplers.NSGAIISampler",
+    ],
+)
+def test_restarted_seeded_sampler_draws_distinct_reproducible_points(tmp_path, target) -> None:
+    first = _restarted_draws(f"sqlite:///{tmp_path}/a.db", target, 6)
+    assert len(set(first.values())) == 6, first
+    # The same experiment again: the same point per trial number.
+    assert _restarted_draws(f"sqlite:///{tmp_path}/b.db", target, 6) == first
 
 
 # ----------------------------------------------------------------------------- job side
@@ -246,10 +319,14 @@ def test_raise_counts_as_fail_and_failure_rate_stops_sweep(tmp_path: Path) -> No
         "hydra.sweeper.max_failure_rate=0.3",
         "raise_on=0",
         "nan_on=1",
+        *_parent_overrides(tmp_path),
         check=False,
     )
     assert proc.returncode != 0
     assert "max_failure_rate=0.3" in proc.stderr
+    _, parent = _parent_run(tmp_path)
+    assert parent.info.status == "FAILED"
+    assert "max_failure_rate=0.3" in parent.data.tags["failure_reason"]
     trials = _load(tmp_path).get_trials()
     assert len(trials) < 6
     assert trials[0].state == TrialState.FAIL
@@ -331,11 +408,19 @@ def test_multi_objective_writes_pareto_front(tmp_path: Path) -> None:
         "multi=true",
         "epochs=1",
         "hydra.sweeper.direction=[minimize,maximize]",
+        *_parent_overrides(tmp_path),
     )
     study = _load(tmp_path)
     assert len(study.directions) == 2
     front = OmegaConf.load(tmp_path / "multirun" / "toy" / "pareto_front.yaml")
     assert {r.number for r in front.trials} == {t.number for t in study.best_trials}
+    # The parent run carries the front as a table and its size as a metric.
+    client, parent = _parent_run(tmp_path)
+    assert parent.data.metrics["pareto_front/size"] == len(study.best_trials)
+    csv_path = client.download_artifacts(parent.info.run_id, "pareto_front.csv", str(tmp_path))
+    rows = Path(csv_path).read_text().splitlines()
+    assert rows[0] == "number,value_0,value_1,params.x,params.y"
+    assert len(rows) == 1 + len(study.best_trials)
 
 
 def test_naming_the_metrics_warns_nothing() -> None:
@@ -417,6 +502,16 @@ def test_mlflow_parent_run_created_once_and_passed_to_jobs(tmp_path: Path) -> No
     run = client.get_run(run_id)
     assert run.info.run_name == "toy"
     assert client.get_experiment(run.info.experiment_id).name == "toy_exp"
+    # Settings as params; the best value and params as the study goes.
+    assert run.info.status == "FINISHED"
+    assert run.data.params["sampler"] == "optuna.samplers.RandomSampler"
+    assert "space/x" in run.data.params
+    best = study.best_trial
+    assert run.data.metrics["best/value"] == pytest.approx(best.value)
+    assert run.data.metrics["best/x"] == pytest.approx(best.params["x"])
+    assert run.data.metrics["trials/complete"] == 2
+    history = client.get_metric_history(run_id, "best/value")
+    assert [h.step for h in history] == [1, 2]
     # A resumed (bigger) study reuses the parent run.
     _run_sweep(tmp_path, "hydra.sweeper.n_trials=3", *mlflow_overrides)
     study = _load(tmp_path)
