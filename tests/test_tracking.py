@@ -9,6 +9,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -36,6 +37,7 @@ from swifttrack.tracking import (
     track_video,
     write_bop_results,
 )
+from swifttrack.tracking.curve import error_vs_frames
 from swifttrack.tracking.pipeline import (
     CALIBRATION_PAIRS,
     make_predict,
@@ -403,6 +405,22 @@ def test_evaluate_videos_logs_the_protocol(tiny_dataset, model, tmp_path):
     assert res["video1/estimator_add"] > 0  # the object moves between updates
     kinds = {a for _, a in run.artifacts}
     assert kinds == {"strips", "propagation"}
+    # The error curve between updates: the per-frame rows bucketed by frames since update.
+    logged = {p.name: p for p, a in run.artifacts if a == "propagation"}
+    assert {"error_vs_frames.csv", "error_vs_frames.png"} <= set(logged)
+    curve = pd.read_csv(logged["error_vs_frames.csv"])
+    per_video = [pd.read_csv(p) for n, p in sorted(logged.items()) if n.endswith("_errors.csv")]
+    rows = pd.concat(per_video).to_dict("records")
+    want = error_vs_frames(rows, 10)
+    assert curve[["tracker", "frames_since_update", "n"]].equals(
+        want[["tracker", "frames_since_update", "n"]]
+    )
+    assert np.allclose(curve[["iou", "add"]], want[["iou", "add"]], atol=1e-5)
+    at0 = curve[curve.frames_since_update == 0]
+    assert np.allclose(at0["add"], at0["add"].iloc[0]) and len(at0) == 3  # all hold the estimate
+    sw = curve[curve.tracker == "swifttrack"].set_index("frames_since_update")
+    assert res["video/add_at_1"] == pytest.approx(sw.at[1, "add"], abs=1e-5)
+    assert "video/estimator_iou_at_1" in res and "video/add_at_10" not in res  # k < period
     strip = next(p for p, a in run.artifacts if a == "strips")
     assert cv2.imread(str(strip)).shape == (480 + LEGEND_H, 1280, 3)
     # With the estimator on every frame everything is exact.

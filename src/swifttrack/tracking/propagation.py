@@ -19,6 +19,11 @@ Three trackers run on the same loop over the same decoded frames:
 ``video/<metric>`` is the mean over videos. ``video<k>/lost`` is the fraction of frames
 on which SwiftTrack had lost the object (a lost frame counts IoU 0 and the frozen pose's
 ADD).
+
+The per-frame errors of every video, pooled, against the frames since the last update
+(:mod:`swifttrack.tracking.curve`) are the artifacts ``propagation/error_vs_frames.csv``
+and ``.png`` (SwiftTrack against hold), and ``video/{,estimator_}{iou,add}_at_<k>`` a few
+of their points.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ import numpy as np
 import torch
 
 from swifttrack.data.bop import BopDataset, BopScene
+from swifttrack.tracking.curve import at_frames, write_error_curve
 from swifttrack.tracking.estimators import OracleEstimator
 from swifttrack.tracking.pipeline import (
     STRIP_FRAMES,
@@ -105,9 +111,11 @@ def evaluate_videos(
     ``cfg.data.train_split`` for ``fast_w8a8``'s calibration crops.
 
     Logs ``video<k>/{iou,add,adds,lost}``, ``video<k>/estimator_{iou,add,adds}``,
-    ``video<k>/identity_{iou,add,adds}`` and the means over videos ``video/...``; artifacts:
+    ``video<k>/identity_{iou,add,adds}``, the means over videos ``video/...`` and
+    ``video/{,estimator_}{iou,add}_at_<k>`` (the curve's points); artifacts:
     ``strips/video<k>_strip.png`` (SwiftTrack, the first estimator frame and the next 7
-    propagated) and ``propagation/video<k>_errors.csv`` (per frame, all three trackers).
+    propagated), ``propagation/video<k>_errors.csv`` (per frame, all three trackers) and
+    ``propagation/error_vs_frames.{csv,png}`` (errors against frames since the update).
 
     Args:
         cfg: the training config.
@@ -143,6 +151,7 @@ def evaluate_videos(
     )  # fmt: skip
     folder = Path(out_dir) / "propagation"
     res: dict[str, float] = {}
+    all_rows: list[dict] = []
     for k, scene in enumerate(scenes, start=1):
         obj_ids = [int(o) for o in objects] if objects is not None else [followed[scene.scene_id]]
         trackers = [
@@ -163,6 +172,7 @@ def evaluate_videos(
                 res[f"video{k}/{prefix}{m}"] = summ[m]
             if name == "swifttrack":
                 res[f"video{k}/lost"] = summ["lost"]
+        all_rows.extend(rows)
         csv_path = write_rows_csv(folder / f"video{k}_errors.csv", rows)
         labels = strip_labels(tracks["swifttrack"], list(range(len(tiles))))  # frames 0..7
         strip_path = write_png(folder / f"video{k}_strip.png", strip_image(tiles, labels=labels))
@@ -181,6 +191,13 @@ def evaluate_videos(
             vals = [res[f"video{k}/{name}"] for k in range(1, len(scenes) + 1)]
             finite = [v for v in vals if not math.isnan(v)]
             res[f"video/{name}"] = float(np.mean(finite)) if finite else math.nan
+    if all_rows:
+        title = f"{len(scenes)} video(s), estimator every {period} frames"
+        curve, curve_csv, curve_png = write_error_curve(all_rows, period, folder, title)
+        res.update(at_frames(curve, {t: BASELINES[t] for t in ("swifttrack", "estimator")}))
+        if run is not None:
+            run.log_artifact(curve_csv, "propagation")
+            run.log_artifact(curve_png, "propagation")
     if run is not None and res:
         run.log_metrics(res)
     return res
