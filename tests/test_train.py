@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -187,7 +188,9 @@ def test_smoke_training_logs_everything(tiny_dataset, out_dir, tmp_path, monkeyp
     cwd = tmp_path / "elsewhere"
     cwd.mkdir()
     monkeypatch.chdir(cwd)  # artifacts go under outputs/, whatever the working directory
-    cfg = _cfg(tiny_dataset)
+    # A short video protocol (8 frames, estimator every 4) with its error curve.
+    video = ["evaluation.propagation=true", "evaluation.max_frames=8", "evaluation.period=4"]
+    cfg = _cfg(tiny_dataset, *video)
     value = train(cfg)
     assert isinstance(value, float) and value == value
     client, runs = _runs(out_dir)
@@ -220,6 +223,14 @@ def test_smoke_training_logs_everything(tiny_dataset, out_dir, tmp_path, monkeyp
     assert len(client.get_metric_history(run.info.run_id, "val_loss")) == 2
     arts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert "config_resolved.yaml" in arts and "model" in arts
+    prop = {a.path for a in client.list_artifacts(run.info.run_id, "propagation")}
+    assert {"propagation/error_vs_frames.csv", "propagation/error_vs_frames.png"} <= prop
+    csv = client.download_artifacts(
+        run.info.run_id, "propagation/error_vs_frames.csv", str(tmp_path)
+    )
+    curve = pd.read_csv(csv)
+    assert curve.frames_since_update.tolist() == [0, 1, 2, 3] * 3  # three trackers
+    assert m["video/add_at_1"] == pytest.approx(curve["add"].iloc[1], abs=1e-5)
     assert not list(cwd.iterdir())  # no ./mlruns
     exp = client.get_experiment(run.info.experiment_id)
     assert exp.artifact_location == (out_dir / "mlartifacts" / "swifttrack").as_uri()
