@@ -1,4 +1,5 @@
-"""Dataset statistics (Tables 4.1, 4.2; Figs. 4.2-4.4) and run figures (Figs. 4.7-4.11).
+"""Dataset statistics (Tables 4.1, 4.2; Figs. 4.2-4.4) and run figures (Figs. 4.7-4.11,
+and the error curve between estimator updates).
 
 Everything is computed from the dataset's ground truth (through the project's BOP reader)
 or read from MLflow runs; matplotlib draws with the Agg backend.
@@ -11,6 +12,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 log = logging.getLogger(__name__)
 
@@ -165,3 +167,46 @@ def download_strip(client, run_id: str, video: int, dst: Path) -> tuple[Path | N
         shutil.copyfile(client.download_artifacts(run_id, pick, tmp), dst)
     used = int(Path(pick).stem.removeprefix("video").removesuffix("_strip"))
     return dst, used
+
+
+CURVE_ARTIFACT = "propagation/error_vs_frames.csv"
+
+
+def load_curve(client, run_id: str) -> pd.DataFrame | None:
+    """A run's error curve (``propagation/error_vs_frames.csv``, written by the video
+    evaluation; :func:`swifttrack.tracking.curve.error_vs_frames`), None if it has none."""
+    import tempfile
+
+    names = {a.path for a in client.list_artifacts(run_id, "propagation")}
+    if CURVE_ARTIFACT not in names:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        return pd.read_csv(client.download_artifacts(run_id, CURVE_ARTIFACT, tmp))
+
+
+def propagated_mean(curve: pd.DataFrame, tracker: str, metric: str) -> float:
+    """Mean ``metric`` of ``tracker`` over the propagated frames (1 frame or more since the
+    update), each bucket weighted by its row count ``n`` (NaN if there are none)."""
+    sel = curve[(curve.tracker == tracker) & (curve.frames_since_update > 0) & (curve.n > 0)]
+    n = sel.n.sum()
+    return float((sel[metric] * sel.n).sum() / n) if n else math.nan
+
+
+def error_curve_figure(
+    curves: list[tuple[str, pd.DataFrame]], path: Path, title: str
+) -> pd.DataFrame:
+    """One figure of several runs' error curves: SwiftTrack of each ``(label, curve)`` and
+    hold (the estimator only) of the first, which depends on the videos only.
+
+    Returns:
+        the curves drawn, long: ``row`` (the label; ``hold`` for hold) plus the curve's
+        columns (the figure's data, for the report's CSV).
+    """
+    from swifttrack.tracking.curve import CURVE_LABELS, plot_error_curves
+
+    sw = [(f"SwiftTrack, {label}", c[c.tracker == "swifttrack"]) for label, c in curves]
+    hold = curves[0][1][curves[0][1].tracker == "estimator"]
+    plot_error_curves([*sw, (CURVE_LABELS["estimator"], hold)], path, title)
+    parts = [c[c.tracker == "swifttrack"].assign(row=label) for label, c in curves]
+    data = pd.concat([*parts, hold.assign(row="hold")], ignore_index=True)
+    return data[["row", *[c for c in data.columns if c != "row"]]]

@@ -7,10 +7,11 @@
 Reads the runs of the table sweeps (``python src/train.py -m sweeps=table_4_3`` ...,
 tagged ``table`` / ``row``) with ``mlflow.search_runs`` and writes, under ``--out``
 (default ``outputs/reports``): ``table_4_<n>.{md,csv,tex}`` for Tables 4.1-4.13,
-``figures/*.png`` (Figs. 4.2-4.4, 4.7-4.11, 4.14) and ``REPORT.md`` / ``REPORT.html``
-holding everything. Every number comes from a run, from the dataset's ground truth, from
-the benchmark CSV, from the model code (labelled) or from :mod:`thesis_values` (labelled
-"thesis").
+``figures/*.png`` (Figs. 4.2-4.4, 4.7-4.11, 4.14; ``curve_table_4_<n>.png``, the error
+against frames since the estimator update, with its ``curve_table_4_<n>.csv``) and
+``REPORT.md`` / ``REPORT.html`` holding everything. Every number comes from a run, from
+the dataset's ground truth, from the benchmark CSV, from the model code (labelled) or from
+:mod:`thesis_values` (labelled "thesis").
 """
 
 from __future__ import annotations
@@ -468,6 +469,55 @@ def run_figures(rep: Report, out: Path, client, runs: pd.DataFrame) -> None:
         )
 
 
+#: Error curves between updates: one figure per video table (rows as the table's), the
+#: table holding the default setting (conf/train.yaml: Light Flow, L_ess θ=0.5, RLW,
+#: jitter = table 4.11's bb_lightflow row) first.
+CURVE_TABLES = ("4.11", "4.4", "4.6", "4.8")
+
+
+def curve_figures(rep: Report, out: Path, client, runs: pd.DataFrame) -> None:
+    """Per video table: IoU / ADD against frames since the estimator update, SwiftTrack of
+    each row's first finished run against hold, from the runs' ``error_vs_frames.csv``."""
+    rep.heading("Error between estimator updates (SwiftTrack against hold)")
+    rep.para(
+        "Per frame, pooled over each run's test videos: IoU (%) and ADD (mm, 8 box corners) "
+        "against the frames since the last estimator (ground truth) update; frame 0 is the "
+        "update itself, where both hold the estimate. Hold is the estimator-only baseline "
+        "(the identity tracker coincides with it); it depends on the videos only, so one "
+        "run's is drawn. Each row: its lowest-seed finished run."
+    )
+    for table in CURVE_TABLES:
+        spec = SPECS[table]
+        name = f"curve_table_{table.replace('.', '_')}"
+        curves, lacking = [], []
+        for row, label in spec.rows:
+            r = _first_run(runs, spec.source, row)
+            c = None if r is None else _figures.load_curve(client, r["run_id"])
+            if c is not None:
+                curves.append((f"{label} ({r['run_id'][:8]}, seed {r['tags.seed']})", c))
+            elif r is not None:
+                lacking.append(f"{label} (run {r['run_id'][:8]})")
+        what = f"Error vs frames since the update, table {table} ({spec.title.split(',')[0]})"
+        if not curves:
+            why = "runs without error_vs_frames.csv: " + ", ".join(lacking) if lacking else (
+                f"no finished run of table {spec.source}")  # fmt: skip
+            rep.para(f"{what}: missing, {why}.")
+            continue
+        data = _figures.error_curve_figure(curves, out / "figures" / f"{name}.png", what)
+        data.to_csv(out / f"{name}.csv", index=False)
+        means = "; ".join(
+            f"{label}: {fmt(_figures.propagated_mean(c, 'swifttrack', 'add'))} mm"
+            for label, c in curves
+        )
+        hold = fmt(_figures.propagated_mean(curves[0][1], "estimator", "add"))
+        note = f" No curve logged by: {', '.join(lacking)}." if lacking else ""
+        rep.image(
+            out / "figures" / f"{name}.png",
+            f"{what}: mean ADD over the propagated frames, SwiftTrack {means}; hold {hold} mm "
+            f"(data: {name}.csv).{note}",
+        )
+
+
 # --------------------------------------------------------------------------------------
 
 
@@ -539,6 +589,7 @@ def main(argv: list[str] | None = None) -> int:
     rep.heading("Speed (Tables 4.12, 4.13)")
     speed_tables(rep, out, args.bench_csv or _outputs() / "bench_inference.csv")
     run_figures(rep, out, client, runs)
+    curve_figures(rep, out, client, runs)
     path = rep.write()
     print(f"wrote {path} and {out / 'REPORT.html'}")
     return 0

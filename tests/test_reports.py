@@ -242,6 +242,47 @@ def test_speed_table_reports_sd_in_seconds_beside_the_thesis_variance(tmp_path):
     )
 
 
+def test_report_draws_the_error_curve_where_a_run_logged_it(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    from swifttrack.tracking.curve import write_error_curve
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.create_experiment("swifttrack", artifact_location=str(tmp_path / "art"))
+    rows = [
+        {"tracker": t, "frame": f, "source": "estimator" if f % 5 == 0 else "tracker",
+         "lost": 0, "iou": 100.0 - (f % 5) * (1 if t == "swifttrack" else 4),
+         "add": float(f % 5) * (1 if t == "swifttrack" else 3), "adds": 0.0}
+        for t in ("swifttrack", "estimator") for f in range(10)
+    ]  # fmt: skip
+    _, csv_path, _ = write_error_curve(rows, 5, tmp_path / "prop", "t")
+    with_curve = _log_fake(client, exp, "bb_lightflow", 0, "FINISHED", {}, table="4.10")
+    client.log_artifact(with_curve, str(csv_path), "propagation")
+    without = _log_fake(client, exp, "ess_0.5", 0, "FINISHED", {}, table="4.3")
+    runs = _tables.load_runs(uri, "swifttrack")
+    out = tmp_path / "report"
+    (out / "figures").mkdir(parents=True)
+    rep = make_tables.Report(out)
+    make_tables.curve_figures(rep, out, client, runs)
+    rep.write()
+    md = (out / "REPORT.md").read_text()
+    assert "![Error vs frames since the update, table 4.11 (Backbones)" in md
+    assert (out / "figures" / "curve_table_4_11.png").is_file()
+    # Mean ADD over frames 1-4: SwiftTrack (1 + 2 + 3 + 4) / 4, hold 3 times that.
+    assert f"Light Flow ({with_curve[:8]}, seed 0): 2.50 mm; hold 7.50 mm" in md
+    data = pd.read_csv(out / "curve_table_4_11.csv")
+    assert data[data.row == "hold"]["add"].tolist() == [0.0, 3.0, 6.0, 9.0, 12.0]
+    # A table whose run logged no curve, and tables without runs, say so.
+    assert (
+        f"table 4.4 (Multifaceted vs Essential loss): missing, runs without "
+        f"error_vs_frames.csv: L_ess, θ=0.5 (run {without[:8]})." in md
+    )
+    no_runs = "table 4.6 (Training with / without data augmentation): missing, no finished run"
+    assert f"{no_runs} of table 4.5." in md
+    assert '<img alt="Error vs frames' in (out / "REPORT.html").read_text()
+
+
 def test_crop_outcomes_found_partial_missed():
     from _figures import crop_outcomes
 

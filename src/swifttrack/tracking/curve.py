@@ -139,6 +139,7 @@ def plot_error_curves(series: Sequence[tuple[str, pd.DataFrame]], path: Path, ti
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -153,11 +154,15 @@ def plot_error_curves(series: Sequence[tuple[str, pd.DataFrame]], path: Path, ti
     axes[1].set_ylabel("ADD (mm, 8 box corners)")
     for ax in axes:
         ax.set_xlabel("frames since the estimator update")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
-    axes[1].legend(fontsize=8)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path)
+    handles, labels = axes[0].get_legend_handles_labels()
+    if handles:  # under the panels, clear of the lines however many rows a report draws
+        fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0),
+                   ncol=min(len(labels), 2), fontsize=8, frameon=False)  # fmt: skip
+    fig.savefig(path, bbox_inches="tight")
     plt.close(fig)
     return path
 
