@@ -210,3 +210,18 @@ def error_curve_figure(
     parts = [c[c.tracker == "swifttrack"].assign(row=label) for label, c in curves]
     data = pd.concat([*parts, hold.assign(row="hold")], ignore_index=True)
     return data[["row", *[c for c in data.columns if c != "row"]]]
+
+
+def same_hold(curves: list[tuple[str, pd.DataFrame]]) -> bool:
+    """Whether every curve's hold (estimator-only) rows equal the first's: the runs tracked
+    the same videos and frames, so the one hold drawn stands for all."""
+
+    def hold(c: pd.DataFrame) -> pd.DataFrame:
+        return c[c.tracker == "estimator"][["frames_since_update", "n", "iou", "add"]]
+
+    first = hold(curves[0][1]).to_numpy(dtype=float)
+    return all(
+        hold(c).shape == first.shape
+        and np.allclose(hold(c).to_numpy(dtype=float), first, atol=1e-4, equal_nan=True)
+        for _, c in curves[1:]
+    )

@@ -489,7 +489,7 @@ def curve_figures(rep: Report, out: Path, client, runs: pd.DataFrame) -> None:
     for table in CURVE_TABLES:
         spec = SPECS[table]
         name = f"curve_table_{table.replace('.', '_')}"
-        curves, lacking = [], []
+        curves, lacking, absent = [], [], []
         for row, label in spec.rows:
             r = _first_run(runs, spec.source, row)
             c = None if r is None else _figures.load_curve(client, r["run_id"])
@@ -497,6 +497,8 @@ def curve_figures(rep: Report, out: Path, client, runs: pd.DataFrame) -> None:
                 curves.append((f"{label} ({r['run_id'][:8]}, seed {r['tags.seed']})", c))
             elif r is not None:
                 lacking.append(f"{label} (run {r['run_id'][:8]})")
+            else:
+                absent.append(label)
         what = f"Error vs frames since the update, table {table} ({spec.title.split(',')[0]})"
         if not curves:
             why = "runs without error_vs_frames.csv: " + ", ".join(lacking) if lacking else (
@@ -511,6 +513,9 @@ def curve_figures(rep: Report, out: Path, client, runs: pd.DataFrame) -> None:
         )
         hold = fmt(_figures.propagated_mean(curves[0][1], "estimator", "add"))
         note = f" No curve logged by: {', '.join(lacking)}." if lacking else ""
+        note += f" No finished run: {', '.join(absent)}." if absent else ""
+        if not _figures.same_hold(curves):
+            note += f" The runs' holds differ (other videos or frames): {curves[0][0]}'s drawn."
         rep.image(
             out / "figures" / f"{name}.png",
             f"{what}: mean ADD over the propagated frames, SwiftTrack {means}; hold {hold} mm "

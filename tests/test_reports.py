@@ -250,16 +250,23 @@ def test_report_draws_the_error_curve_where_a_run_logged_it(tmp_path):
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     client = MlflowClient(tracking_uri=uri)
     exp = client.create_experiment("swifttrack", artifact_location=str(tmp_path / "art"))
-    rows = [
-        {"tracker": t, "frame": f, "source": "estimator" if f % 5 == 0 else "tracker",
-         "lost": 0, "iou": 100.0 - (f % 5) * (1 if t == "swifttrack" else 4),
-         "add": float(f % 5) * (1 if t == "swifttrack" else 3), "adds": 0.0}
-        for t in ("swifttrack", "estimator") for f in range(10)
-    ]  # fmt: skip
-    _, csv_path, _ = write_error_curve(rows, 5, tmp_path / "prop", "t")
-    with_curve = _log_fake(client, exp, "bb_lightflow", 0, "FINISHED", {}, table="4.10")
-    client.log_artifact(with_curve, str(csv_path), "propagation")
+
+    def log_curve(row: str, table: str, hold_mm_per_frame: float) -> str:
+        rows = [
+            {"tracker": t, "frame": f, "source": "estimator" if f % 5 == 0 else "tracker",
+             "lost": 0, "iou": 100.0 - (f % 5) * (1 if t == "swifttrack" else 4),
+             "add": float(f % 5) * (1 if t == "swifttrack" else hold_mm_per_frame), "adds": 0.0}
+            for t in ("swifttrack", "estimator") for f in range(10)
+        ]  # fmt: skip
+        _, csv_path, _ = write_error_curve(rows, 5, tmp_path / row, "t")
+        run_id = _log_fake(client, exp, row, 0, "FINISHED", {}, table=table)
+        client.log_artifact(run_id, str(csv_path), "propagation")
+        return run_id
+
+    with_curve = log_curve("bb_lightflow", "4.10", 3.0)
     without = _log_fake(client, exp, "ess_0.5", 0, "FINISHED", {}, table="4.3")
+    fixed = log_curve("bal_fixed", "4.7", 3.0)
+    log_curve("bal_rlw", "4.7", 6.0)  # other videos: its hold differs
     runs = _tables.load_runs(uri, "swifttrack")
     out = tmp_path / "report"
     (out / "figures").mkdir(parents=True)
@@ -271,6 +278,8 @@ def test_report_draws_the_error_curve_where_a_run_logged_it(tmp_path):
     assert (out / "figures" / "curve_table_4_11.png").is_file()
     # Mean ADD over frames 1-4: SwiftTrack (1 + 2 + 3 + 4) / 4, hold 3 times that.
     assert f"Light Flow ({with_curve[:8]}, seed 0): 2.50 mm; hold 7.50 mm" in md
+    caption = next(c for c in md.splitlines() if c.startswith("*Error vs frames") and "4.11" in c)
+    assert "No finished run: VGG16, FlowNet Simple." in caption and "differ" not in caption
     data = pd.read_csv(out / "curve_table_4_11.csv")
     assert data[data.row == "hold"]["add"].tolist() == [0.0, 3.0, 6.0, 9.0, 12.0]
     # A table whose run logged no curve, and tables without runs, say so.
@@ -280,6 +289,9 @@ def test_report_draws_the_error_curve_where_a_run_logged_it(tmp_path):
     )
     no_runs = "table 4.6 (Training with / without data augmentation): missing, no finished run"
     assert f"{no_runs} of table 4.5." in md
+    assert (
+        f"The runs' holds differ (other videos or frames): No Balance ({fixed[:8]}, seed 0)'s" in md
+    )
     assert '<img alt="Error vs frames' in (out / "REPORT.html").read_text()
 
 

@@ -152,6 +152,7 @@ def evaluate_videos(
     folder = Path(out_dir) / "propagation"
     res: dict[str, float] = {}
     all_rows: list[dict] = []
+    n_frames = 0
     for k, scene in enumerate(scenes, start=1):
         obj_ids = [int(o) for o in objects] if objects is not None else [followed[scene.scene_id]]
         trackers = [
@@ -173,6 +174,7 @@ def evaluate_videos(
             if name == "swifttrack":
                 res[f"video{k}/lost"] = summ["lost"]
         all_rows.extend(rows)
+        n_frames += len(tracks["swifttrack"].frames)
         csv_path = write_rows_csv(folder / f"video{k}_errors.csv", rows)
         labels = strip_labels(tracks["swifttrack"], list(range(len(tiles))))  # frames 0..7
         strip_path = write_png(folder / f"video{k}_strip.png", strip_image(tiles, labels=labels))
@@ -192,7 +194,7 @@ def evaluate_videos(
             finite = [v for v in vals if not math.isnan(v)]
             res[f"video/{name}"] = float(np.mean(finite)) if finite else math.nan
     if all_rows:
-        title = f"{len(scenes)} video(s), estimator every {period} frames"
+        title = f"{len(scenes)} video(s), {n_frames} frames, estimator every {period} frames"
         curve, curve_csv, curve_png = write_error_curve(all_rows, period, folder, title)
         res.update(at_frames(curve, {t: BASELINES[t] for t in ("swifttrack", "estimator")}))
         if run is not None:
