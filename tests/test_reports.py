@@ -385,7 +385,7 @@ def test_smoke_table_sweep_then_report(tiny_dataset, tmp_path):
     assert set(t43[t43.source == "ours"].status) == {"missing"}
     assert "missing: no runs" in (out / "table_4_3.md").read_text()
     report = (out / "REPORT.md").read_text()
-    for name in ("fig_4_2_shift_gap1.png", "fig_4_10_aug_yes.png"):
+    for name in ("fig_4_2_shift_gap1.png", "fig_4_10_aug_yes.png", "curve_table_4_6.png"):
         assert f"figures/{name}" in report and (out / "figures" / name).is_file()
     for ext in ("md", "csv", "tex"):
         for t in ("4_1", "4_2", "4_5", "4_6", "4_9", "4_12"):
