@@ -501,8 +501,9 @@ def curve_figures(rep: Report, out: Path, client, runs: pd.DataFrame) -> None:
                 absent.append(label)
         what = f"Error vs frames since the update, table {table} ({spec.title.split(',')[0]})"
         if not curves:
-            why = "runs without error_vs_frames.csv: " + ", ".join(lacking) if lacking else (
-                f"no finished run of table {spec.source}")  # fmt: skip
+            why = f"no finished run of table {spec.source}"
+            if lacking:
+                why = f"runs without error_vs_frames.csv: {', '.join(lacking)}"
             rep.para(f"{what}: missing, {why}.")
             continue
         data = _figures.error_curve_figure(curves, out / "figures" / f"{name}.png", what)
