@@ -89,6 +89,10 @@ def test_registries_match_config_files():
         ("loss.theta=1.5", "loss.theta"),
         ("augmentation.c_px=-1", "augmentation.c_px"),
         ("trainer.batch_size=0", "trainer.batch_size"),
+        ("trainer.max_steps=0", "trainer.max_steps"),
+        ("trainer.max_steps=null", "trainer.max_steps"),
+        ("trainer.val_every_steps=1.5", "trainer.val_every_steps"),
+        ("trainer.max_time_min=0", "trainer.max_time_min"),
         ("objective=d10f/nope", "objective"),
         ("data.context_scale=1.2", "data.context_scale"),
     ],
@@ -213,9 +217,10 @@ def test_smoke_training_logs_everything(tiny_dataset, out_dir, tmp_path, monkeyp
             assert f"{s}/{k}" in m and f"{s}/identity_{k}" in m
     assert m["model/parameters"] > 0 and m["model/bytes"] == 4 * m["model/parameters"]
     assert value == pytest.approx(m["d10f/add"])
-    # Loss components and balancer weights per epoch (thesis Figs. 4.7, 4.8).
+    # Loss components and balancer weights per validation, at optimizer steps (Figs. 4.7, 4.8).
     hist = client.get_metric_history(run.info.run_id, "train/bbox")
-    assert [h.step for h in hist] == [0, 1]
+    assert [h.step for h in hist] == [3, 6]
+    assert run.data.tags["budget_exhausted"] == "steps" and run.data.tags["train_steps"] == "6"
     assert client.get_metric_history(run.info.run_id, "train/weight_pose")
     assert len(client.get_metric_history(run.info.run_id, "val_loss")) == 2
     arts = {a.path for a in client.list_artifacts(run.info.run_id)}
@@ -227,6 +232,52 @@ def test_smoke_training_logs_everything(tiny_dataset, out_dir, tmp_path, monkeyp
     # Opens as a model-training experiment (runs table), not MLflow 3's GenAI view.
     assert exp.tags[EXPERIMENT_KIND_TAG] == EXPERIMENT_KIND
     assert run.info.run_name == f"lightflow-essential-{cfg.balancer.name}-s{cfg.seed}"
+
+
+def _final_metrics(out_dir: Path, run_name: str) -> dict[str, float]:
+    client, runs = _runs(out_dir)
+    (run,) = [r for r in runs if r.info.run_name == run_name]
+    return run.data.metrics
+
+
+def test_same_seed_same_step_budget_same_metrics(tiny_dataset, out_dir):
+    """The budget is optimizer steps, not minutes: two runs of one seed agree exactly."""
+    from swifttrack.training.run import train
+
+    names = ("first", "second")
+    values = [
+        train(
+            _cfg(
+                tiny_dataset,
+                "trainer.max_steps=4",
+                "trainer.val_every_steps=2",
+                f"logger.run_name={n}",
+            )
+        )
+        for n in names
+    ]
+    assert values[0] == values[1]
+    first, second = (_final_metrics(out_dir, n) for n in names)
+    assert first == second and "d10f/add" in first
+
+
+def test_time_cap_before_the_steps_is_tagged(tiny_dataset, out_dir, caplog):
+    """A safety cap hit before the step budget: the run says its result depends on the load."""
+    from swifttrack.training.run import train
+
+    cfg = _cfg(
+        tiny_dataset,
+        "trainer.max_steps=1000",
+        "trainer.val_every_steps=1",
+        "trainer.max_time_min=0.0001",  # 6 ms: stops after the first step
+    )
+    with caplog.at_level("WARNING", logger="swifttrack.training.run"):
+        train(cfg)
+    _, (run,) = _runs(out_dir)
+    assert run.info.status == "FINISHED"
+    assert run.data.tags["budget_exhausted"] == "time"
+    assert 1 <= int(run.data.tags["train_steps"]) < 1000
+    assert "trainer.max_time_min" in caplog.text
 
 
 def test_nan_loss_marks_run_failed_and_keeps_its_logs(tiny_dataset, out_dir, monkeypatch):
@@ -279,7 +330,7 @@ def test_multirun_over_backbones_leaves_three_runs(tiny_dataset, tmp_path):
     assert not (tmp_path / "mlruns").exists()
     cfgs = list((tmp_path / "out" / "multirun").rglob("config_resolved.yaml"))
     assert len(cfgs) == 3
-    assert OmegaConf.load(cfgs[0]).trainer.max_epochs == 2
+    assert OmegaConf.load(cfgs[0]).trainer.max_steps == 6
 
 
 @pytest.mark.slow
@@ -292,8 +343,8 @@ def test_every_balancer_trains(tiny_dataset, out_dir, balancer):
     cfg = _cfg(
         tiny_dataset,
         f"balancer={balancer}",
-        "trainer.max_epochs=1",
-        "trainer.limit_train_batches=2",
+        "trainer.max_steps=2",
+        "trainer.val_every_steps=2",
         "evaluation.val_sets=[d10f]",
         "logger.log_checkpoint=false",
     )

@@ -1,5 +1,5 @@
 # @package _global_
-# Finishes in seconds: tiny data, a narrow model, two short epochs.
+# Finishes in seconds: tiny data, a narrow model, 6 steps validated twice.
 data:
   preset: tiny
   val_max_pairs_per_scene: 64
@@ -7,10 +7,10 @@ model:
   width: 0.125
   fc_dim: 64
 trainer:
-  max_epochs: 2
+  max_steps: 6
+  val_every_steps: 3
   batch_size: 32
   val_batch_size: 64
-  limit_train_batches: 3
   progress: false
 evaluation:
   max_frames: 40

@@ -3,15 +3,18 @@
 # lr 1e-4) is `trainer=thesis`: with the synthetic dataset's ~6,500 training pairs it takes
 # only ~13 steps an epoch, and on CPU the network stays a copy of its input (thesis 4.1.1)
 # for the whole budget, so the default trades it for more, smaller steps.
-max_epochs: 200
+max_steps: 6000          # the budget: optimizer steps (the same on a fast or a loaded machine)
+val_every_steps: 100     # validate (early stopping, pruning reports) every this many steps
+max_epochs: null         # optional extra limit in epochs (null = none)
 batch_size: 64
 val_batch_size: 64       # thesis 4.3
 lr: 1.0e-3
 weight_decay: 0.0
 grad_clip_norm: 5.0        # clip the network's gradient norm (null = off)
-patience: 20             # early stopping on the S-10F validation loss (thesis 4.3)
+patience: 20             # early stopping on the S-10F validation loss (thesis 4.3), in validations
 precision: fp32          # fp32 | bf16 (autocast + channels-last)
-max_time_min: 9          # stop training after this many minutes (null = no limit)
+max_time_min: 27         # safety cap only, ~3x the expected time (null = none); a run it stops
+                         # is tagged budget_exhausted=time: its result depends on the load
 limit_train_batches: null
 num_threads: null        # torch intra-op threads (null = all cores)
 accelerator: auto        # auto | cpu | gpu

@@ -1,12 +1,14 @@
 # The thesis's recipe (section 4.3): Adam lr 1e-4, batches of 512 (validation 64), early
 # stopping with patience 20 on the S-10F validation loss. Meant for model=full on a GPU.
-max_epochs: 1000
+max_steps: 13000         # 1,000 epochs of ~13 steps (~6,500 synthetic pairs, batches of 512)
+val_every_steps: 13      # about once an epoch
+max_epochs: null
 batch_size: 512
 val_batch_size: 64
 lr: 1.0e-4
 weight_decay: 0.0
 grad_clip_norm: null
-patience: 20
+patience: 20             # validations
 precision: fp32
 max_time_min: null
 limit_train_batches: null

@@ -139,8 +139,15 @@ def validate(cfg: DictConfig) -> None:
     elif d.name == "synthetic":
         _check(d.preset in ("tiny", "default"), "data.preset", "'tiny' or 'default'", d.preset)
     tr = cfg.trainer
-    for k in ("max_epochs", "batch_size", "val_batch_size"):
-        _check(isinstance(tr[k], int) and tr[k] >= 1, f"trainer.{k}", "an int >= 1", tr[k])
+    for k in ("max_steps", "val_every_steps", "batch_size", "val_batch_size"):
+        _check(isinstance(tr.get(k), int) and tr[k] >= 1, f"trainer.{k}", "an int >= 1", tr.get(k))
+    if tr.get("max_epochs") is not None:
+        _check(
+            isinstance(tr.max_epochs, int) and tr.max_epochs >= 1,
+            "trainer.max_epochs",
+            "an int >= 1 or null (the budget is trainer.max_steps)",
+            tr.max_epochs,
+        )
     _check(_number(tr.lr) and tr.lr > 0, "trainer.lr", "a number > 0", tr.lr)
     _check(
         isinstance(tr.patience, int) and tr.patience >= 0,
@@ -153,7 +160,7 @@ def validate(cfg: DictConfig) -> None:
         _check(
             _number(tr.max_time_min) and tr.max_time_min > 0,
             "trainer.max_time_min",
-            "a number of minutes > 0 or null",
+            "a number of minutes > 0 or null (a safety cap; the budget is trainer.max_steps)",
             tr.max_time_min,
         )
     ev = cfg.evaluation

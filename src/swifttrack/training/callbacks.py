@@ -1,4 +1,4 @@
-"""Lightning callbacks: per-epoch MLflow logging in one batch, and Optuna pruning."""
+"""Lightning callbacks: per-validation MLflow logging in one batch, and Optuna pruning."""
 
 from __future__ import annotations
 
@@ -8,8 +8,13 @@ import lightning.pytorch as pl
 
 
 class MlflowEpochLogger(pl.Callback):
-    """Send the epoch's loss components, balancer weights and validation metrics to MLflow
-    (one ``log_batch`` per epoch) and report the objective to the sweeper's trial.
+    """Send the loss components and balancer weights (means since the previous validation)
+    and the validation metrics to MLflow (one ``log_batch`` per validation) and report the
+    objective to the sweeper's trial.
+
+    Both use the optimizer step (``trainer.global_step``) as their step: validation runs
+    every ``trainer.val_every_steps`` steps, so a pruner's ``n_warmup_steps`` and the
+    metrics' history are in optimizer steps, the same on a fast or a loaded machine.
 
     Args:
         run: a :class:`swifttrack.training.tracking_store.RunLogger`.
@@ -27,11 +32,11 @@ class MlflowEpochLogger(pl.Callback):
         if trainer.sanity_checking:
             return
         metrics = dict(pl_module.epoch_metrics)
-        epoch = trainer.current_epoch
-        self.run.log_metrics(metrics, step=epoch)
+        step = trainer.global_step
+        self.run.log_metrics(metrics, step=step)
         if self.reporter is None or self.objective is None:
             return
         key = "val_loss" if self.objective == "val_loss" else f"epoch/{self.objective}"
         value = metrics.get(key)
         if value is not None and math.isfinite(value):
-            self.reporter.report(value, epoch)  # raises optuna.TrialPruned when told to stop
+            self.reporter.report(value, step)  # raises optuna.TrialPruned when told to stop

@@ -101,9 +101,6 @@ class SwiftTrackModule(pl.LightningModule):
         self._train_n += B
         self.log("loss", total, prog_bar=True, on_step=True, on_epoch=False, batch_size=B)
 
-    def on_train_epoch_start(self) -> None:
-        self._train_sums, self._train_n = {}, 0
-
     def on_train_epoch_end(self) -> None:
         epoch_end = getattr(self.balancer, "epoch_end", None)
         if callable(epoch_end):
@@ -132,10 +129,11 @@ class SwiftTrackModule(pl.LightningModule):
             acc.setdefault(k, []).append(v.detach().cpu().numpy())
 
     def on_validation_epoch_end(self) -> None:
-        # Validation runs at the end of each training epoch (before on_train_epoch_end), so
-        # the epoch's training means are complete here and logged with the same step.
+        # Validation runs every ``trainer.val_every_steps`` optimizer steps: the training means
+        # are over the steps since the previous validation, logged with the same step.
         if self._train_n:
             self.epoch_metrics.update({k: v / self._train_n for k, v in self._train_sums.items()})
+        self._train_sums, self._train_n = {}, 0
         for name, acc in self._val.items():
             if not acc:
                 continue

@@ -323,16 +323,15 @@ def train(cfg: DictConfig) -> float | list[float]:
             save_top_k=1,
             save_last=True,
         )
+        timer = _time_cap(cfg)
         callbacks = [
             EarlyStopping(monitor="val_loss", mode="min", patience=int(cfg.trainer.patience)),
             ckpt,
             MlflowEpochLogger(run, reporter, objectives[0] if len(objectives) == 1 else None),
+            *([timer] if timer is not None else []),
         ]
         trainer = pl.Trainer(
-            max_epochs=int(cfg.trainer.max_epochs),
-            max_time={"minutes": float(cfg.trainer.max_time_min)}
-            if cfg.trainer.max_time_min
-            else None,
+            **_budget(cfg),
             accelerator=cfg.trainer.accelerator,
             devices=1,
             precision="bf16-mixed" if cfg.trainer.precision == "bf16" else "32-true",
@@ -341,18 +340,18 @@ def train(cfg: DictConfig) -> float | list[float]:
             enable_progress_bar=bool(cfg.trainer.progress),
             enable_model_summary=False,
             num_sanity_val_steps=0,
-            limit_train_batches=cfg.trainer.limit_train_batches or 1.0,
             default_root_dir=str(out_dir),
         )
         trainer.fit(module, train_dataloaders=loaders["train"], val_dataloaders=loaders["val"])
         if trainer.interrupted:
             raise RunKilled("training interrupted")
+        run.set_tags(budget_tags(cfg, trainer.global_step, timer))
         best = ckpt.best_model_path
         if best:
             state = torch.load(best, map_location="cpu", weights_only=False)["state_dict"]
             module.load_state_dict(state)
         final = final_evaluation(cfg, module.model.cpu().eval(), data)
-        run.log_metrics(final, step=trainer.current_epoch)
+        run.log_metrics(final, step=trainer.global_step)
         weights_path = out_dir / "model.pt"
         torch.save(
             {
@@ -404,6 +403,61 @@ def train(cfg: DictConfig) -> float | list[float]:
             run.end(status)
         except Exception as err:  # noqa: BLE001 - never mask the run's own error
             log.error("could not mark MLflow run %s %s: %s", run.run_id, status, err)
+
+
+def _budget(cfg: DictConfig) -> dict[str, Any]:
+    """The Lightning Trainer's budget arguments: ``trainer.max_steps`` optimizer steps,
+    validation every ``trainer.val_every_steps`` steps (not per epoch, so early stopping's
+    patience counts validations at fixed steps), ``trainer.max_epochs`` if set (else none).
+    """
+    tr = cfg.trainer
+    return dict(
+        max_steps=int(tr.max_steps),
+        max_epochs=int(tr.max_epochs) if tr.get("max_epochs") else -1,
+        val_check_interval=int(tr.val_every_steps),
+        check_val_every_n_epoch=None,
+        limit_train_batches=tr.get("limit_train_batches") or 1.0,
+        deterministic=True,
+    )
+
+
+def _time_cap(cfg: DictConfig) -> Any:
+    """The wall-clock safety cap, ``trainer.max_time_min`` minutes (None: no cap), as a
+    Lightning ``Timer``: checked after every optimizer step."""
+    from lightning.pytorch.callbacks import Timer
+
+    minutes = cfg.trainer.get("max_time_min")
+    return Timer(duration={"minutes": float(minutes)}, verbose=False) if minutes else None
+
+
+def budget_tags(cfg: DictConfig, steps: int, timer: Any) -> dict[str, str]:
+    """Tags that say what ended training: ``budget_exhausted`` is ``steps`` (the step budget
+    ``trainer.max_steps`` was spent), ``time`` (the safety cap ``trainer.max_time_min`` hit
+    first: the result depends on the machine's speed and load, and a warning says so) or
+    ``early_stopping`` (patience, or ``trainer.max_epochs`` if set, ran out first);
+    ``train_steps`` is the optimizer steps run.
+
+    Args:
+        cfg: the composed config.
+        steps: optimizer steps run (``trainer.global_step``).
+        timer: the run's ``Timer`` from :func:`_time_cap`, or None.
+    """
+    max_steps = int(cfg.trainer.max_steps)
+    if steps >= max_steps:
+        ended = "steps"
+    elif timer is not None and timer.time_remaining() is not None and timer.time_remaining() <= 0:
+        ended = "time"
+        log.warning(
+            "training stopped by the time cap trainer.max_time_min=%s after %d of "
+            "trainer.max_steps=%d steps: this result depends on the machine's speed and load; "
+            "raise trainer.max_time_min or lower trainer.max_steps",
+            cfg.trainer.max_time_min,
+            steps,
+            max_steps,
+        )
+    else:
+        ended = "early_stopping"
+    return {"budget_exhausted": ended, "train_steps": str(steps)}
 
 
 def _loaders(cfg: DictConfig, data: TrainData) -> dict:
