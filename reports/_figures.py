@@ -119,11 +119,11 @@ def shift_histograms(root: Path, split: str, out_dir: Path, gaps=(1, 10, 20)) ->
 
 
 def loss_curves(client, run_id: str, path: Path, title: str) -> list[str]:
-    """Figs. 4.7 / 4.8: per-epoch weighted loss components ``w_i * L_i`` of one run.
+    """Figs. 4.7 / 4.8: weighted loss components ``w_i * L_i`` of one run per validation.
 
     Reads ``train/<component>`` and ``train/weight_<component>`` with
     ``MlflowClient.get_metric_history`` (the weight is the balancer's mean weight over the
-    epoch, the loss's own weights for ``fixed``). Returns the components drawn.
+    steps since the previous validation, the loss's own weights for ``fixed``). Returns the components drawn.
     """
     plt = _plt()
     keys = [m for m in client.get_run(run_id).data.metrics if m.startswith("train/")]
@@ -136,8 +136,8 @@ def loss_curves(client, run_id: str, path: Path, title: str) -> list[str]:
         vals = [m.value * w.get(m.step, 1.0) for m in hist]
         ax.plot(steps, vals, marker="o", ms=3, label=f"w·L_{c}")
     ax.set_yscale("log")
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("weighted component (train, epoch mean)")
+    ax.set_xlabel("optimizer step")
+    ax.set_ylabel("weighted component (train, mean since last validation)")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -1,10 +1,10 @@
 """The main job: a small but complete reproduction of the thesis's chapter 4.
 
 ``python src/reproduce.py`` runs, on the embedded synthetic dataset (generated on first
-use): the table sweeps 4.3, 4.5, 4.7 and 4.10 (one seed, a short training budget per run,
-each with the video propagation evaluation), a short Optuna study, the inference-speed
-benchmark, and finally ``reports/make_tables.py``. It prints where ``REPORT.md`` is and how
-to open optuna-dashboard and the MLflow UI on the same stores.
+use): the table sweeps 4.3, 4.5, 4.7 and 4.10 (one seed, a short training budget of
+optimizer steps per run, each with the video propagation evaluation), a short Optuna study,
+the inference-speed benchmark, and finally ``reports/make_tables.py``. It prints where
+``REPORT.md`` is and how to open optuna-dashboard and the MLflow UI on the same stores.
 
 ``--full`` is the full-size reproduction: every row with 3 seeds and the default training
 budget (see the README for its expected CPU and GPU time).
@@ -50,23 +50,30 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--full", action="store_true", help="3 seeds, default training budget")
     p.add_argument(
-        "--minutes-per-run",
-        type=float,
-        default=0.75,
-        help="training budget of each table run in the quick reproduction (default 0.75)",
+        "--steps-per-run",
+        type=int,
+        default=45,
+        help="training budget of each table run in the quick reproduction, in optimizer steps"
+        " (default 45)",
     )
+    p.add_argument("--minutes-per-run", type=float, default=None, help=argparse.SUPPRESS)
     p.add_argument("--tables", default=",".join(TABLES), help="comma list of table sweeps")
     p.add_argument("--study-trials", type=int, default=3, help="trials of the quick study")
     p.add_argument("--skip-bench", action="store_true")
     args = p.parse_args(argv)
-    if args.minutes_per_run <= 0:
-        p.error(f"--minutes-per-run must be > 0, got {args.minutes_per_run}")
+    if args.minutes_per_run is not None:
+        p.error(
+            "--minutes-per-run is gone: a run's budget is optimizer steps, so its result does not"
+            " depend on the machine's load; use --steps-per-run (default 45)"
+        )
+    if args.steps_per_run <= 0:
+        p.error(f"--steps-per-run must be > 0, got {args.steps_per_run}")
 
     py = sys.executable
     outputs = Path(os.environ.get("SWIFTTRACK_OUTPUTS", ROOT / "outputs"))
     common = ["trainer.progress=false"]
     if not args.full:
-        common += ["seed=0", f"trainer.max_time_min={args.minutes_per_run}"]
+        common += ["seed=0", f"trainer.max_steps={args.steps_per_run}"]
     log: list[tuple[str, float, int]] = []
     t0 = time.perf_counter()
     for table in [t for t in args.tables.split(",") if t]:

@@ -41,7 +41,7 @@ hydra:
     pruner:
       _target_: optuna.pruners.MedianPruner
       n_startup_trials: 8
-      n_warmup_steps: 3
+      n_warmup_steps: 400
     params:
       objective: d10f/add
       trainer.lr: tag(log, interval(1e-5, 1e-3))

@@ -27,11 +27,12 @@ hydra:
     sampler:
       _target_: optuna.samplers.TPESampler
       seed: 0
-    # Pruned on epoch/d10f/add once 5 trials finished, never before epoch 3 (0-based).
+    # Pruned on epoch/d10f/add once 5 trials finished, never before step 400 (the 4th
+    # validation at trainer.val_every_steps=100): reports are at optimizer steps.
     pruner:
       _target_: optuna.pruners.MedianPruner
       n_startup_trials: 5
-      n_warmup_steps: 3
+      n_warmup_steps: 400
     params:
       # The objective travels as a fixed override, so every trial and the study's metric
       # names (optuna-dashboard) come from this one line.

@@ -62,3 +62,11 @@ def test_track_bad_checkpoint_is_one_line(tmp_path):
     assert proc.returncode == 1
     assert _lines(proc.stderr) == [f"Error: {tmp_path / 'none.pt'}: checkpoint not found "
                                    "(expected model.pt or a run id)."]  # fmt: skip
+
+
+def test_reproduce_minutes_budget_names_the_steps_flag(tmp_path):
+    """A budget in minutes would make the tables depend on the machine's load."""
+    proc = _run(tmp_path, "reproduce.py", "--minutes-per-run", "0.75")
+    assert proc.returncode == 2
+    assert "--steps-per-run" in _lines(proc.stderr)[-1], proc.stderr
+    assert not (tmp_path / "outputs").exists()  # nothing ran

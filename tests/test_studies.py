@@ -238,12 +238,12 @@ def test_essential_theta_study_end_to_end(tiny_dataset, tmp_path, env):
 
 @pytest.mark.slow
 def test_pruned_trial_kills_its_mlflow_run(tiny_dataset, tmp_path, env):
-    """Any D-10F ADD is above 0 mm: a threshold pruner stops the trial after epoch 0."""
+    """Any D-10F ADD is above 0 mm: a threshold pruner stops the trial at its first report."""
     cmd = _study_cmd(
         tiny_dataset,
         tmp_path,
         "hydra.sweeper.n_trials=1",
-        "trainer.max_epochs=3",
+        "trainer.max_steps=9",
         "~hydra.sweeper.pruner.n_startup_trials",
         "~hydra.sweeper.pruner.n_warmup_steps",
         "hydra.sweeper.pruner._target_=optuna.pruners.ThresholdPruner",
@@ -255,7 +255,7 @@ def test_pruned_trial_kills_its_mlflow_run(tiny_dataset, tmp_path, env):
     )
     (trial,) = study.get_trials()
     assert trial.state == TrialState.PRUNED
-    assert list(trial.intermediate_values) == [0]  # reported epoch 0, then stopped
+    assert list(trial.intermediate_values) == [3]  # reported at step 3 (smoke), then stopped
     runs = {r.info.run_id: r for r in _mlflow_runs(tmp_path)}
     run = runs[trial.user_attrs["mlflow_run_id"]]
     assert run.info.status == "KILLED"

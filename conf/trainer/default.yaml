@@ -3,7 +3,7 @@
 # lr 1e-4) is `trainer=thesis`: with the synthetic dataset's ~6,500 training pairs it takes
 # only ~13 steps an epoch, and on CPU the network stays a copy of its input (thesis 4.1.1)
 # for the whole budget, so the default trades it for more, smaller steps.
-max_steps: 6000          # the budget: optimizer steps (the same on a fast or a loaded machine)
+max_steps: 500           # the budget: optimizer steps (the same on a fast or a loaded machine)
 val_every_steps: 100     # validate (early stopping, pruning reports) every this many steps
 max_epochs: null         # optional extra limit in epochs (null = none)
 batch_size: 64
