@@ -123,7 +123,8 @@ def loss_curves(client, run_id: str, path: Path, title: str) -> list[str]:
 
     Reads ``train/<component>`` and ``train/weight_<component>`` with
     ``MlflowClient.get_metric_history`` (the weight is the balancer's mean weight over the
-    steps since the previous validation, the loss's own weights for ``fixed``). Returns the components drawn.
+    steps since the previous validation, the loss's own weights for ``fixed``). Returns the
+    components drawn.
     """
     plt = _plt()
     keys = [m for m in client.get_run(run_id).data.metrics if m.startswith("train/")]
