@@ -417,7 +417,7 @@ def _budget(cfg: DictConfig) -> dict[str, Any]:
         val_check_interval=int(tr.val_every_steps),
         check_val_every_n_epoch=None,
         limit_train_batches=tr.get("limit_train_batches") or 1.0,
-        deterministic=True,
+        deterministic="warn",  # CPU ops are deterministic; on CUDA a few only warn
     )
 
 
