@@ -237,15 +237,21 @@ def test_cli_prints_stats(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsy
     )
 
 
+_CATCH_S = 0.5  # s a process must be seen catching SIGTERM to count
+
+
 def _run_python(code: str, timeout_s: float) -> tuple[int, str, set[int]]:
     """Runs ``python -c code`` in its own session, watching its descendants.
 
     Returns:
         (exit code, stderr, pids of the session's processes other than the top one that
-        were seen catching SIGTERM). On timeout the whole session is killed (a hung
-        generation leaves no worker behind) and the test fails.
+        were seen catching SIGTERM for at least ``_CATCH_S``). On timeout the whole session
+        is killed (a hung generation leaves no worker behind) and the test fails. A spawned
+        worker holds its parent's handlers for the instant between fork and exec (exec
+        resets them), which a loaded machine can stretch over a poll; a forked worker holds
+        them for its whole life.
     """
-    catchers: set[int] = set()
+    seen: dict[int, tuple[float, float]] = {}  # pid -> (first, last) time seen catching
     deadline = time.monotonic() + timeout_s
     with tempfile.TemporaryFile(mode="w+") as err:
         proc = subprocess.Popen(
@@ -259,11 +265,14 @@ def _run_python(code: str, timeout_s: float) -> tuple[int, str, set[int]]:
                 if time.monotonic() > deadline:
                     err.seek(0)
                     pytest.fail(f"hung for {timeout_s} s; stderr:\n{err.read()[-3000:]}")
-                catchers |= _sigterm_catchers(proc.pid) - {proc.pid}
+                now = time.monotonic()
+                for pid in _sigterm_catchers(proc.pid) - {proc.pid}:
+                    seen[pid] = (seen.get(pid, (now, now))[0], now)
                 time.sleep(0.05)
         finally:
             _kill_session(proc.pid)
         err.seek(0)
+        catchers = {pid for pid, (first, last) in seen.items() if last - first >= _CATCH_S}
         return proc.returncode, err.read(), catchers
 
 
