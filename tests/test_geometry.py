@@ -81,6 +81,8 @@ def test_translation_encode_decode_identity():
     t_cur = t_prev + torch.randn(100, 3, generator=g, dtype=torch.float64) * 20
     v = G.encode_translation(t_prev, t_cur, K)
     assert torch.allclose(G.decode_translation(t_prev, v, K), t_cur, atol=1e-9)
+    # No change decodes to t_prev bit for bit: a held pose does not drift by rounding.
+    assert torch.equal(G.decode_translation(t_prev, torch.zeros_like(v), K), t_prev)
     # vx is the shift of the projected centre in pixels.
     uv_prev = G.project_points(
         torch.zeros(1, 3, dtype=torch.float64), torch.eye(3).double().expand(100, 3, 3), t_prev, K

@@ -32,7 +32,8 @@ def encode_translation(t_prev: torch.Tensor, t_cur: torch.Tensor, K: torch.Tenso
 def decode_translation(t_prev: torch.Tensor, v: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """Apply a disentangled translation change; inverse of :func:`encode_translation`,
     exact for depth ratios below e^``MAX_LOG_SCALE`` (``vz`` is clamped, so no output of
-    an untrained network sends the object to infinity or behind the camera).
+    an untrained network sends the object to infinity or behind the camera). A zero change
+    returns ``t_prev`` exactly (no rounding).
 
     Args:
         t_prev: (B, 3) translation at t-k, mm.
@@ -44,6 +45,10 @@ def decode_translation(t_prev: torch.Tensor, v: torch.Tensor, K: torch.Tensor) -
     """
     fx, fy = K[:, 0, 0], K[:, 1, 1]
     z_cur = t_prev[:, 2] * torch.exp(-v[:, 2].clamp(-MAX_LOG_SCALE, MAX_LOG_SCALE))
-    x_cur = (v[:, 0] / fx + t_prev[:, 0] / t_prev[:, 2]) * z_cur
-    y_cur = (v[:, 1] / fy + t_prev[:, 1] / t_prev[:, 2]) * z_cur
+    # x_cur = (vx / fx + x_prev / z_prev) * z_cur, ordered so that a zero change returns
+    # t_prev bit for bit (z_cur / z_prev == 1): holding a pose through many frames must
+    # not drift by rounding.
+    scale = z_cur / t_prev[:, 2]
+    x_cur = t_prev[:, 0] * scale + v[:, 0] / fx * z_cur
+    y_cur = t_prev[:, 1] * scale + v[:, 1] / fy * z_cur
     return torch.stack([x_cur, y_cur, z_cur], dim=-1)
