@@ -14,7 +14,8 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-import swifttrack.config  # noqa: F401  (resolvers)
+from swifttrack import geometry as G
+from swifttrack.config import PROPAGATIONS
 from swifttrack.data.bop import BopDataset, BopFormatError
 from swifttrack.data.pairs import sample_crops
 from swifttrack.models import SwiftTrack
@@ -165,19 +166,34 @@ def test_checkpoint_from_an_mlflow_run_id(model_pt, tmp_path, monkeypatch):
         load_checkpoint(tmp_path / "missing.pt")
 
 
-def test_track_cli(tiny_dataset, model_pt, tmp_path):
+@pytest.mark.parametrize("propagation", PROPAGATIONS)
+def test_track_cli(tiny_dataset, model_pt, tmp_path, propagation):
     out = tmp_path / "track"
     cmd = [
         sys.executable, str(ROOT / "src" / "track.py"), f"checkpoint={model_pt}",
         f"dataset_root={tiny_dataset}", f"output_dir={out}", "video.max_frames=9", "period=4",
         "video.obj_ids=[3]", f"hydra.run.dir={tmp_path / 'hydra'}", "inference.num_threads=1",
+        f"tracker.propagation={propagation}",
     ]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
+    assert f"{propagation} propagation" in res.stdout + res.stderr  # the log says which ran
     for name in ("results.csv", "errors.csv", "video.mp4", "strip.png"):
         assert (out / name).is_file(), name
     rows = read_bop_results(out / "results.csv")
     assert {r.obj_id for r in rows} == {3} and len(rows) == 9
+
+
+def test_track_cli_names_a_bad_propagation_strategy(model_pt, tmp_path):
+    cmd = [
+        sys.executable, str(ROOT / "src" / "track.py"), f"checkpoint={model_pt}",
+        "tracker.propagation=hold", f"hydra.run.dir={tmp_path / 'hydra'}",
+    ]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert res.returncode == 1
+    assert "Error: config key 'tracker.propagation' must be one of ('chained', 'anchored')" in (
+        res.stderr
+    )
 
 
 @pytest.mark.slow
@@ -368,6 +384,7 @@ class _FakeRun:
     def __init__(self) -> None:
         self.metrics: dict[str, float] = {}
         self.artifacts: list[tuple[Path, str | None]] = []
+        self.tags: dict[str, str] = {}
 
     def log_metrics(self, metrics, step: int = 0) -> None:
         self.metrics.update(metrics)
@@ -376,16 +393,15 @@ class _FakeRun:
         self.artifacts.append((Path(path), artifact_path))
 
     def set_tags(self, tags) -> None:
-        pass
+        self.tags.update(tags)
 
 
-def _eval_cfg(period: int, max_frames: int | None):
+def _eval_cfg(period: int, max_frames: int | None, **tracker):
+    ev = {"period": period, "videos": None, "max_frames": max_frames}
+    if tracker:
+        ev["tracker"] = tracker
     return OmegaConf.create(
-        {
-            "evaluation": {"period": period, "videos": None, "max_frames": max_frames},
-            "data": {"test_split": "test", "enlarge": 0.5},
-            "input_size": S,
-        }
+        {"evaluation": ev, "data": {"test_split": "test", "enlarge": 0.5}, "input_size": S}
     )
 
 
@@ -397,9 +413,10 @@ def test_evaluate_videos_logs_the_protocol(tiny_dataset, model, tmp_path):
             for base in ("", "estimator_", "identity_"):
                 assert np.isfinite(res[prefix + base + m]), prefix + base + m
     assert run.metrics == res
+    assert run.tags == {"propagation": "chained"}  # the default strategy, tagged
     # Identity tracking (no-motion output on the same loop) == holding the estimate.
     for m in ("iou", "add", "adds"):
-        assert res[f"video1/identity_{m}"] == pytest.approx(res[f"video1/estimator_{m}"])
+        assert res[f"video1/identity_{m}"] == res[f"video1/estimator_{m}"]
     assert res["video1/estimator_add"] > 0  # the object moves between updates
     kinds = {a for _, a in run.artifacts}
     assert kinds == {"strips", "propagation"}
@@ -460,3 +477,148 @@ def test_strip_has_a_legend_and_names_each_frame_and_its_source():
     assert strip_image(tiles, cols=3, scale=1.0, legend=False).shape == (120, 480, 3)
     with pytest.raises(ValueError, match="2 labels for 3 tiles"):
         strip_image(tiles, labels=labels[:2])
+
+
+# --------------------------------------------------------------------------------------
+# Propagation strategies (tracker.propagation)
+# --------------------------------------------------------------------------------------
+
+
+def _assert_same_states(a: VideoTrack, b: VideoTrack) -> None:
+    assert a.frames == b.frames and a.sources == b.sources
+    for f, sa, sb in zip(a.frames, a.states, b.states, strict=True):
+        assert torch.equal(sa.box_cxcywh, sb.box_cxcywh), (a.name, b.name, f)
+        assert torch.equal(sa.R_m2c, sb.R_m2c), (a.name, b.name, f)
+        assert torch.equal(sa.t_m2c, sb.t_m2c), (a.name, b.name, f)
+        assert torch.equal(sa.lost, sb.lost), (a.name, b.name, f)
+
+
+def test_anchored_propagation_with_a_zero_motion_network_equals_holding(test_split):
+    scene = test_split.scenes[0]  # several objects, one batch
+    trackers = [
+        Tracker(None, S, name="hold"),
+        Tracker(no_motion, S, name="chained"),
+        Tracker(no_motion, S, name="anchored", propagation="anchored"),
+        Tracker(no_motion, S, name="anchored/2", propagation="anchored", anchor_every=2),
+    ]
+    tracks = track_video(scene, OracleEstimator(test_split.models), trackers, 5, max_frames=12)
+    assert len(tracks["hold"].states[0].obj_id) > 1
+    assert tracks["hold"].sources.count("tracker") == 9
+    for name in ("chained", "anchored", "anchored/2"):
+        _assert_same_states(tracks[name], tracks["hold"])  # exactly, at every frame
+
+
+def test_anchored_crops_pair_the_estimator_frame_with_t_at_the_estimate_box(test_split):
+    scene = test_split.scenes[0]
+    seen: dict[str, list[torch.Tensor]] = {"chained": [], "anchored": []}
+
+    def recorder(name: str):
+        def record(x: torch.Tensor) -> dict[str, torch.Tensor]:
+            seen[name].append(x.clone())
+            return _drift(x)
+
+        return record
+
+    trackers = [Tracker(recorder(n), S, name=n, propagation=n) for n in seen]
+    oracle = OracleEstimator(test_split.models)
+    tracks = track_video(scene, oracle, trackers, period=4, max_frames=4)
+    ch, an = seen["chained"], seen["anchored"]
+    assert len(ch) == len(an) == 3
+    # Frame 1: both strategies see the pair (0, 1) at the estimate's box.
+    assert torch.equal(ch[0], an[0])
+    # Frame t = 2, 3: anchored keeps frame 0 at the estimate's box (the same crops every
+    # step) and cuts frame t at that box; chained moved on with its own (drifting) boxes.
+    est = tracks["anchored"].states[0]
+    frames = torch.stack([torch.from_numpy(scene.load_rgb(f).copy()) for f in (0, 2, 3)])
+    crop = G.crop_box_from_box(est.box_cxcywh[~est.lost], 0.5)
+    for j, t in ((1, 2), (2, 3)):
+        assert torch.equal(an[j][:, :3], an[0][:, :3])
+        want = crop_pairs(frames[[0, j]], 0, crop, S)
+        torch.testing.assert_close(an[j], want, atol=0, rtol=0)
+        assert not torch.equal(ch[j][:, :3], an[j][:, :3]), t
+
+
+def _drift(x: torch.Tensor) -> dict[str, torch.Tensor]:
+    """A 'network' moving every box a tenth of its crop to the right and 5 % closer."""
+    out = no_motion(x)
+    out["centre"][:, 0] = 0.1
+    out["trans"][:, 2] = 0.05  # log(z_prev / z_cur)
+    return out
+
+
+def test_anchored_with_a_real_network_stops_chaining_and_anchor_every_1_is_chained(
+    test_split, model
+):
+    scene = test_split.scenes[0]
+    predict = make_predict(model)
+    trackers = [
+        Tracker(predict, S, name="chained"),
+        Tracker(predict, S, name="anchored", propagation="anchored"),
+        Tracker(predict, S, name="anchored/1", propagation="anchored", anchor_every=1),
+        Tracker(predict, S, name="anchored/2", propagation="anchored", anchor_every=2),
+    ]
+    tracks = track_video(scene, OracleEstimator(test_split.models), trackers, 5, max_frames=8)
+    _assert_same_states(tracks["anchored/1"], tracks["chained"])
+    ch, an, an2 = (tracks[n].states for n in ("chained", "anchored", "anchored/2"))
+    # Frame 1 is the pair (0, 1) for every strategy; frame 2: anchored = (0, 2) at the
+    # estimate, chained = (1, 2) at frame 1's output, anchored/2 still (0, 2).
+    ok = ~ch[1].lost & ~an[1].lost
+    assert ok.any()
+    torch.testing.assert_close(an[1].t_m2c[ok], ch[1].t_m2c[ok], atol=0, rtol=0)
+    assert not torch.equal(an[2].t_m2c[ok], ch[2].t_m2c[ok])
+    torch.testing.assert_close(an2[2].t_m2c, an[2].t_m2c, atol=0, rtol=0)
+    # anchored/2 re-anchors at frame 2: frame 3 = pair (2, 3) from its frame-2 output.
+    assert not torch.equal(an2[3].t_m2c[ok], an[3].t_m2c[ok])
+
+
+def test_propagation_strategy_is_checked_naming_the_key():
+    from swifttrack.config import propagation_settings
+
+    assert propagation_settings(None, "tracker") == ("chained", None)
+    assert propagation_settings({"propagation": "anchored", "anchor_every": 10}, "tracker") == (
+        "anchored",
+        10,
+    )
+    bad = {
+        "'tracker.propagation' must be one of": {"propagation": "hold"},
+        "'evaluation.tracker.anchor_every' must be an int >= 1": {
+            "propagation": "anchored",
+            "anchor_every": 0,
+        },
+        "'evaluation.tracker.anchor_every' must be null with": {"anchor_every": 3},
+    }
+    for message, node in bad.items():
+        key = "tracker" if message.startswith("'tracker") else "evaluation.tracker"
+        with pytest.raises(ValueError, match=message):
+            propagation_settings(node, key)
+    with pytest.raises(ValueError, match=r"propagation must be one of \('chained', 'anchored'"):
+        Tracker(no_motion, S, propagation="hold")
+    with pytest.raises(ValueError, match="anchor_every"):
+        Tracker(no_motion, S, propagation="chained", anchor_every=2)
+    assert PROPAGATIONS[0] == "chained"  # the default, the thesis's
+
+
+@pytest.mark.parametrize("propagation", ["chained", "anchored"])
+def test_lost_objects_under_every_strategy(test_split, propagation):
+    scene = test_split.scenes[0]
+    est = OracleEstimator(test_split.models, obj_ids=[3])
+    tr = Tracker(_fly_away, S, propagation=propagation)
+    lost = [bool(s.lost[0]) for s in track_video(scene, est, [tr], 4, 9)["swifttrack"].states]
+    assert lost == [False, True, True, True, False, True, True, True, False]
+
+
+def test_evaluate_videos_runs_the_configured_strategy_and_tags_it(tiny_dataset, model, tmp_path):
+    chained = evaluate_videos(_eval_cfg(10, 14), model, tiny_dataset, None, tmp_path / "c")
+    run = _FakeRun()
+    cfg = _eval_cfg(10, 14, propagation="anchored", anchor_every=None)
+    res = evaluate_videos(cfg, model, tiny_dataset, run, tmp_path / "a")
+    assert run.tags == {"propagation": "anchored"} and run.metrics == res
+    for m in ("iou", "add", "adds"):  # zero motion anchored at the estimate == holding it
+        assert res[f"video1/identity_{m}"] == res[f"video1/estimator_{m}"]
+        assert res[f"video1/estimator_{m}"] == chained[f"video1/estimator_{m}"]
+    assert res["video1/add"] != chained["video1/add"]  # another strategy ran
+    cfg = _eval_cfg(10, 14, propagation="anchored", anchor_every=3)
+    evaluate_videos(cfg, model, tiny_dataset, run, tmp_path / "a3")
+    assert run.tags == {"propagation": "anchored/3"}
+    with pytest.raises(ValueError, match="'evaluation.tracker.propagation' must be one of"):
+        evaluate_videos(_eval_cfg(10, 14, propagation="hold"), model, tiny_dataset, None, tmp_path)

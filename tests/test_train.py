@@ -91,6 +91,8 @@ def test_registries_match_config_files():
         ("trainer.batch_size=0", "trainer.batch_size"),
         ("objective=d10f/nope", "objective"),
         ("data.context_scale=1.2", "data.context_scale"),
+        ("evaluation.tracker.propagation=hold", "evaluation.tracker.propagation"),
+        ("evaluation.tracker.anchor_every=5", "evaluation.tracker.anchor_every"),
     ],
 )
 def test_impossible_values_fail_naming_the_key(tiny_dataset, override, key):

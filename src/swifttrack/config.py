@@ -21,6 +21,10 @@ PRECISIONS = ("fp32", "bf16")
 INFERENCE_MODES = (
     "eager", "bf16", "compile", "fast", "fast_int8", "fast_w8a8", "fast_compile",
 )  # fmt: skip
+# tracker.propagation / evaluation.tracker.propagation: what a propagated frame's motion is
+# relative to (swifttrack.tracking.Tracker): the previous frame's output (chained, t-1 -> t)
+# or the last estimator frame's pose (anchored, k -> t).
+PROPAGATIONS = ("chained", "anchored")
 
 
 def project_root() -> Path:
@@ -73,6 +77,47 @@ def objective_names(cfg: DictConfig) -> list[str]:
     obj = cfg.objective
     names = list(obj) if isinstance(obj, ListConfig | list | tuple) else [obj]
     return [str(n) for n in names]
+
+
+def propagation_settings(node: Any, key: str) -> tuple[str, int | None]:
+    """The propagation strategy of a ``tracker`` config block, checked.
+
+    Args:
+        node: the block (``tracker`` of ``conf/track.yaml``, ``evaluation.tracker`` of the
+            training config), or None (an older config without it: ``chained``).
+        key: its config path, named in errors (``tracker``, ``evaluation.tracker``).
+
+    Returns:
+        ``(propagation, anchor_every)``: one of :data:`PROPAGATIONS`, and for ``anchored``
+        the re-anchoring interval in propagated frames (None = only at estimator frames).
+
+    Raises:
+        ValueError: an unknown strategy, or an ``anchor_every`` that is not an int >= 1 or
+            null, or one given with ``chained``.
+    """
+    node = node if node is not None else {}
+    name = node.get("propagation") or "chained"
+    _check(name in PROPAGATIONS, f"{key}.propagation", f"one of {PROPAGATIONS}", name)
+    every = node.get("anchor_every")
+    _check(
+        every is None or (isinstance(every, int) and not isinstance(every, bool) and every >= 1),
+        f"{key}.anchor_every",
+        "an int >= 1 (propagated frames) or null",
+        every,
+    )
+    _check(
+        every is None or name == "anchored",
+        f"{key}.anchor_every",
+        f"null with {key}.propagation={name} (it re-anchors 'anchored' only)",
+        every,
+    )
+    return str(name), every
+
+
+def propagation_label(name: str, anchor_every: int | None = None) -> str:
+    """How tables and run tags name a strategy: ``chained``, ``anchored``, ``anchored/10``
+    (re-anchored every 10 propagated frames)."""
+    return name if anchor_every is None else f"{name}/{int(anchor_every)}"
 
 
 def _check(cond: bool, key: str, expected: str, value: Any) -> None:
@@ -166,6 +211,7 @@ def validate(cfg: DictConfig) -> None:
     )
     mode = ev.get("inference_mode") or "eager"
     _check(mode in INFERENCE_MODES, "evaluation.inference_mode", f"one of {INFERENCE_MODES}", mode)
+    propagation_settings(ev.get("tracker"), "evaluation.tracker")
     m = cfg.model
     _check(_number(m.width) and m.width > 0, "model.width", "a number > 0", m.width)
     valid = {f"{s}/{k}" for s in VAL_SETS for k in METRICS} | {"val_loss"}

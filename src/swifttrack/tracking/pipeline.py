@@ -203,6 +203,8 @@ def track_and_write(
     fps: float = 30.0,
     draw_obj_ids: set[int] | None = None,
     prefix: str = "",
+    propagation: str = "chained",
+    anchor_every: int | None = None,
 ) -> TrackOutputs:
     """Track a scene and write its outputs under ``out_dir``.
 
@@ -214,12 +216,15 @@ def track_and_write(
     Args:
         strip_start: first strip frame; must be an estimator frame (None = the first).
         draw_obj_ids: objects to draw (None = every tracked one).
+        propagation, anchor_every: the propagation strategy (``tracker.propagation``).
         others: as :class:`~swifttrack.tracking.tracker.Tracker` and
             :func:`~swifttrack.tracking.tracker.track_video`.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    tracker = Tracker(predict, input_size, enlarge, min_box_px, name="swifttrack")
+    tracker = Tracker(
+        predict, input_size, enlarge, min_box_px, "swifttrack", propagation, anchor_every
+    )
     s0 = 0 if strip_start is None else int(strip_start)
     if s0 % period:
         raise ValueError(
@@ -288,8 +293,11 @@ def run_tracking(cfg: Any, out_dir: Path | None = None) -> dict[str, float]:
     """
     from omegaconf import OmegaConf
 
+    from swifttrack.config import propagation_label, propagation_settings
+
     if cfg.get("checkpoint") in (None, "", "???"):
         raise ValueError("track needs checkpoint=<path to model.pt or an MLflow run id>.")
+    propagation, anchor_every = propagation_settings(cfg.get("tracker"), "tracker")
     if cfg.inference.get("num_threads"):
         torch.set_num_threads(int(cfg.inference.num_threads))
     model, meta = load_checkpoint(cfg.checkpoint, cfg.get("tracking_uri"))
@@ -331,11 +339,14 @@ def run_tracking(cfg: Any, out_dir: Path | None = None) -> dict[str, float]:
         strip_start=o.get("strip_start"),
         fps=float(o.fps),
         draw_obj_ids=None if obj_ids is None else set(obj_ids),
+        propagation=propagation,
+        anchor_every=anchor_every,
     )
     log.info(
-        "tracked scene %d (%d frames) -> %s: %s",
+        "tracked scene %d (%d frames, %s propagation) -> %s: %s",
         scene.scene_id,
         len(res.track.frames),
+        propagation_label(propagation, anchor_every),
         out_dir,
         ", ".join(f"{k}={val:.3f}" for k, val in res.summary.items()),
     )

@@ -11,8 +11,9 @@ Three trackers run on the same loop over the same decoded frames:
 - ``video<k>/iou|add|adds``: SwiftTrack;
 - ``video<k>/estimator_*``: the estimator only, its pose held constant between updates;
 - ``video<k>/identity_*``: the identity tracker, the network replaced by the "no motion"
-  output (:func:`~swifttrack.tracking.tracker.no_motion`) on the same propagation loop.
-  Decoding zero motion returns the previous box and pose exactly, so this COINCIDES with
+  output (:func:`~swifttrack.tracking.tracker.no_motion`) on the same propagation loop
+  and strategy (``evaluation.tracker.propagation``: ``chained`` or ``anchored``).
+  Decoding zero motion returns the reference box and pose exactly, so this COINCIDES with
   the estimator-only hold (both are logged; the pair is a check of the decoding and the
   loop, and names the baseline the way the pair evaluation does).
 
@@ -102,7 +103,9 @@ def evaluate_videos(
     whole videos), optional ``objects`` (null = the followed object of ``videos.json``, or a
     list of obj_ids to follow in every video), optional ``inference_mode`` (default
     ``eager``); ``cfg.data.test_split``, ``cfg.data.enlarge``, ``cfg.input_size``;
-    ``cfg.data.train_split`` for ``fast_w8a8``'s calibration crops.
+    ``cfg.data.train_split`` for ``fast_w8a8``'s calibration crops; optional
+    ``evaluation.tracker.propagation`` / ``anchor_every`` (default ``chained``; SwiftTrack
+    and the identity tracker both run it), tagged on the run as ``propagation``.
 
     Logs ``video<k>/{iou,add,adds,lost}``, ``video<k>/estimator_{iou,add,adds}``,
     ``video<k>/identity_{iou,add,adds}`` and the means over videos ``video/...``; artifacts:
@@ -119,10 +122,14 @@ def evaluate_videos(
     Returns:
         the logged metrics.
     """
+    from swifttrack.config import propagation_label, propagation_settings
     from swifttrack.tracking.pipeline import make_predict
 
     ev = cfg.evaluation
     period = int(ev.period)
+    propagation, anchor_every = propagation_settings(ev.get("tracker"), "evaluation.tracker")
+    strategy = propagation_label(propagation, anchor_every)
+    how = {"propagation": propagation, "anchor_every": anchor_every}
     max_frames = None if ev.get("max_frames") is None else int(ev.max_frames)
     videos = ev.get("videos")
     if videos is not None and not isinstance(videos, int):
@@ -146,9 +153,9 @@ def evaluate_videos(
     for k, scene in enumerate(scenes, start=1):
         obj_ids = [int(o) for o in objects] if objects is not None else [followed[scene.scene_id]]
         trackers = [
-            Tracker(predict, S, enlarge, name="swifttrack"),
+            Tracker(predict, S, enlarge, name="swifttrack", **how),
             Tracker(None, S, enlarge, name="estimator"),
-            Tracker(no_motion, S, enlarge, name="identity"),
+            Tracker(no_motion, S, enlarge, name="identity", **how),
         ]
         tiles: list[np.ndarray] = []
         on_frame = _strip_collector(tiles, scene, ds.models, set(obj_ids))
@@ -170,9 +177,9 @@ def evaluate_videos(
             run.log_artifact(strip_path, "strips")
             run.log_artifact(csv_path, "propagation")
         log.info(
-            "video%d (scene %d, obj %s, %d frames): IoU %.2f%% ADD %.2f mm (estimator only "
-            "%.2f%% %.2f mm)",
-            k, scene.scene_id, obj_ids, len(tracks["swifttrack"].frames),
+            "video%d (scene %d, obj %s, %d frames, %s): IoU %.2f%% ADD %.2f mm (estimator "
+            "only %.2f%% %.2f mm)",
+            k, scene.scene_id, obj_ids, len(tracks["swifttrack"].frames), strategy,
             res[f"video{k}/iou"], res[f"video{k}/add"],
             res[f"video{k}/estimator_iou"], res[f"video{k}/estimator_add"],
         )  # fmt: skip
@@ -182,5 +189,6 @@ def evaluate_videos(
             finite = [v for v in vals if not math.isnan(v)]
             res[f"video/{name}"] = float(np.mean(finite)) if finite else math.nan
     if run is not None and res:
+        run.set_tags({"propagation": strategy})
         run.log_metrics(res)
     return res

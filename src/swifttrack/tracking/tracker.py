@@ -12,6 +12,24 @@ as ``(B*S, S, 2)`` and shared by the two frames (a batch of 2), so no per-object
 the frame is made (``sample_crops`` itself needs a context per object: an expanded frame
 there costs a 6 x H x W copy per object). Outside the image the crops are zero, as in
 training.
+
+Propagation strategies (``propagation``, :data:`swifttrack.config.PROPAGATIONS`): what the
+network's motion is relative to.
+
+- ``chained`` (the thesis): the pair (t-1, t), cut at the t-1 output's box; the motion is
+  applied to the t-1 output, so every frame's error carries into the next.
+- ``anchored``: the reference stays the last estimator frame k: the pair (k, t), both crops
+  cut at the box of the estimate at k enlarged by ``enlarge``; the predicted motion k -> t
+  is applied to the estimate at k, so an error at t does not reach t+1. The motion grows
+  with t-k, and the training pairs (``data.train_gap``: 10 frames) only cover gaps up to
+  about 10 frames, where the object also stays inside the anchor's crop; with ``period``
+  30 the later frames of a period ask more than the network was trained for.
+  ``anchor_every=N`` re-anchors on the tracker's own output every N propagated frames (the
+  anchor becomes the frame just propagated): a hybrid whose compounding is N times slower
+  than ``chained``'s; ``anchor_every=1`` IS ``chained``.
+
+A network that always predicts zero motion (:func:`no_motion`) returns the reference pose
+exactly, so under either strategy it holds the estimator's pose.
 """
 
 from __future__ import annotations
@@ -27,6 +45,7 @@ import torch
 import torch.nn.functional as F
 
 from swifttrack import geometry as G
+from swifttrack.config import PROPAGATIONS
 from swifttrack.data.bop import BopScene, ObjectModel
 from swifttrack.data.identity import followed_instances_cached
 from swifttrack.data.pairs import crop_grid as pairs_crop_grid
@@ -203,7 +222,8 @@ class TrackState:
 
 
 class Tracker:
-    """Propagates boxes and poses from frame t-1 to t with SwiftTrack.
+    """Propagates boxes and poses to frame t with SwiftTrack, from frame t-1 (``chained``) or
+    from the last estimator frame k (``anchored``; module docstring).
 
     Args:
         predict: the network's inference function (``(B, 6, S, S) -> outputs``), e.g.
@@ -211,10 +231,14 @@ class Tracker:
             identity tracker; None for the estimator-only baseline (hold the last
             estimate: no crop, no network).
         input_size: crop side S the network expects.
-        enlarge: crop = t-1 box enlarged by this (0.5, thesis 2.2.1; the checkpoint's).
+        enlarge: crop = reference box enlarged by this (0.5, thesis 2.2.1; the checkpoint's).
         min_box_px: an object whose box leaves the image or collapses (inside-image width
             or height below this, px) is reported lost until the next estimator update.
         name: label of the tracker in outputs.
+        propagation: ``chained`` (t-1 -> t) or ``anchored`` (k -> t), one of
+            :data:`~swifttrack.config.PROPAGATIONS`.
+        anchor_every: ``anchored`` only: re-anchor on the tracker's output every this many
+            propagated frames (None = only at estimator frames).
     """
 
     def __init__(
@@ -224,38 +248,80 @@ class Tracker:
         enlarge: float = 0.5,
         min_box_px: float = 4.0,
         name: str = "swifttrack",
+        propagation: str = "chained",
+        anchor_every: int | None = None,
     ) -> None:
         if min_box_px < 0:
             raise ValueError(f"min_box_px must be >= 0, but got {min_box_px=}.")
+        if propagation not in PROPAGATIONS:
+            raise ValueError(f"propagation must be one of {PROPAGATIONS}, but got {propagation=}.")
+        if anchor_every is not None and (propagation != "anchored" or anchor_every < 1):
+            raise ValueError(
+                f"anchor_every must be None, or an int >= 1 with propagation='anchored', but "
+                f"got {anchor_every=} with {propagation=}."
+            )
         self.predict = predict
         self.input_size = int(input_size)
         self.enlarge = float(enlarge)
         self.min_box_px = float(min_box_px)
         self.name = name
+        self.propagation = propagation
+        # Propagated frames between re-anchorings: chained re-anchors on every frame.
+        self.anchor_every = 1 if propagation == "chained" else anchor_every
         self.state = TrackState.empty()
+        # anchored: the boxes and poses at the anchor frame, the anchor frame's pixels
+        # (slot 0; slot 1 takes frame t) and the propagated frames since the anchor.
+        self.anchor = self.state
+        self._anchor_frames: torch.Tensor | None = None
+        self._since_anchor = 0
 
     def reset(self, est: Estimate, width: int, height: int) -> TrackState:
-        """Replace the tracked objects by the estimator's (an estimator update)."""
+        """Replace the tracked objects by the estimator's (an estimator update; the anchor
+        of ``anchored``)."""
         self.state = TrackState.from_estimate(est)
         self.state.lost = box_lost(self.state.box_cxcywh, width, height, self.min_box_px)
+        self._set_anchor()
         return self.state
+
+    def _set_anchor(self) -> None:
+        """The current frame (t-1 of the next step) and state become the reference."""
+        self._since_anchor = 0
+        self.anchor = self.state if self.anchor_every == 1 else self.state.copy()
 
     def inputs(
         self, frames: torch.Tensor, prev_slot: int, active: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The crop regions and network inputs of the objects ``active`` (indices; None =
-        every non-lost one): ``(B, 4)`` px, each t-1 box enlarged, and ``(B, 6, S, S)``.
+        every non-lost one): ``(B, 4)`` px, each reference box (of ``self.anchor``)
+        enlarged, and ``(B, 6, S, S)``: the reference frame's crop, then frame t's.
 
         Args:
-            frames, prev_slot: as :meth:`step`.
+            frames, prev_slot: as :meth:`step` (``prev_slot``: the reference frame's slot).
         """
         if active is None:
             active = torch.nonzero(~self.state.lost).flatten()
-        crop = G.crop_box_from_box(self.state.box_cxcywh[active], self.enlarge)  # (B, 4)
+        crop = G.crop_box_from_box(self.anchor.box_cxcywh[active], self.enlarge)  # (B, 4)
         return crop, crop_pairs(frames, prev_slot, crop, self.input_size)
 
+    def _reference_frames(self, frames: torch.Tensor, prev_slot: int) -> tuple[torch.Tensor, int]:
+        """The frame pair the crops are cut from and the reference's slot in it.
+
+        On the first step after an anchoring, t-1 is the anchor frame: ``chained`` reads
+        ``frames`` as they are; ``anchored`` keeps a copy of the anchor frame and copies
+        each later frame t beside it (one frame copy per step).
+        """
+        if self.anchor_every == 1:
+            return frames, prev_slot
+        if self._since_anchor == 0:
+            if self._anchor_frames is None or self._anchor_frames.shape != frames.shape:
+                self._anchor_frames = torch.empty_like(frames)
+            self._anchor_frames[0].copy_(frames[prev_slot])
+            return frames, prev_slot
+        self._anchor_frames[1].copy_(frames[1 - prev_slot])
+        return self._anchor_frames, 0
+
     def step(self, frames: torch.Tensor, prev_slot: int, K: np.ndarray) -> TrackState:
-        """Propagate every non-lost object from frame t-1 to t in one forward pass.
+        """Propagate every non-lost object to frame t in one forward pass.
 
         Args:
             frames: frames t-1 and t: (2, H, W, 3) uint8 RGB (as decoded; only the window
@@ -269,16 +335,17 @@ class Tracker:
         s = self.state
         active = torch.nonzero(~s.lost).flatten()
         if self.predict is None or active.numel() == 0:
-            return s
+            return s  # no object left: all stay lost (and the anchor unused) until a reset
         H, W = frame_size(frames)
-        box_prev = s.box_cxcywh[active]  # (B, 4)
-        R_prev, t_prev = s.R_m2c[active], s.t_m2c[active]
-        crop, x = self.inputs(frames, prev_slot, active)
+        ref = self.anchor
+        box_ref = ref.box_cxcywh[active]  # (B, 4)
+        R_ref, t_ref = ref.R_m2c[active], ref.t_m2c[active]
+        crop, x = self.inputs(*self._reference_frames(frames, prev_slot), active)
         out = self.predict(x)
         out = {k: v.detach().to("cpu", torch.float64) for k, v in out.items()}
         B = active.numel()
         Kb = torch.as_tensor(K, dtype=torch.float64).expand(B, 3, 3)
-        dec = decode_prediction(out, box_prev, R_prev, t_prev, Kb, crop)
+        dec = decode_prediction(out, box_ref, R_ref, t_ref, Kb, crop)
         lost = box_lost(dec["box_cxcywh"], W, H, self.min_box_px)
         lost |= ~torch.isfinite(dec["t"]).all(dim=1) | ~torch.isfinite(dec["R"]).flatten(1).all(1)
         lost |= dec["t"][:, 2] <= 0
@@ -287,6 +354,9 @@ class Tracker:
         s.R_m2c[ok] = dec["R"][~lost]
         s.t_m2c[ok] = dec["t"][~lost]
         s.lost[active[lost]] = True
+        self._since_anchor += 1
+        if self.anchor_every is not None and self._since_anchor >= self.anchor_every:
+            self._set_anchor()
         return s
 
 
