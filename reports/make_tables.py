@@ -190,8 +190,11 @@ def metric_table(rep: Report, out: Path, runs: pd.DataFrame, table: str, n_seeds
     header, body = _tables.table_body(spec, ours, ident, thesis)
     caption = (
         f"Table {table}: {spec.title} (runs tagged table={spec.source}; IoU in %, ADD in mm; "
-        f"{n_seeds} seed(s) required per row)"
+        f"{n_seeds} seed(s) required per row"
     )
+    if _tables.is_video_table(spec):
+        caption += f"; {_tables.propagation_text(spec, ours)}"
+    caption += ")"
     (out / f"{name}.md").write_text(f"{caption}\n\n{markdown_table(header, body)}\n")
     _tables.long_frame(spec, ours, ident, thesis).to_csv(out / f"{name}.csv", index=False)
     (out / f"{name}.tex").write_text(_tables.latex_table(spec, ours, ident, thesis))

@@ -119,8 +119,9 @@ def test_sweep_file_rows_compose_with_the_real_config(sweep, tiny_dataset):
 # --------------------------------------------------------------------------------------
 
 
-def _log_fake(client, exp_id, row, seed, status, metrics, table="4.5"):
-    run = client.create_run(exp_id, tags={"table": table, "row": row, "seed": str(seed)})
+def _log_fake(client, exp_id, row, seed, status, metrics, table="4.5", tags=None):
+    tags = {"table": table, "row": row, "seed": str(seed), **(tags or {})}
+    run = client.create_run(exp_id, tags=tags)
     for k, v in metrics.items():
         client.log_metric(run.info.run_id, k, v)
     client.set_terminated(run.info.run_id, status)
@@ -186,6 +187,42 @@ def test_aggregation_excludes_failed_runs_and_flags_missing_seeds(tmp_path):
     assert "38.7 M" in (out / "REPORT.md").read_text()  # Table 4.9's whole-FlowNetS note
     # The headers say n, and ± only from n = 2: aug_no has 3 seeds.
     assert "ours (mean ± sd, n=3); 1 failed run(s) excluded" in md
+
+
+def test_video_tables_say_which_propagation_strategy_ran(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.create_experiment("swifttrack", artifact_location=str(tmp_path / "art"))
+    video = {"video1/iou": 80.0, "video1/add": 9.0, "ssf/iou": 70.0, "ssf/add": 5.0}
+    anchored = {"propagation": "anchored"}
+    _log_fake(client, exp, "aug_no", 0, "FINISHED", video, tags=anchored)
+    _log_fake(client, exp, "aug_yes", 0, "FINISHED", video, tags=anchored)
+    runs = _tables.load_runs(uri, "swifttrack")
+    spec = _tables.SPECS["4.6"]
+    ours, _ = _tables.aggregate(runs, spec, n_seeds=1)
+    assert [r.propagation for r in ours] == [["anchored"], ["anchored"]]
+    assert _tables.propagation_text(spec, ours) == "propagation: anchored"
+    # A run from before the tag ran the only strategy then: chained.
+    _log_fake(client, exp, "aug_yes", 1, "FINISHED", video)
+    ours, _ = _tables.aggregate(_tables.load_runs(uri, "swifttrack"), spec, n_seeds=1)
+    assert _tables.propagation_text(spec, ours) == (
+        "propagation: mixed, No: anchored, Yes: anchored+chained"
+    )
+    out = tmp_path / "report"
+    make_tables.main(
+        ["--out", str(out), "--tracking-uri", uri, "--seeds", "1",
+         "--bench-csv", str(tmp_path / "none.csv")]
+    )  # fmt: skip
+    md = (out / "table_4_6.md").read_text().splitlines()[0]
+    assert md.endswith("propagation: mixed, No: anchored, Yes: anchored+chained)"), md
+    assert "propagation" not in (out / "table_4_5.md").read_text().splitlines()[0]  # pairs
+    assert "propagation: mixed" in (out / "table_4_6.tex").read_text().splitlines()[0]
+    df = pd.read_csv(out / "table_4_6.csv").set_index(["row", "source"])
+    assert df.loc[("aug_yes", "ours"), "propagation"] == "anchored+chained"
+    assert df.loc[("aug_no", "thesis"), "propagation"] == "chained"
+    assert "propagation" not in pd.read_csv(out / "table_4_5.csv")
 
 
 def test_source_label_says_n_and_shows_sd_only_from_two_seeds():
@@ -309,6 +346,9 @@ def test_smoke_table_sweep_then_report(tiny_dataset, tmp_path):
     exp = client.get_experiment_by_name("swifttrack")
     runs = client.search_runs([exp.experiment_id], "tags.table = '4.5'")
     assert sorted(r.data.tags["row"] for r in runs) == ["aug_no", "aug_yes"]
+    assert {r.data.tags["propagation"] for r in runs} == {"chained"}  # the video evaluation's
+    assert {r.data.params["evaluation.tracker.propagation"] for r in runs} == {"chained"}
+    assert "propagation: chained)" in (out / "table_4_6.md").read_text().splitlines()[0]
     for table in ("4.5", "4.6"):
         spec = _tables.SPECS[table]
         df = pd.read_csv(out / f"table_{table.replace('.', '_')}.csv")
