@@ -288,37 +288,55 @@ class Tracker:
         self._since_anchor = 0
         self.anchor = self.state if self.anchor_every == 1 else self.state.copy()
 
+    def crops(self, active: torch.Tensor) -> torch.Tensor:
+        """(B, 4) crop regions of the objects ``active`` (indices), px: each reference box
+        (of ``self.anchor``; the t-1 state under ``chained``) enlarged."""
+        return G.crop_box_from_box(self.anchor.box_cxcywh[active], self.enlarge)
+
     def inputs(
         self, frames: torch.Tensor, prev_slot: int, active: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The crop regions and network inputs of the objects ``active`` (indices; None =
-        every non-lost one): ``(B, 4)`` px, each reference box (of ``self.anchor``)
-        enlarged, and ``(B, 6, S, S)``: the reference frame's crop, then frame t's.
+        """The crop regions (:meth:`crops`) and network inputs ``(B, 6, S, S)`` of the
+        objects ``active`` (indices; None = every non-lost one), cut from ``frames`` as
+        they are (the pair :meth:`step` cuts on the first frame after an update).
 
         Args:
-            frames, prev_slot: as :meth:`step` (``prev_slot``: the reference frame's slot).
+            frames, prev_slot: as :meth:`step`.
         """
         if active is None:
             active = torch.nonzero(~self.state.lost).flatten()
-        crop = G.crop_box_from_box(self.anchor.box_cxcywh[active], self.enlarge)  # (B, 4)
+        crop = self.crops(active)
         return crop, crop_pairs(frames, prev_slot, crop, self.input_size)
 
-    def _reference_frames(self, frames: torch.Tensor, prev_slot: int) -> tuple[torch.Tensor, int]:
-        """The frame pair the crops are cut from and the reference's slot in it.
+    def _reference_frames(
+        self, frames: torch.Tensor, prev_slot: int, crop: torch.Tensor
+    ) -> tuple[torch.Tensor, int]:
+        """The frame pair the crops ``crop`` (B, 4) are cut from, and the reference's slot.
 
-        On the first step after an anchoring, t-1 is the anchor frame: ``chained`` reads
-        ``frames`` as they are; ``anchored`` keeps a copy of the anchor frame and copies
-        each later frame t beside it (one frame copy per step).
+        On the first step after an anchoring, t-1 is the reference frame, so ``frames`` serve
+        as they are (always, under ``chained``); ``anchored`` then keeps a copy of it (slot
+        0 of its own pair) and on later steps copies beside it the part of frame t that the
+        crops read (their window of uint8 frames: the anchor's crops never move; the whole
+        frame if float).
         """
         if self.anchor_every == 1:
             return frames, prev_slot
+        pair = self._anchor_frames
         if self._since_anchor == 0:
-            if self._anchor_frames is None or self._anchor_frames.shape != frames.shape:
-                self._anchor_frames = torch.empty_like(frames)
-            self._anchor_frames[0].copy_(frames[prev_slot])
+            if pair is None or pair.shape != frames.shape or pair.dtype != frames.dtype:
+                pair = self._anchor_frames = torch.empty_like(frames)
+            pair[0].copy_(frames[prev_slot])
             return frames, prev_slot
-        self._anchor_frames[1].copy_(frames[1 - prev_slot])
-        return self._anchor_frames, 0
+        cur = frames[1 - prev_slot]
+        if frames.dtype != torch.uint8:
+            pair[1].copy_(cur)
+            return pair, 0
+        H, W = frame_size(frames)
+        window = crop_window(crop, W, H)
+        if window is not None:
+            x0, y0, x1, y1 = window
+            pair[1, y0:y1, x0:x1].copy_(cur[y0:y1, x0:x1])
+        return pair, 0
 
     def step(self, frames: torch.Tensor, prev_slot: int, K: np.ndarray) -> TrackState:
         """Propagate every non-lost object to frame t in one forward pass.
@@ -340,7 +358,8 @@ class Tracker:
         ref = self.anchor
         box_ref = ref.box_cxcywh[active]  # (B, 4)
         R_ref, t_ref = ref.R_m2c[active], ref.t_m2c[active]
-        crop, x = self.inputs(*self._reference_frames(frames, prev_slot), active)
+        crop = self.crops(active)  # (B, 4)
+        x = crop_pairs(*self._reference_frames(frames, prev_slot, crop), crop, self.input_size)
         out = self.predict(x)
         out = {k: v.detach().to("cpu", torch.float64) for k, v in out.items()}
         B = active.numel()
