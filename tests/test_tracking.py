@@ -622,3 +622,34 @@ def test_evaluate_videos_runs_the_configured_strategy_and_tags_it(tiny_dataset, 
     assert run.tags == {"propagation": "anchored/3"}
     with pytest.raises(ValueError, match="'evaluation.tracker.propagation' must be one of"):
         evaluate_videos(_eval_cfg(10, 14, propagation="hold"), model, tiny_dataset, None, tmp_path)
+
+
+def _recorder(inputs: list[torch.Tensor]):
+    """A drifting 'network' that keeps a copy of every input it is given."""
+
+    def record(x: torch.Tensor) -> dict[str, torch.Tensor]:
+        inputs.append(x.clone())
+        return _drift(x)
+
+    return record
+
+
+def test_anchored_cuts_the_same_crops_from_uint8_and_float_frames(test_split):
+    scene = test_split.scenes[0]
+    est = OracleEstimator(test_split.models).estimate(scene, 0)
+    video = [torch.from_numpy(scene.load_rgb(f).copy()) for f in range(4)]  # (H, W, 3) uint8
+    seen: dict[str, list[torch.Tensor]] = {"uint8": [], "float": []}
+    for kind, inputs in seen.items():
+        tr = Tracker(_recorder(inputs), S, propagation="anchored")
+        tr.reset(est, scene.width, scene.height)
+        frames = torch.zeros(2, scene.height, scene.width, 3, dtype=torch.uint8)
+        frames[0] = video[0]
+        for t in range(1, 4):
+            frames[t % 2] = video[t]
+            pair = frames if kind == "uint8" else frames.permute(0, 3, 1, 2).float() / 255
+            tr.step(pair, (t - 1) % 2, scene.K[t])
+    assert len(seen["uint8"]) == 3
+    # float32 sample positions over a 640 px frame vs over the uint8 window: ~2e-5 apart
+    # (a stale pixel would be off by ~0.1).
+    for a, b in zip(seen["uint8"], seen["float"], strict=True):
+        torch.testing.assert_close(a, b, atol=1e-4, rtol=0)
