@@ -55,3 +55,16 @@ def test_bench_inference_rejects_bad_modes_and_object_counts_before_any_work():
         )
         assert proc.returncode == 2, proc.stderr[-2000:]
         assert flag in proc.stderr and "roofline" not in proc.stdout
+
+
+def test_bench_propagation_prints_every_strategy():
+    from swifttrack.config import PROPAGATIONS
+
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "bench_propagation.py"), "--rounds", "1",
+         "--steps", "2", "--objects", "2"],
+        capture_output=True, text=True, timeout=120, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for name in PROPAGATIONS:
+        assert f"{name}: median" in proc.stdout and "(2 steps)" in proc.stdout, name
