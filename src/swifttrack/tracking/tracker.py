@@ -505,8 +505,8 @@ def calibration_crops(
     """Crop pairs to calibrate a quantised network on (``inference.mode: fast_w8a8``).
 
     At the estimator frames ``0, period, ...`` of ``scene``, the estimator's boxes cut the
-    pair (f, f + 1) as :meth:`Tracker.step` does on the first frame after an update (both
-    through :meth:`Tracker.inputs`).
+    pair (f, f + 1) as :meth:`Tracker.step` does on the first frame after an update, under
+    every strategy (both through :meth:`Tracker.crops` and :func:`crop_pairs`).
     No network and no ground truth are used (only what tracking reads anyway), and only the
     input statistics matter: the quantiser observes activation ranges.
 
