@@ -84,6 +84,14 @@ def crop_stats(root: Path, split: str, gaps=(1, 10, 20), enlarges=(10, 30, 50)) 
     return out
 
 
+def _shift_bins(sh: np.ndarray) -> np.ndarray:
+    """Histogram edges (px) for centre shifts ``sh`` (N,) px: from 0 to their 99th percentile,
+    0.25 px wide when that is under 5 px (a 1-frame gap moves a box about 1 px), else 1 px."""
+    top = max(2.0, float(np.percentile(sh, 99))) if len(sh) else 2.0
+    width = 0.25 if top < 5.0 else 1.0
+    return np.arange(0.0, top + width, width)
+
+
 def shift_histograms(root: Path, split: str, out_dir: Path, gaps=(1, 10, 20)) -> dict:
     """Figs. 4.2-4.4: histograms of box-centre shifts (px) at each gap; PNG per gap.
 
@@ -100,8 +108,9 @@ def shift_histograms(root: Path, split: str, out_dir: Path, gaps=(1, 10, 20)) ->
         sh = np.concatenate([centre_shifts(s, gap, ds.models) for s in ds.scenes] or [np.zeros(0)])
         path = out_dir / f"fig_4_{fig_no}_shift_gap{gap}.png"
         fig, ax = plt.subplots(figsize=(5, 3.2), dpi=110)
+        bins = _shift_bins(sh)
+        counts = np.histogram(sh, bins=bins)[0]
         if len(sh):
-            bins = np.arange(0, max(2.0, float(np.percentile(sh, 99))) + 1, 1.0)
             ax.hist(sh, bins=bins, color="tab:blue", edgecolor="white")
         ax.set_xlabel("centre shift (px)")
         ax.set_ylabel("pairs")
@@ -109,12 +118,11 @@ def shift_histograms(root: Path, split: str, out_dir: Path, gaps=(1, 10, 20)) ->
         fig.tight_layout()
         fig.savefig(path)
         plt.close(fig)
-        counts = np.bincount(np.floor(sh).astype(int)) if len(sh) else np.zeros(1)
         res[gap] = {
             "path": path,
             "pairs": int(len(sh)),
             "median_px": float(np.median(sh)) if len(sh) else math.nan,
-            "mode_px": float(np.argmax(counts)) + 0.5 if len(sh) else math.nan,
+            "mode_px": float(bins[np.argmax(counts)] + bins[1] / 2) if len(sh) else math.nan,
             "below_2px_pct": 100.0 * float(np.mean(sh < 2)) if len(sh) else math.nan,
         }
     return res

@@ -431,3 +431,14 @@ def test_smoke_table_sweep_then_report(tiny_dataset, tmp_path):
         for t in ("4_1", "4_2", "4_5", "4_6", "4_9", "4_12"):
             assert (out / f"table_{t}.{ext}").is_file()
     assert (out / "REPORT.html").is_file()
+
+
+def test_shift_bins_resolve_sub_pixel_shifts_and_cover_all():
+    import _figures
+
+    small = np.linspace(0.05, 1.95, 200)  # 1-frame gap: about a pixel
+    edges = _figures._shift_bins(small)
+    assert np.allclose(np.diff(edges), 0.25) and edges[0] == 0.0 and edges[-1] >= small.max()
+    large = np.linspace(0.5, 14.5, 200)
+    edges = _figures._shift_bins(large)
+    assert np.allclose(np.diff(edges), 1.0) and edges[-1] >= np.percentile(large, 99)
