@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-from swifttrack.data.bop import BopDataset, BopScene, ObjectModel, load_models
+from swifttrack.data.bop import BopDataset, BopScene, ObjectModel, list_splits, load_models
 
 __all__ = [
     "BBOX_OBJ_TOL_PX",
@@ -247,15 +247,6 @@ def _bbox_obj_checks(
     return np.asarray(order, np.int64), [msgs[n] for n in order], unchecked
 
 
-def _splits(root: Path) -> list[str]:
-    """Split folders of a BOP root: those holding a ``<scene_id:06d>/scene_gt.json``."""
-    return sorted(
-        p.name
-        for p in root.iterdir()
-        if p.is_dir() and any((d / "scene_gt.json").is_file() for d in p.glob("[0-9]" * 6))
-    )
-
-
 def check_dataset(
     root: Path,
     splits: list[str] | None = None,
@@ -282,7 +273,7 @@ def check_dataset(
     report = CheckReport(root=root, bbox_tol_px=bbox_tol_px)
     hulls = {oid: _hull_points(m) for oid, m in load_models(root).items()}
     kept = dict.fromkeys(CHECKS, 0)
-    for split in _splits(root) if splits is None else splits:
+    for split in list_splits(root) if splits is None else splits:
         ds = BopDataset.open(root, split, load_points=False)
         report.instances[split] = 0
         for s in ds.scenes:

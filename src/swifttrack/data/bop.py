@@ -39,6 +39,7 @@ __all__ = [
     "BopDataset",
     "BopFormatError",
     "BopScene",
+    "list_splits",
     "ObjectModel",
     "PlyMesh",
     "SceneWriter",
@@ -917,6 +918,15 @@ def load_scene(
         visib_fract=vf_arr,
         px_count_all=pxa_arr,
         px_count_visib=pxv_arr,
+    )
+
+
+def list_splits(root: Path) -> list[str]:
+    """Split folders of a BOP root (sorted): those holding a ``<scene_id:06d>/scene_gt.json``."""
+    return sorted(
+        p.name
+        for p in Path(root).iterdir()
+        if p.is_dir() and any((d / "scene_gt.json").is_file() for d in p.glob("[0-9]" * 6))
     )
 
 

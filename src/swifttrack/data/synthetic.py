@@ -61,6 +61,7 @@ from swifttrack.data._pool import run_jobs
 from swifttrack.data.bop import (
     BopDataset,
     SceneWriter,
+    list_splits,
     save_json,
     write_camera,
     write_models,
@@ -701,12 +702,7 @@ def dataset_stats(root: Path) -> dict[str, Any]:
     root = Path(root)
     disk = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
     stats: dict[str, Any] = {"root": str(root), "disk_mb": round(disk / 2**20, 2), "splits": {}}
-    splits = sorted(
-        p.name
-        for p in root.iterdir()
-        if p.is_dir() and any((d / "scene_gt.json").is_file() for d in p.glob("[0-9]" * 6))
-    )
-    for split in splits:
+    for split in list_splits(root):
         ds = BopDataset.open(root, split, load_points=False)
         s1 = np.concatenate([centre_shifts(s, 1, ds.models) for s in ds.scenes])
         s10 = np.concatenate([centre_shifts(s, 10, ds.models) for s in ds.scenes])
