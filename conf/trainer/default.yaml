@@ -1,9 +1,9 @@
-# The CPU recipe: what makes the compact model beat the identity tracker within the
-# 15-minute budget of `python src/train.py` on 2 cores. The thesis's own recipe (batch 512,
+# The CPU recipe: what makes the compact model beat the identity tracker on the 10-frame
+# sets within the step budget of `python src/train.py` (6.4 min on 2 cores). The thesis's own recipe (batch 512,
 # lr 1e-4) is `trainer=thesis`: with the synthetic dataset's ~6,500 training pairs it takes
 # only ~13 steps an epoch, and on CPU the network stays a copy of its input (thesis 4.1.1)
 # for the whole budget, so the default trades it for more, smaller steps.
-max_steps: 500           # the budget: optimizer steps (the same on a fast or a loaded machine)
+max_steps: 4000          # the budget: optimizer steps (the same on a fast or a loaded machine)
 val_every_steps: 100     # validate (early stopping, pruning reports) every this many steps
 max_epochs: null         # optional extra limit in epochs (null = none)
 batch_size: 64
@@ -13,7 +13,7 @@ weight_decay: 0.0
 grad_clip_norm: 5.0        # clip the network's gradient norm (null = off)
 patience: 20             # early stopping on the S-10F validation loss (thesis 4.3), in validations
 precision: fp32          # fp32 | bf16 (autocast + channels-last)
-max_time_min: 27         # safety cap only, ~3x the expected time (null = none); a run it stops
+max_time_min: 27         # safety cap only, ~4x the expected time (null = none); a run it stops
                          # is tagged budget_exhausted=time: its result depends on the load
 limit_train_batches: null
 num_threads: null        # torch intra-op threads (null = all cores)
