@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 import torch
@@ -74,6 +75,30 @@ def test_input_size_from_the_command_line(tiny_dataset, size):
     validate(cfg)
 
 
+def test_a_gap_mix_trains_on_every_listed_gap(tiny_dataset, out_dir):
+    from swifttrack.data.pairs import MixedSampler
+    from swifttrack.training.run import build_data
+
+    cfg = _cfg(tiny_dataset, "data.train_gap=[1,3,3]")
+    validate(cfg)
+    data = build_data(cfg, progress=False)
+    assert isinstance(data.train, MixedSampler)
+    gaps = [s.pairs.gap for s in data.train.samplers]
+    assert gaps == [1, 3, 3]  # gap 3 listed twice: drawn twice as often
+    assert data.train.samplers[1] is data.train.samplers[2]  # one cache per gap
+    assert len(data.train) == sum(len(s) for s in data.train.samplers)
+    # A batch over the union holds exactly the pairs of its indices, per sampler.
+    n1 = len(data.train.samplers[0])
+    idx = np.array([0, n1 - 1, n1, n1 + 2, len(data.train) - 1])
+    g = torch.Generator().manual_seed(0)
+    mixed = data.train.batch(idx, g)
+    assert mixed["image"].shape[0] == len(idx)
+    s1, s3 = data.train.samplers[0].pairs, data.train.samplers[1].pairs
+    ref = np.concatenate([s1.t_cur[[0, n1 - 1]], s3.t_cur[[0, 2]], s3.t_cur[[len(s3) - 1]]])
+    torch.testing.assert_close(mixed["t_cur"], torch.from_numpy(ref).float())
+    assert set(mixed["targets"]) == {"centre", "size", "trans", "R_delta"}
+
+
 def test_registries_match_config_files():
     from swifttrack.losses import list_balancers, list_losses
     from swifttrack.models import list_backbones
@@ -98,6 +123,9 @@ def test_registries_match_config_files():
         ("data.context_scale=1.2", "data.context_scale"),
         ("evaluation.tracker.propagation=hold", "evaluation.tracker.propagation"),
         ("evaluation.tracker.anchor_every=5", "evaluation.tracker.anchor_every"),
+        ("data.train_gap=0", "data.train_gap"),
+        ("data.train_gap=[1,0]", "data.train_gap"),
+        ("data.train_gap=[]", "data.train_gap"),
     ],
 )
 def test_impossible_values_fail_naming_the_key(tiny_dataset, override, key):

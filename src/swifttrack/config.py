@@ -164,10 +164,13 @@ def validate(cfg: DictConfig) -> None:
     _check(
         _number(d.min_visib) and 0 <= d.min_visib <= 1, "data.min_visib", "in [0, 1]", d.min_visib
     )
+    gaps = [d.train_gap] if isinstance(d.train_gap, int) else d.train_gap
     _check(
-        isinstance(d.train_gap, int) and d.train_gap >= 1,
+        isinstance(gaps, (list, tuple, ListConfig))
+        and len(gaps) > 0
+        and all(isinstance(g, int) and not isinstance(g, bool) and g >= 1 for g in gaps),
         "data.train_gap",
-        "an int >= 1",
+        "an int >= 1 or a non-empty list of them (e.g. [1, 2, 3, 5, 10])",
         d.train_gap,
     )
     _check(d.box in ("obj", "visib"), "data.box", "'obj' or 'visib'", d.box)

@@ -610,6 +610,52 @@ class PairSampler:
         }
 
 
+class MixedSampler:
+    """Several :class:`PairSampler` (one per training gap) drawn from as one pair set.
+
+    Index ``i`` addresses the pairs of all samplers in order (the first sampler's pairs,
+    then the second's, ...), so :class:`PairBatches` shuffles over the union: a gap's share
+    of a batch is its share of the pairs, and a sampler listed twice is drawn twice as often.
+    A batch holds the pairs grouped by sampler (the order within a batch carries nothing).
+
+    Args:
+        samplers: the per-gap samplers, all with one ``input_size``.
+    """
+
+    def __init__(self, samplers: list[PairSampler]):
+        if not samplers:
+            raise ValueError("MixedSampler needs at least one sampler")
+        self.samplers = list(samplers)
+        self.input_size = self.samplers[0].input_size
+        self._offsets = np.cumsum([0] + [len(s) for s in self.samplers])
+
+    def __len__(self) -> int:
+        return int(self._offsets[-1])
+
+    def batch(self, index: np.ndarray, generator: torch.Generator | None = None) -> dict:
+        """Inputs and targets of pairs ``index`` (the module's batch contract)."""
+        index = np.asarray(index)
+        which = np.searchsorted(self._offsets, index, side="right") - 1
+        parts = [
+            s.batch(index[which == k] - self._offsets[k], generator)
+            for k, s in enumerate(self.samplers)
+            if np.any(which == k)
+        ]
+        return _concat_batches(parts)
+
+
+def _concat_batches(parts: list[dict]) -> dict:
+    """Concatenate batch dicts (nested dicts of tensors) along dim 0."""
+    if len(parts) == 1:
+        return parts[0]
+    return {
+        k: _concat_batches([p[k] for p in parts])
+        if isinstance(v, dict)
+        else torch.cat([p[k] for p in parts])
+        for k, v in parts[0].items()
+    }
+
+
 class PairBatches(torch.utils.data.IterableDataset):
     """An epoch of batches: shuffled (training) or in order (validation).
 
@@ -618,7 +664,7 @@ class PairBatches(torch.utils.data.IterableDataset):
 
     def __init__(
         self,
-        sampler: PairSampler,
+        sampler: PairSampler | MixedSampler,
         batch_size: int,
         shuffle: bool,
         seed: int = 0,

@@ -25,6 +25,7 @@ from swifttrack.data.pairs import (
     VALIDATION_SETS,
     ContextCache,
     JitterConfig,
+    MixedSampler,
     PairBatches,
     PairSampler,
     build_pairs,
@@ -45,7 +46,7 @@ class TrainData:
     """Everything the loop and the final evaluation read."""
 
     root: Path
-    train: PairSampler
+    train: PairSampler | MixedSampler
     val: dict[str, PairSampler]
     models: dict
 
@@ -80,6 +81,12 @@ def dataset_fingerprint(root: Path) -> str:
             st = f.stat()
             parts.append((str(f.relative_to(root)), st.st_size, st.st_mtime_ns))
     return cache_key(parts)
+
+
+def train_gaps(value) -> list[int]:
+    """The training gaps of ``data.train_gap``: an int k, or a list of them (a gap listed n
+    times is drawn n times as often)."""
+    return [int(value)] if isinstance(value, int) else [int(g) for g in value]
 
 
 def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None) -> TrainData:
@@ -133,8 +140,12 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
 
     aug = cfg.augmentation
     jitter = JitterConfig(aug.a_m, aug.b_deg, aug.c_px, aug.extra_m, aug.brightness, aug.saturation)
-    train_ds, tp, tc = pairs_and_cache(d.train_split, int(d.train_gap), d.max_pairs_per_scene, 0)
-    train = PairSampler(tp, tc, S, d.enlarge, jitter)
+    per_gap = {}
+    for gap in sorted(set(train_gaps(d.train_gap))):
+        train_ds, tp, tc = pairs_and_cache(d.train_split, gap, d.max_pairs_per_scene, 0)
+        per_gap[gap] = PairSampler(tp, tc, S, d.enlarge, jitter)
+    samplers = [per_gap[g] for g in train_gaps(d.train_gap)]
+    train = samplers[0] if len(samplers) == 1 else MixedSampler(samplers)
     val: dict[str, PairSampler] = {}
     by_gap: dict[int, tuple] = {}
     # Validation jitter: the thesis bounds (DSF, D-10F are defined with them), fixed seeds.
