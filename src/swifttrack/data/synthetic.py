@@ -129,12 +129,14 @@ class SyntheticConfig:
     # Many independent scenes rather than few long ones: a network trained on 16 (or 64)
     # long scenes memorised each scene's motion and lost to the identity tracker on
     # held-out scenes. So train and val scenes are short trajectories of which only the
-    # keyframes the pairs need are rendered (sparse im_ids are valid BOP).
+    # keyframes the pairs need are rendered (sparse im_ids are valid BOP). The train
+    # keyframes are a ruler whose differences cover every gap 1..10 (pairs of any gap mix,
+    # data.train_gap) with 6 of the 11 frames rendered.
     train_scenes: int = 1200
     train_frames: int = 11
     val_scenes: int = 160
     val_frames: int = 11
-    train_keyframes: tuple[int, ...] = (0, 10)
+    train_keyframes: tuple[int, ...] = (0, 1, 3, 6, 8, 10)
     val_keyframes: tuple[int, ...] = (0, 1, 10)
     test_videos: int = 3
     test_frames: int = 300
