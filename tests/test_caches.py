@@ -85,3 +85,30 @@ def test_dataset_fingerprint_covers_images_and_models(ds_root: Path):
     st = ply.stat()
     os.utime(ply, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
     assert dataset_fingerprint(ds_root) != second
+
+
+def test_caches_of_several_gaps_decode_each_frame_once(
+    tiny_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    from swifttrack.data import bop
+
+    ds = BopDataset.open(tiny_dataset, "train", load_points=False)
+    sets = [build_pairs(ds, g, min_visib=0.0) for g in (1, 2, 5)]
+    decoded: list[tuple[int, int]] = []
+    real = bop.BopScene.load_rgb
+
+    def counting(self, f):
+        decoded.append((self.scene_id, f))
+        return real(self, f)
+
+    monkeypatch.setattr(bop.BopScene, "load_rgb", counting)
+    paths = [tmp_path / f"gap{p.gap}.npy" for p in sets]
+    many = ContextCache.build_many(
+        ds, sets, context_scale=2.0, resolution=16, paths=paths, progress=False
+    )
+    assert len(decoded) == len(set(decoded))  # one decode per frame for all three caches
+    monkeypatch.setattr(bop.BopScene, "load_rgb", real)
+    for pairs, cache, path in zip(sets, many, paths):
+        alone = ContextCache.build(ds, pairs, context_scale=2.0, resolution=16, progress=False)
+        np.testing.assert_array_equal(cache.data, alone.data)  # same crops as one at a time
+        assert path.is_file() and path.with_name(path.name + ".sources.json").is_file()

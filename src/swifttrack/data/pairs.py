@@ -306,21 +306,104 @@ class ContextCache:
         Raises:
             BopFormatError: If an image is missing, corrupt or truncated (naming its path).
         """
-        n = len(pairs)
-        region = pairs.box_prev.copy()
-        region[:, 2:] *= context_scale
-        shape = (n, 6, resolution, resolution)
-        needs = _frames_needed(pairs)
-        if path is None:
-            data = np.zeros(shape, dtype=np.uint8)
-            _cut_all(dataset, needs, region, data, pairs.gap, progress)
-            return cls(data, region)
-        sources = _sources_key(dataset, needs)
-        data = _reuse(path, shape, sources)
-        if data is None:
-            _build_file(dataset, needs, region, shape, path, sources, pairs.gap, progress)
-            data = np.load(path, mmap_mode="r")
-        return cls(data, region)
+        return cls.build_many(
+            dataset,
+            [pairs],
+            context_scale=context_scale,
+            resolution=resolution,
+            paths=[path],
+            progress=progress,
+        )[0]
+
+    @classmethod
+    def build_many(
+        cls,
+        dataset,
+        pair_sets: list[PairSet],
+        *,
+        context_scale: float,
+        resolution: int,
+        paths: list[Path | None],
+        progress: bool = True,
+    ) -> list[ContextCache]:
+        """:meth:`build` for several pair sets of one dataset split (e.g. one per training
+        gap), decoding each frame once for all the caches that need it.
+
+        Args:
+            pair_sets: the pair sets, one cache each.
+            paths: one ``.npy`` path (or ``None``: in memory) per pair set.
+
+        Returns:
+            The caches, in the order of ``pair_sets``.
+        """
+        if len(paths) != len(pair_sets):
+            raise ValueError(f"build_many: {len(pair_sets)} pair sets but {len(paths)} paths")
+        todo: list[_Pending] = []
+        out: list[ContextCache | None] = []
+        for pairs, path in zip(pair_sets, paths, strict=True):
+            region = pairs.box_prev.copy()
+            region[:, 2:] *= context_scale
+            shape = (len(pairs), 6, resolution, resolution)
+            needs = _frames_needed(pairs)
+            sources = _sources_key(dataset, needs) if path is not None else ""
+            data = _reuse(path, shape, sources) if path is not None else None
+            if data is not None:
+                out.append(cls(data, region))
+                continue
+            todo.append(_Pending(len(out), pairs.gap, region, shape, needs, path, sources))
+            out.append(None)
+        if todo:
+            for pending in _build_files(dataset, todo, progress):
+                out[pending.slot] = cls(pending.data, pending.region)
+        return out  # type: ignore[return-value]
+
+
+@dataclass
+class _Pending:
+    """A context cache to cut (:meth:`ContextCache.build_many`)."""
+
+    slot: int
+    gap: int
+    region: np.ndarray
+    shape: tuple[int, ...]
+    needs: dict[tuple[int, int], list[tuple[int, int]]]
+    path: Path | None
+    sources: str
+    data: np.ndarray | None = None
+
+
+def _build_files(dataset, todo: list[_Pending], progress: bool) -> list[_Pending]:
+    """Cut every pending cache in one pass over the frames, each into a temporary ``.npy``
+    moved to its path at the end; on any failure every temporary file is removed and the
+    paths are left as they were."""
+    tmps: list[Path] = []
+    try:
+        for p in todo:
+            if p.path is None:
+                p.data = np.zeros(p.shape, dtype=np.uint8)
+                continue
+            p.path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = p.path.with_name(p.path.name + f".{os.getpid()}.tmp")
+            tmps.append(tmp)
+            p.data = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=p.shape)
+        uses: dict[tuple[int, int], list[tuple[_Pending, int, int]]] = {}
+        for p in todo:
+            for frame, frame_uses in p.needs.items():
+                uses.setdefault(frame, []).extend((p, i, side) for i, side in frame_uses)
+        gaps = ",".join(str(g) for g in sorted({p.gap for p in todo}))
+        _cut_all(dataset, dict(sorted(uses.items())), f"context crops gap {gaps}", progress)
+        for p, tmp in zip([p for p in todo if p.path is not None], tmps, strict=True):
+            p.data.flush()
+            p.data = None
+            stamp = _sources_path(p.path)
+            stamp.unlink(missing_ok=True)  # a .npy without its stamp is never reused
+            os.replace(tmp, p.path)
+            save_json(stamp, {"sources": p.sources})
+            p.data = np.load(p.path, mmap_mode="r")
+    finally:
+        for tmp in tmps:
+            tmp.unlink(missing_ok=True)
+    return todo
 
 
 def _frames_needed(pairs: PairSet) -> dict[tuple[int, int], list[tuple[int, int]]]:
@@ -360,38 +443,19 @@ def _reuse(path: Path, shape: tuple[int, ...], sources: str) -> np.ndarray | Non
     return None
 
 
-def _build_file(dataset, needs, region, shape, path, sources, gap, progress) -> None:
-    """Cut the crops into a temporary ``.npy`` and move it to ``path``; on any failure
-    the temporary file is removed and ``path`` is left as it was."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    stamp = _sources_path(path)
-    try:
-        data = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=shape)
-        _cut_all(dataset, needs, region, data, gap, progress)
-        data.flush()
-        del data
-        stamp.unlink(missing_ok=True)  # a .npy without its stamp is never reused
-        os.replace(tmp, path)
-        save_json(stamp, {"sources": sources})
-    finally:
-        tmp.unlink(missing_ok=True)
+def _cut_all(dataset, uses: dict, desc: str, progress: bool) -> None:
+    """Decode each needed frame once and write the context crops of all its uses.
 
-
-def _cut_all(dataset, needs, region: np.ndarray, data: np.ndarray, gap: int, progress) -> None:
-    """Decode each needed frame once and write the context crops of its pairs into data."""
-    S = data.shape[-1]
-    for (si, fi), uses in tqdm(
-        needs.items(),
-        desc=f"context crops gap {gap}",
-        disable=not progress,
-        unit="frame",
-        leave=False,
+    Args:
+        uses: frame (scene index, frame index) -> ``(pending cache, pair, side)`` uses.
+    """
+    for (si, fi), frame_uses in tqdm(
+        uses.items(), desc=desc, disable=not progress, unit="frame", leave=False
     ):
         pyramid = [dataset.scenes[si].load_rgb(fi)]
-        for i, side in uses:
-            crop = _cut_context(pyramid, region[i], S)  # (S, S, 3)
-            data[i, 3 * side : 3 * side + 3] = crop.transpose(2, 0, 1)
+        for p, i, side in frame_uses:
+            crop = _cut_context(pyramid, p.region[i], p.shape[-1])  # (S, S, 3)
+            p.data[i, 3 * side : 3 * side + 3] = crop.transpose(2, 0, 1)
 
 
 def _cut_context(pyramid: list[np.ndarray], region: np.ndarray, S: int) -> np.ndarray:

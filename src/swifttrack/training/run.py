@@ -103,10 +103,10 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
 
     opened: dict[str, BopDataset] = {}
 
-    def pairs_and_cache(split: str, gap: int, max_pairs: int | None, seed: int):
+    def select(split: str, gap: int, max_pairs: int | None, seed: int):
+        """(pairs, their context cache path) of one split and gap."""
         if split not in opened:  # read and validate each split's annotations once
             opened[split] = BopDataset.open(root, split)
-        ds = opened[split]
         sel = dict(
             split=split,
             gap=gap,
@@ -118,7 +118,7 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
         )
         key = cache_key(sel)
         pairs = build_pairs(
-            ds,
+            opened[split],
             gap,
             min_visib=d.min_visib,
             min_box_px=d.min_box_px,
@@ -127,33 +127,42 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
             seed=seed,
             manifest=cache_dir / "manifests" / f"{split}_gap{gap}_{key}.json",
         )
-        cache = ContextCache.build(
-            ds,
-            pairs,
+        log.info("%s gap %d: %d pairs", split, gap, len(pairs))
+        name = f"context_{split}_gap{gap}_{key}_{resolution}_{d.context_scale}.npy"
+        return pairs, cache_dir / name
+
+    def caches(split: str, selected: list) -> list[ContextCache]:
+        """The context caches of a split's pair sets, each frame decoded once for all."""
+        return ContextCache.build_many(
+            opened[split],
+            [pairs for pairs, _ in selected],
             context_scale=d.context_scale,
             resolution=resolution,
-            path=cache_dir / f"context_{split}_gap{gap}_{key}_{resolution}_{d.context_scale}.npy",
+            paths=[path for _, path in selected],
             progress=progress,
         )
-        log.info("%s gap %d: %d pairs", split, gap, len(pairs))
-        return ds, pairs, cache
 
     aug = cfg.augmentation
     jitter = JitterConfig(aug.a_m, aug.b_deg, aug.c_px, aug.extra_m, aug.brightness, aug.saturation)
-    per_gap = {}
-    for gap in sorted(set(train_gaps(d.train_gap))):
-        train_ds, tp, tc = pairs_and_cache(d.train_split, gap, d.max_pairs_per_scene, 0)
-        per_gap[gap] = PairSampler(tp, tc, S, d.enlarge, jitter)
+    gaps = sorted(set(train_gaps(d.train_gap)))
+    selected = [select(d.train_split, g, d.max_pairs_per_scene, 0) for g in gaps]
+    per_gap = {
+        g: PairSampler(pairs, cache, S, d.enlarge, jitter)
+        for g, (pairs, _), cache in zip(gaps, selected, caches(d.train_split, selected))
+    }
     samplers = [per_gap[g] for g in train_gaps(d.train_gap)]
     train = samplers[0] if len(samplers) == 1 else MixedSampler(samplers)
-    val: dict[str, PairSampler] = {}
-    by_gap: dict[int, tuple] = {}
     # Validation jitter: the thesis bounds (DSF, D-10F are defined with them), fixed seeds.
     val_jitter = JitterConfig(0.003, 2.0, 5.0, 0.001)
+    val_gaps = sorted({gap for gap, _ in VALIDATION_SETS.values()})
+    val_selected = [select(d.val_split, g, d.val_max_pairs_per_scene, 1) for g in val_gaps]
+    by_gap = {
+        g: (pairs, cache)
+        for g, (pairs, _), cache in zip(val_gaps, val_selected, caches(d.val_split, val_selected))
+    }
+    val: dict[str, PairSampler] = {}
     for i, (name, (gap, jit)) in enumerate(VALIDATION_SETS.items()):
-        if gap not in by_gap:
-            by_gap[gap] = pairs_and_cache(d.val_split, gap, d.val_max_pairs_per_scene, 1)
-        _, vp, vc = by_gap[gap]
+        vp, vc = by_gap[gap]
         val[name] = PairSampler(
             vp,
             vc,
@@ -162,7 +171,7 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
             val_jitter if jit else None,
             fixed_seed=int(cfg.evaluation.val_seed) + i,
         )
-    return TrainData(root=root, train=train, val=val, models=train_ds.models)
+    return TrainData(root=root, train=train, val=val, models=opened[d.train_split].models)
 
 
 def _git_commit() -> str:
