@@ -18,6 +18,7 @@ from omegaconf import OmegaConf
 
 import swifttrack.config  # noqa: F401  (resolvers)
 from swifttrack.config import validate
+from swifttrack.data.bop import BopDataset
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "conf")
@@ -76,27 +77,24 @@ def test_input_size_from_the_command_line(tiny_dataset, size):
 
 
 def test_a_gap_mix_trains_on_every_listed_gap(tiny_dataset, out_dir):
-    from swifttrack.data.pairs import MixedSampler
+    from swifttrack.data.pairs import build_pairs
     from swifttrack.training.run import build_data
 
-    cfg = _cfg(tiny_dataset, "data.train_gap=[1,3,3]")
+    cfg = _cfg(tiny_dataset, "data.train_gap=[1,3,3]", "augmentation=none")
     validate(cfg)
     data = build_data(cfg, progress=False)
-    assert isinstance(data.train, MixedSampler)
-    gaps = [s.pairs.gap for s in data.train.samplers]
-    assert gaps == [1, 3, 3]  # gap 3 listed twice: drawn twice as often
-    assert data.train.samplers[1] is data.train.samplers[2]  # one cache per gap
-    assert len(data.train) == sum(len(s) for s in data.train.samplers)
-    # A batch over the union holds exactly the pairs of its indices, per sampler.
-    n1 = len(data.train.samplers[0])
-    idx = np.array([0, n1 - 1, n1, n1 + 2, len(data.train) - 1])
-    g = torch.Generator().manual_seed(0)
-    mixed = data.train.batch(idx, g)
-    assert mixed["image"].shape[0] == len(idx)
-    s1, s3 = data.train.samplers[0].pairs, data.train.samplers[1].pairs
-    ref = np.concatenate([s1.t_cur[[0, n1 - 1]], s3.t_cur[[0, 2]], s3.t_cur[[len(s3) - 1]]])
-    torch.testing.assert_close(mixed["t_cur"], torch.from_numpy(ref).float())
-    assert set(mixed["targets"]) == {"centre", "size", "trans", "R_delta"}
+    pairs = data.train.pairs
+    assert pairs.gap == (1, 3, 3)  # gap 3 listed twice: drawn twice as often
+    ds = BopDataset.open(tiny_dataset, "train", load_points=False)
+    n1, n3 = (len(build_pairs(ds, g, min_visib=0.3, min_box_px=12)) for g in (1, 3))
+    assert len(data.train) == n1 + 2 * n3
+    # A batch over the union holds exactly the pairs of its indices, whichever gap.
+    idx = np.array([n1 + n3 + 2, 0, n1, n1 - 1, len(data.train) - 1, n1 + 2])
+    mixed = data.train.batch(idx, torch.Generator().manual_seed(0))
+    torch.testing.assert_close(mixed["t_cur"], torch.from_numpy(pairs.t_cur[idx]).float())
+    assert mixed["image"].shape == (len(idx), 6, 64, 64)
+    # The twice-listed gap reads the same crops through both of its copies.
+    torch.testing.assert_close(mixed["image"][0], mixed["image"][5])
 
 
 def test_registries_match_config_files():

@@ -93,7 +93,7 @@ class PairSet:
     Poses are ground truth; boxes cxcywh px from ``bbox_obj`` (or ``bbox_visib``).
     """
 
-    gap: int
+    gap: int | tuple[int, ...]  # k; a concatenation (:meth:`concat`) holds its sets' gaps
     scene_index: np.ndarray  # (N,) index into the dataset's scenes
     im_prev: np.ndarray  # (N,) frame index within the scene, t-k
     im_cur: np.ndarray  # (N,) frame index within the scene, t
@@ -114,6 +114,18 @@ class PairSet:
 
     def __len__(self) -> int:
         return int(self.obj_id.shape[0])
+
+    @classmethod
+    def concat(cls, sets: list[PairSet]) -> PairSet:
+        """The pairs of several sets of one split, in order (a set listed twice is in it
+        twice); ``gap`` becomes the tuple of the sets' gaps."""
+        arrays = {
+            f: np.concatenate([getattr(p, f) for p in sets])
+            for f in cls.__dataclass_fields__
+            if f not in ("gap", "keys")
+        }
+        gaps = tuple(g for p in sets for g in (p.gap if isinstance(p.gap, tuple) else (p.gap,)))
+        return cls(gap=gaps, keys=[k for p in sets for k in p.keys], **arrays)
 
 
 def _box_cxcywh(xywh: np.ndarray) -> np.ndarray:
@@ -276,9 +288,14 @@ class ContextCache:
     ``context_scale * (w, h)``; channels 0-2 (RGB) are cut from frame t-k, 3-5 from frame t.
     """
 
-    def __init__(self, data: np.ndarray, region: np.ndarray):
+    def __init__(self, data: np.ndarray | _Stacked, region: np.ndarray):
         self.data = data
         self.region = region  # (N, 4) cxcywh px
+
+    @classmethod
+    def concat(cls, caches: list[ContextCache]) -> ContextCache:
+        """The caches of :meth:`PairSet.concat`'s sets as one, without copying their data."""
+        return cls(_Stacked([c.data for c in caches]), np.concatenate([c.region for c in caches]))
 
     @classmethod
     def build(
@@ -356,6 +373,39 @@ class ContextCache:
             for pending in _build_files(dataset, todo, progress):
                 out[pending.slot] = cls(pending.data, pending.region)
         return out  # type: ignore[return-value]
+
+
+class _Stacked:
+    """Arrays (memory maps) of one row shape read as their concatenation along axis 0."""
+
+    def __init__(self, parts: list):
+        self.parts = parts
+        self._offsets = np.cumsum([0] + [len(p) for p in parts])
+        self.shape = (int(self._offsets[-1]), *parts[0].shape[1:])
+        self.dtype = parts[0].dtype
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, index: np.ndarray) -> np.ndarray:
+        index = np.asarray(index)
+        out = np.empty((len(index), *self.shape[1:]), dtype=self.dtype)
+        which = np.searchsorted(self._offsets, index, side="right") - 1
+        for k in np.unique(which):
+            mask = which == k
+            out[mask] = gather_rows(self.parts[k], index[mask] - self._offsets[k])
+        return out
+
+
+def gather_rows(data, index: np.ndarray) -> np.ndarray:
+    """``data[index]`` read in ascending row order (a memory map reads sorted rows many
+    times faster than shuffled ones), returned in the order of ``index``."""
+    if isinstance(data, _Stacked):
+        return data[index]
+    order = np.argsort(index, kind="stable")
+    out = np.empty((len(index), *data.shape[1:]), dtype=data.dtype)
+    out[order] = data[index[order]]
+    return out
 
 
 @dataclass
@@ -637,7 +687,7 @@ class PairSampler:
             est = jitter_estimate(p, index, self.jitter, generator or torch.Generator())
         crop = G.crop_box_from_box(est["box_prev"], self.enlarge)
         # (B, 6, Sc, Sc) uint8 gathered and converted in one numpy pass.
-        ctx = torch.from_numpy(self.cache.data[index].astype(np.float32))
+        ctx = torch.from_numpy(gather_rows(self.cache.data, index).astype(np.float32))
         image = sample_crops(ctx, self._ctx_region[index], crop, self.input_size)
         image.mul_(1.0 / 255.0)
         if self.jitter.color:
@@ -674,52 +724,6 @@ class PairSampler:
         }
 
 
-class MixedSampler:
-    """Several :class:`PairSampler` (one per training gap) drawn from as one pair set.
-
-    Index ``i`` addresses the pairs of all samplers in order (the first sampler's pairs,
-    then the second's, ...), so :class:`PairBatches` shuffles over the union: a gap's share
-    of a batch is its share of the pairs, and a sampler listed twice is drawn twice as often.
-    A batch holds the pairs grouped by sampler (the order within a batch carries nothing).
-
-    Args:
-        samplers: the per-gap samplers, all with one ``input_size``.
-    """
-
-    def __init__(self, samplers: list[PairSampler]):
-        if not samplers:
-            raise ValueError("MixedSampler needs at least one sampler")
-        self.samplers = list(samplers)
-        self.input_size = self.samplers[0].input_size
-        self._offsets = np.cumsum([0] + [len(s) for s in self.samplers])
-
-    def __len__(self) -> int:
-        return int(self._offsets[-1])
-
-    def batch(self, index: np.ndarray, generator: torch.Generator | None = None) -> dict:
-        """Inputs and targets of pairs ``index`` (the module's batch contract)."""
-        index = np.asarray(index)
-        which = np.searchsorted(self._offsets, index, side="right") - 1
-        parts = [
-            s.batch(index[which == k] - self._offsets[k], generator)
-            for k, s in enumerate(self.samplers)
-            if np.any(which == k)
-        ]
-        return _concat_batches(parts)
-
-
-def _concat_batches(parts: list[dict]) -> dict:
-    """Concatenate batch dicts (nested dicts of tensors) along dim 0."""
-    if len(parts) == 1:
-        return parts[0]
-    return {
-        k: _concat_batches([p[k] for p in parts])
-        if isinstance(v, dict)
-        else torch.cat([p[k] for p in parts])
-        for k, v in parts[0].items()
-    }
-
-
 class PairBatches(torch.utils.data.IterableDataset):
     """An epoch of batches: shuffled (training) or in order (validation).
 
@@ -728,7 +732,7 @@ class PairBatches(torch.utils.data.IterableDataset):
 
     def __init__(
         self,
-        sampler: PairSampler | MixedSampler,
+        sampler: PairSampler,
         batch_size: int,
         shuffle: bool,
         seed: int = 0,

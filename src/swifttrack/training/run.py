@@ -25,9 +25,9 @@ from swifttrack.data.pairs import (
     VALIDATION_SETS,
     ContextCache,
     JitterConfig,
-    MixedSampler,
     PairBatches,
     PairSampler,
+    PairSet,
     build_pairs,
     cache_key,
 )
@@ -46,7 +46,7 @@ class TrainData:
     """Everything the loop and the final evaluation read."""
 
     root: Path
-    train: PairSampler | MixedSampler
+    train: PairSampler
     val: dict[str, PairSampler]
     models: dict
 
@@ -147,11 +147,13 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
     gaps = sorted(set(train_gaps(d.train_gap)))
     selected = [select(d.train_split, g, d.max_pairs_per_scene, 0) for g in gaps]
     per_gap = {
-        g: PairSampler(pairs, cache, S, d.enlarge, jitter)
+        g: (pairs, cache)
         for g, (pairs, _), cache in zip(gaps, selected, caches(d.train_split, selected))
     }
-    samplers = [per_gap[g] for g in train_gaps(d.train_gap)]
-    train = samplers[0] if len(samplers) == 1 else MixedSampler(samplers)
+    mix = [per_gap[g] for g in train_gaps(d.train_gap)]  # a gap listed twice: twice as often
+    if len(mix) > 1:
+        mix = [(PairSet.concat([p for p, _ in mix]), ContextCache.concat([c for _, c in mix]))]
+    train = PairSampler(*mix[0], S, d.enlarge, jitter)
     # Validation jitter: the thesis bounds (DSF, D-10F are defined with them), fixed seeds.
     val_jitter = JitterConfig(0.003, 2.0, 5.0, 0.001)
     val_gaps = sorted({gap for gap, _ in VALIDATION_SETS.values()})
