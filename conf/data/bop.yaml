@@ -7,7 +7,7 @@ root: ???                # e.g. /datasets/bop/ycbv
 train_split: train_real
 val_split: test
 test_split: test
-train_gap: 10
+train_gap: 10            # k, or a list of gaps pooled (as data=synthetic)
 min_visib: 0.3
 min_box_px: 12
 box: obj
