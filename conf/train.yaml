@@ -7,6 +7,7 @@ defaults:
   - paths: default
   - data: synthetic
   - backbone: lightflow
+  - pretrain: default
   - model: compact
   - loss: essential
   - balancer: rlw

@@ -1,5 +1,9 @@
 # FlowNetSimple's first 10 convs (7x7/64 s2 ... 3x3/1024), LeakyReLU 0.1.
 name: flownets
-# Optional FlowNetS checkpoint in the public FlowNetPytorch format (state_dict with
-# conv1.0.weight ... conv6_1.0.bias); nothing is downloaded. null = random init.
+# How the trunk (backbone + fc) starts: scratch (random), motion (the motion-pretrained
+# trunk of conf/pretrain, built and cached on first use) or the path of a checkpoint: a
+# trunk file of swifttrack.training.pretrain, or (flownets) a FlowNetPytorch checkpoint.
+init: scratch
+# Deprecated alias of init=<path>: a FlowNetS checkpoint in the public FlowNetPytorch
+# format (state_dict with conv1.0.weight ... conv6_1.0.bias); nothing is downloaded.
 checkpoint: null

@@ -25,6 +25,9 @@ INFERENCE_MODES = (
 # relative to (swifttrack.tracking.Tracker): the previous frame's output (chained, t-1 -> t)
 # or the last estimator frame's pose (anchored, k -> t).
 PROPAGATIONS = ("chained", "anchored")
+# backbone.init: how the trunk starts, besides the path of a checkpoint file: random, or the
+# motion-pretrained trunk (swifttrack.training.pretrain).
+BACKBONE_INITS = ("motion", "scratch")
 
 
 def project_root() -> Path:
@@ -112,6 +115,42 @@ def propagation_settings(node: Any, key: str) -> tuple[str, int | None]:
         every,
     )
     return str(name), every
+
+
+def backbone_init(backbone: Any) -> str:
+    """The checked ``backbone.init`` of a ``backbone`` config block.
+
+    ``backbone.checkpoint`` (the older key, a FlowNetPytorch checkpoint) is an alias of
+    ``init=<path>``; set together with another ``init`` than ``scratch`` or that path, it
+    fails.
+
+    Returns:
+        One of :data:`BACKBONE_INITS`, or the path of an existing checkpoint file.
+
+    Raises:
+        ValueError: anything else, naming ``backbone.init`` (or ``backbone.checkpoint``).
+    """
+    init = backbone.get("init") or "scratch"
+    ckpt = backbone.get("checkpoint")
+    if ckpt is not None:
+        _check(
+            init in ("scratch", ckpt),
+            "backbone.checkpoint",
+            f"null when backbone.init is set (it is an alias of backbone.init=<path>; "
+            f"backbone.init={init})",
+            ckpt,
+        )
+        init, key = ckpt, "backbone.checkpoint"
+    else:
+        key = "backbone.init"
+    _check(
+        isinstance(init, str) and (init in BACKBONE_INITS or Path(init).is_file()),
+        key,
+        f"one of {BACKBONE_INITS} or the path of an existing checkpoint file "
+        "(a pretrained trunk .pt, or a FlowNetPytorch .pth/.pth.tar for flownets)",
+        init,
+    )
+    return str(init)
 
 
 def propagation_label(name: str, anchor_every: int | None = None) -> str:
@@ -219,6 +258,11 @@ def validate(cfg: DictConfig) -> None:
     mode = ev.get("inference_mode") or "eager"
     _check(mode in INFERENCE_MODES, "evaluation.inference_mode", f"one of {INFERENCE_MODES}", mode)
     propagation_settings(ev.get("tracker"), "evaluation.tracker")
+    if backbone_init(cfg.backbone) == "motion":
+        p = cfg.pretrain
+        for k in ("steps", "batch_size", "grid"):
+            _check(isinstance(p[k], int) and p[k] >= 1, f"pretrain.{k}", "an int >= 1", p[k])
+        _check(_number(p.lr) and p.lr > 0, "pretrain.lr", "a number > 0", p.lr)
     m = cfg.model
     _check(_number(m.width) and m.width > 0, "model.width", "a number > 0", m.width)
     valid = {f"{s}/{k}" for s in VAL_SETS for k in METRICS} | {"val_loss"}

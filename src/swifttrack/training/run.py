@@ -177,8 +177,48 @@ def _build_model(cfg: DictConfig):
         width=float(cfg.model.width),
         fc_dim=int(cfg.model.fc_dim),
         dropout=float(cfg.model.dropout),
-        flownets_checkpoint=cfg.backbone.get("checkpoint"),
     )
+
+
+def init_trunk(cfg: DictConfig, model: Any, progress: bool = True) -> dict[str, str]:
+    """Start the network's trunk as ``backbone.init`` says, building the motion-pretrained
+    trunk on first use (before the run: preparing inputs is not part of a run).
+
+    Returns:
+        What the run records: tag ``backbone_init`` (``scratch``, ``motion`` or
+        ``checkpoint``) and, for ``motion``, ``pretrain_file`` and ``pretrain_hash``; for a
+        checkpoint, ``init_checkpoint`` (its path).
+
+    Raises:
+        ValueError: a checkpoint that does not fit the network (naming ``backbone.init``).
+    """
+    from swifttrack.config import backbone_init
+    from swifttrack.models import load_flownets_checkpoint
+    from swifttrack.training.pretrain import (
+        ensure_pretrained,
+        is_trunk_file,
+        load_trunk,
+        settings_from_config,
+    )
+
+    init = backbone_init(cfg.backbone)
+    if init == "scratch":
+        return {"backbone_init": "scratch"}
+    if init == "motion":
+        s = settings_from_config(cfg)
+        path = ensure_pretrained(Path(cfg.paths.data_dir) / "pretrain", s, progress=progress)
+        load_trunk(model, path)
+        return {"backbone_init": "motion", "pretrain_file": str(path), "pretrain_hash": s.hash()}
+    if is_trunk_file(init):
+        load_trunk(model, init)
+    elif cfg.backbone.name == "flownets":
+        load_flownets_checkpoint(model.backbone, init)
+    else:
+        raise ValueError(
+            f"config key 'backbone.init' must be a pretrained trunk file for backbone "
+            f"{cfg.backbone.name} (a FlowNetPytorch checkpoint fits only flownets), got {init!r}"
+        )
+    return {"backbone_init": "checkpoint", "init_checkpoint": str(init)}
 
 
 def _loss_and_balancer(cfg: DictConfig):
@@ -258,6 +298,7 @@ def train(cfg: DictConfig) -> float | list[float]:
     # Build what can fail on config before the data: the network checks the input size.
     model = _build_model(cfg)
     loss, balancer = _loss_and_balancer(cfg)
+    init = init_trunk(cfg, model, progress=bool(cfg.trainer.progress))
     root = dataset_root(cfg, progress=bool(cfg.trainer.progress))
     out_dir = _output_dir(cfg)
     reporter = TrialReporter.from_config(cfg)
@@ -271,6 +312,7 @@ def train(cfg: DictConfig) -> float | list[float]:
         git_commit=_git_commit(),
         dataset=str(cfg.data.name),
         output_dir=str(out_dir),
+        backbone_init=init["backbone_init"],
     )
     tags.update({str(k): str(v) for k, v in (cfg.get("tags") or {}).items()})
     if reporter is not None:
@@ -289,6 +331,7 @@ def train(cfg: DictConfig) -> float | list[float]:
     try:
         resolved = OmegaConf.to_container(cfg, resolve=True)
         run.log_params(flatten(cfg))
+        run.log_params({k: v for k, v in init.items() if k != "backbone_init"})
         (out_dir / "config_resolved.yaml").write_text(mask_secrets(OmegaConf.to_yaml(resolved)))
         run.log_artifact(out_dir / "config_resolved.yaml")
         summary = model_summary(model)

@@ -1,0 +1,353 @@
+"""Motion pretraining of the SwiftTrack trunk (backbone + ``fc``), cached by its settings.
+
+The role FlowNetS's FlyingChairs training plays in the thesis: before any tracking run,
+the trunk learns motion on :class:`~swifttrack.data.motion.MotionPairs` (textured shapes
+over textured backgrounds, analytic flow). A temporary linear head on the ``fc`` output
+predicts the flow on a coarse G x G grid and the central shape's motion (translation,
+rotation, scale change), L1; the head is dropped afterwards. It reads only the ``fc``
+output, so it fits every backbone whatever its feature map's size.
+
+``backbone.init=motion`` (see :func:`prepare_init`) loads the trunk from
+``<data_dir>/pretrain/<backbone>_w<width>_s<input_size>_<hash>.pt``, the hash over every
+setting (:class:`PretrainSettings`), built on first use under a file lock (a temporary
+file renamed at the end: a killed build leaves no partial file) and shared by every run
+and trial. ``python -m swifttrack.training.pretrain --backbone flownets --width 0.25
+--input-size 64`` builds one explicitly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import fcntl
+import hashlib
+import json
+import logging
+import os
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from swifttrack.data.motion import MotionConfig, MotionPairs
+from swifttrack.data.synthetic import _lock, _pid_alive
+
+log = logging.getLogger(__name__)
+
+#: Bumped whenever the objective or the training loop changes (part of the cache key).
+OBJECTIVE_VERSION = 1
+#: What a cached file says it is.
+FORMAT = "swifttrack-motion-pretrain"
+#: Target scales: flow and central translation in units of 4 px of a 64-px crop,
+#: rotation and log-scale x 10, so every target is of order 1.
+_PX_UNIT_AT_64 = 4.0
+_ANGLE_GAIN = 10.0
+
+
+@dataclass(frozen=True)
+class PretrainSettings:
+    """Everything a pretrained trunk depends on (all in its cache key).
+
+    Args:
+        backbone: registry key.
+        width: backbone channel multiplier.
+        fc_dim: width of the two fully connected layers.
+        input_size: crop side S, px.
+        steps: optimizer steps (the budget).
+        batch_size: pairs a step.
+        lr: Adam learning rate.
+        seed: seeds the network's initialisation and the generator.
+        grid: side G of the coarse flow grid the head predicts.
+    """
+
+    backbone: str
+    width: float
+    fc_dim: int
+    input_size: int
+    steps: int = 1000
+    batch_size: int = 64
+    lr: float = 1e-3
+    seed: int = 0
+    grid: int = 8
+
+    def key(self) -> dict[str, Any]:
+        """The settings, the generator's and the objective's versions, JSON-able."""
+        return {**asdict(self), "motion": MotionConfig().key(), "objective": OBJECTIVE_VERSION}
+
+    def hash(self) -> str:
+        """12 hex digits of :meth:`key`."""
+        blob = json.dumps(self.key(), sort_keys=True).encode()
+        return hashlib.sha1(blob).hexdigest()[:12]
+
+    def file_name(self) -> str:
+        """``<backbone>_w<width>_s<input_size>_<hash>.pt``."""
+        return f"{self.backbone}_w{self.width:g}_s{self.input_size}_{self.hash()}.pt"
+
+
+def settings_from_config(cfg: Any) -> PretrainSettings:
+    """The pretraining settings of a composed training config (``backbone``, ``model``,
+    ``input_size`` and the ``pretrain`` group)."""
+    p = cfg.pretrain
+    return PretrainSettings(
+        backbone=str(cfg.backbone.name),
+        width=float(cfg.model.width),
+        fc_dim=int(cfg.model.fc_dim),
+        input_size=int(cfg.input_size),
+        steps=int(p.steps),
+        batch_size=int(p.batch_size),
+        lr=float(p.lr),
+        seed=int(p.seed),
+        grid=int(p.grid),
+    )
+
+
+class MotionObjective(nn.Module):
+    """The trunk of a SwiftTrack network plus a temporary linear motion head.
+
+    Args:
+        model: the SwiftTrack network whose ``backbone`` and ``fc`` are trained (its heads
+            are not used).
+        grid: side G of the flow grid.
+    """
+
+    def __init__(self, model: nn.Module, grid: int) -> None:
+        super().__init__()
+        self.model, self.grid = model, grid
+        self.head = nn.Linear(model.fc[1].out_features, 2 * grid * grid + 4)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 6, S, S) crop pair in [0, 1] -> (B, 2 G G + 4) scaled predictions."""
+        f = self.model.backbone(x - self.model.input_mean)  # (B, C, S/r, S/r)
+        return self.head(self.model.fc(f))  # (B, 2 G G + 4)
+
+
+def motion_targets(batch: dict[str, torch.Tensor], S: int) -> torch.Tensor:
+    """(B, 2 G G + 4) targets of :class:`MotionObjective` from a generator batch: the grid
+    flow and the central translation in 4-px units of a 64-px crop, the rotation (rad)
+    and log-scale change x 10."""
+    unit = _PX_UNIT_AT_64 * S / 64
+    central = batch["central"]  # (B, 4)
+    return torch.cat(
+        [
+            batch["flow_grid"].flatten(1) / unit,  # (B, 2 G G)
+            central[:, :2] / unit,
+            central[:, 2:] * _ANGLE_GAIN,
+        ],
+        1,
+    )
+
+
+def _bf16() -> bool:
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+def pretrain_trunk(s: PretrainSettings, progress: bool = True) -> dict[str, Any]:
+    """Train a trunk as ``s`` says; bf16 autocast + channels_last where the CPU has bf16.
+
+    Returns:
+        The payload a cache file holds: ``format``, ``settings`` (:meth:`~PretrainSettings.
+        key`), ``backbone`` and ``fc`` state dicts, ``loss`` (mean L1 of the last 10 % of
+        the steps), ``zero_loss`` (a zero prediction's on the same batches), ``seconds``
+        and ``precision``.
+    """
+    from swifttrack.models import SwiftTrack
+
+    torch.manual_seed(s.seed)
+    model = SwiftTrack(s.backbone, s.input_size, width=s.width, fc_dim=s.fc_dim)
+    net = MotionObjective(model, s.grid)
+    bf16 = _bf16()
+    if bf16:
+        net = net.to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(net.parameters(), lr=s.lr)
+    gen = MotionPairs(s.input_size, seed=s.seed)
+    tail = max(1, s.steps // 10)
+    losses, zeros = [], []
+    t0 = time.perf_counter()
+    for step in tqdm(range(s.steps), desc=f"pretrain {s.backbone}", disable=not progress):
+        batch = gen(s.batch_size, grid=s.grid)
+        x, target = batch["x"], motion_targets(batch, s.input_size)
+        if bf16:
+            x = x.contiguous(memory_format=torch.channels_last)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            pred = net(x)
+        loss = (pred.float() - target).abs().mean()
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"motion pretraining: loss {loss.item()} at step {step}")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if step >= s.steps - tail:
+            losses.append(loss.item())
+            zeros.append(target.abs().mean().item())
+    return {
+        "format": FORMAT,
+        "settings": s.key(),
+        "backbone": model.backbone.state_dict(),
+        "fc": model.fc.state_dict(),
+        "loss": sum(losses) / len(losses),
+        "zero_loss": sum(zeros) / len(zeros),
+        "seconds": time.perf_counter() - t0,
+        "precision": "bf16" if bf16 else "fp32",
+    }
+
+
+def _cached_settings(path: Path) -> dict | None:
+    """The settings a cached file was built with, or None when unreadable."""
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # a truncated or foreign file: rebuilt, never used
+        log.warning("Pretrained trunk %s is unreadable (%s); rebuilding it.", path, err)
+        return None
+    return payload.get("settings") if isinstance(payload, dict) else None
+
+
+def ensure_pretrained(cache_root: Path, s: PretrainSettings, progress: bool = True) -> Path:
+    """The cached pretrained trunk for ``s``, built on first use.
+
+    A file whose stored settings differ from ``s`` (the name alone does not vouch for
+    it) is rebuilt. Concurrent callers serialise on an ``fcntl`` lock; the loser waits and
+    reuses the winner's file. The build writes a temporary file and renames it, so a
+    killed or failed build leaves no file under the cache's name; the next builder
+    removes a killed build's temporary file.
+
+    Args:
+        cache_root: folder of the cached trunks (``<data_dir>/pretrain``; created).
+        s: the settings.
+        progress: show a tqdm bar while building.
+
+    Returns:
+        The file's path.
+    """
+    cache_root = Path(cache_root)
+    cache_root.mkdir(parents=True, exist_ok=True)
+    path = cache_root / s.file_name()
+    if path.is_file() and _cached_settings(path) == s.key():
+        return path
+    lock_path = cache_root / f".{path.name}.lock"
+    with open(lock_path, "w") as lock:
+        _lock(lock, lock_path)
+        try:
+            if not (path.is_file() and _cached_settings(path) == s.key()):
+                _remove_stale(path)
+                _build(path, s, progress)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+    return path
+
+
+def _build(path: Path, s: PretrainSettings, progress: bool) -> None:
+    """Pretrain and write ``path`` atomically (temporary sibling, then rename)."""
+    log.info("Pretrained trunk cache miss: pretraining %s (%d steps).", path, s.steps)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        payload = pretrain_trunk(s, progress=progress)
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    log.info(
+        "Pretrained %s in %.0f s (%s): motion L1 %.3f against a zero prediction's %.3f.",
+        path,
+        payload["seconds"],
+        payload["precision"],
+        payload["loss"],
+        payload["zero_loss"],
+    )
+
+
+def _remove_stale(path: Path) -> None:
+    """Removes temporary files of ``path`` left by builds whose process is gone."""
+    for p in path.parent.glob(f".{path.name}.tmp-*"):
+        if not _pid_alive(p.name.rsplit("-", 1)[1]):
+            log.info("Removing %s, left by an interrupted pretraining.", p)
+            p.unlink(missing_ok=True)
+
+
+def is_trunk_file(path: str | Path) -> bool:
+    """Whether ``path`` is a pretrained trunk written by this module."""
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:
+        return False
+    return isinstance(payload, dict) and payload.get("format") == FORMAT
+
+
+def load_trunk(model: nn.Module, path: str | Path) -> dict[str, Any]:
+    """Load a pretrained trunk's ``backbone`` and ``fc`` into a SwiftTrack network.
+
+    Raises:
+        ValueError: the file is not a pretrained trunk, or was built for another backbone,
+            width, fc size or input size (the message names the file and both settings).
+
+    Returns:
+        The file's settings.
+    """
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    if not (isinstance(payload, dict) and payload.get("format") == FORMAT):
+        raise ValueError(f"{path}: not a pretrained trunk (no format={FORMAT!r}).")
+    got = payload["settings"]
+    want = dict(
+        backbone=model.config["backbone"],
+        width=float(model.config["width"]),
+        fc_dim=int(model.config["fc_dim"]),
+        input_size=int(model.config["input_size"]),
+    )
+    if {k: got[k] for k in want} != want:
+        raise ValueError(
+            f"{path}: pretrained for { ({k: got[k] for k in want}) }, but the network is {want}."
+        )
+    model.backbone.load_state_dict(payload["backbone"])
+    model.fc.load_state_dict(payload["fc"])
+    return got
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry: build (or find) one pretrained trunk and print its path."""
+    ap = argparse.ArgumentParser(
+        prog="python -m swifttrack.training.pretrain", description=__doc__.split("\n")[0]
+    )
+    d = PretrainSettings("flownets", 0.25, 512, 64)
+    ap.add_argument("--backbone", default=d.backbone)
+    ap.add_argument("--width", type=float, default=d.width)
+    ap.add_argument("--fc-dim", type=int, default=d.fc_dim)
+    ap.add_argument("--input-size", type=int, default=d.input_size)
+    ap.add_argument("--steps", type=int, default=None, help="default: conf/pretrain/default.yaml")
+    ap.add_argument("--data-dir", type=Path, default=None, help="default: paths.data_dir")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    cfg = _compose(
+        [
+            f"backbone={args.backbone}",
+            f"model.width={args.width}",
+            f"model.fc_dim={args.fc_dim}",
+            f"input_size={args.input_size}",
+        ]
+    )
+    s = settings_from_config(cfg)
+    if args.steps is not None:
+        s = replace(s, steps=args.steps)
+    root = args.data_dir if args.data_dir is not None else Path(cfg.paths.data_dir)
+    path = ensure_pretrained(root / "pretrain", s)
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    print(
+        f"{path}: {s.steps} steps, motion L1 {payload['loss']:.3f} "
+        f"(zero prediction {payload['zero_loss']:.3f}), built in {payload['seconds']:.0f} s"
+    )
+    return 0
+
+
+def _compose(overrides: list[str]) -> Any:
+    """The training config (conf/train.yaml) with ``overrides``."""
+    from hydra import compose, initialize_config_dir
+
+    from swifttrack.config import project_root
+
+    with initialize_config_dir(str(project_root() / "conf"), version_base=None):
+        return compose("train", overrides=overrides)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
