@@ -1,0 +1,219 @@
+"""Motion pretraining: the generator's analytic flow, the settings-keyed cache, and
+``backbone.init`` from the composed config to the network's weights."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+import torch
+import torch.nn.functional as F
+from hydra import compose, initialize_config_dir
+
+import swifttrack.config  # noqa: F401  (resolvers)
+from swifttrack.config import validate
+from swifttrack.data import motion
+from swifttrack.data.motion import MotionConfig, MotionPairs
+from swifttrack.models import SwiftTrack, list_backbones
+from swifttrack.training import pretrain
+from swifttrack.training.pretrain import PretrainSettings, ensure_pretrained, load_trunk
+from swifttrack.training.run import init_trunk
+
+CONF = str(Path(__file__).resolve().parents[1] / "conf")
+TINY = PretrainSettings("flownets", 0.125, 32, 64, steps=2, batch_size=4)
+
+
+def _warp_error(batch: dict, S: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per visible pixel: |frame 2 sampled at p + flow(p) - frame 1 at p|, and the same
+    with zero flow (B,) each, means over channels."""
+    x, flow, vis = batch["x"], batch["flow"], batch["visible"]
+    ys, xs = torch.meshgrid(torch.arange(S) + 0.5, torch.arange(S) + 0.5, indexing="ij")
+    target = torch.stack([xs + flow[:, 0], ys + flow[:, 1]], -1) * 2 / S - 1  # (B, S, S, 2)
+    warped = F.grid_sample(x[:, 3:], target, align_corners=False)
+    err = (warped - x[:, :3]).abs().mean(1)[vis]
+    err0 = (x[:, 3:] - x[:, :3]).abs().mean(1)[vis]
+    return err, err0
+
+
+@pytest.mark.parametrize("S", [64, 128])
+def test_warping_frame_2_by_the_flow_gives_frame_1_where_visible(S):
+    batch = MotionPairs(S, seed=0, bank=16)(16, dense=True)
+    assert batch["x"].shape == (16, 6, S, S) and batch["flow"].shape == (16, 2, S, S)
+    assert batch["x"].min() >= 0.0 and batch["x"].max() <= 1.0
+    assert batch["visible"].float().mean() > 0.4
+    err, err0 = _warp_error(batch, S)
+    # bilinear resampling of the textures leaves a small residual; no motion is far off
+    assert err.median() < 0.02 and err.mean() < 0.25 * err0.mean()
+
+
+def test_flow_grid_and_central_motion_agree_with_the_dense_flow():
+    S, G = 64, 8
+    batch = MotionPairs(S, seed=1, bank=16)(32, grid=G, dense=True)
+    dense_at_cells = F.avg_pool2d(batch["flow"], S // G)  # (B, 2, G, G)
+    assert batch["flow_grid"].shape == (32, 2, G, G)
+    close = (batch["flow_grid"] - dense_at_cells).abs().amax(1) < 0.05  # smooth cells agree
+    assert close.float().mean() > 0.6
+    shift = batch["central"][:, :2].norm(dim=1)  # px
+    mc = MotionConfig()
+    assert shift.min() >= mc.min_shift_px * 0.99 and shift.max() <= mc.max_shift_px * 1.01
+    # The crop centre lies within 0.1 S/2 of the central shape's centre, so where that
+    # shape is seen there (not the distractor) its flow is its translation up to what a
+    # 10-degree rotation and 10 % scale add that close to its centre (< 0.3 * 0.15 S/2).
+    c = S // 2
+    at_centre = batch["flow"][:, :, c - 1 : c + 1, c - 1 : c + 1].mean((2, 3))  # (B, 2)
+    seen = batch["visible"][:, c - 1 : c + 1, c - 1 : c + 1].flatten(1).all(1)
+    near = ((at_centre - batch["central"][:, :2]).abs() < 0.3 * 0.15 * S / 2).all(1)
+    assert seen.sum() > 16 and near[seen].float().mean() > 0.7
+
+
+def test_same_seed_same_batches():
+    a, b = MotionPairs(64, seed=3, bank=8), MotionPairs(64, seed=3, bank=8)
+    for _ in range(2):
+        ba, bb = a(4), b(4)
+        assert all(torch.equal(ba[k], bb[k]) for k in ba)
+    assert not torch.equal(
+        MotionPairs(64, seed=4, bank=8)(4)["x"], MotionPairs(64, 3, bank=8)(4)["x"]
+    )
+
+
+def test_cache_key_changes_with_every_setting(monkeypatch):
+    base = PretrainSettings("flownets", 0.25, 512, 64)
+    other = {"backbone": "vgg16", "width": 0.5, "fc_dim": 256, "input_size": 128, "steps": 7,
+             "batch_size": 32, "lr": 2e-3, "seed": 1, "grid": 4}  # fmt: skip
+    assert set(other) == {f.name for f in dataclasses.fields(PretrainSettings)}
+    names = {base.file_name()}
+    for k, v in other.items():
+        names.add(dataclasses.replace(base, **{k: v}).file_name())
+    assert len(names) == 1 + len(other)
+    monkeypatch.setattr(motion, "GENERATOR_VERSION", motion.GENERATOR_VERSION + 1)
+    assert base.file_name() not in names
+    names.add(base.file_name())
+    monkeypatch.setattr(pretrain, "OBJECTIVE_VERSION", pretrain.OBJECTIVE_VERSION + 1)
+    assert base.file_name() not in names
+
+
+def _count_builds(monkeypatch) -> list[PretrainSettings]:
+    built: list[PretrainSettings] = []
+    real = pretrain.pretrain_trunk
+
+    def counting(s, progress=True):
+        built.append(s)
+        return real(s, progress=False)
+
+    monkeypatch.setattr(pretrain, "pretrain_trunk", counting)
+    return built
+
+
+def test_cache_is_built_once_and_a_stale_file_is_never_reused(tmp_path, monkeypatch):
+    built = _count_builds(monkeypatch)
+    path = ensure_pretrained(tmp_path, TINY, progress=False)
+    assert path.name.startswith("flownets_w0.125_s64_") and path.suffix == ".pt"
+    assert ensure_pretrained(tmp_path, TINY, progress=False) == path and len(built) == 1
+    # a file under the right name whose content was built with other settings
+    payload = torch.load(path, weights_only=True)
+    payload["settings"] = {**payload["settings"], "steps": 999}
+    torch.save(payload, path)
+    ensure_pretrained(tmp_path, TINY, progress=False)
+    assert len(built) == 2
+    assert torch.load(path, weights_only=True)["settings"] == TINY.key()
+    path.write_bytes(b"truncated")  # a damaged file
+    ensure_pretrained(tmp_path, TINY, progress=False)
+    assert len(built) == 3
+
+
+def test_failed_or_killed_build_leaves_no_file(tmp_path, monkeypatch):
+    def failing(s, progress=True):
+        raise RuntimeError("killed")
+
+    monkeypatch.setattr(pretrain, "pretrain_trunk", failing)
+    with pytest.raises(RuntimeError, match="killed"):
+        ensure_pretrained(tmp_path, TINY, progress=False)
+    assert [p.name for p in tmp_path.iterdir() if not p.name.endswith(".lock")] == []
+    # a SIGKILLed build's temporary file (its pid gone) is removed by the next build
+    left = tmp_path / f".{TINY.file_name()}.tmp-999999999"
+    left.write_bytes(b"partial")
+    monkeypatch.undo()
+    path = ensure_pretrained(tmp_path, TINY, progress=False)
+    assert not left.exists() and path.is_file()
+
+
+@pytest.mark.parametrize("name", list_backbones())
+def test_every_backbone_pretrains_and_loads(name):
+    s = dataclasses.replace(TINY, backbone=name, steps=1)
+    payload = pretrain.pretrain_trunk(s, progress=False)
+    assert payload["settings"] == s.key() and payload["loss"] > 0
+    model = SwiftTrack(name, 64, width=0.125, fc_dim=32)
+    model.backbone.load_state_dict(payload["backbone"])
+    model.fc.load_state_dict(payload["fc"])
+
+
+def _cfg(tmp_path: Path, *overrides: str):
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return compose(
+            "train",
+            overrides=[
+                "debug=smoke",
+                "backbone=flownets",
+                f"paths.data_dir={tmp_path}",
+                "pretrain.steps=2",
+                "pretrain.batch_size=4",
+                *overrides,
+            ],
+        )
+
+
+def _build(cfg) -> SwiftTrack:
+    torch.manual_seed(0)
+    return SwiftTrack("flownets", 64, width=float(cfg.model.width), fc_dim=int(cfg.model.fc_dim))
+
+
+def test_init_motion_loads_the_cached_trunk(tmp_path):
+    cfg = _cfg(tmp_path, "backbone.init=motion")
+    validate(cfg)
+    model = _build(cfg)
+    record = init_trunk(cfg, model, progress=False)
+    assert record["backbone_init"] == "motion"
+    path = Path(record["pretrain_file"])
+    assert path.parent == tmp_path / "pretrain" and record["pretrain_hash"] in path.name
+    cached = torch.load(path, weights_only=True)
+    trunk = {**{f"backbone.{k}": v for k, v in cached["backbone"].items()},
+             **{f"fc.{k}": v for k, v in cached["fc"].items()}}  # fmt: skip
+    state = model.state_dict()
+    assert all(torch.equal(state[k], v) for k, v in trunk.items())
+    scratch = _build(cfg)
+    assert init_trunk(_cfg(tmp_path), scratch, progress=False) == {"backbone_init": "scratch"}
+    assert not torch.equal(scratch.state_dict()["fc.1.weight"], state["fc.1.weight"])
+    # the same trunk file given as a path, and a network of another size refusing it
+    other = _build(cfg)
+    assert init_trunk(_cfg(tmp_path, f"backbone.init={path}"), other, progress=False) == {
+        "backbone_init": "checkpoint",
+        "init_checkpoint": str(path),
+    }
+    assert torch.equal(other.state_dict()["fc.1.weight"], state["fc.1.weight"])
+    with pytest.raises(ValueError, match="pretrained for"):
+        load_trunk(SwiftTrack("flownets", 128, width=0.125, fc_dim=64), path)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key"),
+    [
+        (["backbone.init=pretrained"], "backbone.init"),
+        (["backbone.init=/no/such/file.pt"], "backbone.init"),
+        (["backbone.init=motion", "backbone.checkpoint=/x.pth"], "backbone.checkpoint"),
+        (["backbone.init=motion", "pretrain.steps=0"], "pretrain.steps"),
+    ],
+)
+def test_bad_init_fails_naming_the_key(tmp_path, overrides, key):
+    with pytest.raises(ValueError, match=key.replace(".", r"\.")):
+        validate(_cfg(tmp_path, *overrides))
+
+
+def test_flownetpytorch_checkpoint_for_another_backbone_fails_naming_init(tmp_path):
+    ckpt = tmp_path / "flownets.pth"
+    torch.save({"state_dict": {}}, ckpt)
+    cfg = _cfg(tmp_path, "backbone=lightflow", f"backbone.init={ckpt}")
+    validate(cfg)
+    model = SwiftTrack("lightflow", 64, width=0.125, fc_dim=64)
+    with pytest.raises(ValueError, match=r"backbone\.init"):
+        init_trunk(cfg, model, progress=False)
