@@ -217,3 +217,27 @@ def test_flownetpytorch_checkpoint_for_another_backbone_fails_naming_init(tmp_pa
     model = SwiftTrack("lightflow", 64, width=0.125, fc_dim=64)
     with pytest.raises(ValueError, match=r"backbone\.init"):
         init_trunk(cfg, model, progress=False)
+
+
+def test_motion_init_run_is_tagged_and_logs_its_trunk(tiny_dataset, tmp_path, monkeypatch):
+    from mlflow.tracking import MlflowClient
+
+    from swifttrack.training.run import train
+
+    out = tmp_path / "outputs"
+    monkeypatch.setenv("SWIFTTRACK_OUTPUTS", str(out))
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    cfg = _cfg(
+        tmp_path / "data",
+        f"data.root={tiny_dataset}",
+        "evaluation.propagation=false",
+        "backbone.init=motion",
+    )
+    train(cfg)
+    client = MlflowClient(tracking_uri=f"sqlite:///{out}/mlflow.db")
+    (run,) = client.search_runs([client.get_experiment_by_name("swifttrack").experiment_id])
+    assert run.info.status == "FINISHED" and run.data.tags["backbone_init"] == "motion"
+    (cached,) = (tmp_path / "data" / "pretrain").glob("*.pt")
+    assert run.data.params["pretrain_file"] == str(cached)
+    assert run.data.params["pretrain_hash"] in cached.name
+    assert run.data.params["backbone.init"] == "motion" and run.data.params["pretrain.steps"] == "2"
