@@ -12,7 +12,11 @@ lr: 1.0e-3
 weight_decay: 0.0
 grad_clip_norm: 5.0        # clip the network's gradient norm (null = off)
 patience: 20             # early stopping on the S-10F validation loss (thesis 4.3), in validations
-precision: fp32          # fp32 | bf16 (autocast + channels-last)
+precision: auto          # auto | fp32 | bf16 (autocast + channels-last); auto: bf16 where the
+                         # device has native bf16 and it measured faster for the backbone
+                         # (swifttrack.training.speed.BF16_FASTER), else fp32
+compile: auto            # auto | true | false: torch.compile the training step; auto = off
+                         # (compile time not won back in 4000 steps, docs/training_speed.md)
 max_time_min: 27         # safety cap only, ~4x the expected time (null = none); a run it stops
                          # is tagged budget_exhausted=time: its result depends on the load
 limit_train_batches: null

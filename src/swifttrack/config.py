@@ -16,7 +16,10 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 VAL_SETS = ("ssf", "dsf", "s10f", "d10f")
 METRICS = ("iou", "add", "adds")
-PRECISIONS = ("fp32", "bf16")
+# trainer.precision: auto resolves per device and backbone (swifttrack.training.speed).
+PRECISIONS = ("auto", "fp32", "bf16")
+# trainer.compile: torch.compile of the training step; auto resolves in training.speed.
+COMPILES = ("auto", True, False)
 # inference.mode / evaluation.inference_mode: export_inference's modes + the fast path.
 INFERENCE_MODES = (
     "eager", "bf16", "compile", "fast", "fast_int8", "fast_w8a8", "fast_compile",
@@ -201,6 +204,13 @@ def validate(cfg: DictConfig) -> None:
         tr.patience,
     )
     _check(tr.precision in PRECISIONS, "trainer.precision", f"one of {PRECISIONS}", tr.precision)
+    comp = tr.get("compile", "auto")
+    _check(
+        isinstance(comp, bool | str) and comp in COMPILES,  # 1 == True: ints are not options
+        "trainer.compile",
+        f"one of {COMPILES}",
+        comp,
+    )
     if tr.max_time_min is not None:
         _check(
             _number(tr.max_time_min) and tr.max_time_min > 0,

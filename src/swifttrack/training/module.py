@@ -19,6 +19,12 @@ class NonFiniteLossError(FloatingPointError):
     """A training loss became NaN or infinite."""
 
 
+def _fp32(x: torch.Tensor) -> torch.autocast:
+    """A context that turns autocast off on ``x``'s device: what follows the network
+    (losses, decoding, metrics) stays fp32 under ``trainer.precision=bf16``."""
+    return torch.autocast(x.device.type, enabled=False)
+
+
 class SwiftTrackModule(pl.LightningModule):
     """SwiftTrack + loss + balancer, trained with Adam.
 
@@ -29,8 +35,11 @@ class SwiftTrackModule(pl.LightningModule):
             parameters, e.g. uncertainty's log-variances, join the optimizer).
         val_names: names of the validation dataloaders, in order (``ssf``, ...).
         lr: Adam learning rate; weight_decay: Adam weight decay.
-        channels_last: feed channels-last inputs (with bf16 precision).
+        channels_last: feed channels-last inputs and keep the weights channels-last (with
+            bf16 precision).
         grad_clip_norm: clip the network's gradient norm to this value (None: no clipping).
+        compile: train through ``torch.compile`` of the network (validation, evaluation
+            and the saved weights stay the eager network's; the parameters are shared).
     """
 
     def __init__(
@@ -43,6 +52,7 @@ class SwiftTrackModule(pl.LightningModule):
         weight_decay: float = 0.0,
         channels_last: bool = False,
         grad_clip_norm: float | None = None,
+        compile: bool = False,
     ):
         super().__init__()
         self.automatic_optimization = False
@@ -54,6 +64,14 @@ class SwiftTrackModule(pl.LightningModule):
         self.weight_decay = weight_decay
         self.channels_last = channels_last
         self.grad_clip_norm = grad_clip_norm
+        if channels_last:
+            model.to(memory_format=torch.channels_last)
+        # Kept off the module's attributes: a registered submodule would add its own copy
+        # of every parameter name to the state dict. dynamic=False: a training run sees two
+        # batch shapes (the batch and an epoch's last, smaller one), one graph each.
+        self._train_net: list[torch.nn.Module] = [
+            torch.compile(model, dynamic=False) if compile else model
+        ]
         self.shared_params = list(model.backbone.parameters()) + list(model.fc.parameters())
         self.task_params = list(model.heads.parameters())
         self._train_sums: dict[str, float] = {}
@@ -72,10 +90,35 @@ class SwiftTrackModule(pl.LightningModule):
 
     def training_step(self, batch, batch_idx):
         opt = self.optimizers()
+        total, values, weights = self.train_step(batch, opt)
+        B = batch["image"].shape[0]
+        for k, v in values.items():
+            self._train_sums[f"train/{k}"] = self._train_sums.get(f"train/{k}", 0.0) + v * B
+        for k, w in weights.items():
+            self._train_sums[f"train/weight_{k}"] = (
+                self._train_sums.get(f"train/weight_{k}", 0.0) + float(w) * B
+            )
+        self._train_sums["train/total"] = self._train_sums.get("train/total", 0.0) + total * B
+        self._train_n += B
+        self.log("loss", total, prog_bar=True, on_step=True, on_epoch=False, batch_size=B)
+
+    def train_step(
+        self, batch: dict, opt: torch.optim.Optimizer
+    ) -> tuple[float, dict[str, float], dict[str, float]]:
+        """One optimizer step on ``batch``: forward, loss, the balancer's backward, clip, Adam.
+
+        What :meth:`training_step` runs, without Lightning (the training benchmark times it).
+
+        Returns:
+            the balanced total loss, the loss components and the balancer's weights.
+        """
         opt.zero_grad(set_to_none=True)
-        out = self(batch["image"])
-        out = {k: v.float() for k, v in out.items()}
-        losses = self.loss(out, batch)
+        image = batch["image"]
+        if self.channels_last:
+            image = image.contiguous(memory_format=torch.channels_last)
+        out = self._train_net[0](image)
+        with _fp32(image):  # under bf16 autocast only the network runs in bf16
+            losses = self.loss({k: v.float() for k, v in out.items()}, batch)
         values = {k: float(v.detach()) for k, v in losses.items()}
         if not all(math.isfinite(v) for v in values.values()):
             raise NonFiniteLossError(
@@ -90,16 +133,7 @@ class SwiftTrackModule(pl.LightningModule):
         opt.step()
         with torch.no_grad():  # the uncertainty balancer's log-variances need no graph here
             total = float(self.balancer.total({k: v.detach() for k, v in losses.items()}))
-        B = batch["image"].shape[0]
-        for k, v in values.items():
-            self._train_sums[f"train/{k}"] = self._train_sums.get(f"train/{k}", 0.0) + v * B
-        for k, w in weights.items():
-            self._train_sums[f"train/weight_{k}"] = (
-                self._train_sums.get(f"train/weight_{k}", 0.0) + float(w) * B
-            )
-        self._train_sums["train/total"] = self._train_sums.get("train/total", 0.0) + total * B
-        self._train_n += B
-        self.log("loss", total, prog_bar=True, on_step=True, on_epoch=False, batch_size=B)
+        return total, values, {k: float(w) for k, w in weights.items()}
 
     def on_train_epoch_end(self) -> None:
         epoch_end = getattr(self.balancer, "epoch_end", None)
@@ -112,15 +146,17 @@ class SwiftTrackModule(pl.LightningModule):
     def validation_step(self, batch, batch_idx, dataloader_idx: int = 0):
         name = self.val_names[dataloader_idx]
         out = self(batch["image"])
-        out = {k: v.float() for k, v in out.items()}
-        losses = self.loss(out, batch)
-        # The validation loss uses the loss's own weights (fixed), comparable across balancers.
-        own = self.loss.weights
-        loss = sum(float(own[k]) * float(v) for k, v in losses.items())
-        dec = decode_prediction(
-            out, batch["box_prev"], batch["R_prev"], batch["t_prev"], batch["K"], batch["crop"]
-        )
-        err = pose_box_errors(dec["box_cxcywh"], dec["R"], dec["t"], batch)
+        with _fp32(batch["image"]):  # losses, decoding and errors in fp32 under bf16 too
+            out = {k: v.float() for k, v in out.items()}
+            losses = self.loss(out, batch)
+            # The validation loss uses the loss's own weights (fixed), comparable across
+            # balancers.
+            own = self.loss.weights
+            loss = sum(float(own[k]) * float(v) for k, v in losses.items())
+            dec = decode_prediction(
+                out, batch["box_prev"], batch["R_prev"], batch["t_prev"], batch["K"], batch["crop"]
+            )
+            err = pose_box_errors(dec["box_cxcywh"], dec["R"], dec["t"], batch)
         acc = self._val[name]
         B = batch["image"].shape[0]
         acc.setdefault("loss", []).append(loss * B)

@@ -248,6 +248,7 @@ def train(cfg: DictConfig) -> float | list[float]:
     from swifttrack.models import model_summary
     from swifttrack.training.callbacks import MlflowEpochLogger
     from swifttrack.training.module import SwiftTrackModule
+    from swifttrack.training.speed import device_type, resolve_compile, resolve_precision
     from swifttrack.training.tracking_store import RunLogger, init_store, unique_run_name
     from swifttrack.training.trial import TrialReporter
 
@@ -258,6 +259,13 @@ def train(cfg: DictConfig) -> float | list[float]:
     # Build what can fail on config before the data: the network checks the input size.
     model = _build_model(cfg)
     loss, balancer = _loss_and_balancer(cfg)
+    precision = resolve_precision(
+        str(cfg.trainer.precision),
+        str(cfg.backbone.name),
+        int(cfg.input_size),
+        device_type(str(cfg.trainer.accelerator)),
+    )
+    compiled = resolve_compile(cfg.trainer.get("compile", False))
     root = dataset_root(cfg, progress=bool(cfg.trainer.progress))
     out_dir = _output_dir(cfg)
     reporter = TrialReporter.from_config(cfg)
@@ -271,6 +279,8 @@ def train(cfg: DictConfig) -> float | list[float]:
         git_commit=_git_commit(),
         dataset=str(cfg.data.name),
         output_dir=str(out_dir),
+        precision=precision,  # what trainer.precision (auto included) resolved to
+        compiled=str(compiled).lower(),
     )
     tags.update({str(k): str(v) for k, v in (cfg.get("tags") or {}).items()})
     if reporter is not None:
@@ -311,8 +321,9 @@ def train(cfg: DictConfig) -> float | list[float]:
             val_names,
             lr=float(cfg.trainer.lr),
             weight_decay=float(cfg.trainer.weight_decay),
-            channels_last=cfg.trainer.precision == "bf16",
+            channels_last=precision == "bf16",
             grad_clip_norm=cfg.trainer.get("grad_clip_norm"),
+            compile=compiled,
         )
         loaders = _loaders(cfg, data)
         ckpt = ModelCheckpoint(
@@ -334,7 +345,7 @@ def train(cfg: DictConfig) -> float | list[float]:
             **_budget(cfg),
             accelerator=cfg.trainer.accelerator,
             devices=1,
-            precision="bf16-mixed" if cfg.trainer.precision == "bf16" else "32-true",
+            precision="bf16-mixed" if precision == "bf16" else "32-true",
             logger=False,
             callbacks=callbacks,
             enable_progress_bar=bool(cfg.trainer.progress),
@@ -346,6 +357,7 @@ def train(cfg: DictConfig) -> float | list[float]:
         if trainer.interrupted:
             raise RunKilled("training interrupted")
         run.set_tags(budget_tags(cfg, trainer.global_step, timer))
+        module.model.to(memory_format=torch.contiguous_format)
         best = ckpt.best_model_path
         if best:
             state = torch.load(best, map_location="cpu", weights_only=False)["state_dict"]

@@ -1,0 +1,111 @@
+"""How a training run runs fast: the precision and compile settings ``auto`` resolves to.
+
+``trainer.precision: auto`` trains under bf16 autocast with channels-last inputs only where
+both hold: the device computes bf16 natively (on a CPU without AVX512-BF16 or AMX, bf16 is
+emulated and several times slower than fp32) and the training-step benchmark
+(``benchmarks/bench_train.py``) measured bf16 faster for the backbone and input size
+(:data:`BF16_FASTER`). ``trainer.compile: auto`` resolves to eager (:data:`COMPILE_DEFAULT`).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from pathlib import Path
+
+import torch
+
+log = logging.getLogger(__name__)
+
+#: lscpu flags that say a CPU computes bf16 natively (AVX512-BF16 dot products, AMX tiles).
+BF16_CPU_FLAGS = ("avx512_bf16", "amx_bf16")
+#: lscpu flags the training benchmark reports (what decides bf16 and int8 speed on a CPU).
+REPORTED_CPU_FLAGS = ("avx512f", "avx512_bf16", "amx_bf16", "avx512_vnni", "amx_int8")
+
+# (backbone, input size) -> bf16 autocast + channels-last trains faster than fp32 eager.
+# Measured with ``benchmarks/bench_train.py`` (the real step: sampler batch, forward,
+# backward, balancer, Adam; compact preset, batch 64, 2 threads) on an Intel Xeon with
+# AMX-BF16 and AVX512-BF16, 2026-12-16; ratios bf16 / fp32 eager in the same run:
+# flownets 64: 1.6x, 128: 1.4x; vgg16 64: 2.8x, 128: 2.6x; lightflow 64: 0.95x,
+# 128: 1.1x (within the noise of the shared machine: kept fp32, the exact path).
+# docs/results.md keeps the table.
+BF16_FASTER: dict[tuple[str, int], bool] = {
+    ("flownets", 64): True,
+    ("flownets", 128): True,
+    ("vgg16", 64): True,
+    ("vgg16", 128): True,
+    ("lightflow", 64): False,
+    ("lightflow", 128): False,
+}
+
+# torch.compile of the training step: off unless asked for. Measured with
+# ``benchmarks/bench_train.py`` (see docs/results.md): the compile time on 2 cores is not
+# won back within the default 4000-step budget.
+COMPILE_DEFAULT = False
+
+
+def cpu_flags(path: Path = Path("/proc/cpuinfo")) -> frozenset[str]:
+    """The CPU's feature flags as lscpu lists them (read from ``/proc/cpuinfo``; empty
+    where the file is absent, e.g. not Linux)."""
+    try:
+        text = path.read_text()
+    except OSError:
+        return frozenset()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return frozenset(line.split(":", 1)[1].split())
+    return frozenset()
+
+
+@functools.cache
+def native_bf16(device_type: str) -> bool:
+    """Whether ``device_type`` (``cpu`` or ``cuda``) computes bf16 natively.
+
+    CPU: oneDNN's own check (``torch.ops.mkldnn._is_mkldnn_bf16_supported``) or one of
+    :data:`BF16_CPU_FLAGS`. CUDA: ``torch.cuda.is_bf16_supported()``.
+    """
+    if device_type == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    try:
+        if torch.ops.mkldnn._is_mkldnn_bf16_supported():
+            return True
+    except (AttributeError, RuntimeError):
+        pass
+    return any(f in cpu_flags() for f in BF16_CPU_FLAGS)
+
+
+def device_type(accelerator: str) -> str:
+    """The torch device type a ``trainer.accelerator`` value trains on (``cpu``/``cuda``)."""
+    if accelerator == "gpu" or (accelerator == "auto" and torch.cuda.is_available()):
+        return "cuda"
+    return "cpu"
+
+
+def resolve_precision(requested: str, backbone: str, input_size: int, device: str) -> str:
+    """The precision a run trains in: ``fp32`` or ``bf16``.
+
+    Args:
+        requested: ``trainer.precision``: ``auto``, ``fp32`` or ``bf16``.
+        backbone: registry key of the backbone (``flownets``, ...).
+        input_size: crop side S in px.
+        device: torch device type, ``cpu`` or ``cuda``.
+
+    ``auto`` is ``bf16`` where the device computes bf16 natively and :data:`BF16_FASTER`
+    says bf16 measured faster for this backbone and size, else ``fp32``; an explicit value
+    is kept (a warning says when bf16 is asked for where it is emulated).
+    """
+    native = native_bf16(device)
+    if requested != "auto":
+        if requested == "bf16" and not native:
+            log.warning(
+                "trainer.precision=bf16 on a %s without native bf16: emulated, slower than fp32",
+                device,
+            )
+        return requested
+    return "bf16" if native and BF16_FASTER.get((backbone, int(input_size)), False) else "fp32"
+
+
+def resolve_compile(requested: str | bool) -> bool:
+    """Whether a run compiles its training forward/backward (``trainer.compile``:
+    ``auto`` -> :data:`COMPILE_DEFAULT`, ``true``, ``false``)."""
+    return COMPILE_DEFAULT if requested == "auto" else bool(requested)
