@@ -134,3 +134,54 @@ def test_the_resolved_precision_is_logged_on_the_run(
     assert run.data.tags["precision"] == want
     assert run.data.tags["compiled"] == "false"
     assert run.data.params["trainer.precision"] == "auto"  # what was asked, beside it
+
+
+def _val_sampler(tiny_dataset: Path, tmp_path: Path, color: bool = False):
+    from swifttrack.data.bop import BopDataset
+    from swifttrack.data.pairs import ContextCache, JitterConfig, PairSampler, build_pairs
+
+    ds = BopDataset.open(tiny_dataset, "val")
+    pairs = build_pairs(ds, 1)
+    cache = ContextCache.build(
+        ds, pairs, context_scale=1.9, resolution=41, path=tmp_path / "ctx.npy", progress=False
+    )
+    jitter = JitterConfig(0.003, 2.0, 5.0, 0.001, brightness=0.2 if color else 0.0)
+    return PairSampler(pairs, cache, 32, 0.5, jitter, fixed_seed=7)
+
+
+def _epochs(batches, n: int = 2) -> list[list[dict]]:
+    return [list(batches) for _ in range(n)]
+
+
+def _same(a: dict, b: dict) -> bool:
+    return all(_same(a[k], b[k]) if isinstance(a[k], dict) else torch.equal(a[k], b[k]) for k in a)
+
+
+def test_validation_batches_are_kept_after_the_first_epoch(tiny_dataset, tmp_path, monkeypatch):
+    from swifttrack.data.pairs import PairBatches
+
+    sampler = _val_sampler(tiny_dataset, tmp_path)
+    fresh = _epochs(PairBatches(sampler, 16, shuffle=False), 1)[0]
+    kept = PairBatches(sampler, 16, shuffle=False, keep_bytes=2**30)
+    first = list(kept)
+    calls = []
+    original = type(sampler).batch
+    monkeypatch.setattr(type(sampler), "batch", lambda s, *a: calls.append(1) or original(s, *a))
+    second = list(kept)
+    assert not calls  # the second validation gathers and samples nothing
+    assert len(first) == len(second) == len(fresh) > 1
+    assert all(_same(a, b) and _same(a, c) for a, b, c in zip(fresh, first, second, strict=True))
+
+
+def test_batches_that_change_or_do_not_fit_are_not_kept(tiny_dataset, tmp_path):
+    from swifttrack.data.pairs import PairBatches
+
+    sampler = _val_sampler(tiny_dataset, tmp_path)
+    assert not PairBatches(sampler, 16, shuffle=True, keep_bytes=2**30).keep
+    assert not PairBatches(sampler, 16, shuffle=False).keep
+    small = PairBatches(sampler, 16, shuffle=False, keep_bytes=1000)
+    list(small)
+    assert small.keep and small._kept is None  # over its budget: recomputed every epoch
+    colour = _val_sampler(tiny_dataset, tmp_path / "c", color=True)
+    a, b = _epochs(PairBatches(colour, 16, shuffle=False, keep_bytes=2**30))
+    assert not _same(a[0], b[0])  # colour jitter draws from each epoch's generator

@@ -614,6 +614,17 @@ class PairBatches(torch.utils.data.IterableDataset):
     """An epoch of batches: shuffled (training) or in order (validation).
 
     Use with ``DataLoader(PairBatches(...), batch_size=None)``.
+
+    Args:
+        sampler: the pairs' sampler.
+        batch_size: pairs per batch (the last batch of an epoch may be smaller).
+        shuffle: a fresh order every epoch (seeded by ``seed`` and the epoch).
+        seed: seed of the order and of the sampler's jitter.
+        max_batches: at most this many batches an epoch.
+        keep_bytes: keep the batches in memory after the first epoch and yield them again
+            when every epoch's batches are the same (in order, and the sampler's jitter
+            fixed: the validation sets) and they fit in this many bytes; 0: never. A kept
+            batch is yielded as it is: its consumer must not change it in place.
     """
 
     def __init__(
@@ -623,6 +634,7 @@ class PairBatches(torch.utils.data.IterableDataset):
         shuffle: bool,
         seed: int = 0,
         max_batches: int | None = None,
+        keep_bytes: int = 0,
     ):
         if batch_size < 1:
             raise ValueError(f"batch size must be >= 1, got {batch_size=}")
@@ -632,19 +644,42 @@ class PairBatches(torch.utils.data.IterableDataset):
         self.seed = seed
         self.max_batches = max_batches
         self.epoch = 0
+        # The same batches every epoch: in order, the estimates' jitter fixed and no colour
+        # jitter (drawn from the epoch's generator).
+        fixed = sampler.fixed_seed is not None and not sampler.jitter.color
+        self.keep = keep_bytes > 0 and not shuffle and fixed
+        self.keep_bytes = keep_bytes
+        self._kept: list[dict] | None = None
 
     def __len__(self) -> int:
         n = math.ceil(len(self.sampler) / self.batch_size)
         return min(n, self.max_batches) if self.max_batches else n
 
     def __iter__(self):
+        if self._kept is not None:
+            self.epoch += 1
+            yield from self._kept
+            return
         n = len(self.sampler)
         g = torch.Generator().manual_seed(self.seed * 100003 + self.epoch)
         self.epoch += 1
         order = torch.randperm(n, generator=g).numpy() if self.shuffle else np.arange(n)
+        kept, size = ([], 0) if self.keep else (None, 0)
         for b in range(len(self)):
             idx = order[b * self.batch_size : (b + 1) * self.batch_size]
-            yield self.sampler.batch(idx, g)
+            batch = self.sampler.batch(idx, g)
+            if kept is not None:
+                size += _nbytes(batch)
+                kept = kept if size <= self.keep_bytes else None
+                if kept is not None:
+                    kept.append(batch)
+            yield batch
+        self._kept = kept if kept is not None and len(kept) == len(self) else None
+
+
+def _nbytes(batch: dict) -> int:
+    """Bytes of a batch's tensors (nested dicts included)."""
+    return sum(_nbytes(v) if isinstance(v, dict) else v.nbytes for v in batch.values())
 
 
 VALIDATION_SETS = {

@@ -33,6 +33,9 @@ from swifttrack.data.pairs import (
 
 log = logging.getLogger(__name__)
 
+#: Memory each validation set's batches may keep between validations (PairBatches).
+VAL_KEEP_BYTES = 256 * 2**20
+
 TAG_KEYS = ("backbone", "loss", "balancer", "augmentation", "input_size", "model")
 
 
@@ -480,8 +483,16 @@ def _loaders(cfg: DictConfig, data: TrainData) -> dict:
         batch_size=None,
         num_workers=0,
     )
+    # Validation batches are the same at every validation: kept after the first (about
+    # 90 MB a set for the default dataset at 64 px; its 128 px sets, ~360 MB each, exceed
+    # VAL_KEEP_BYTES and are recomputed).
     val = [
-        DataLoader(PairBatches(s, int(cfg.trainer.val_batch_size), shuffle=False), batch_size=None)
+        DataLoader(
+            PairBatches(
+                s, int(cfg.trainer.val_batch_size), shuffle=False, keep_bytes=VAL_KEEP_BYTES
+            ),
+            batch_size=None,
+        )
         for s in data.val.values()
     ]
     return {"train": train, "val": val}
