@@ -23,24 +23,25 @@ BF16_CPU_FLAGS = ("avx512_bf16", "amx_bf16")
 REPORTED_CPU_FLAGS = ("avx512f", "avx512_bf16", "amx_bf16", "avx512_vnni", "amx_int8")
 
 # (backbone, input size) -> bf16 autocast + channels-last trains faster than fp32 eager.
-# Measured with ``benchmarks/bench_train.py`` (the real step: sampler batch, forward,
-# backward, balancer, Adam; compact preset, batch 64, 2 threads) on an Intel Xeon with
-# AMX-BF16 and AVX512-BF16, 2026-12-16; ratios bf16 / fp32 eager in the same run:
-# flownets 64: 1.6x, 128: 1.4x; vgg16 64: 2.8x, 128: 2.6x; lightflow 64: 0.95x,
-# 128: 1.1x (within the noise of the shared machine: kept fp32, the exact path).
-# docs/results.md keeps the table.
+# Measured with ``benchmarks/bench_train.py --quick --threads 1 --variants fp32,bf16`` (the
+# real step: sampler batch, forward, loss, balancer backward, clip, Adam; compact, batch 64)
+# on an Intel Xeon with AMX-BF16 and AVX512-BF16 (docs/training_speed.md, 2026-12-16),
+# bf16 / fp32 in the same run: flownets 1.69x (64 px), 2.18x (128); vgg16 2.71x, 2.66x;
+# lightflow 0.72x at 64 px (slower: fp32) and 1.66x at 128 (bench_model.py, the bare
+# model: 1.02x and 1.22x).
 BF16_FASTER: dict[tuple[str, int], bool] = {
     ("flownets", 64): True,
     ("flownets", 128): True,
     ("vgg16", 64): True,
     ("vgg16", 128): True,
     ("lightflow", 64): False,
-    ("lightflow", 128): False,
+    ("lightflow", 128): True,
 }
 
-# torch.compile of the training step: off unless asked for. Measured with
-# ``benchmarks/bench_train.py`` (see docs/results.md): the compile time on 2 cores is not
-# won back within the default 4000-step budget.
+# torch.compile of the training step: off unless asked for. ``bench_train.py`` projects
+# it faster for a 4000-step run (lightflow and flownets at 64 px, compile time included;
+# docs/training_speed.md), but no end-to-end run has confirmed it yet (two compiles: the
+# epoch's last, smaller batch is a second shape).
 COMPILE_DEFAULT = False
 
 
