@@ -68,3 +68,25 @@ def test_bench_propagation_prints_every_strategy():
     assert proc.returncode == 0, proc.stderr[-3000:]
     for name in PROPAGATIONS:
         assert f"{name}: median" in proc.stdout and "(2 steps)" in proc.stdout, name
+
+
+def test_bench_train_prints_every_variant_with_its_ratio_and_the_cpu_flags():
+    proc = subprocess.run(
+        [
+            sys.executable, str(ROOT / "benchmarks" / "bench_train.py"), "--backbones", "lightflow",
+            "--sizes", "64", "--variants", "fp32,bf16", "--warmup", "1", "--steps", "2",
+            "--batch", "8",
+        ],
+        capture_output=True, text=True, timeout=300, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for flag in ("avx512f=", "avx512_bf16=", "amx_bf16=", "avx512_vnni="):
+        assert flag in proc.stdout
+    rows = [line.split() for line in proc.stdout.splitlines() if line.startswith(" lightflow")]
+    assert [r[2] for r in rows] == ["fp32", "bf16"]
+    assert rows[0][4] == "1.00x" and float(rows[1][3]) > 0  # ratios to fp32 of the same run
+    bad = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "bench_train.py"), "--variants", "fp16"],
+        capture_output=True, text=True, timeout=120, cwd=ROOT,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "--variants" in bad.stderr
