@@ -16,7 +16,7 @@ precision: auto          # auto | fp32 | bf16 (autocast + channels-last); auto: 
                          # device has native bf16 and it measured faster for the backbone
                          # (swifttrack.training.speed.BF16_FASTER), else fp32
 compile: auto            # auto | true | false: torch.compile the training step; auto = off
-                         # (projected faster, not yet confirmed end to end: docs/training_speed.md)
+                         # (its compile time is not won back in 4000 steps: docs/training_speed.md)
 max_time_min: 27         # safety cap only, ~4x the expected time (null = none); a run it stops
                          # is tagged budget_exhausted=time: its result depends on the load
 limit_train_batches: null

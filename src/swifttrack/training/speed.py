@@ -38,10 +38,10 @@ BF16_FASTER: dict[tuple[str, int], bool] = {
     ("lightflow", 128): True,
 }
 
-# torch.compile of the training step: off unless asked for. ``bench_train.py`` projects
-# it faster for a 4000-step run (lightflow and flownets at 64 px, compile time included;
-# docs/training_speed.md), but no end-to-end run has confirmed it yet (two compiles: the
-# epoch's last, smaller batch is a second shape).
+# torch.compile of the training step: off unless asked for. Measured end to end with two
+# side-by-side default runs (lightflow 64 px, docs/training_speed.md): two compiles (the
+# batch and the epoch's last, smaller one) cost ~250 s on 2 cores, the compiled steps won
+# ~0.9 s per 100 steps: not won back within 4000 steps.
 COMPILE_DEFAULT = False
 
 
