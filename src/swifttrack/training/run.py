@@ -34,6 +34,9 @@ from swifttrack.data.pairs import (
 
 log = logging.getLogger(__name__)
 
+#: Memory each validation set's batches may keep between validations (PairBatches).
+VAL_KEEP_BYTES = 256 * 2**20
+
 TAG_KEYS = ("backbone", "loss", "balancer", "augmentation", "input_size", "model")
 
 
@@ -310,6 +313,7 @@ def train(cfg: DictConfig) -> float | list[float]:
     from swifttrack.models import model_summary
     from swifttrack.training.callbacks import MlflowEpochLogger
     from swifttrack.training.module import SwiftTrackModule
+    from swifttrack.training.speed import device_type, resolve_compile, resolve_precision
     from swifttrack.training.tracking_store import RunLogger, init_store, unique_run_name
     from swifttrack.training.trial import TrialReporter
 
@@ -321,6 +325,13 @@ def train(cfg: DictConfig) -> float | list[float]:
     model = _build_model(cfg)
     loss, balancer = _loss_and_balancer(cfg)
     init = init_trunk(cfg, model, progress=bool(cfg.trainer.progress))
+    precision = resolve_precision(
+        str(cfg.trainer.precision),
+        str(cfg.backbone.name),
+        int(cfg.input_size),
+        device_type(str(cfg.trainer.accelerator)),
+    )
+    compiled = resolve_compile(cfg.trainer.get("compile", False))
     root = dataset_root(cfg, progress=bool(cfg.trainer.progress))
     out_dir = _output_dir(cfg)
     reporter = TrialReporter.from_config(cfg)
@@ -335,6 +346,8 @@ def train(cfg: DictConfig) -> float | list[float]:
         dataset=str(cfg.data.name),
         output_dir=str(out_dir),
         backbone_init=init["backbone_init"],
+        precision=precision,  # what trainer.precision (auto included) resolved to
+        compiled=str(compiled).lower(),
     )
     tags.update({str(k): str(v) for k, v in (cfg.get("tags") or {}).items()})
     if reporter is not None:
@@ -376,8 +389,9 @@ def train(cfg: DictConfig) -> float | list[float]:
             val_names,
             lr=float(cfg.trainer.lr),
             weight_decay=float(cfg.trainer.weight_decay),
-            channels_last=cfg.trainer.precision == "bf16",
+            channels_last=precision == "bf16",
             grad_clip_norm=cfg.trainer.get("grad_clip_norm"),
+            compile=compiled,
         )
         loaders = _loaders(cfg, data)
         ckpt = ModelCheckpoint(
@@ -399,7 +413,7 @@ def train(cfg: DictConfig) -> float | list[float]:
             **_budget(cfg),
             accelerator=cfg.trainer.accelerator,
             devices=1,
-            precision="bf16-mixed" if cfg.trainer.precision == "bf16" else "32-true",
+            precision="bf16-mixed" if precision == "bf16" else "32-true",
             logger=False,
             callbacks=callbacks,
             enable_progress_bar=bool(cfg.trainer.progress),
@@ -411,6 +425,7 @@ def train(cfg: DictConfig) -> float | list[float]:
         if trainer.interrupted:
             raise RunKilled("training interrupted")
         run.set_tags(budget_tags(cfg, trainer.global_step, timer))
+        module.model.to(memory_format=torch.contiguous_format)
         best = ckpt.best_model_path
         if best:
             state = torch.load(best, map_location="cpu", weights_only=False)["state_dict"]
@@ -533,8 +548,16 @@ def _loaders(cfg: DictConfig, data: TrainData) -> dict:
         batch_size=None,
         num_workers=0,
     )
+    # Validation batches are the same at every validation: kept after the first (about
+    # 90 MB a set for the default dataset at 64 px; its 128 px sets, ~360 MB each, exceed
+    # VAL_KEEP_BYTES and are recomputed).
     val = [
-        DataLoader(PairBatches(s, int(cfg.trainer.val_batch_size), shuffle=False), batch_size=None)
+        DataLoader(
+            PairBatches(
+                s, int(cfg.trainer.val_batch_size), shuffle=False, keep_bytes=VAL_KEEP_BYTES
+            ),
+            batch_size=None,
+        )
         for s in data.val.values()
     ]
     return {"train": train, "val": val}
