@@ -6,6 +6,7 @@ max_epochs: null
 batch_size: 512
 val_batch_size: 64
 lr: 1.0e-4
+head_lr_scale: 1.0
 weight_decay: 0.0
 grad_clip_norm: null
 patience: 20             # validations

@@ -35,6 +35,12 @@ class SwiftTrackModule(pl.LightningModule):
             parameters, e.g. uncertainty's log-variances, join the optimizer).
         val_names: names of the validation dataloaders, in order (``ssf``, ...).
         lr: Adam learning rate; weight_decay: Adam weight decay.
+        head_lr_scale: the heads' last layers learn at ``lr * head_lr_scale``. Adam moves
+            every weight by about ``lr`` a step whatever its gradient, so a head reading
+            512 features moves its output by ~512 lr a step, far more than its targets
+            (motions of ~0.01 crop widths): at a full ``lr`` the heads thrash around "no
+            motion" and the network sits on the copy-the-input plateau. Equivalent, for
+            Adam, to scaling the head outputs by ``head_lr_scale``.
         channels_last: feed channels-last inputs and keep the weights channels-last (with
             bf16 precision).
         grad_clip_norm: clip the network's gradient norm to this value (None: no clipping).
@@ -50,6 +56,7 @@ class SwiftTrackModule(pl.LightningModule):
         val_names: Sequence[str],
         lr: float = 1e-4,
         weight_decay: float = 0.0,
+        head_lr_scale: float = 1.0,
         channels_last: bool = False,
         grad_clip_norm: float | None = None,
         compile: bool = False,
@@ -62,6 +69,7 @@ class SwiftTrackModule(pl.LightningModule):
         self.val_names = list(val_names)
         self.lr = lr
         self.weight_decay = weight_decay
+        self.head_lr_scale = head_lr_scale
         self.channels_last = channels_last
         self.grad_clip_norm = grad_clip_norm
         if channels_last:
@@ -80,8 +88,13 @@ class SwiftTrackModule(pl.LightningModule):
         self.epoch_metrics: dict[str, float] = {}
 
     def configure_optimizers(self):
-        params = list(self.model.parameters()) + list(self.balancer.parameters())
-        return torch.optim.Adam(params, lr=self.lr, weight_decay=self.weight_decay)
+        heads = {id(p) for p in self.model.heads.parameters()}
+        trunk = [p for p in self.model.parameters() if id(p) not in heads]
+        groups = [
+            {"params": trunk + list(self.balancer.parameters())},
+            {"params": list(self.model.heads.parameters()), "lr": self.lr * self.head_lr_scale},
+        ]
+        return torch.optim.Adam(groups, lr=self.lr, weight_decay=self.weight_decay)
 
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
         if self.channels_last:

@@ -389,6 +389,7 @@ def train(cfg: DictConfig) -> float | list[float]:
             val_names,
             lr=float(cfg.trainer.lr),
             weight_decay=float(cfg.trainer.weight_decay),
+            head_lr_scale=float(cfg.trainer.get("head_lr_scale", 1.0)),
             channels_last=precision == "bf16",
             grad_clip_norm=cfg.trainer.get("grad_clip_norm"),
             compile=compiled,
