@@ -114,6 +114,22 @@ def test_compiled_training_keeps_the_networks_state_dict():
     assert module(True).state_dict().keys() == module(False).state_dict().keys()
 
 
+def test_the_heads_learn_at_head_lr_scale_times_lr():
+    from swifttrack.losses import create_balancer, create_loss
+    from swifttrack.models import SwiftTrack
+    from swifttrack.training.module import SwiftTrackModule
+
+    model = SwiftTrack("lightflow", 64, width=0.125, fc_dim=16)
+    loss = create_loss("essential", theta=0.5)
+    balancer = create_balancer("rlw", len(loss.weights), loss.weights)
+    module = SwiftTrackModule(model, loss, balancer, [], lr=1e-3, head_lr_scale=0.01)
+    trunk, heads = module.configure_optimizers().param_groups
+    assert trunk["lr"] == 1e-3 and heads["lr"] == pytest.approx(1e-5)
+    assert {id(p) for p in heads["params"]} == {id(p) for p in model.heads.parameters()}
+    everything = {id(p) for p in model.parameters()} | {id(p) for p in balancer.parameters()}
+    assert {id(p) for g in (trunk, heads) for p in g["params"]} == everything
+
+
 @pytest.mark.parametrize(("native", "want"), [(True, "bf16"), (False, "fp32")])
 def test_the_resolved_precision_is_logged_on_the_run(
     tiny_dataset, tmp_path, monkeypatch, native, want

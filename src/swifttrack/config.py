@@ -239,6 +239,8 @@ def validate(cfg: DictConfig) -> None:
             tr.max_epochs,
         )
     _check(_number(tr.lr) and tr.lr > 0, "trainer.lr", "a number > 0", tr.lr)
+    scale = tr.get("head_lr_scale", 1.0)
+    _check(_number(scale) and 0 < scale <= 1, "trainer.head_lr_scale", "a number in (0, 1]", scale)
     _check(
         isinstance(tr.patience, int) and tr.patience >= 0,
         "trainer.patience",
