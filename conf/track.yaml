@@ -22,8 +22,8 @@ video:
 period: 30                 # estimator every N frames (thesis: 30)
 tracker:
   min_box_px: 4            # a box leaving the image / narrower than this is lost
-  propagation: chained     # chained (t-1 -> t, the thesis) | anchored (k -> t, k = last estimator frame)
-  anchor_every: null       # anchored: re-anchor every N propagated frames; null = at estimator frames only
+  propagation: anchored   # anchored (k -> t, k = last anchor; measured best) | chained (t-1 -> t, the thesis)
+  anchor_every: 10         # anchored: re-anchor on its own output every N propagated frames; null = at estimator frames only
 inference:
   mode: eager              # eager | bf16 | compile | fast | fast_int8 | fast_w8a8 | fast_compile (README)
   device: cpu

@@ -9,7 +9,7 @@ root: null               # generated; set to reuse a dataset written elsewhere
 train_split: train
 val_split: val
 test_split: test
-train_gap: 10            # training pairs (t-k, t): k, or a list of gaps pooled (a gap listed
+train_gap: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]  # training pairs (t-k, t): k, or a list of gaps pooled (a gap listed
                          # twice is drawn twice as often); the thesis: 10 (4.1.1)
 min_visib: 0.3           # both frames of a pair need visib_fract >= min_visib
 min_box_px: 12

@@ -6,8 +6,8 @@ val_seed: 1234           # fixed jitter of DSF / D-10F
 propagation: true        # run the video protocol; its tracker's strategy is tracker.propagation
 period: 30
 tracker:                 # as track.yaml's tracker block (README "Propagation strategies")
-  propagation: chained   # chained (t-1 -> t, the thesis) | anchored (k -> t, k = last estimator frame)
-  anchor_every: null     # anchored: re-anchor every N propagated frames; null = at estimator frames only
+  propagation: anchored  # anchored (k -> t, k = last anchor; measured best) | chained (t-1 -> t, the thesis)
+  anchor_every: 10       # anchored: re-anchor on its own output every N propagated frames; null = at estimator frames only
 videos: null             # null = every test video; an int n = the first n; or a list of scene ids
 objects: null            # null = the object each video follows (videos.json)
 max_frames: null         # null = whole video

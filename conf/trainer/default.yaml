@@ -9,7 +9,7 @@ max_epochs: null         # optional extra limit in epochs (null = none)
 batch_size: 64
 val_batch_size: 64       # thesis 4.3
 lr: 1.0e-3
-head_lr_scale: 1.0        # the heads learn at lr * this (SwiftTrackModule: Adam and tiny targets)
+head_lr_scale: 0.01       # the heads learn at lr * this (SwiftTrackModule: Adam and tiny targets)
 weight_decay: 0.0
 grad_clip_norm: 5.0        # clip the network's gradient norm (null = off)
 patience: 20             # early stopping on the S-10F validation loss (thesis 4.3), in validations
