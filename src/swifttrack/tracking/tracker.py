@@ -21,9 +21,9 @@ network's motion is relative to.
 - ``anchored``: the reference stays the last estimator frame k: the pair (k, t), both crops
   cut at the box of the estimate at k enlarged by ``enlarge``; the predicted motion k -> t
   is applied to the estimate at k, so an error at t does not reach t+1. The motion grows
-  with t-k, and the training pairs (``data.train_gap``: 10 frames) only cover gaps up to
-  about 10 frames, where the object also stays inside the anchor's crop; with ``period``
-  30 the later frames of a period ask more than the network was trained for.
+  with t-k, and the training pairs (``data.train_gap``) cover gaps 1 to 10, where the
+  object also stays inside the anchor's crop; with ``period`` 30 the later frames of a
+  period ask more than the network was trained for.
   ``anchor_every=N`` re-anchors on the tracker's own output every N propagated frames (the
   anchor becomes the frame just propagated): a hybrid whose compounding is N times slower
   than ``chained``'s; ``anchor_every=1`` IS ``chained``.
