@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -90,3 +93,31 @@ def test_bench_train_prints_every_variant_with_its_ratio_and_the_cpu_flags():
         capture_output=True, text=True, timeout=120, cwd=ROOT,
     )  # fmt: skip
     assert bad.returncode == 2 and "--variants" in bad.stderr
+
+
+@pytest.mark.slow
+def test_bench_time_to_accuracy_and_bench_strategies_print_their_tables(tiny_dataset, tmp_path):
+    env = {**os.environ, "SWIFTTRACK_OUTPUTS": str(tmp_path / "out"),
+           "SWIFTTRACK_DATA": str(tmp_path / "data")}  # fmt: skip
+    env.pop("MLFLOW_TRACKING_URI", None)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "bench_time_to_accuracy.py"), "--backbone",
+         "lightflow", "--inits", "scratch", "--steps", "4", "--every", "2", "--",
+         "debug=smoke", f"data.root={tiny_dataset}", "model.width=0.125"],
+        capture_output=True, text=True, timeout=600, cwd=ROOT, env=env,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    row = next(
+        line.split() for line in proc.stdout.splitlines() if line.strip().startswith("scratch")
+    )
+    assert row[3] == ">4" or int(row[3]) in (2, 4)  # steps to the threshold, or not reached
+    model = next((tmp_path / "out" / "runs").glob("*/model.pt"))
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "bench_strategies.py"), str(model),
+         "--strategies", "chained", "anchored/2", "--max-frames", "12", "--period", "6",
+         "--dataset-root", str(tiny_dataset)],
+        capture_output=True, text=True, timeout=600, cwd=ROOT, env=env,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    names = [line.split()[0] for line in proc.stdout.splitlines() if line.split()[:1]]
+    assert "chained" in names and "anchored/2" in names

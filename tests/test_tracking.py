@@ -179,7 +179,8 @@ def test_track_cli(tiny_dataset, model_pt, tmp_path, propagation):
     ]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
-    assert f"{propagation} propagation" in res.stdout + res.stderr  # the log says which ran
+    ran = {"chained": "chained", "anchored": "anchored/10"}[propagation]  # default every 10
+    assert f"{ran} propagation" in res.stdout + res.stderr  # the log says which ran
     for name in ("results.csv", "errors.csv", "video.mp4", "strip.png"):
         assert (out / name).is_file(), name
     rows = read_bop_results(out / "results.csv")
@@ -603,8 +604,12 @@ def test_propagation_strategy_is_checked_naming_the_key():
             "propagation": "anchored",
             "anchor_every": 0,
         },
-        "'evaluation.tracker.anchor_every' must be null with": {"anchor_every": 3},
     }
+    # chained ignores anchor_every (the default 10 stays set when a user picks chained)
+    assert propagation_settings({"propagation": "chained", "anchor_every": 3}, "tracker") == (
+        "chained",
+        None,
+    )
     for message, node in bad.items():
         key = "tracker" if message.startswith("'tracker") else "evaluation.tracker"
         with pytest.raises(ValueError, match=message):
@@ -613,7 +618,7 @@ def test_propagation_strategy_is_checked_naming_the_key():
         Tracker(no_motion, S, propagation="hold")
     with pytest.raises(ValueError, match="anchor_every"):
         Tracker(no_motion, S, propagation="chained", anchor_every=2)
-    assert PROPAGATIONS[0] == "chained"  # the default, the thesis's
+    assert PROPAGATIONS[0] == "chained"  # the thesis's
 
 
 @pytest.mark.parametrize("propagation", ["chained", "anchored"])

@@ -120,7 +120,7 @@ def test_registries_match_config_files():
         ("objective=d10f/nope", "objective"),
         ("data.context_scale=1.2", "data.context_scale"),
         ("evaluation.tracker.propagation=hold", "evaluation.tracker.propagation"),
-        ("evaluation.tracker.anchor_every=5", "evaluation.tracker.anchor_every"),
+        ("evaluation.tracker.anchor_every=0", "evaluation.tracker.anchor_every"),
         ("data.train_gap=0", "data.train_gap"),
         ("trainer.head_lr_scale=0", "trainer.head_lr_scale"),
         ("data.train_gap=[1,0]", "data.train_gap"),

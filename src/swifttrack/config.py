@@ -99,7 +99,7 @@ def propagation_settings(node: Any, key: str) -> tuple[str, int | None]:
 
     Raises:
         ValueError: an unknown strategy, or an ``anchor_every`` that is not an int >= 1 or
-            null, or one given with ``chained``.
+            null (``chained`` ignores it).
     """
     node = node if node is not None else {}
     name = node.get("propagation") or "chained"
@@ -111,13 +111,9 @@ def propagation_settings(node: Any, key: str) -> tuple[str, int | None]:
         "an int >= 1 (propagated frames) or null",
         every,
     )
-    _check(
-        every is None or name == "anchored",
-        f"{key}.anchor_every",
-        f"null with {key}.propagation={name} (it re-anchors 'anchored' only)",
-        every,
-    )
-    return str(name), every
+    # anchor_every re-anchors 'anchored' only: `chained` ignores it, so that
+    # `tracker.propagation=chained` works beside the default `anchor_every: 10`.
+    return str(name), every if name == "anchored" else None
 
 
 def backbone_init(backbone: Any) -> str:
