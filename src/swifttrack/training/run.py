@@ -134,9 +134,10 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
         name = f"context_{split}_gap{gap}_{key}_{resolution}_{d.context_scale}.npy"
         return pairs, cache_dir / name
 
-    def caches(split: str, selected: list) -> list[ContextCache]:
-        """The context caches of a split's pair sets, each frame decoded once for all."""
-        return ContextCache.build_many(
+    def pair_sets(split: str, gaps: list[int], max_pairs: int | None, seed: int) -> dict:
+        """``{gap: (pairs, context cache)}`` of a split, each frame decoded once for all."""
+        selected = [select(split, g, max_pairs, seed) for g in gaps]
+        caches = ContextCache.build_many(
             opened[split],
             [pairs for pairs, _ in selected],
             context_scale=d.context_scale,
@@ -144,15 +145,12 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
             paths=[path for _, path in selected],
             progress=progress,
         )
+        return {g: (pairs, c) for g, (pairs, _), c in zip(gaps, selected, caches, strict=True)}
 
     aug = cfg.augmentation
     jitter = JitterConfig(aug.a_m, aug.b_deg, aug.c_px, aug.extra_m, aug.brightness, aug.saturation)
     gaps = sorted(set(train_gaps(d.train_gap)))
-    selected = [select(d.train_split, g, d.max_pairs_per_scene, 0) for g in gaps]
-    per_gap = {
-        g: (pairs, cache)
-        for g, (pairs, _), cache in zip(gaps, selected, caches(d.train_split, selected))
-    }
+    per_gap = pair_sets(d.train_split, gaps, d.max_pairs_per_scene, 0)
     mix = [per_gap[g] for g in train_gaps(d.train_gap)]  # a gap listed twice: twice as often
     if len(mix) > 1:
         mix = [(PairSet.concat([p for p, _ in mix]), ContextCache.concat([c for _, c in mix]))]
@@ -160,11 +158,7 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
     # Validation jitter: the thesis bounds (DSF, D-10F are defined with them), fixed seeds.
     val_jitter = JitterConfig(0.003, 2.0, 5.0, 0.001)
     val_gaps = sorted({gap for gap, _ in VALIDATION_SETS.values()})
-    val_selected = [select(d.val_split, g, d.val_max_pairs_per_scene, 1) for g in val_gaps]
-    by_gap = {
-        g: (pairs, cache)
-        for g, (pairs, _), cache in zip(val_gaps, val_selected, caches(d.val_split, val_selected))
-    }
+    by_gap = pair_sets(d.val_split, val_gaps, d.val_max_pairs_per_scene, 1)
     val: dict[str, PairSampler] = {}
     for i, (name, (gap, jit)) in enumerate(VALIDATION_SETS.items()):
         vp, vc = by_gap[gap]
