@@ -227,6 +227,20 @@ def test_wrong_length(ds_root: Path, file: str, key: str, value: list, n: int):
     assert f'{file}["0"][0]["{key}"]' in msg and f"{n} numbers" in msg and f"{len(value)}" in msg
 
 
+def test_error_in_a_later_instance_names_its_image(ds_root: Path):
+    # The image's second instance: the field path keeps the im_id, not a key read before it.
+    def second_instance_without_translation(c: dict) -> None:
+        c["1"].append({k: v for k, v in c["1"][0].items() if k != "cam_t_m2c"})
+
+    def second_info(c: dict) -> None:
+        c["1"].append(dict(c["1"][0]))
+
+    _edit_json(_scene_dir(ds_root) / "scene_gt.json", second_instance_without_translation)
+    _edit_json(_scene_dir(ds_root) / "scene_gt_info.json", second_info)
+    msg = _open_error(ds_root)
+    assert 'scene_gt.json["1"][1]:' in msg and "cam_t_m2c" in msg
+
+
 def test_wrong_cam_k_length(ds_root: Path):
     _edit_json(_scene_dir(ds_root) / "scene_camera.json", lambda c: c["1"].update(cam_K=[1, 2]))
     msg = _open_error(ds_root)
