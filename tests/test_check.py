@@ -11,14 +11,21 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from swifttrack.data import _render, synthetic
+from swifttrack.data import synthetic
 from swifttrack.data._check import (
     BBOX_OBJ_TOL_PX,
     DatasetCheckError,
     check_dataset,
     projected_boxes,
 )
-from swifttrack.data.synthetic import SyntheticConfig, generate, plan_scene
+from swifttrack.data.synthetic import (
+    SyntheticConfig,
+    _assets,
+    _render,
+    generate,
+    plan_scene,
+    split_sizes,
+)
 from swifttrack.data.ycbv import YCBV_K
 
 COMPOSITE = (5, 11, 12)  # mustard bottle, pitcher base, bleach cleanser: elliptic prisms
@@ -26,19 +33,9 @@ COMPOSITE = (5, 11, 12)  # mustard bottle, pitcher base, bleach cleanser: ellipt
 
 def _all_objects(**kw) -> SyntheticConfig:
     """3 train scenes x 7 objects: the scene offsets (0, 7, 14) cover all 21 objects."""
-    base = dict(
-        name="all_objects",
-        train_scenes=3,
-        train_frames=11,
-        train_keyframes=(0, 5, 10),
-        val_scenes=1,
-        val_frames=2,
-        test_videos=2,
-        test_frames=3,
-        min_objects=7,
-        max_objects=7,
-    )
-    return SyntheticConfig.tiny(**{**base, **kw})
+    sizes = split_sizes(train=(3, 11), val=(1, 2), test=(2, 3))
+    base = {"name": "all_objects", **sizes, "train_keyframes": (0, 5, 10)}
+    return SyntheticConfig.tiny(**{**base, "min_objects": 7, "max_objects": 7, **kw})
 
 
 @pytest.fixture(scope="module")
@@ -131,14 +128,14 @@ def test_generate_refuses_bad_ground_truth(tmp_path: Path, monkeypatch: pytest.M
 def _render_one(obj_id: int, R: np.ndarray, t: np.ndarray) -> _render.RenderOutput:
     bg = np.zeros((480, 640, 3), np.uint8)
     light = np.array([0.0, 0.0, -1.0])
-    return _render.render_frame(bg, [_render.build_asset(obj_id)], R[None], t[None], YCBV_K, light)
+    return _render.render_frame(bg, [_assets.build_asset(obj_id)], R[None], t[None], YCBV_K, light)
 
 
 @pytest.mark.parametrize("obj_id", COMPOSITE)
 def test_render_matches_mesh_in_any_pose(obj_id: int):
     """Silhouette box = projected PLY box, visible <= silhouette, also across the border."""
     rng = np.random.default_rng(obj_id)
-    mesh = _render.build_asset(obj_id).mesh.vertices_mm.astype(np.float64)
+    mesh = _assets.build_asset(obj_id).mesh.vertices_mm.astype(np.float64)
     R = Rotation.random(48, random_state=rng).as_matrix()
     u = rng.choice([0.0, 320.0, 640.0], 48) + rng.uniform(-40, 40, 48)  # on a border or not
     v = rng.uniform(0, 480, 48)
@@ -158,7 +155,7 @@ def test_render_matches_mesh_in_any_pose(obj_id: int):
 def test_issue_instances_of_the_default_preset(scene_id: int, im_id: int):
     """The two instances the issue names (default preset, seed 0) now pass every check."""
     plan = plan_scene(SyntheticConfig.default(), "train", scene_id)
-    assets = [_render.build_asset(int(o)) for o in plan.obj_ids]
+    assets = [_assets.build_asset(int(o)) for o in plan.obj_ids]
     out = _render.render_frame(
         np.zeros((480, 640, 3), np.uint8),
         assets,

@@ -22,11 +22,13 @@ from swifttrack.data._pool import WorkerDied
 from swifttrack.data.bop import BopDataset
 from swifttrack.data.synthetic import (
     SyntheticConfig,
+    _generate,
     config_hash,
     dataset_stats,
     ensure_dataset,
     plan_scene,
     render_scene,
+    split_sizes,
 )
 from swifttrack.data.ycbv import YCBV_K, ycbv_object
 
@@ -154,27 +156,26 @@ def test_centre_shift_is_ycb_like(tiny_dataset: Path):
 
 
 def _micro(**kw) -> SyntheticConfig:
-    base = dict(
-        name="micro",
-        train_scenes=1,
-        train_frames=2,
-        val_scenes=1,
-        val_frames=2,
-        test_videos=1,
-        test_frames=2,
-    )
-    return SyntheticConfig.tiny(**{**base, **kw})
+    sizes = split_sizes(train=(1, 2), val=(1, 2), test=(1, 2))
+    return SyntheticConfig.tiny(**{"name": "micro", **sizes, **kw})
 
 
-def test_ensure_dataset_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
-    calls = []
-    real_generate = synthetic.generate
+@pytest.fixture()
+def generate_calls(monkeypatch: pytest.MonkeyPatch) -> list[Path]:
+    """The dataset roots ``ensure_dataset`` generated, in order (generation still runs)."""
+    calls: list[Path] = []
+    real_generate = _generate.generate
 
     def counting_generate(*args, **kwargs):
         calls.append(args[0])
         return real_generate(*args, **kwargs)
 
-    monkeypatch.setattr(synthetic, "generate", counting_generate)
+    monkeypatch.setattr(_generate, "generate", counting_generate)
+    return calls
+
+
+def test_ensure_dataset_cache(tmp_path: Path, generate_calls: list[Path]):
+    calls = generate_calls
     cfg = _micro()
     a = ensure_dataset(tmp_path, cfg, progress=False)
     assert len(calls) == 1 and (a / "train" / "000001" / "scene_gt.json").is_file()
@@ -185,15 +186,8 @@ def test_ensure_dataset_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     assert not list(tmp_path.glob(".*tmp*"))  # no half-written leftovers
 
 
-def test_ensure_dataset_concurrent(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
-    calls = []
-    real_generate = synthetic.generate
-
-    def counting_generate(*args, **kwargs):
-        calls.append(args[0])
-        return real_generate(*args, **kwargs)
-
-    monkeypatch.setattr(synthetic, "generate", counting_generate)
+def test_ensure_dataset_concurrent(tmp_path: Path, generate_calls: list[Path]):
+    calls = generate_calls
     results: list[Path] = []
     threads = [
         threading.Thread(target=lambda: results.append(ensure_dataset(tmp_path, _micro(), False)))
@@ -216,7 +210,7 @@ def test_interrupted_generation_leaves_nothing(tmp_path: Path, monkeypatch: pyte
     def boom(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(synthetic, "render_scene", boom)
+    monkeypatch.setattr(_generate, "render_scene", boom)
     with pytest.raises(KeyboardInterrupt):
         synthetic.generate(tmp_path / "ds", _micro(), progress=False)
     assert list(tmp_path.iterdir()) == []
@@ -306,16 +300,8 @@ def _session_alive(pgid: int) -> bool:
     return True
 
 
-_MULTI = dict(  # 2 workers, a few seconds
-    name="multi",
-    train_scenes=4,
-    train_frames=2,
-    val_scenes=2,
-    val_frames=2,
-    test_videos=1,
-    test_frames=4,
-    workers=2,
-)
+# 2 workers, a few seconds
+_MULTI = {"name": "multi", **split_sizes(train=(4, 2), val=(2, 2), test=(1, 4)), "workers": 2}
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="reads /proc")

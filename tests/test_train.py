@@ -420,7 +420,7 @@ def test_training_generates_a_multi_worker_dataset_before_its_run(out_dir, monke
         seen.append((signal.getsignal(signal.SIGTERM), (out_dir / "mlflow.db").exists()))
         return real_generate(*args, **kwargs)
 
-    monkeypatch.setattr(synthetic, "generate", recording_generate)
+    monkeypatch.setattr(synthetic._generate, "generate", recording_generate)
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose("train", overrides=["debug=smoke", "evaluation.propagation=false"])
     assert cfg.data.root is None and cfg.data.preset == "tiny"

@@ -1,65 +1,13 @@
-"""BOP data: reader/writer, the YCB-Video objects, the synthetic YCB-like generator."""
+"""BOP data: reader/writer, the YCB-Video objects, the synthetic YCB-like generator.
 
-from swifttrack.data.bop import (
-    BopDataset,
-    BopFormatError,
-    BopScene,
-    ObjectModel,
-    PlyMesh,
-    SceneWriter,
-    load_json,
-    load_models,
-    load_scene,
-    read_ply,
-    save_json,
-    write_camera,
-    write_models,
-    write_ply,
-)
-from swifttrack.data.synthetic import (
-    GENERATOR_VERSION,
-    SyntheticConfig,
-    dataset_stats,
-    ensure_dataset,
-    generate,
-)
-from swifttrack.data.ycbv import (
-    YCBV_HEIGHT,
-    YCBV_K,
-    YCBV_K_CAM2,
-    YCBV_OBJECTS,
-    YCBV_VIDEO_OBJECTS,
-    YCBV_WIDTH,
-    YcbvObject,
-    ycbv_object,
-)
+The package re-exports the public names of :mod:`~swifttrack.data.bop`,
+:mod:`~swifttrack.data.synthetic` and :mod:`~swifttrack.data.ycbv` (each module's
+``__all__``: one list per module).
+"""
 
-__all__ = [
-    "YCBV_HEIGHT",
-    "YCBV_K",
-    "YCBV_K_CAM2",
-    "YCBV_OBJECTS",
-    "YCBV_VIDEO_OBJECTS",
-    "YCBV_WIDTH",
-    "GENERATOR_VERSION",
-    "BopDataset",
-    "BopFormatError",
-    "BopScene",
-    "ObjectModel",
-    "PlyMesh",
-    "SceneWriter",
-    "SyntheticConfig",
-    "YcbvObject",
-    "dataset_stats",
-    "ensure_dataset",
-    "generate",
-    "load_json",
-    "load_models",
-    "load_scene",
-    "read_ply",
-    "save_json",
-    "write_camera",
-    "write_models",
-    "write_ply",
-    "ycbv_object",
-]
+from swifttrack.data import bop, synthetic, ycbv
+from swifttrack.data.bop import *  # noqa: F403
+from swifttrack.data.synthetic import *  # noqa: F403
+from swifttrack.data.ycbv import *  # noqa: F403
+
+__all__ = [*bop.__all__, *synthetic.__all__, *ycbv.__all__]

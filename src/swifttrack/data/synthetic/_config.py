@@ -1,0 +1,146 @@
+"""The synthetic dataset's settings, presets and cache hash."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from swifttrack.data.ycbv import YCBV_HEIGHT, YCBV_K, YCBV_WIDTH
+
+#: Bump whenever the generator's output changes for a given config (invalidates caches).
+GENERATOR_VERSION = 6
+SPLITS = ("train", "val", "test")
+
+
+@dataclass(frozen=True)
+class SyntheticConfig:
+    """Settings of the synthetic dataset (all but ``workers`` enter the cache hash).
+
+    Attributes:
+        name: Preset name, used in cache directory names.
+        seed: Master seed; same seed -> byte-identical JSON and identical images.
+        train_scenes: Number of train scenes.
+        train_frames: Frames per train scene.
+        val_scenes: Number of val scenes.
+        val_frames: Frames per val scene.
+        test_videos: Number of test videos (propagation videos).
+        test_frames: Frames per test video (the thesis uses 1000).
+        min_objects: Minimum objects per scene (>= 1).
+        max_objects: Maximum objects per scene (<= 21).
+        width: Image width, px.
+        height: Image height, px.
+        image_ext: ``"jpg"`` or ``"png"``.
+        jpg_quality: JPEG quality.
+        speed_scale: Multiplies all motion speeds (1 = YCB-Video-like).
+        min_depth_mm: Nearest object-centre depth sampled, mm.
+        max_depth_mm: Farthest object-centre depth sampled, mm.
+        workers: Processes (0 = one per CPU core, at most 8); not part of the hash.
+    """
+
+    name: str = "default"
+    seed: int = 0
+    # Many independent scenes rather than few long ones: a network trained on 16 (or 64)
+    # long scenes memorised each scene's motion and lost to the identity tracker on
+    # held-out scenes. So train and val scenes are short trajectories of which only the
+    # keyframes the pairs need are rendered (sparse im_ids are valid BOP). The train
+    # keyframes are a ruler whose differences cover every gap 1..10 (pairs of any gap mix,
+    # data.train_gap) with 6 of the 11 frames rendered.
+    train_scenes: int = 1200
+    train_frames: int = 11
+    val_scenes: int = 160
+    val_frames: int = 11
+    train_keyframes: tuple[int, ...] = (0, 1, 3, 6, 8, 10)
+    val_keyframes: tuple[int, ...] = (0, 1, 10)
+    test_videos: int = 3
+    test_frames: int = 300
+    min_objects: int = 3
+    max_objects: int = 9
+    width: int = YCBV_WIDTH
+    height: int = YCBV_HEIGHT
+    image_ext: str = "jpg"
+    jpg_quality: int = 90
+    speed_scale: float = 1.0
+    min_depth_mm: float = 650.0
+    max_depth_mm: float = 1500.0
+    workers: int = 0
+
+    @classmethod
+    def tiny(cls, **overrides: Any) -> SyntheticConfig:
+        """Test preset: 2 train x 24, 1 val x 24, 1 test video x 40 frames, 3-4 objects."""
+        base = dict(
+            name="tiny",
+            **split_sizes(train=(2, 24), val=(1, 24), test=(1, 40)),
+            train_keyframes=(),
+            val_keyframes=(),
+            min_objects=3,
+            max_objects=4,
+            workers=1,
+        )
+        return cls(**{**base, **overrides})
+
+    @classmethod
+    def default(cls, **overrides: Any) -> SyntheticConfig:
+        """Default preset: 1200 train and 160 val keyframe scenes, 3 test videos x 300 frames."""
+        return cls(**overrides)
+
+    def scenes(self, split: str) -> tuple[int, int]:
+        """(number of scenes, frames per scene trajectory) of a split."""
+        return {
+            "train": (self.train_scenes, self.train_frames),
+            "val": (self.val_scenes, self.val_frames),
+            "test": (self.test_videos, self.test_frames),
+        }[split]
+
+    def rendered_frames(self, split: str) -> list[int]:
+        """Frame indices rendered per scene of a split (keyframes, or every frame)."""
+        F = self.scenes(split)[1]
+        keys = {"train": self.train_keyframes, "val": self.val_keyframes}.get(split, ())
+        if not keys:
+            return list(range(F))
+        bad = [k for k in keys if not 0 <= k < F]
+        if bad:
+            raise ValueError(f"synthetic {split}_keyframes must lie in [0, {F}), got {bad}")
+        return sorted(set(int(k) for k in keys))
+
+
+def split_sizes(
+    train: tuple[int, int], val: tuple[int, int], test: tuple[int, int]
+) -> dict[str, int]:
+    """The :class:`SyntheticConfig` fields of each split's ``(scenes, frames per scene)``,
+    the inverse of :meth:`SyntheticConfig.scenes`.
+
+    Example: ``SyntheticConfig.tiny(**split_sizes((1, 2), (1, 2), (1, 3)))`` is the tiny
+    preset with one scene per split, of 2, 2 and 3 frames.
+    """
+    return {
+        "train_scenes": train[0],
+        "train_frames": train[1],
+        "val_scenes": val[0],
+        "val_frames": val[1],
+        "test_videos": test[0],
+        "test_frames": test[1],
+    }
+
+
+PRESETS = {"tiny": SyntheticConfig.tiny, "default": SyntheticConfig.default}
+
+
+def config_hash(cfg: SyntheticConfig) -> str:
+    """Short (10 hex) hash of the output-relevant config fields and GENERATOR_VERSION."""
+    d = dataclasses.asdict(cfg)
+    d.pop("workers")
+    d["generator_version"] = GENERATOR_VERSION
+    return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:10]
+
+
+def camera_K(cfg: SyntheticConfig) -> np.ndarray:
+    """(3, 3) intrinsics used for every frame of ``cfg`` (YCB-Video, scaled to the size)."""
+    K = YCBV_K.copy()
+    K[0] *= cfg.width / YCBV_WIDTH
+    K[1] *= cfg.height / YCBV_HEIGHT
+    return K
