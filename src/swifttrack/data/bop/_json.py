@@ -1,5 +1,5 @@
-"""BOP JSON: reading with early, precise errors, bop_toolkit-style atomic writing, and the
-field checks every reader of a BOP file uses.
+"""BOP files: reading (bytes, JSON) with early, precise errors, bop_toolkit-style atomic
+JSON writing, and the field checks every reader of a BOP file uses.
 
 A :class:`BopFormatError` names the file, the field (e.g.
 ``scene_gt.json["12"][0]["cam_R_m2c"]``) and what was expected.

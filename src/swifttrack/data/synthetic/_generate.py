@@ -49,6 +49,7 @@ def render_scene(
         plan: The scene plan.
         scene_dir: ``ROOT/<split>/<scene_id:06d>`` (created).
         cfg: Generator settings (image format).
+        frames: Frame indices to render (the scene's im_ids); every frame if None.
 
     Returns:
         Number of frames written.
@@ -88,6 +89,8 @@ def render_scene(
 
 
 def _scene_job(args: tuple[str, SyntheticConfig, str, int]) -> tuple[str, int, int]:
+    """Plans, renders and writes one scene (a worker's job): ``(root, cfg, split, scene_id)``
+    -> ``(split, scene_id, frames written)``."""
     root, cfg, split, scene_id = args
     cv2.setNumThreads(1)
     plan = plan_scene(cfg, split, scene_id)
@@ -96,6 +99,8 @@ def _scene_job(args: tuple[str, SyntheticConfig, str, int]) -> tuple[str, int, i
 
 
 def _models_info(obj_id: int, mesh_v: np.ndarray) -> dict[str, Any]:
+    """models_info entry of an object from its (V, 3) mesh vertices, mm: diameter, model
+    box and the symmetry of its primitive (continuous for a lone cylinder)."""
     obj = ycbv_object(obj_id)
     hull = mesh_v[ConvexHull(mesh_v).vertices].astype(np.float64)
     lo, hi = mesh_v.min(0).astype(np.float64), mesh_v.max(0).astype(np.float64)
