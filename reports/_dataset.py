@@ -1,0 +1,79 @@
+"""Tables 4.1, 4.2 and Figs. 4.2-4.4: crop outcomes and box-centre shifts, from the
+dataset's ground truth (no runs needed).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import _figures
+import pandas as pd
+import thesis_values as TV
+from _report import Report, write_simple
+from _tables import fmt
+
+
+def dataset_section(rep: Report, out: Path, root: Path | None, split: str) -> None:
+    """Tables 4.1, 4.2 (found / partially found / missed objects, %) and Figs. 4.2-4.4
+    (box-centre shifts, px) from the ground truth of ``root/split``; without that split,
+    the section and both tables say why they are not computed."""
+    rep.heading("Dataset statistics (Tables 4.1, 4.2; Figs. 4.2-4.4)")
+    if root is None or not (Path(root) / split).is_dir():
+        why = "no dataset root (pass --data-root)" if root is None else f"{root}/{split} absent"
+        rep.para(f"Not computed: {why}.")
+        for name in ("table_4_1", "table_4_2"):
+            (out / f"{name}.md").write_text(f"not computed: {why}\n")
+        return
+    rep.para(
+        f"Computed from the ground truth of `{root}` (split `{split}`, bbox_obj boxes, both "
+        "instances at least partly visible). *Found*: the object's box at t lies fully "
+        "inside the crop made from its box at t-k enlarged by p% (same centre, width and "
+        "height times 1+p); *partially found*: the two overlap; *missed*: no overlap."
+    )
+    st = _figures.crop_stats(root, split)
+    labels = {
+        "found": "Objects found (%)",
+        "partial": "Objects partially found (%)",
+        "missed": "Missed objects (%)",
+    }
+    for name, caption, keys, colname in (
+        (
+            "table_4_1",
+            "Table 4.1: box enlarged by 10%, frame gaps 1, 10, 20",
+            [(1, 10), (10, 10), (20, 10)],
+            lambda k: f"{k[0]} frame(s)",
+        ),
+        (
+            "table_4_2",
+            "Table 4.2: frame gap 10, box enlarged by 10, 30, 50%",
+            [(10, 10), (10, 30), (10, 50)],
+            lambda k: f"{k[1]}%",
+        ),
+    ):
+        header = (
+            [""] + [f"{colname(k)} ours" for k in keys] + [f"{colname(k)} thesis" for k in keys]
+        )
+        body = [
+            [lab] + [fmt(st[k][q]) for k in keys] + [fmt(TV.CROP_STATS[k][q]) for k in keys]
+            for q, lab in labels.items()
+        ]
+        body.append(["pairs (ours)"] + [str(st[k]["pairs"]) for k in keys] + [""] * len(keys))
+        csv = pd.DataFrame(
+            [{"gap": k[0], "enlarge_pct": k[1], "source": "ours", **st[k]} for k in keys]
+            + [
+                {"gap": k[0], "enlarge_pct": k[1], "source": "thesis", **TV.CROP_STATS[k]}
+                for k in keys
+            ]
+        )
+        write_simple(out, name, header, body, caption, csv)
+        rep.heading(caption, 3)
+        rep.table(header, body)
+    figs = out / "figures"
+    hist = _figures.shift_histograms(root, split, figs)
+    for fig_no, (gap, h) in zip((2, 3, 4), hist.items(), strict=False):
+        rep.image(
+            h["path"],
+            f"Fig. 4.{fig_no}: box-centre shift between frames t and t+{gap}: {h['pairs']} "
+            f"pairs, median {fmt(h['median_px'])} px, mode bin {fmt(h['mode_px'], 1)} px, "
+            f"{fmt(h['below_2px_pct'], 1)}% under 2 px (thesis: {TV.SHIFT_NOTES[gap]}).",
+        )

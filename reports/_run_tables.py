@@ -1,0 +1,127 @@
+"""Tables built from the runs' metrics: the accuracy tables 4.3-4.8, 4.10, 4.11 (mean and
+sd over seeds beside the identity tracker and the thesis, with a seed-noise sentence) and
+Table 4.9, the model size, beside the counts computed from the model code.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import _tables
+import pandas as pd
+import thesis_values as TV
+from _report import Report, write_simple
+from _tables import SPECS, fmt, markdown_table
+
+
+def metric_table(rep: Report, out: Path, runs: pd.DataFrame, table: str, n_seeds: int) -> dict:
+    """Accuracy table ``table`` (IoU in %, ADD in mm) over ``n_seeds`` seeds per row: its
+    files, its section and the seed-noise sentence; returns the row results by row id."""
+    spec = SPECS[table]
+    thesis = TV.TABLES[table]
+    ours, ident = _tables.aggregate(runs, spec, n_seeds)
+    name = "table_" + table.replace(".", "_")
+    header, body = _tables.table_body(spec, ours, ident, thesis)
+    caption = (
+        f"Table {table}: {spec.title} (runs tagged table={spec.source}; IoU in %, ADD in mm; "
+        f"{n_seeds} seed(s) required per row"
+    )
+    if _tables.is_video_table(spec):
+        caption += f"; {_tables.propagation_text(spec, ours)}"
+    caption += ")"
+    (out / f"{name}.md").write_text(f"{caption}\n\n{markdown_table(header, body)}\n")
+    _tables.long_frame(spec, ours, ident, thesis).to_csv(out / f"{name}.csv", index=False)
+    (out / f"{name}.tex").write_text(_tables.latex_table(spec, ours, ident, thesis))
+    rep.heading(caption, 3)
+    rep.table(header, body)
+    rep.para(noise_text(spec, ours, thesis))
+    return {r.row: r for r in ours}
+
+
+def noise_text(spec, ours, thesis) -> str:
+    """Are the row differences larger than the seed spread?"""
+    done = [r for r in ours if not r.missing]
+    if len(done) < 2:
+        return "Seed noise vs row differences: fewer than two complete rows, not assessed."
+    summ = _tables.noise_summary(spec, ours, thesis)
+    have = [s for s in summ if math.isfinite(s["ratio"])]
+    if not have:
+        return "Seed noise vs row differences: one seed per row, no spread to compare with."
+    within = [s["column"] for s in have if s["ratio"] < 2]
+    th_small = [
+        s["column"]
+        for s in have
+        if math.isfinite(s["thesis_range"]) and s["thesis_range"] < 2 * s["pooled_sd"]
+    ]
+    detail = "; ".join(
+        f"{s['column']}: range {fmt(s['ours_range'])} vs sd {fmt(s['pooled_sd'])} "
+        f"(thesis range {fmt(s['thesis_range'])})"
+        for s in have
+    )
+    return (
+        f"Seed noise vs row differences: in {len(within)} of {len(have)} columns the spread of "
+        f"our row means is below 2 pooled seed sd, so those rows are not distinguishable from "
+        f"run-to-run noise ({', '.join(within) or 'none'}). {len(th_small)} of {len(have)} of "
+        f"the thesis's between-row ranges (one run per row) are smaller than 2 of our seed sd "
+        f"({', '.join(th_small) or 'none'}; different data, so indicative only). {detail}."
+    )
+
+
+def table_4_9(rep: Report, out: Path, runs: pd.DataFrame, n_seeds: int) -> None:
+    """Table 4.9, parameters (M) and parameter size (MB) per backbone: the runs'
+    ``model/parameters`` and ``model/bytes``, the full-width counts from the model code and
+    the thesis's, with a note on why FlowNet Simple differs."""
+    from swifttrack.models import SwiftTrack, flownets_full_parameter_count
+
+    spec = _tables.TableSpec(
+        "4.9",
+        "4.10",
+        "Memory usage per backbone",
+        "Backbone",
+        _tables.BB_ROWS,
+        {"model": "model"},
+        ("parameters", "bytes"),
+    )
+    ours, _ = _tables.aggregate(runs, spec, n_seeds, identity=False)
+    header = ["", *(lab for _, lab in spec.rows)]
+    runs_p = ["Parameters (M), ours: runs' model/parameters"]
+    runs_b = ["Parameter size (MB), ours: runs' model/bytes / 1e6"]
+    for r in ours:
+        runs_p.append("missing" if r.missing else fmt(r.mean["model/parameters"] / 1e6, 3))
+        runs_b.append("missing" if r.missing else fmt(r.mean["model/bytes"] / 1e6, 3))
+    full_p = ["Parameters (M), model=full 64x64 (computed from the model code)"]
+    full_b = ["Parameter size (MB), model=full (computed)"]
+    full = {}
+    for row, _ in spec.rows:
+        m = SwiftTrack(row.removeprefix("bb_"), 64, width=1.0, fc_dim=512)
+        bb = sum(p.numel() for p in m.backbone.parameters())
+        full[row] = (m.num_parameters(), m.num_parameters() - bb, m.parameter_bytes())
+        full_p.append(fmt(full[row][0] / 1e6, 3))
+        full_b.append(fmt(full[row][2] / 1e6, 3))
+    whole = flownets_full_parameter_count()
+    head = full["bb_flownets"][1]
+    whole_row = ["Parameters (M), whole FlowNetS incl. flow decoder + our head (computed)"]
+    whole_row += ["", fmt((whole + head) / 1e6, 3), ""]
+    th_p = ["Parameters (M), thesis"] + [fmt(TV.TABLE_4_9[r]["params_M"], 1) for r, _ in spec.rows]
+    th_b = ["Parameter size (MB), thesis"] + [
+        fmt(TV.TABLE_4_9[r]["size_MB"], 3) for r, _ in spec.rows
+    ]
+    body = [runs_p, runs_b, full_p, full_b, whole_row, th_p, th_b]
+    notes = [f"{r.label}: {r.note}" for r in ours if r.note]
+    caption = "Table 4.9: memory usage across backbones"
+    csv = pd.DataFrame(
+        [dict(zip(["quantity", *[r for r, _ in spec.rows]], b, strict=False)) for b in body]
+    )
+    write_simple(out, "table_4_9", header, body, caption, csv)
+    rep.heading(caption, 3)
+    rep.table(header, body)
+    rep.para(
+        f"Why FlowNet Simple differs: the thesis's 39.5 M matches the WHOLE FlowNetS "
+        f"({whole / 1e6:.1f} M: encoder conv1..conv6_1 plus the flow decoder, "
+        f"models.flownets_full_parameter_count()) plus the ~{head / 1e6:.1f} M head, "
+        f"{(whole + head) / 1e6:.1f} M; the tracker uses only the 10 encoder convs, "
+        f"{full['bb_flownets'][0] / 1e6:.1f} M with the head at full width. The runs' own counts "
+        f"follow their model preset (model=compact by default is narrower). "
+        + ("Row status: " + "; ".join(notes) if notes else "")
+    )
