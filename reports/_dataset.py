@@ -12,6 +12,29 @@ import thesis_values as TV
 from _report import Report, write_simple
 from _tables import fmt
 
+#: The crop tables: (name, caption, (gap in frames, enlargement in %) per column, column
+#: label).
+CROP_TABLES = (
+    (
+        "table_4_1",
+        "Table 4.1: box enlarged by 10%, frame gaps 1, 10, 20",
+        [(1, 10), (10, 10), (20, 10)],
+        lambda k: f"{k[0]} frame(s)",
+    ),
+    (
+        "table_4_2",
+        "Table 4.2: frame gap 10, box enlarged by 10, 30, 50%",
+        [(10, 10), (10, 30), (10, 50)],
+        lambda k: f"{k[1]}%",
+    ),
+)
+#: Crop outcome (a key of ``_figures.crop_stats``) and its row label.
+CROP_LABELS = {
+    "found": "Objects found (%)",
+    "partial": "Objects partially found (%)",
+    "missed": "Missed objects (%)",
+}
+
 
 def dataset_section(rep: Report, out: Path, root: Path | None, split: str) -> None:
     """Tables 4.1, 4.2 (found / partially found / missed objects, %) and Figs. 4.2-4.4
@@ -21,7 +44,7 @@ def dataset_section(rep: Report, out: Path, root: Path | None, split: str) -> No
     if root is None or not (Path(root) / split).is_dir():
         why = "no dataset root (pass --data-root)" if root is None else f"{root}/{split} absent"
         rep.para(f"Not computed: {why}.")
-        for name in ("table_4_1", "table_4_2"):
+        for name, *_ in CROP_TABLES:
             (out / f"{name}.md").write_text(f"not computed: {why}\n")
         return
     rep.para(
@@ -31,45 +54,32 @@ def dataset_section(rep: Report, out: Path, root: Path | None, split: str) -> No
         "height times 1+p); *partially found*: the two overlap; *missed*: no overlap."
     )
     st = _figures.crop_stats(root, split)
-    labels = {
-        "found": "Objects found (%)",
-        "partial": "Objects partially found (%)",
-        "missed": "Missed objects (%)",
-    }
-    for name, caption, keys, colname in (
-        (
-            "table_4_1",
-            "Table 4.1: box enlarged by 10%, frame gaps 1, 10, 20",
-            [(1, 10), (10, 10), (20, 10)],
-            lambda k: f"{k[0]} frame(s)",
-        ),
-        (
-            "table_4_2",
-            "Table 4.2: frame gap 10, box enlarged by 10, 30, 50%",
-            [(10, 10), (10, 30), (10, 50)],
-            lambda k: f"{k[1]}%",
-        ),
-    ):
-        header = (
-            [""] + [f"{colname(k)} ours" for k in keys] + [f"{colname(k)} thesis" for k in keys]
-        )
-        body = [
-            [lab] + [fmt(st[k][q]) for k in keys] + [fmt(TV.CROP_STATS[k][q]) for k in keys]
-            for q, lab in labels.items()
-        ]
-        body.append(["pairs (ours)"] + [str(st[k]["pairs"]) for k in keys] + [""] * len(keys))
-        csv = pd.DataFrame(
-            [{"gap": k[0], "enlarge_pct": k[1], "source": "ours", **st[k]} for k in keys]
-            + [
-                {"gap": k[0], "enlarge_pct": k[1], "source": "thesis", **TV.CROP_STATS[k]}
-                for k in keys
-            ]
-        )
-        write_simple(out, name, header, body, caption, csv)
-        rep.heading(caption, 3)
-        rep.table(header, body)
-    figs = out / "figures"
-    hist = _figures.shift_histograms(root, split, figs)
+    for name, caption, keys, colname in CROP_TABLES:
+        crop_table(rep, out, st, name, caption, keys, colname)
+    shift_figures(rep, out, root, split)
+
+
+def crop_table(rep: Report, out: Path, st: dict, name: str, caption: str, keys, colname) -> None:
+    """One crop table: per ``(gap, enlarge_pct)`` of ``keys``, the % of objects found,
+    partially found and missed in ``st`` (``_figures.crop_stats``) beside the thesis's."""
+    header = [""] + [f"{colname(k)} ours" for k in keys] + [f"{colname(k)} thesis" for k in keys]
+    body = [
+        [lab] + [fmt(st[k][q]) for k in keys] + [fmt(TV.CROP_STATS[k][q]) for k in keys]
+        for q, lab in CROP_LABELS.items()
+    ]
+    body.append(["pairs (ours)"] + [str(st[k]["pairs"]) for k in keys] + [""] * len(keys))
+    csv = pd.DataFrame(
+        [{"gap": k[0], "enlarge_pct": k[1], "source": "ours", **st[k]} for k in keys]
+        + [{"gap": k[0], "enlarge_pct": k[1], "source": "thesis", **TV.CROP_STATS[k]} for k in keys]
+    )
+    write_simple(out, name, header, body, caption, csv)
+    rep.heading(caption, 3)
+    rep.table(header, body)
+
+
+def shift_figures(rep: Report, out: Path, root: Path, split: str) -> None:
+    """Figs. 4.2-4.4: histograms of the box-centre shift (px) at gaps 1, 10, 20 frames."""
+    hist = _figures.shift_histograms(root, split, out / "figures")
     for fig_no, (gap, h) in zip((2, 3, 4), hist.items(), strict=False):
         rep.image(
             h["path"],
