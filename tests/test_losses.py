@@ -276,12 +276,11 @@ def test_essential_loss_with_cagrad_end_to_end() -> None:
         assert p.grad is not None and torch.isfinite(p.grad).all()
 
 
-def test_scipy_projector_upgrad_matches_torchjd_example_and_removes_conflict() -> None:
+def test_upgrad_matches_torchjd_example_and_removes_conflict() -> None:
+    """torchjd's quadprog projector (the torchjd[quadprog-projector] dependency)."""
     from torchjd.aggregation import UPGrad
 
-    from swifttrack.losses import ScipyDualConeProjector
-
-    agg = UPGrad(projector=ScipyDualConeProjector())
+    agg = UPGrad()
     J = torch.tensor([[-1.0, 1.0], [2.0, 4.0]])  # torchjd's jac_to_grad doc example
     assert agg(J).tolist() == pytest.approx([0.5, 2.5], abs=1e-4)
     J = torch.tensor([[1.0, 0.0], [-0.9, 0.3]], dtype=torch.float64)  # conflicting rows

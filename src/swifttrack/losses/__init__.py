@@ -26,7 +26,6 @@ from swifttrack.losses._decode import decode_prediction, encode_targets
 from swifttrack.losses.balancers import (
     Balancer,
     ScipyCAGradWeighting,
-    ScipyDualConeProjector,
     create_balancer,
     list_balancers,
 )
@@ -41,7 +40,6 @@ __all__ = [
     "MultifacetedLoss",
     "PairLoss",
     "ScipyCAGradWeighting",
-    "ScipyDualConeProjector",
     "batch_targets",
     "check_batch",
     "create_balancer",

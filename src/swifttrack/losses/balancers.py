@@ -43,8 +43,8 @@ parameters get the plain gradient of ``sum_i w_i L_i`` (each head only sees its 
   ``torchjd.aggregation.GramianWeightedAggregator``. ``c >= 0`` (``conf/balancer/cagrad.yaml``).
 - ``pcgrad`` (``PCGrad``), ``mgda`` (``MGDA``), ``imtlg`` (``IMTLG``), ``alignedmtl``
   (``AlignedMTL``).
-- ``upgrad`` (``UPGrad``), ``dualproj`` (``DualProj``): with torchjd's quadprog projector
-  when qpsolvers/quadprog are installed, else :class:`ScipyDualConeProjector`.
+- ``upgrad`` (``UPGrad``), ``dualproj`` (``DualProj``): torchjd's quadprog projector
+  (the ``torchjd[quadprog-projector]`` dependency: qpsolvers and quadprog, about 3 MB).
 - ``nashmtl`` (``NashMTL``): needs cvxpy; creating it without cvxpy raises ImportError.
 """
 
@@ -62,7 +62,6 @@ from torch import Tensor, nn
 from torchjd import aggregation, scalarization
 from torchjd.autojac import backward as jd_backward
 from torchjd.autojac import jac_to_grad, mtl_backward
-from torchjd.linalg import DualConeProjector
 
 from swifttrack.losses._base import check_params
 
@@ -329,57 +328,6 @@ class ScipyCAGradWeighting(aggregation.Weighting):
         return torch.from_numpy(out).to(device=gramian.device, dtype=gramian.dtype)
 
 
-class ScipyDualConeProjector(DualConeProjector):
-    """Dual-cone projection of UPGrad / DualProj solved with ``scipy.optimize`` (L-BFGS-B).
-
-    Same problem as torchjd's default ``QuadprogProjector`` (which needs qpsolvers and
-    quadprog): for each ``u``, ``min_v v^T G v`` subject to ``v >= u``, with ``G``
-    normalised by its trace and regularised by ``reg_eps I``. A bound-constrained convex
-    QP, which L-BFGS-B solves directly.
-
-    Args:
-        norm_eps: below this trace, ``G`` counts as zero.
-        reg_eps: ridge added to the normalised Gramian.
-    """
-
-    def __init__(self, norm_eps: float = 1e-4, reg_eps: float = 1e-4) -> None:
-        self.norm_eps = norm_eps
-        self.reg_eps = reg_eps
-
-    def __call__(self, U: Tensor, G: Tensor) -> Tensor:
-        Gn = G.detach().cpu().double().numpy()
-        m = Gn.shape[0]
-        trace = float(np.trace(Gn))
-        Gn = Gn / trace if trace >= self.norm_eps else np.zeros_like(Gn)
-        Gn = Gn + self.reg_eps * np.eye(m)
-        U_ = U.detach().cpu().double().numpy()
-
-        def project(u: np.ndarray) -> np.ndarray:
-            res = minimize(
-                lambda v: (float(v @ Gn @ v), 2.0 * Gn @ v),
-                np.maximum(u, 0.0) if (u >= 0).all() else u.copy(),
-                jac=True,
-                method="L-BFGS-B",
-                bounds=[(float(ui), None) for ui in u],
-                options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 500},
-            )
-            return res.x
-
-        W = np.apply_along_axis(project, -1, U_)
-        return torch.as_tensor(W, device=G.device, dtype=G.dtype)
-
-
-def _has_quadprog() -> bool:
-    from importlib.util import find_spec
-
-    return all(find_spec(n) is not None for n in ("qpsolvers", "quadprog"))
-
-
-def _projector() -> DualConeProjector | None:
-    """torchjd's default (quadprog) projector when installed, else the scipy one."""
-    return None if _has_quadprog() else ScipyDualConeProjector()
-
-
 def _has_cvxpy() -> bool:
     try:
         import clarabel  # noqa: F401
@@ -549,9 +497,9 @@ _BALANCERS: dict[str, type[Balancer]] = {
         MGDABalancer,
         NashMTLBalancer,
         _simple("pcgrad", lambda n: aggregation.PCGrad()),
-        _simple("upgrad", lambda n: aggregation.UPGrad(projector=_projector())),
+        _simple("upgrad", lambda n: aggregation.UPGrad()),
         _simple("imtlg", lambda n: aggregation.IMTLG()),
-        _simple("dualproj", lambda n: aggregation.DualProj(projector=_projector())),
+        _simple("dualproj", lambda n: aggregation.DualProj()),
         _simple("alignedmtl", lambda n: aggregation.AlignedMTL()),
     )
 }
