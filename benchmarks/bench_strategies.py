@@ -64,7 +64,7 @@ def main() -> None:
     cfg = _config(meta, args)
     root = args.dataset_root
     if root is None:
-        from swifttrack.training.run import dataset_root
+        from swifttrack.data.root import dataset_root
 
         root = dataset_root(cfg)
     out = Path(meta["path"]).parent / "strategies"

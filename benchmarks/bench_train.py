@@ -58,12 +58,13 @@ def _cfg(root: Path, backbone: str, size: int, preset: str, batch: int):
 
 
 def _module(cfg, variant: str):
+    from swifttrack.training.build import build_balancer, build_loss, build_model
     from swifttrack.training.module import SwiftTrackModule
-    from swifttrack.training.run import _build_model, _loss_and_balancer
 
     torch.manual_seed(0)
-    model = _build_model(cfg)
-    loss, balancer = _loss_and_balancer(cfg)
+    model = build_model(cfg)
+    loss = build_loss(cfg)
+    balancer = build_balancer(cfg, loss)
     bf16 = variant.startswith("bf16")
     module = SwiftTrackModule(
         model,

@@ -294,10 +294,9 @@ def test_upgrad_matches_torchjd_example_and_removes_conflict() -> None:
 def test_defaults_live_only_in_the_config(group: str, name: str) -> None:
     """Every setting conf/<group>/<name>.yaml holds is a required constructor argument (one
     default per number, in the config), and leaving one out names it."""
-    from swifttrack.losses._base import _LOSSES
-    from swifttrack.losses.balancers import _BALANCERS
+    from swifttrack.losses import BALANCERS, LOSSES
 
-    cls = (_LOSSES if group == "loss" else _BALANCERS)[name]
+    cls = (LOSSES if group == "loss" else BALANCERS)[name]
     params = inspect.signature(cls.__init__).parameters
     settings = _conf(group, name)
     for key in settings:

@@ -163,10 +163,18 @@ def test_swifttrack_loads_checkpoint(tmp_path) -> None:
     sd = _fake_flownets_state_dict()
     path = tmp_path / "ckpt.pth"
     torch.save(sd, path)  # a bare state dict works too
-    model = SwiftTrack("flownets", 64, flownets_checkpoint=str(path))
+    from omegaconf import OmegaConf
+
+    from swifttrack.training.run import init_trunk
+
+    def init(name: str) -> OmegaConf:  # backbone.init=<path> (SwiftTrack takes no checkpoint)
+        return OmegaConf.create({"backbone": {"name": name, "init": str(path)}})
+
+    model = SwiftTrack("flownets", 64)
+    init_trunk(init("flownets"), model, progress=False)
     assert torch.equal(model.backbone.conv6_1[0].bias, sd["conv6_1.0.bias"])
     with pytest.raises(ValueError, match="only valid for backbone 'flownets'"):
-        SwiftTrack("vgg16", 64, **COMPACT, flownets_checkpoint=str(path))
+        init_trunk(init("vgg16"), SwiftTrack("vgg16", 64, **COMPACT), progress=False)
 
 
 def test_flownets_checkpoint_shape_mismatch(tmp_path) -> None:

@@ -312,7 +312,9 @@ def _gt_results(scene, frames) -> list[PoseResult]:
 def test_bop_csv_estimator_feeds_the_tracker(test_split, model, tmp_path):
     scene = test_split.scenes[0]
     path = write_bop_results(tmp_path / "gdrnet.csv", _gt_results(scene, range(0, 10, 5)))
-    est = create_estimator({"name": "bop_csv", "path": str(path)}, scene, test_split.models)
+    est = create_estimator(
+        {"name": "bop_csv", "path": str(path), "min_score": None}, scene, test_split.models
+    )
     assert isinstance(est, BopCsvEstimator) and est.frames() == [0, 5]
     e = est.estimate(scene, 5)
     gt = OracleEstimator(test_split.models).estimate(scene, 5)

@@ -17,8 +17,8 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
 import swifttrack.config  # noqa: F401  (resolvers)
-from swifttrack.config import validate
 from swifttrack.data.bop import BopDataset
+from swifttrack.training.build import validate
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "conf")

@@ -11,6 +11,7 @@ weight_decay: 0.0
 grad_clip_norm: null
 patience: 20             # validations
 precision: fp32
+compile: auto            # auto | true | false (auto = off: docs/training_speed.md)
 max_time_min: null
 limit_train_batches: null
 num_threads: null

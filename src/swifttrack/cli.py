@@ -6,7 +6,7 @@ and exit status 1. With ``HYDRA_FULL_ERROR=1`` nothing is shortened: the error i
 where it happens and Hydra prints its whole traceback, as it does for its own errors.
 
 - :class:`ValidateCallback` (``hydra.callbacks.validate`` in ``conf/train.yaml``) runs
-  :func:`swifttrack.config.validate` when a run starts and, for a multirun, on the config of
+  :func:`swifttrack.training.build.validate` when a run starts and, for a multirun, on the config of
   every job a basic sweep will launch (its ``hydra.sweeper.params`` and command-line sweeps
   expanded as Hydra's ``BasicSweeper`` does) before the first is launched. Other sweepers
   (``swifttrack_optuna``) sample their values in the jobs: their config is checked as
@@ -97,6 +97,6 @@ class ValidateCallback(Callback):
 
 
 def _validate(config: DictConfig) -> None:
-    from swifttrack.config import validate
+    from swifttrack.training.build import validate
 
     validate(config)

@@ -168,18 +168,16 @@ def _number(value: Any) -> bool:
 
 
 def validate(cfg: DictConfig) -> None:
-    """Fail early on impossible values, naming the key and the accepted range.
+    """Fail early on impossible values of the groups that build no object (data,
+    augmentation, trainer, evaluation, pretrain, objective), naming the key and the range.
+
+    The groups built through a registry (loss, balancer, backbone, model, estimator) are
+    checked by their constructors (:mod:`swifttrack.registry`);
+    :func:`swifttrack.training.build.validate` runs both for a training config.
 
     Raises:
         ValueError: on the first impossible value.
     """
-    loss = cfg.loss
-    if loss.name == "multifaceted":
-        for k in ("alpha", "beta", "gamma", "delta"):
-            _check(_number(loss[k]) and loss[k] >= 0, f"loss.{k}", "a number >= 0", loss[k])
-    elif loss.name == "essential":
-        t = loss.theta
-        _check(_number(t) and 0 <= t <= 1, "loss.theta", "a number in [0, 1]", t)
     aug = cfg.augmentation
     for k in ("a_m", "b_deg", "c_px", "extra_m", "brightness", "saturation"):
         _check(_number(aug[k]) and aug[k] >= 0, f"augmentation.{k}", "a number >= 0", aug[k])
@@ -235,7 +233,7 @@ def validate(cfg: DictConfig) -> None:
             tr.max_epochs,
         )
     _check(_number(tr.lr) and tr.lr > 0, "trainer.lr", "a number > 0", tr.lr)
-    scale = tr.get("head_lr_scale", 1.0)
+    scale = tr.head_lr_scale
     _check(_number(scale) and 0 < scale <= 1, "trainer.head_lr_scale", "a number in (0, 1]", scale)
     _check(
         isinstance(tr.patience, int) and tr.patience >= 0,
@@ -244,7 +242,7 @@ def validate(cfg: DictConfig) -> None:
         tr.patience,
     )
     _check(tr.precision in PRECISIONS, "trainer.precision", f"one of {PRECISIONS}", tr.precision)
-    comp = tr.get("compile", "auto")
+    comp = tr.compile
     _check(
         isinstance(comp, bool | str) and comp in COMPILES,  # 1 == True: ints are not options
         "trainer.compile",
@@ -274,8 +272,6 @@ def validate(cfg: DictConfig) -> None:
         for k in ("steps", "batch_size", "grid"):
             _check(isinstance(p[k], int) and p[k] >= 1, f"pretrain.{k}", "an int >= 1", p[k])
         _check(_number(p.lr) and p.lr > 0, "pretrain.lr", "a number > 0", p.lr)
-    m = cfg.model
-    _check(_number(m.width) and m.width > 0, "model.width", "a number > 0", m.width)
     valid = {f"{s}/{k}" for s in VAL_SETS for k in METRICS} | {"val_loss"}
     for name in objective_names(cfg):
         _check(

@@ -1,4 +1,4 @@
-"""The batch contract shared by every loss, the loss base class and the loss registry.
+"""The batch contract shared by every loss, the loss base class and the ``loss`` registry.
 
 Batch contract
 --------------
@@ -32,13 +32,13 @@ component, in the same order.
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 
 import torch
 from torch import nn
 
 from swifttrack.losses._decode import encode_targets
+from swifttrack.registry import Registry
 
 BATCH_KEYS: tuple[str, ...] = (
     "box_prev",
@@ -89,20 +89,6 @@ def batch_targets(batch: Mapping[str, torch.Tensor | dict]) -> dict[str, torch.T
     return targets
 
 
-def check_weight(key: str, value: float, low: float = 0.0, high: float = math.inf) -> float:
-    """Validate a loss coefficient ``loss.<key>``; returns it as a float.
-
-    Raises:
-        ValueError: naming ``loss.<key>``, the range and the bad value.
-    """
-    value = float(value)
-    if not math.isfinite(value) or value < low or value > high:
-        if math.isinf(high):
-            raise ValueError(f"loss.{key} must be >= {low:g}, got {value:g}")
-        raise ValueError(f"loss.{key} must be in [{low:g}, {high:g}], got {value:g}")
-    return value
-
-
 class PairLoss(nn.Module):
     """Base class: ``forward(out, batch) -> dict[str, Tensor]`` of unweighted components."""
 
@@ -123,48 +109,11 @@ class PairLoss(nn.Module):
         return sum(w * components[k] for k, w in self.weights.items())
 
 
-_LOSSES: dict[str, type[PairLoss]] = {}
+LOSSES: Registry[type[PairLoss]] = Registry("loss")
+"""The ``loss`` group: ``conf/loss/<name>.yaml`` <-> ``loss=<name>`` <-> ``LOSSES[name]``."""
 
-
-def register_loss(name: str) -> Callable[[type[PairLoss]], type[PairLoss]]:
-    """Class decorator adding a loss to the registry under ``name``."""
-
-    def deco(cls: type[PairLoss]) -> type[PairLoss]:
-        if name in _LOSSES:
-            raise ValueError(f"loss {name!r} is already registered")
-        _LOSSES[name] = cls
-        return cls
-
-    return deco
-
-
-def check_params(group: str, name: str, cls: type, params: Mapping[str, object]) -> None:
-    """The settings ``params`` of ``<group>=<name>`` are the ones ``cls`` takes, none missing.
-
-    The defaults live in ``conf/<group>/<name>.yaml`` only, so a constructor's settings are
-    required arguments; this names what is missing or unknown instead of a ``TypeError``.
-
-    Raises:
-        ValueError: naming the group, the missing or unknown keys and the config file.
-    """
-    import inspect
-
-    sig = inspect.signature(cls.__init__)
-    skip = {"self", "n_tasks", "weights"}
-    known = [p for p in sig.parameters.values() if p.name not in skip]
-    required = [p.name for p in known if p.default is inspect.Parameter.empty]
-    missing = [k for k in required if k not in params]
-    unknown = sorted(set(params) - {p.name for p in known})
-    if missing or unknown:
-        raise ValueError(
-            f"{group} {name!r}: missing settings {missing}, unknown settings {unknown} "
-            f"(takes {[p.name for p in known]}; conf/{group}/{name}.yaml holds the defaults)"
-        )
-
-
-def list_losses() -> list[str]:
-    """Names accepted by :func:`create_loss`."""
-    return sorted(_LOSSES)
+register_loss = LOSSES.register
+list_losses = LOSSES.names
 
 
 def create_loss(name: str, **params: float) -> PairLoss:
@@ -177,7 +126,4 @@ def create_loss(name: str, **params: float) -> PairLoss:
     Raises:
         ValueError: unknown name, a missing or unknown coefficient, or an invalid value.
     """
-    if name not in _LOSSES:
-        raise ValueError(f"loss name must be one of {list_losses()}, got {name!r}")
-    check_params("loss", name, _LOSSES[name], params)
-    return _LOSSES[name](**params)
+    return LOSSES.build(name, **params)

@@ -63,7 +63,7 @@ from torchjd import aggregation, scalarization
 from torchjd.autojac import backward as jd_backward
 from torchjd.autojac import jac_to_grad, mtl_backward
 
-from swifttrack.losses._base import check_params
+from swifttrack.registry import Registry, SettingError, check_number, check_positive
 
 log = logging.getLogger(__name__)
 
@@ -263,9 +263,7 @@ class DWABalancer(_ScalarizerBalancer):
     def __init__(
         self, n_tasks: int, weights: Mapping[str, float] | None = None, *, temperature: float
     ) -> None:
-        if not temperature > 0:
-            raise ValueError(f"balancer.temperature must be > 0, got {temperature}")
-        self.temperature = float(temperature)
+        self.temperature = check_positive("balancer.temperature", temperature)
         super().__init__(n_tasks, weights)
 
     def _make_scalarizer(self) -> scalarization.Scalarizer:
@@ -380,6 +378,10 @@ class _AggregatorBalancer(Balancer):
         return self._record(losses, eff)
 
 
+CAGRAD_BACKENDS = ("auto", "cvxpy", "scipy")
+"""``cagrad``'s solvers: ``auto`` is torchjd's (cvxpy) when installed, else scipy's."""
+
+
 class CAGradBalancer(_AggregatorBalancer):
     """Conflict-Averse Gradient descent (``torchjd.aggregation.CAGrad`` or the scipy twin).
 
@@ -400,11 +402,9 @@ class CAGradBalancer(_AggregatorBalancer):
         c: float,
         backend: str = "auto",
     ) -> None:
-        if not (isinstance(c, int | float) and math.isfinite(c) and c >= 0):
-            raise ValueError(f"balancer.c must be >= 0, got {c!r}")
-        if backend not in ("auto", "cvxpy", "scipy"):
-            raise ValueError(f"balancer.backend must be auto, cvxpy or scipy, got {backend!r}")
-        self.c = float(c)
+        self.c = check_number("balancer.c", c)
+        if backend not in CAGRAD_BACKENDS:
+            raise SettingError("balancer.backend", f"one of {CAGRAD_BACKENDS}", backend, "")
         self.backend = backend
         super().__init__(n_tasks, weights)
 
@@ -475,39 +475,37 @@ class MGDABalancer(_AggregatorBalancer):
         epsilon: float,
         max_iters: int = 100,
     ) -> None:
-        if not epsilon > 0:
-            raise ValueError(f"balancer.epsilon must be > 0, got {epsilon}")
-        if max_iters < 1:
-            raise ValueError(f"balancer.max_iters must be >= 1, got {max_iters}")
-        self.epsilon, self.max_iters = float(epsilon), int(max_iters)
+        self.epsilon = check_positive("balancer.epsilon", epsilon)
+        self.max_iters = int(check_number("balancer.max_iters", max_iters, 1))
         super().__init__(n_tasks, weights)
 
     def _make_aggregator(self) -> aggregation.Aggregator:
         return aggregation.MGDA(epsilon=self.epsilon, max_iters=self.max_iters)
 
 
-_BALANCERS: dict[str, type[Balancer]] = {
-    cls.name: cls
-    for cls in (
-        FixedBalancer,
-        RLWBalancer,
-        UncertaintyBalancer,
-        DWABalancer,
-        CAGradBalancer,
-        MGDABalancer,
-        NashMTLBalancer,
-        _simple("pcgrad", lambda n: aggregation.PCGrad()),
-        _simple("upgrad", lambda n: aggregation.UPGrad()),
-        _simple("imtlg", lambda n: aggregation.IMTLG()),
-        _simple("dualproj", lambda n: aggregation.DualProj()),
-        _simple("alignedmtl", lambda n: aggregation.AlignedMTL()),
-    )
-}
+BALANCERS: Registry[type[Balancer]] = Registry("balancer")
+"""The ``balancer`` group: ``conf/balancer/<name>.yaml`` <-> ``balancer=<name>``."""
+
+for _cls in (
+    FixedBalancer,
+    RLWBalancer,
+    UncertaintyBalancer,
+    DWABalancer,
+    CAGradBalancer,
+    MGDABalancer,
+    NashMTLBalancer,
+    _simple("pcgrad", lambda n: aggregation.PCGrad()),
+    _simple("upgrad", lambda n: aggregation.UPGrad()),
+    _simple("imtlg", lambda n: aggregation.IMTLG()),
+    _simple("dualproj", lambda n: aggregation.DualProj()),
+    _simple("alignedmtl", lambda n: aggregation.AlignedMTL()),
+):
+    BALANCERS.register(_cls.name)(_cls)
 
 
 def list_balancers() -> list[str]:
     """Names accepted by :func:`create_balancer` (``nashmtl`` needs cvxpy)."""
-    return sorted(_BALANCERS)
+    return BALANCERS.names()
 
 
 def create_balancer(
@@ -524,8 +522,4 @@ def create_balancer(
     Raises:
         ValueError: unknown name or invalid setting (named ``balancer.<key>``).
     """
-    if name not in _BALANCERS:
-        raise ValueError(f"balancer name must be one of {list_balancers()}, got {name!r}")
-    cls = _BALANCERS[name]
-    check_params("balancer", name, cls, params)
-    return cls(n_tasks, weights, **params)
+    return BALANCERS.build(name, n_tasks, weights, **params)

@@ -8,8 +8,9 @@ import torch
 import torch.nn.functional as F
 
 from swifttrack.geometry import cxcywh_to_xyxy, transform_points
-from swifttrack.losses._base import BATCH_KEYS, PairLoss, check_batch, check_weight, register_loss
+from swifttrack.losses._base import BATCH_KEYS, PairLoss, check_batch, register_loss
 from swifttrack.losses._decode import decode_prediction
+from swifttrack.registry import check_number
 
 
 @register_loss("essential")
@@ -40,7 +41,7 @@ class EssentialLoss(PairLoss):
 
     def __init__(self, theta: float) -> None:
         super().__init__()
-        self.theta = check_weight("theta", theta, 0.0, 1.0)
+        self.theta = check_number("loss.theta", theta, 0.0, 1.0)
 
     @property
     def weights(self) -> dict[str, float]:

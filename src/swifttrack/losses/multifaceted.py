@@ -7,7 +7,8 @@ from collections.abc import Mapping
 import torch
 import torch.nn.functional as F
 
-from swifttrack.losses._base import PairLoss, batch_targets, check_weight, register_loss
+from swifttrack.losses._base import PairLoss, batch_targets, register_loss
+from swifttrack.registry import check_number
 
 
 @register_loss("multifaceted")
@@ -40,10 +41,10 @@ class MultifacetedLoss(PairLoss):
 
     def __init__(self, alpha: float, beta: float, gamma: float, delta: float) -> None:
         super().__init__()
-        self.alpha = check_weight("alpha", alpha)
-        self.beta = check_weight("beta", beta)
-        self.gamma = check_weight("gamma", gamma)
-        self.delta = check_weight("delta", delta)
+        self.alpha = check_number("loss.alpha", alpha)
+        self.beta = check_number("loss.beta", beta)
+        self.gamma = check_number("loss.gamma", gamma)
+        self.delta = check_number("loss.delta", delta)
 
     @property
     def weights(self) -> dict[str, float]:

@@ -1,11 +1,14 @@
 """Backbone registry (timm-like), backbones, and the SwiftTrack network.
 
-Registered backbones: ``flownets`` (FlowNetSimple conv1..conv6_1), ``lightflow``
-(Light Flow encoder), ``vgg16`` (VGG16's 13 convs). See ``_registry`` for the feature
-contract (``num_chs``, ``reduction``, ``min_input_size``, ``out_spatial``).
+Registries (:mod:`swifttrack.registry`): :data:`BACKBONES` (the ``backbone`` group) and
+:data:`MODELS` (the ``model`` group). Registered backbones: ``flownets`` (FlowNetSimple
+conv1..conv6_1), ``lightflow`` (Light Flow encoder), ``vgg16`` (VGG16's 13 convs). See
+``_registry`` for the feature contract (``num_chs``, ``reduction``, ``min_input_size``,
+``out_spatial``).
 """
 
 from swifttrack.models._registry import (
+    BACKBONES,
     create_backbone,
     list_backbones,
     register_backbone,
@@ -22,6 +25,7 @@ from swifttrack.models.lightflow import LightFlowEncoder
 from swifttrack.models.swifttrack import (
     EXPORT_MODES,
     HEADS,
+    MODELS,
     SwiftTrack,
     count_macs,
     export_inference,
@@ -31,8 +35,10 @@ from swifttrack.models.swifttrack import (
 from swifttrack.models.vgg16 import VGG16Features
 
 __all__ = [
+    "BACKBONES",
     "EXPORT_MODES",
     "HEADS",
+    "MODELS",
     "FlowNetSEncoder",
     "FlowNetSFull",
     "LightFlowEncoder",

@@ -20,31 +20,13 @@ from collections.abc import Callable
 
 from torch import nn
 
-_BACKBONES: dict[str, Callable[..., nn.Module]] = {}
+from swifttrack.registry import Registry, check_positive
 
+BACKBONES: Registry[Callable[..., nn.Module]] = Registry("backbone")
+"""The ``backbone`` group: ``conf/backbone/<name>.yaml`` <-> ``backbone=<name>``."""
 
-def register_backbone(name: str) -> Callable[[Callable[..., nn.Module]], Callable[..., nn.Module]]:
-    """Decorator registering a backbone constructor under ``name``.
-
-    Args:
-        name: registry key; must be unique.
-
-    Returns:
-        The decorator, which returns the constructor unchanged.
-    """
-
-    def deco(fn: Callable[..., nn.Module]) -> Callable[..., nn.Module]:
-        if name in _BACKBONES:
-            raise ValueError(f"Backbone {name!r} is already registered.")
-        _BACKBONES[name] = fn
-        return fn
-
-    return deco
-
-
-def list_backbones() -> list[str]:
-    """Names of all registered backbones, sorted."""
-    return sorted(_BACKBONES)
+register_backbone = BACKBONES.register
+list_backbones = BACKBONES.names
 
 
 def create_backbone(name: str, in_chs: int = 6, width: float = 1.0, **kw: object) -> nn.Module:
@@ -53,7 +35,8 @@ def create_backbone(name: str, in_chs: int = 6, width: float = 1.0, **kw: object
     Args:
         name: registry key, one of :func:`list_backbones`.
         in_chs: input channels (6: previous and current RGB crops, previous first).
-        width: channel multiplier applied to every conv (rounded to a multiple of 8, min 8).
+        width: channel multiplier applied to every conv (rounded to a multiple of 8, min 8);
+            the config's ``model.width``.
         **kw: backbone-specific options (e.g. ``batchnorm`` for ``flownets``).
 
     Returns:
@@ -62,13 +45,10 @@ def create_backbone(name: str, in_chs: int = 6, width: float = 1.0, **kw: object
 
     Raises:
         ValueError: unknown ``name`` (the message lists the registered names) or a
-            non-positive ``width``.
+            non-positive ``width`` (``model.width must be > 0``).
     """
-    if name not in _BACKBONES:
-        raise ValueError(f"Unknown backbone {name!r}; registered backbones: {list_backbones()}.")
-    if width <= 0:
-        raise ValueError(f"width must be positive, but got {width=}.")
-    return _BACKBONES[name](in_chs=in_chs, width=width, **kw)
+    width = check_positive("model.width", width)
+    return BACKBONES.build(name, in_chs=in_chs, width=width, **kw)
 
 
 def scale_channels(chs: int, width: float, divisor: int = 8) -> int:

@@ -18,7 +18,7 @@ from torch import nn
 
 from swifttrack.geometry import rotation_from_raw
 from swifttrack.models._registry import create_backbone
-from swifttrack.models.flownets import load_flownets_checkpoint
+from swifttrack.registry import Registry
 
 log = logging.getLogger(__name__)
 
@@ -74,13 +74,11 @@ class SwiftTrack(nn.Module):
         fc_dim: width of the two fully connected layers (512 in the thesis).
         in_chs: input channels (6: two RGB crops).
         dropout: dropout probability after each fully connected layer (0 = none).
-        flownets_checkpoint: path of a FlowNetPytorch checkpoint to initialise a
-            ``flownets`` backbone (thesis 4.3), or None.
         **backbone_kw: extra backbone options (e.g. ``batchnorm=True``).
 
     Raises:
         ValueError: the input size does not suit the backbone (the message names the
-            backbone and the accepted sizes), or a checkpoint is given for another backbone.
+            backbone and the accepted sizes), or ``width`` is not > 0 (``model.width``).
     """
 
     def __init__(
@@ -91,7 +89,6 @@ class SwiftTrack(nn.Module):
         fc_dim: int = 512,
         in_chs: int = 6,
         dropout: float = 0.0,
-        flownets_checkpoint: str | None = None,
         **backbone_kw: Any,
     ) -> None:
         super().__init__()
@@ -110,13 +107,6 @@ class SwiftTrack(nn.Module):
         self.backbone = create_backbone(backbone, in_chs=in_chs, width=width, **backbone_kw)
         side = self.backbone.out_spatial(input_size)
         self.feat_dim = self.backbone.num_chs * side * side
-        if flownets_checkpoint is not None:
-            if backbone != "flownets":
-                raise ValueError(
-                    f"flownets_checkpoint is only valid for backbone 'flownets', "
-                    f"but got {backbone=}."
-                )
-            load_flownets_checkpoint(self.backbone, flownets_checkpoint)
 
         mean = FLOWNET_RGB_MEAN * 2 if in_chs == 6 else (0.5,) * in_chs
         self.register_buffer(
@@ -189,6 +179,14 @@ class SwiftTrack(nn.Module):
     def parameter_bytes(self) -> int:
         """Bytes taken by the parameters at their current dtypes."""
         return sum(p.numel() * p.element_size() for p in self.parameters())
+
+
+MODELS: Registry[type[SwiftTrack]] = Registry("model")
+"""The ``model`` group: each option (``compact``, ``full``) is one network's settings
+(``width``, ``fc_dim``, ``dropout``), built as ``MODELS.from_config(cfg.model, backbone,
+input_size)``."""
+for _name in ("compact", "full"):
+    MODELS.register(_name)(SwiftTrack)
 
 
 def count_macs(model: nn.Module, x: torch.Tensor) -> int:

@@ -15,7 +15,7 @@ tracked pose (``prior``).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -26,6 +26,7 @@ import torch
 from swifttrack import geometry as G
 from swifttrack.data.bop import BopScene, ObjectModel
 from swifttrack.data.identity import followed_instances_cached
+from swifttrack.registry import Registry, SettingError, check_number
 from swifttrack.tracking.io import ResultsFormatError, read_bop_results
 
 
@@ -140,17 +141,10 @@ class OracleEstimator:
         min_visib: float = 0.0,
         obj_ids: Sequence[int] | None = None,
     ) -> None:
-        for key, v in (
-            ("noise_t_mm", noise_t_mm),
-            ("noise_r_deg", noise_r_deg),
-            ("noise_box_px", noise_box_px),
-        ):
-            if not v >= 0:
-                raise ValueError(f"estimator.{key} must be >= 0, but got {key}={v}.")
         self.models = models
-        self.noise_t_mm = float(noise_t_mm)
-        self.noise_r_deg = float(noise_r_deg)
-        self.noise_box_px = float(noise_box_px)
+        self.noise_t_mm = check_number("estimator.noise_t_mm", noise_t_mm)
+        self.noise_r_deg = check_number("estimator.noise_r_deg", noise_r_deg)
+        self.noise_box_px = check_number("estimator.noise_box_px", noise_box_px)
         self.seed = int(seed)
         self.min_visib = float(min_visib)
         self.obj_ids = None if obj_ids is None else {int(o) for o in obj_ids}
@@ -287,36 +281,45 @@ def _nearest(candidates: list[Any], prior: dict[int, np.ndarray] | None) -> Any:
     return candidates[int(np.argmin(d))]
 
 
-ESTIMATORS: dict[str, Callable[..., PoseEstimator]] = {}
+ESTIMATORS: Registry[Callable[..., PoseEstimator]] = Registry("estimator")
+"""The ``estimator`` group: ``conf/estimator/<name>.yaml`` <-> ``estimator=<name>``; each
+entry is called as ``fn(scene, models, obj_ids, **settings)``."""
 
 
-def _oracle(cfg: dict, scene: BopScene, models: dict, obj_ids) -> PoseEstimator:
+@ESTIMATORS.register("oracle")
+def _oracle(
+    scene: BopScene,
+    models: dict[int, ObjectModel],
+    obj_ids: Sequence[int] | None,
+    *,
+    noise_t_mm: float,
+    noise_r_deg: float,
+    noise_box_px: float,
+    seed: int,
+    min_visib: float,
+) -> PoseEstimator:
     return OracleEstimator(
-        models,
-        noise_t_mm=float(cfg.get("noise_t_mm", 0.0)),
-        noise_r_deg=float(cfg.get("noise_r_deg", 0.0)),
-        noise_box_px=float(cfg.get("noise_box_px", 0.0)),
-        seed=int(cfg.get("seed", 0)),
-        min_visib=float(cfg.get("min_visib", 0.0)),
-        obj_ids=obj_ids,
+        models, noise_t_mm, noise_r_deg, noise_box_px, int(seed), float(min_visib), obj_ids
     )
 
 
-def _bop_csv(cfg: dict, scene: BopScene, models: dict, obj_ids) -> PoseEstimator:
-    if not cfg.get("path"):
-        raise ValueError("estimator=bop_csv needs estimator.path (a BOP results CSV).")
-    min_score = cfg.get("min_score")
-    return BopCsvEstimator(
-        cfg["path"], scene, models, -math.inf if min_score is None else float(min_score), obj_ids
-    )
-
-
-ESTIMATORS["oracle"] = _oracle
-ESTIMATORS["bop_csv"] = _bop_csv
+@ESTIMATORS.register("bop_csv")
+def _bop_csv(
+    scene: BopScene,
+    models: dict[int, ObjectModel],
+    obj_ids: Sequence[int] | None,
+    *,
+    path: str,
+    min_score: float | None,
+) -> PoseEstimator:
+    if path in (None, "", "???"):
+        raise SettingError("estimator.path", "the path of a BOP results CSV", path, "")
+    low = -math.inf if min_score is None else float(min_score)
+    return BopCsvEstimator(path, scene, models, low, obj_ids)
 
 
 def create_estimator(
-    cfg: dict[str, Any],
+    cfg: Mapping[str, Any],
     scene: BopScene,
     models: dict[int, ObjectModel],
     obj_ids: Sequence[int] | None = None,
@@ -324,14 +327,12 @@ def create_estimator(
     """An estimator from its config group (``conf/estimator/<name>.yaml``).
 
     Args:
-        cfg: mapping with ``name`` (``oracle`` or ``bop_csv``) and its options.
+        cfg: mapping with ``name`` (``oracle`` or ``bop_csv``) and its settings.
         scene, models: what the estimator serves.
         obj_ids: restrict to these objects (None = all).
 
     Raises:
-        ValueError: unknown name (the message lists the estimators).
+        ValueError: unknown name (the message lists the estimators), a missing or unknown
+            setting, or an impossible one (naming its ``estimator.<key>``).
     """
-    name = cfg.get("name")
-    if name not in ESTIMATORS:
-        raise ValueError(f"Unknown estimator {name!r}; estimators: {sorted(ESTIMATORS)}.")
-    return ESTIMATORS[name](dict(cfg), scene, models, obj_ids)
+    return ESTIMATORS.from_config(cfg, scene, models, obj_ids)

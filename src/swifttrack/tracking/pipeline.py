@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from swifttrack.data.bop import BopDataset, BopFormatError, BopScene, ObjectModel
+from swifttrack.data.root import dataset_root
 from swifttrack.tracking.estimators import OracleEstimator, PoseEstimator, create_estimator
 from swifttrack.tracking.io import load_checkpoint, write_bop_results
 from swifttrack.tracking.tracker import (
@@ -269,21 +270,6 @@ def track_and_write(
     return TrackOutputs(track, errors, summary, paths)
 
 
-def _dataset_root(cfg: Any) -> Path:
-    """The configured BOP root, or the cached synthetic dataset of the ``data`` group."""
-    if cfg.get("dataset_root"):
-        return Path(cfg.dataset_root)
-    d = cfg.data
-    if d.get("root"):
-        return Path(d.root)
-    from swifttrack.data.synthetic import PRESETS, ensure_dataset
-
-    overrides: dict[str, Any] = {"seed": int(d.seed)}
-    if d.get("video_frames"):
-        overrides["test_frames"] = int(d.video_frames)
-    return ensure_dataset(Path(cfg.paths.data_dir), PRESETS[d.preset](**overrides), progress=False)
-
-
 def run_tracking(cfg: Any, out_dir: Path | None = None) -> dict[str, float]:
     """Track one video as configured by ``conf/track.yaml``.
 
@@ -301,7 +287,7 @@ def run_tracking(cfg: Any, out_dir: Path | None = None) -> dict[str, float]:
     if cfg.inference.get("num_threads"):
         torch.set_num_threads(int(cfg.inference.num_threads))
     model, meta = load_checkpoint(cfg.checkpoint, cfg.get("tracking_uri"))
-    root = _dataset_root(cfg)
+    root = dataset_root(cfg, progress=False)
     v = cfg.video
     ds = BopDataset.open(root, v.split, scene_ids=[int(v.scene_id)])
     scene = ds.scenes[0]

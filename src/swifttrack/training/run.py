@@ -1,5 +1,7 @@
-"""One training run from a composed Hydra config: data, model, Lightning fit, final
-evaluation, MLflow logging. :func:`train` is what ``src/train.py`` calls.
+"""One training run from a composed Hydra config: inputs prepared first (network, loss,
+balancer, trunk, dataset, caches), then the MLflow run (:mod:`swifttrack.training.record`)
+holding the Lightning fit, the final evaluation and the saved network. :func:`train` is
+what ``src/train.py`` calls.
 """
 
 from __future__ import annotations
@@ -7,10 +9,8 @@ from __future__ import annotations
 import json
 import logging
 import os
-import signal
 import subprocess
 import time
-import traceback
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,158 +19,22 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from swifttrack.config import flatten, mask_secrets, objective_names, project_root, validate
-from swifttrack.data.bop import BopDataset
-from swifttrack.data.pairs import (
-    VALIDATION_SETS,
-    ContextCache,
-    JitterConfig,
-    PairBatches,
-    PairSampler,
-    PairSet,
-    build_pairs,
-    cache_key,
+from swifttrack.config import flatten, mask_secrets, objective_names, project_root
+from swifttrack.training.build import build_balancer, build_loss, build_model, validate
+
+# build_data, dataset_fingerprint, train_gaps, RunKilled and _on_sigterm: importable here too.
+from swifttrack.training.data import (  # noqa: F401
+    TrainData,
+    build_data,
+    dataset_fingerprint,
+    loaders,
+    train_gaps,
 )
+from swifttrack.training.record import RunKilled, _on_sigterm, recorded_run  # noqa: F401
 
 log = logging.getLogger(__name__)
 
-#: Memory each validation set's batches may keep between validations (PairBatches).
-VAL_KEEP_BYTES = 256 * 2**20
-
 TAG_KEYS = ("backbone", "loss", "balancer", "augmentation", "input_size", "model")
-
-
-class RunKilled(RuntimeError):
-    """The run received SIGTERM."""
-
-
-@dataclass
-class TrainData:
-    """Everything the loop and the final evaluation read."""
-
-    root: Path
-    train: PairSampler
-    val: dict[str, PairSampler]
-    models: dict
-
-
-def dataset_root(cfg: DictConfig, progress: bool = True) -> Path:
-    """The dataset folder: the configured BOP root, or the cached synthetic dataset."""
-    d = cfg.data
-    if d.name == "bop" or d.root:
-        return Path(d.root)
-    from swifttrack.data.synthetic import PRESETS, ensure_dataset
-
-    overrides: dict[str, Any] = {"seed": int(d.seed)}
-    if d.video_frames:
-        overrides["test_frames"] = int(d.video_frames)
-    syn = PRESETS[d.preset](**overrides)
-    return ensure_dataset(Path(cfg.paths.data_dir), syn, progress=progress)
-
-
-_DATASET_FILES = ("camera.json", "models/*", "*/*/scene_*.json", "*/*/rgb/*")
-"""Globs of every file a dataset's caches are built from (annotations, models, images)."""
-
-
-def dataset_fingerprint(root: Path) -> str:
-    """Short hash of a dataset's identity: its path and the size and mtime (ns) of every
-    file the caches are built from (:data:`_DATASET_FILES`: annotations, models and
-    images), so caches of a regenerated, edited or re-imaged dataset are never reused.
-    One ``stat`` per file, no file is read."""
-    root = Path(root).resolve()
-    parts: list = [str(root)]
-    for pattern in _DATASET_FILES:
-        for f in sorted(root.glob(pattern)):
-            st = f.stat()
-            parts.append((str(f.relative_to(root)), st.st_size, st.st_mtime_ns))
-    return cache_key(parts)
-
-
-def train_gaps(value) -> list[int]:
-    """The training gaps of ``data.train_gap``: an int k, or a list of them (a gap listed n
-    times is drawn n times as often)."""
-    return [int(value)] if isinstance(value, int) else [int(g) for g in value]
-
-
-def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None) -> TrainData:
-    """Open the dataset, select pairs (manifests), build or reuse the context caches.
-
-    ``root`` is the dataset folder when the caller already has it (else
-    :func:`dataset_root`).
-    """
-    d = cfg.data
-    root = dataset_root(cfg, progress) if root is None else Path(root)
-    S = int(cfg.input_size)
-    resolution = int(round(S * d.context_scale / (1 + d.enlarge)))
-    cache_dir = Path(cfg.paths.cache_dir) / f"{root.name}_{dataset_fingerprint(root)}"
-
-    opened: dict[str, BopDataset] = {}
-
-    def select(split: str, gap: int, max_pairs: int | None, seed: int):
-        """(pairs, their context cache path) of one split and gap."""
-        if split not in opened:  # read and validate each split's annotations once
-            opened[split] = BopDataset.open(root, split)
-        sel = dict(
-            split=split,
-            gap=gap,
-            min_visib=d.min_visib,
-            min_box_px=d.min_box_px,
-            box=d.box,
-            max_pairs=max_pairs,
-            seed=seed,
-        )
-        key = cache_key(sel)
-        pairs = build_pairs(
-            opened[split],
-            gap,
-            min_visib=d.min_visib,
-            min_box_px=d.min_box_px,
-            box=d.box,
-            max_pairs_per_scene=max_pairs,
-            seed=seed,
-            manifest=cache_dir / "manifests" / f"{split}_gap{gap}_{key}.json",
-        )
-        log.info("%s gap %d: %d pairs", split, gap, len(pairs))
-        name = f"context_{split}_gap{gap}_{key}_{resolution}_{d.context_scale}.npy"
-        return pairs, cache_dir / name
-
-    def pair_sets(split: str, gaps: list[int], max_pairs: int | None, seed: int) -> dict:
-        """``{gap: (pairs, context cache)}`` of a split, each frame decoded once for all."""
-        selected = [select(split, g, max_pairs, seed) for g in gaps]
-        caches = ContextCache.build_many(
-            opened[split],
-            [pairs for pairs, _ in selected],
-            context_scale=d.context_scale,
-            resolution=resolution,
-            paths=[path for _, path in selected],
-            progress=progress,
-        )
-        return {g: (pairs, c) for g, (pairs, _), c in zip(gaps, selected, caches, strict=True)}
-
-    aug = cfg.augmentation
-    jitter = JitterConfig(aug.a_m, aug.b_deg, aug.c_px, aug.extra_m, aug.brightness, aug.saturation)
-    gaps = sorted(set(train_gaps(d.train_gap)))
-    per_gap = pair_sets(d.train_split, gaps, d.max_pairs_per_scene, 0)
-    mix = [per_gap[g] for g in train_gaps(d.train_gap)]  # a gap listed twice: twice as often
-    if len(mix) > 1:
-        mix = [(PairSet.concat([p for p, _ in mix]), ContextCache.concat([c for _, c in mix]))]
-    train = PairSampler(*mix[0], S, d.enlarge, jitter)
-    # Validation jitter: the thesis bounds (DSF, D-10F are defined with them), fixed seeds.
-    val_jitter = JitterConfig(0.003, 2.0, 5.0, 0.001)
-    val_gaps = sorted({gap for gap, _ in VALIDATION_SETS.values()})
-    by_gap = pair_sets(d.val_split, val_gaps, d.val_max_pairs_per_scene, 1)
-    val: dict[str, PairSampler] = {}
-    for i, (name, (gap, jit)) in enumerate(VALIDATION_SETS.items()):
-        vp, vc = by_gap[gap]
-        val[name] = PairSampler(
-            vp,
-            vc,
-            S,
-            d.enlarge,
-            val_jitter if jit else None,
-            fixed_seed=int(cfg.evaluation.val_seed) + i,
-        )
-    return TrainData(root=root, train=train, val=val, models=opened[d.train_split].models)
 
 
 def _git_commit() -> str:
@@ -185,18 +49,6 @@ def _git_commit() -> str:
         ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-
-
-def _build_model(cfg: DictConfig):
-    from swifttrack.models import SwiftTrack
-
-    return SwiftTrack(
-        cfg.backbone.name,
-        int(cfg.input_size),
-        width=float(cfg.model.width),
-        fc_dim=int(cfg.model.fc_dim),
-        dropout=float(cfg.model.dropout),
-    )
 
 
 def init_trunk(cfg: DictConfig, model: Any, progress: bool = True) -> dict[str, str]:
@@ -235,19 +87,10 @@ def init_trunk(cfg: DictConfig, model: Any, progress: bool = True) -> dict[str, 
     else:
         raise ValueError(
             f"config key 'backbone.init' must be a pretrained trunk file for backbone "
-            f"{cfg.backbone.name} (a FlowNetPytorch checkpoint fits only flownets), got {init!r}"
+            f"{cfg.backbone.name} (a FlowNetPytorch checkpoint is only valid for backbone "
+            f"'flownets'), got {init!r}"
         )
     return {"backbone_init": "checkpoint", "init_checkpoint": str(init)}
-
-
-def _loss_and_balancer(cfg: DictConfig):
-    from swifttrack.losses import create_balancer, create_loss
-
-    params = {k: v for k, v in OmegaConf.to_container(cfg.loss).items() if k != "name"}
-    loss = create_loss(cfg.loss.name, **params)
-    bparams = {k: v for k, v in OmegaConf.to_container(cfg.balancer).items() if k != "name"}
-    balancer = create_balancer(cfg.balancer.name, len(loss.weights), loss.weights, **bparams)
-    return loss, balancer
 
 
 def _output_dir(cfg: DictConfig) -> Path:
@@ -284,200 +127,232 @@ def run_name(cfg: DictConfig, reporter: Any = None) -> str:
     return f"{cfg.backbone.name}-{cfg.loss.name}-{cfg.balancer.name}-s{cfg.seed}"
 
 
-def _on_sigterm(signum, frame):  # pragma: no cover - exercised by the soak benchmark
-    raise RunKilled(f"received signal {signum}")
+@dataclass
+class Prepared:
+    """What a run needs, prepared before it starts (preparing inputs is not part of a run).
 
-
-def train(cfg: DictConfig) -> float | list[float]:
-    """Train SwiftTrack as configured; return the configured objective(s).
-
-    The dataset is generated (or found in its cache) first, before the MLflow run starts
-    and before the run's SIGTERM handler is installed: preparing inputs is not part of a run.
-    The MLflow run is FINISHED on success, KILLED when pruned or terminated and FAILED with
-    a ``failure_reason`` tag when anything raises (a NaN loss included); whatever it logged
-    before stays.
-
-    Raises:
-        ValueError: an impossible config value (before anything is generated or trained).
-        optuna.TrialPruned: the sweeper's pruner stopped this trial.
+    Attributes:
+        model, loss, balancer: built from ``model``/``backbone``, ``loss``, ``balancer``.
+        init: :func:`init_trunk`'s record (how the trunk started).
+        precision: what ``trainer.precision`` resolved to (``fp32`` or ``bf16``).
+        compiled: what ``trainer.compile`` resolved to.
+        data: the dataset's pairs and caches.
     """
-    import lightning.pytorch as pl
-    from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
 
-    from swifttrack.models import model_summary
-    from swifttrack.training.callbacks import MlflowEpochLogger
-    from swifttrack.training.module import SwiftTrackModule
+    model: Any
+    loss: Any
+    balancer: Any
+    init: dict[str, str]
+    precision: str
+    compiled: bool
+    data: TrainData
+
+
+def prepare(cfg: DictConfig) -> Prepared:
+    """Build the objects, start the trunk (pretraining it on first use), generate or find
+    the dataset and build its caches: everything a run reads, before the run."""
     from swifttrack.training.speed import device_type, resolve_compile, resolve_precision
-    from swifttrack.training.tracking_store import RunLogger, init_store, unique_run_name
-    from swifttrack.training.trial import TrialReporter
 
-    validate(cfg)
-    objectives = objective_names(cfg)
-    torch.set_num_threads(int(cfg.trainer.num_threads or os.cpu_count() or 1))
-    pl.seed_everything(int(cfg.seed), workers=True, verbose=False)
-    # Build what can fail on config before the data: the network checks the input size.
-    model = _build_model(cfg)
-    loss, balancer = _loss_and_balancer(cfg)
-    init = init_trunk(cfg, model, progress=bool(cfg.trainer.progress))
+    progress = bool(cfg.trainer.progress)
+    model = build_model(cfg)
+    loss = build_loss(cfg)
+    balancer = build_balancer(cfg, loss)
+    init = init_trunk(cfg, model, progress=progress)
     precision = resolve_precision(
         str(cfg.trainer.precision),
         str(cfg.backbone.name),
         int(cfg.input_size),
         device_type(str(cfg.trainer.accelerator)),
     )
-    compiled = resolve_compile(cfg.trainer.get("compile", False))
-    root = dataset_root(cfg, progress=bool(cfg.trainer.progress))
+    compiled = resolve_compile(cfg.trainer.compile)
+    data = build_data(cfg, progress=progress)  # the dataset generated on first use
+    return Prepared(model, loss, balancer, init, precision, compiled, data)
+
+
+def train(cfg: DictConfig) -> float | list[float]:
+    """Train SwiftTrack as configured; return the configured objective(s).
+
+    The config is checked, then every input is prepared (:func:`prepare`: the dataset is
+    generated or found in its cache, its caches built, a motion-pretrained trunk built on
+    first use) before the MLflow run starts and before the run's SIGTERM handler is
+    installed. The run's record is :func:`~swifttrack.training.record.recorded_run`:
+    FINISHED on success, KILLED when pruned or terminated, FAILED with a
+    ``failure_reason`` tag when anything raises (a NaN loss included).
+
+    Raises:
+        ValueError: an impossible config value (before anything is generated or trained).
+        optuna.TrialPruned: the sweeper's pruner stopped this trial.
+    """
+    import lightning.pytorch as pl
+
+    from swifttrack.training.trial import TrialReporter
+
+    validate(cfg)
+    objectives = objective_names(cfg)
+    torch.set_num_threads(int(cfg.trainer.num_threads or os.cpu_count() or 1))
+    pl.seed_everything(int(cfg.seed), workers=True, verbose=False)
+    setup = prepare(cfg)
     out_dir = _output_dir(cfg)
     reporter = TrialReporter.from_config(cfg)
+    tags = run_tags(cfg, setup, out_dir, reporter)
+    with recorded_run(cfg, run_name(cfg, reporter), tags, reporter) as run:
+        log_setup(run, cfg, setup, out_dir)
+        module, steps, best = fit(cfg, setup, run, reporter, objectives, out_dir)
+        final = finish(cfg, module.model, setup.data, run, out_dir, steps, best)
+        values = [final.get(n, module.epoch_metrics.get(n, float("nan"))) for n in objectives]
+        shown = ", ".join(f"{k}={final[k]:.3f}" for k in sorted(final) if k.count("/") == 1)
+        log.info("run %s finished: %s", run.run_id, shown)
+        return values[0] if len(values) == 1 else values
 
-    client, exp_id = init_store(
-        cfg.logger.tracking_uri, cfg.logger.experiment, Path(cfg.paths.output_dir)
-    )
+
+def run_tags(cfg: DictConfig, setup: Prepared, out_dir: Path, reporter: Any) -> dict[str, str]:
+    """The tags a run starts with: its groups' options, seed, commit, dataset and what the
+    ``auto`` settings resolved to; ``tags`` of the config; the study and trial in a study."""
     tags = {k: str(cfg[k].name) if k != "input_size" else str(cfg.input_size) for k in TAG_KEYS}
     tags.update(
         seed=str(cfg.seed),
         git_commit=_git_commit(),
         dataset=str(cfg.data.name),
         output_dir=str(out_dir),
-        backbone_init=init["backbone_init"],
-        precision=precision,  # what trainer.precision (auto included) resolved to
-        compiled=str(compiled).lower(),
+        backbone_init=setup.init["backbone_init"],
+        precision=setup.precision,  # what trainer.precision (auto included) resolved to
+        compiled=str(setup.compiled).lower(),
+        dataset_root=str(setup.data.root),
+        train_pairs=str(len(setup.data.train)),
     )
     tags.update({str(k): str(v) for k, v in (cfg.get("tags") or {}).items()})
     if reporter is not None:
         tags.update(optuna_study=reporter.study_name, optuna_trial=str(reporter.number))
-    run = RunLogger.start(
-        client,
-        exp_id,
-        unique_run_name(client, exp_id, run_name(cfg, reporter)),
-        tags,
-        parent_run_id=reporter.mlflow_parent_run_id if reporter else None,
+    return tags
+
+
+def log_setup(run: Any, cfg: DictConfig, setup: Prepared, out_dir: Path) -> None:
+    """Log the flattened config (and its resolved YAML), the trunk's origin and the
+    network's size."""
+    from swifttrack.models import model_summary
+
+    run.log_params(flatten(cfg))
+    run.log_params({k: v for k, v in setup.init.items() if k != "backbone_init"})
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    (out_dir / "config_resolved.yaml").write_text(mask_secrets(OmegaConf.to_yaml(resolved)))
+    run.log_artifact(out_dir / "config_resolved.yaml")
+    summary = model_summary(setup.model)
+    run.log_metrics(
+        {
+            "model/parameters": summary["params"],
+            "model/bytes": summary["bytes"],
+            "model/macs": summary.get("macs", 0),
+        }
     )
-    if reporter is not None:
-        reporter.set_user_attr("mlflow_run_id", run.run_id)
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    status, reason = "FAILED", None
-    try:
-        resolved = OmegaConf.to_container(cfg, resolve=True)
-        run.log_params(flatten(cfg))
-        run.log_params({k: v for k, v in init.items() if k != "backbone_init"})
-        (out_dir / "config_resolved.yaml").write_text(mask_secrets(OmegaConf.to_yaml(resolved)))
-        run.log_artifact(out_dir / "config_resolved.yaml")
-        summary = model_summary(model)
-        run.log_metrics(
-            {
-                "model/parameters": summary["params"],
-                "model/bytes": summary["bytes"],
-                "model/macs": summary.get("macs", 0),
-            }
-        )
-        run.set_tags({"model_parameters_M": f"{summary['params'] / 1e6:.3f}"})
+    run.set_tags({"model_parameters_M": f"{summary['params'] / 1e6:.3f}"})
 
-        data = build_data(cfg, progress=bool(cfg.trainer.progress), root=root)
-        run.set_tags({"dataset_root": str(data.root), "train_pairs": str(len(data.train))})
-        val_names = list(data.val)
-        module = SwiftTrackModule(
-            model,
-            loss,
-            balancer,
-            val_names,
-            lr=float(cfg.trainer.lr),
-            weight_decay=float(cfg.trainer.weight_decay),
-            head_lr_scale=float(cfg.trainer.get("head_lr_scale", 1.0)),
-            channels_last=precision == "bf16",
-            grad_clip_norm=cfg.trainer.get("grad_clip_norm"),
-            compile=compiled,
+
+def fit(
+    cfg: DictConfig,
+    setup: Prepared,
+    run: Any,
+    reporter: Any,
+    objectives: list[str],
+    out_dir: Path,
+) -> tuple[Any, int, str]:
+    """The Lightning fit within the step budget, early stopping on the S-10F loss.
+
+    Returns:
+        ``(module, optimizer steps run, path of the best checkpoint or "")``.
+
+    Raises:
+        RunKilled: training was interrupted.
+    """
+    import lightning.pytorch as pl
+    from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
+
+    from swifttrack.training.callbacks import MlflowEpochLogger
+    from swifttrack.training.module import SwiftTrackModule
+
+    module = SwiftTrackModule(
+        setup.model,
+        setup.loss,
+        setup.balancer,
+        list(setup.data.val),
+        lr=float(cfg.trainer.lr),
+        weight_decay=float(cfg.trainer.weight_decay),
+        head_lr_scale=float(cfg.trainer.head_lr_scale),
+        channels_last=setup.precision == "bf16",
+        grad_clip_norm=cfg.trainer.grad_clip_norm,
+        compile=setup.compiled,
+    )
+    ckpt = ModelCheckpoint(
+        dirpath=out_dir / "checkpoints",
+        filename="best",
+        monitor="val_loss",
+        mode="min",
+        save_top_k=1,
+        save_last=True,
+    )
+    timer = _time_cap(cfg)
+    callbacks = [
+        EarlyStopping(monitor="val_loss", mode="min", patience=int(cfg.trainer.patience)),
+        ckpt,
+        MlflowEpochLogger(run, reporter, objectives[0] if len(objectives) == 1 else None),
+        *([timer] if timer is not None else []),
+    ]
+    trainer = pl.Trainer(
+        **_budget(cfg),
+        accelerator=cfg.trainer.accelerator,
+        devices=1,
+        precision="bf16-mixed" if setup.precision == "bf16" else "32-true",
+        logger=False,
+        callbacks=callbacks,
+        enable_progress_bar=bool(cfg.trainer.progress),
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+        default_root_dir=str(out_dir),
+    )
+    loads = loaders(cfg, setup.data)
+    trainer.fit(module, train_dataloaders=loads["train"], val_dataloaders=loads["val"])
+    if trainer.interrupted:
+        raise RunKilled("training interrupted")
+    run.set_tags(budget_tags(cfg, trainer.global_step, timer))
+    best = ckpt.best_model_path
+    if best:
+        module.load_state_dict(
+            torch.load(best, map_location="cpu", weights_only=False)["state_dict"]
         )
-        loaders = _loaders(cfg, data)
-        ckpt = ModelCheckpoint(
-            dirpath=out_dir / "checkpoints",
-            filename="best",
-            monitor="val_loss",
-            mode="min",
-            save_top_k=1,
-            save_last=True,
-        )
-        timer = _time_cap(cfg)
-        callbacks = [
-            EarlyStopping(monitor="val_loss", mode="min", patience=int(cfg.trainer.patience)),
-            ckpt,
-            MlflowEpochLogger(run, reporter, objectives[0] if len(objectives) == 1 else None),
-            *([timer] if timer is not None else []),
-        ]
-        trainer = pl.Trainer(
-            **_budget(cfg),
-            accelerator=cfg.trainer.accelerator,
-            devices=1,
-            precision="bf16-mixed" if precision == "bf16" else "32-true",
-            logger=False,
-            callbacks=callbacks,
-            enable_progress_bar=bool(cfg.trainer.progress),
-            enable_model_summary=False,
-            num_sanity_val_steps=0,
-            default_root_dir=str(out_dir),
-        )
-        trainer.fit(module, train_dataloaders=loaders["train"], val_dataloaders=loaders["val"])
-        if trainer.interrupted:
-            raise RunKilled("training interrupted")
-        run.set_tags(budget_tags(cfg, trainer.global_step, timer))
-        module.model.to(memory_format=torch.contiguous_format)
-        best = ckpt.best_model_path
+    module.model.to(memory_format=torch.contiguous_format)
+    return module, trainer.global_step, best
+
+
+def finish(
+    cfg: DictConfig, model: Any, data: TrainData, run: Any, out_dir: Path, steps: int, best: str
+) -> dict[str, float]:
+    """Evaluate the best network, save it (``model.pt``), run the video protocol, write
+    ``metrics.json``.
+
+    Returns:
+        The final metrics (``<set>/<metric>``, ``video...`` when ``evaluation.propagation``).
+    """
+    final = final_evaluation(cfg, model.cpu().eval(), data)
+    run.log_metrics(final, step=steps)
+    weights_path = out_dir / "model.pt"
+    torch.save(
+        {
+            "config": model.config,
+            "state_dict": model.state_dict(),
+            "input_size": int(cfg.input_size),
+            "enlarge": float(cfg.data.enlarge),
+        },
+        weights_path,
+    )
+    if cfg.logger.log_checkpoint:
+        run.log_artifact(weights_path, "model")
         if best:
-            state = torch.load(best, map_location="cpu", weights_only=False)["state_dict"]
-            module.load_state_dict(state)
-        final = final_evaluation(cfg, module.model.cpu().eval(), data)
-        run.log_metrics(final, step=trainer.global_step)
-        weights_path = out_dir / "model.pt"
-        torch.save(
-            {
-                "config": module.model.config,
-                "state_dict": module.model.state_dict(),
-                "input_size": int(cfg.input_size),
-                "enlarge": float(cfg.data.enlarge),
-            },
-            weights_path,
-        )
-        if cfg.logger.log_checkpoint:
-            run.log_artifact(weights_path, "model")
-            if best:
-                run.log_artifact(Path(best), "checkpoints")
-        if cfg.evaluation.propagation:
-            final.update(_propagation(cfg, module.model, data, run, out_dir))
-        values = [
-            final[name] if name in final else module.epoch_metrics.get(name, float("nan"))
-            for name in objectives
-        ]
-        (out_dir / "metrics.json").write_text(json.dumps(final, indent=1))
-        status = "FINISHED"
-        log.info(
-            "run %s finished: %s",
-            run.run_id,
-            ", ".join(
-                f"{k}={final[k]:.3f}" for k in sorted(final) if "/" in k and k.count("/") == 1
-            ),
-        )
-        return values[0] if len(values) == 1 else values
-    except BaseException as err:
-        import optuna
+            run.log_artifact(Path(best), "checkpoints")
+    if cfg.evaluation.propagation:
+        from swifttrack.tracking.propagation import evaluate_videos
 
-        if isinstance(err, optuna.TrialPruned):
-            status, reason = "KILLED", f"pruned by the sweeper: {err}"
-        elif isinstance(err, RunKilled | KeyboardInterrupt):
-            status, reason = "KILLED", f"{type(err).__name__}: {err}"
-        else:
-            reason = f"{type(err).__name__}: {err}"
-        run.set_tags(
-            {"failure_reason": reason[:4000], "traceback": traceback.format_exc()[-4000:]}
-            if status == "FAILED"
-            else {"end_reason": reason[:4000]}
-        )
-        raise
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-        try:
-            run.end(status)
-        except Exception as err:  # noqa: BLE001 - never mask the run's own error
-            log.error("could not mark MLflow run %s %s: %s", run.run_id, status, err)
+        final.update(evaluate_videos(cfg, model, data.root, run, out_dir))
+    (out_dir / "metrics.json").write_text(json.dumps(final, indent=1))
+    return final
 
 
 def _budget(cfg: DictConfig) -> dict[str, Any]:
@@ -535,29 +410,6 @@ def budget_tags(cfg: DictConfig, steps: int, timer: Any) -> dict[str, str]:
     return {"budget_exhausted": ended, "train_steps": str(steps)}
 
 
-def _loaders(cfg: DictConfig, data: TrainData) -> dict:
-    from torch.utils.data import DataLoader
-
-    train = DataLoader(
-        PairBatches(data.train, int(cfg.trainer.batch_size), shuffle=True, seed=int(cfg.seed)),
-        batch_size=None,
-        num_workers=0,
-    )
-    # Validation batches are the same at every validation: kept after the first (about
-    # 90 MB a set for the default dataset at 64 px; its 128 px sets, ~360 MB each, exceed
-    # VAL_KEEP_BYTES and are recomputed).
-    val = [
-        DataLoader(
-            PairBatches(
-                s, int(cfg.trainer.val_batch_size), shuffle=False, keep_bytes=VAL_KEEP_BYTES
-            ),
-            batch_size=None,
-        )
-        for s in data.val.values()
-    ]
-    return {"train": train, "val": val}
-
-
 def final_evaluation(cfg: DictConfig, model: torch.nn.Module, data: TrainData) -> dict[str, float]:
     """IoU / ADD / ADD-S on the four validation sets, and the identity tracker beside them."""
     from swifttrack.training.evaluate import evaluate_sampler
@@ -577,13 +429,3 @@ def final_evaluation(cfg: DictConfig, model: torch.nn.Module, data: TrainData) -
         res.update({f"{name}/{k}": v for k, v in ours.items()})
         res.update({f"{name}/identity_{k}": v for k, v in ident.items()})
     return res
-
-
-def _propagation(cfg, model, data, run, out_dir) -> dict[str, float]:
-    """Video protocol after training (issue 5); absent until the tracking package exists."""
-    try:
-        from swifttrack.tracking.propagation import evaluate_videos
-    except ImportError:
-        log.info("propagation evaluation not available: skipped")
-        return {}
-    return evaluate_videos(cfg, model, data.root, run, out_dir)

@@ -1,0 +1,172 @@
+"""A training run's inputs: the dataset's pairs, their context caches and the loaders.
+
+:func:`build_data` opens the dataset, selects the pairs of each split and gap (cached
+manifests) and builds or reuses the context caches, keyed by the dataset's fingerprint
+(:func:`dataset_fingerprint`), so a regenerated or edited dataset never reuses them.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+from omegaconf import DictConfig
+
+from swifttrack.data.bop import BopDataset
+from swifttrack.data.pairs import (
+    VALIDATION_SETS,
+    ContextCache,
+    JitterConfig,
+    PairBatches,
+    PairSampler,
+    PairSet,
+    build_pairs,
+    cache_key,
+)
+from swifttrack.data.root import dataset_root
+
+log = logging.getLogger(__name__)
+
+#: Memory each validation set's batches may keep between validations (PairBatches).
+VAL_KEEP_BYTES = 256 * 2**20
+
+
+@dataclass
+class TrainData:
+    """Everything the loop and the final evaluation read."""
+
+    root: Path
+    train: PairSampler
+    val: dict[str, PairSampler]
+    models: dict
+
+
+_DATASET_FILES = ("camera.json", "models/*", "*/*/scene_*.json", "*/*/rgb/*")
+"""Globs of every file a dataset's caches are built from (annotations, models, images)."""
+
+
+def dataset_fingerprint(root: Path) -> str:
+    """Short hash of a dataset's identity: its path and the size and mtime (ns) of every
+    file the caches are built from (:data:`_DATASET_FILES`: annotations, models and
+    images), so caches of a regenerated, edited or re-imaged dataset are never reused.
+    One ``stat`` per file, no file is read."""
+    root = Path(root).resolve()
+    parts: list = [str(root)]
+    for pattern in _DATASET_FILES:
+        for f in sorted(root.glob(pattern)):
+            st = f.stat()
+            parts.append((str(f.relative_to(root)), st.st_size, st.st_mtime_ns))
+    return cache_key(parts)
+
+
+def train_gaps(value) -> list[int]:
+    """The training gaps of ``data.train_gap``: an int k, or a list of them (a gap listed n
+    times is drawn n times as often)."""
+    return [int(value)] if isinstance(value, int) else [int(g) for g in value]
+
+
+def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None) -> TrainData:
+    """Open the dataset, select pairs (manifests), build or reuse the context caches.
+
+    ``root`` is the dataset folder when the caller already has it (else
+    :func:`swifttrack.data.root.dataset_root`).
+    """
+    d = cfg.data
+    root = dataset_root(cfg, progress) if root is None else Path(root)
+    S = int(cfg.input_size)
+    resolution = int(round(S * d.context_scale / (1 + d.enlarge)))
+    cache_dir = Path(cfg.paths.cache_dir) / f"{root.name}_{dataset_fingerprint(root)}"
+
+    opened: dict[str, BopDataset] = {}
+
+    def select(split: str, gap: int, max_pairs: int | None, seed: int):
+        """(pairs, their context cache path) of one split and gap."""
+        if split not in opened:  # read and validate each split's annotations once
+            opened[split] = BopDataset.open(root, split)
+        sel = dict(
+            split=split,
+            gap=gap,
+            min_visib=d.min_visib,
+            min_box_px=d.min_box_px,
+            box=d.box,
+            max_pairs=max_pairs,
+            seed=seed,
+        )
+        key = cache_key(sel)
+        pairs = build_pairs(
+            opened[split],
+            gap,
+            min_visib=d.min_visib,
+            min_box_px=d.min_box_px,
+            box=d.box,
+            max_pairs_per_scene=max_pairs,
+            seed=seed,
+            manifest=cache_dir / "manifests" / f"{split}_gap{gap}_{key}.json",
+        )
+        log.info("%s gap %d: %d pairs", split, gap, len(pairs))
+        name = f"context_{split}_gap{gap}_{key}_{resolution}_{d.context_scale}.npy"
+        return pairs, cache_dir / name
+
+    def pair_sets(split: str, gaps: list[int], max_pairs: int | None, seed: int) -> dict:
+        """``{gap: (pairs, context cache)}`` of a split, each frame decoded once for all."""
+        selected = [select(split, g, max_pairs, seed) for g in gaps]
+        caches = ContextCache.build_many(
+            opened[split],
+            [pairs for pairs, _ in selected],
+            context_scale=d.context_scale,
+            resolution=resolution,
+            paths=[path for _, path in selected],
+            progress=progress,
+        )
+        return {g: (pairs, c) for g, (pairs, _), c in zip(gaps, selected, caches, strict=True)}
+
+    aug = cfg.augmentation
+    jitter = JitterConfig(aug.a_m, aug.b_deg, aug.c_px, aug.extra_m, aug.brightness, aug.saturation)
+    gaps = sorted(set(train_gaps(d.train_gap)))
+    per_gap = pair_sets(d.train_split, gaps, d.max_pairs_per_scene, 0)
+    mix = [per_gap[g] for g in train_gaps(d.train_gap)]  # a gap listed twice: twice as often
+    if len(mix) > 1:
+        mix = [(PairSet.concat([p for p, _ in mix]), ContextCache.concat([c for _, c in mix]))]
+    train = PairSampler(*mix[0], S, d.enlarge, jitter)
+    # Validation jitter: the thesis bounds (DSF, D-10F are defined with them), fixed seeds.
+    val_jitter = JitterConfig(0.003, 2.0, 5.0, 0.001)
+    val_gaps = sorted({gap for gap, _ in VALIDATION_SETS.values()})
+    by_gap = pair_sets(d.val_split, val_gaps, d.val_max_pairs_per_scene, 1)
+    val: dict[str, PairSampler] = {}
+    for i, (name, (gap, jit)) in enumerate(VALIDATION_SETS.items()):
+        vp, vc = by_gap[gap]
+        val[name] = PairSampler(
+            vp,
+            vc,
+            S,
+            d.enlarge,
+            val_jitter if jit else None,
+            fixed_seed=int(cfg.evaluation.val_seed) + i,
+        )
+    return TrainData(root=root, train=train, val=val, models=opened[d.train_split].models)
+
+
+def loaders(cfg: DictConfig, data: TrainData) -> dict:
+    """``{"train": DataLoader, "val": [DataLoader per validation set]}`` of batches of
+    ``trainer.batch_size`` / ``trainer.val_batch_size``."""
+    from torch.utils.data import DataLoader
+
+    train = DataLoader(
+        PairBatches(data.train, int(cfg.trainer.batch_size), shuffle=True, seed=int(cfg.seed)),
+        batch_size=None,
+        num_workers=0,
+    )
+    # Validation batches are the same at every validation: kept after the first (about
+    # 90 MB a set for the default dataset at 64 px; its 128 px sets, ~360 MB each, exceed
+    # VAL_KEEP_BYTES and are recomputed).
+    val = [
+        DataLoader(
+            PairBatches(
+                s, int(cfg.trainer.val_batch_size), shuffle=False, keep_bytes=VAL_KEEP_BYTES
+            ),
+            batch_size=None,
+        )
+        for s in data.val.values()
+    ]
+    return {"train": train, "val": val}
