@@ -291,6 +291,23 @@ def test_oracle_noise_is_bounded_and_reproducible(test_split):
         OracleEstimator(test_split.models, noise_t_mm=-1)
 
 
+def test_estimator_config_fails_naming_its_key(test_split):
+    """``estimator=<name>`` is built from conf/estimator/<name>.yaml's settings (registry):
+    an impossible value names its config key, a missing setting names the file."""
+    from omegaconf import OmegaConf
+
+    scene = test_split.scenes[0]
+    oracle = dict(OmegaConf.load(ROOT / "conf" / "estimator" / "oracle.yaml"))
+    est = create_estimator(oracle, scene, test_split.models)
+    assert isinstance(est, OracleEstimator) and est.noise_t_mm == 0.0
+    with pytest.raises(ValueError, match=r"config key 'estimator\.noise_r_deg' must be a number"):
+        create_estimator({**oracle, "noise_r_deg": -1.0}, scene, test_split.models)
+    with pytest.raises(ValueError, match=r"missing settings \['seed'\].*conf/estimator/oracle"):
+        create_estimator({k: v for k, v in oracle.items() if k != "seed"}, scene, test_split.models)
+    with pytest.raises(ValueError, match=r"estimator name must be one of \['bop_csv', 'oracle'\]"):
+        create_estimator({"name": "gdrnet"}, scene, test_split.models)
+
+
 def _gt_results(scene, frames) -> list[PoseResult]:
     rows = []
     for f in frames:

@@ -133,6 +133,46 @@ def test_impossible_values_fail_naming_the_key(tiny_dataset, override, key):
         validate(cfg)
 
 
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["balancer=cagrad", "balancer.c=-1"], "config key 'balancer.c' must be a number >= 0"),
+        (["balancer=dwa", "balancer.temperature=0"], "'balancer.temperature' must be a number > 0"),
+        (["balancer=mgda", "balancer.epsilon=-1"], "'balancer.epsilon' must be a number > 0"),
+        (["model.width=0"], "config key 'model.width' must be a number > 0, got 0"),
+        (["loss.theta=abc"], "config key 'loss.theta' must be a number in [0, 1], got 'abc'"),
+        (["+balancer.nope=1"], "balancer 'rlw': missing settings [], unknown settings ['nope']"),
+    ],
+)
+def test_constructor_checks_fail_at_start_naming_the_key(tiny_dataset, overrides, message):
+    """What a group's constructor checks (swifttrack.registry) fails before anything runs."""
+    with pytest.raises(ValueError) as info:
+        validate(_cfg(tiny_dataset, *overrides))
+    assert message in str(info.value)
+
+
+def test_inputs_are_prepared_before_the_run_and_its_handler(tiny_dataset, out_dir, monkeypatch):
+    """The context caches (like the dataset and the trunk) are built before the MLflow run
+    starts, under the caller's SIGTERM handler."""
+    from swifttrack.data.pairs import ContextCache
+    from swifttrack.training.run import train
+
+    seen = []
+    real = ContextCache.build_many
+
+    def recording(*args, **kwargs):
+        seen.append((signal.getsignal(signal.SIGTERM), (out_dir / "mlflow.db").exists()))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ContextCache, "build_many", recording)
+    before = signal.getsignal(signal.SIGTERM)
+    train(_cfg(tiny_dataset, "trainer.max_steps=1", "evaluation.val_sets=[d10f]"))
+    assert seen == [(before, False)] * 2  # train and val, before the run
+    assert signal.getsignal(signal.SIGTERM) is before
+    _, (run,) = _runs(out_dir)
+    assert run.info.status == "FINISHED" and int(run.data.tags["train_pairs"]) > 0
+
+
 def test_negative_multifaceted_weight_fails(tiny_dataset):
     cfg = _cfg(tiny_dataset, "loss=multifaceted", "loss.gamma=-2")
     with pytest.raises(ValueError, match=r"loss\.gamma"):
