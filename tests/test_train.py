@@ -151,20 +151,27 @@ def test_constructor_checks_fail_at_start_naming_the_key(tiny_dataset, overrides
     assert message in str(info.value)
 
 
+def _calls_seen(monkeypatch, owner, name: str, out_dir: Path) -> list[tuple]:
+    """Wrap ``owner.name``: each call records (the SIGTERM handler, whether the MLflow store
+    exists yet)."""
+    seen: list[tuple] = []
+    real = getattr(owner, name)
+
+    def recording(*args, **kwargs):
+        seen.append((signal.getsignal(signal.SIGTERM), (out_dir / "mlflow.db").exists()))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(owner, name, recording)
+    return seen
+
+
 def test_inputs_are_prepared_before_the_run_and_its_handler(tiny_dataset, out_dir, monkeypatch):
     """The context caches (like the dataset and the trunk) are built before the MLflow run
     starts, under the caller's SIGTERM handler."""
     from swifttrack.data.pairs import ContextCache
     from swifttrack.training.run import train
 
-    seen = []
-    real = ContextCache.build_many
-
-    def recording(*args, **kwargs):
-        seen.append((signal.getsignal(signal.SIGTERM), (out_dir / "mlflow.db").exists()))
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(ContextCache, "build_many", recording)
+    seen = _calls_seen(monkeypatch, ContextCache, "build_many", out_dir)
     before = signal.getsignal(signal.SIGTERM)
     train(_cfg(tiny_dataset, "trainer.max_steps=1", "evaluation.val_sets=[d10f]"))
     assert seen == [(before, False)] * 2  # train and val, before the run
@@ -453,14 +460,7 @@ def test_training_generates_a_multi_worker_dataset_before_its_run(out_dir, monke
     monkeypatch.setitem(
         synthetic.PRESETS, "tiny", lambda **kw: synthetic.SyntheticConfig.tiny(workers=2, **kw)
     )
-    seen = []
-    real_generate = synthetic.generate
-
-    def recording_generate(*args, **kwargs):
-        seen.append((signal.getsignal(signal.SIGTERM), (out_dir / "mlflow.db").exists()))
-        return real_generate(*args, **kwargs)
-
-    monkeypatch.setattr(synthetic, "generate", recording_generate)
+    seen = _calls_seen(monkeypatch, synthetic, "generate", out_dir)
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose("train", overrides=["debug=smoke", "evaluation.propagation=false"])
     assert cfg.data.root is None and cfg.data.preset == "tiny"
