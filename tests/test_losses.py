@@ -28,7 +28,7 @@ from swifttrack.losses import (
     list_balancers,
     list_losses,
 )
-from swifttrack.losses.balancers import _has_cvxpy
+from swifttrack.losses._cagrad_scipy import has_cvxpy as _has_cvxpy
 from swifttrack.metrics import add
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
