@@ -28,7 +28,7 @@ from swifttrack.losses import (
     list_balancers,
     list_losses,
 )
-from swifttrack.losses.balancers import _has_cvxpy
+from swifttrack.losses._cagrad_scipy import has_cvxpy as _has_cvxpy
 from swifttrack.metrics import add
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
@@ -276,12 +276,11 @@ def test_essential_loss_with_cagrad_end_to_end() -> None:
         assert p.grad is not None and torch.isfinite(p.grad).all()
 
 
-def test_scipy_projector_upgrad_matches_torchjd_example_and_removes_conflict() -> None:
+def test_upgrad_matches_torchjd_example_and_removes_conflict() -> None:
+    """torchjd's quadprog projector (the torchjd[quadprog-projector] dependency)."""
     from torchjd.aggregation import UPGrad
 
-    from swifttrack.losses import ScipyDualConeProjector
-
-    agg = UPGrad(projector=ScipyDualConeProjector())
+    agg = UPGrad()
     J = torch.tensor([[-1.0, 1.0], [2.0, 4.0]])  # torchjd's jac_to_grad doc example
     assert agg(J).tolist() == pytest.approx([0.5, 2.5], abs=1e-4)
     J = torch.tensor([[1.0, 0.0], [-0.9, 0.3]], dtype=torch.float64)  # conflicting rows
@@ -295,10 +294,9 @@ def test_scipy_projector_upgrad_matches_torchjd_example_and_removes_conflict() -
 def test_defaults_live_only_in_the_config(group: str, name: str) -> None:
     """Every setting conf/<group>/<name>.yaml holds is a required constructor argument (one
     default per number, in the config), and leaving one out names it."""
-    from swifttrack.losses._base import _LOSSES
-    from swifttrack.losses.balancers import _BALANCERS
+    from swifttrack.losses import BALANCERS, LOSSES
 
-    cls = (_LOSSES if group == "loss" else _BALANCERS)[name]
+    cls = (LOSSES if group == "loss" else BALANCERS)[name]
     params = inspect.signature(cls.__init__).parameters
     settings = _conf(group, name)
     for key in settings:

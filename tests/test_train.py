@@ -17,8 +17,8 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
 import swifttrack.config  # noqa: F401  (resolvers)
-from swifttrack.config import validate
 from swifttrack.data.bop import BopDataset
+from swifttrack.training.build import validate
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "conf")
@@ -131,6 +131,53 @@ def test_impossible_values_fail_naming_the_key(tiny_dataset, override, key):
     cfg = _cfg(tiny_dataset, override)
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):
         validate(cfg)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["balancer=cagrad", "balancer.c=-1"], "config key 'balancer.c' must be a number >= 0"),
+        (["balancer=dwa", "balancer.temperature=0"], "'balancer.temperature' must be a number > 0"),
+        (["balancer=mgda", "balancer.epsilon=-1"], "'balancer.epsilon' must be a number > 0"),
+        (["model.width=0"], "config key 'model.width' must be a number > 0, got 0"),
+        (["loss.theta=abc"], "config key 'loss.theta' must be a number in [0, 1], got 'abc'"),
+        (["+balancer.nope=1"], "balancer 'rlw': missing settings [], unknown settings ['nope']"),
+    ],
+)
+def test_constructor_checks_fail_at_start_naming_the_key(tiny_dataset, overrides, message):
+    """What a group's constructor checks (swifttrack.registry) fails before anything runs."""
+    with pytest.raises(ValueError) as info:
+        validate(_cfg(tiny_dataset, *overrides))
+    assert message in str(info.value)
+
+
+def _calls_seen(monkeypatch, owner, name: str, out_dir: Path) -> list[tuple]:
+    """Wrap ``owner.name``: each call records (the SIGTERM handler, whether the MLflow store
+    exists yet)."""
+    seen: list[tuple] = []
+    real = getattr(owner, name)
+
+    def recording(*args, **kwargs):
+        seen.append((signal.getsignal(signal.SIGTERM), (out_dir / "mlflow.db").exists()))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(owner, name, recording)
+    return seen
+
+
+def test_inputs_are_prepared_before_the_run_and_its_handler(tiny_dataset, out_dir, monkeypatch):
+    """The context caches (like the dataset and the trunk) are built before the MLflow run
+    starts, under the caller's SIGTERM handler."""
+    from swifttrack.data.pairs import ContextCache
+    from swifttrack.training.run import train
+
+    seen = _calls_seen(monkeypatch, ContextCache, "build_many", out_dir)
+    before = signal.getsignal(signal.SIGTERM)
+    train(_cfg(tiny_dataset, "trainer.max_steps=1", "evaluation.val_sets=[d10f]"))
+    assert seen == [(before, False)] * 2  # train and val, before the run
+    assert signal.getsignal(signal.SIGTERM) is before
+    _, (run,) = _runs(out_dir)
+    assert run.info.status == "FINISHED" and int(run.data.tags["train_pairs"]) > 0
 
 
 def test_negative_multifaceted_weight_fails(tiny_dataset):
@@ -413,14 +460,7 @@ def test_training_generates_a_multi_worker_dataset_before_its_run(out_dir, monke
     monkeypatch.setitem(
         synthetic.PRESETS, "tiny", lambda **kw: synthetic.SyntheticConfig.tiny(workers=2, **kw)
     )
-    seen = []
-    real_generate = synthetic.generate
-
-    def recording_generate(*args, **kwargs):
-        seen.append((signal.getsignal(signal.SIGTERM), (out_dir / "mlflow.db").exists()))
-        return real_generate(*args, **kwargs)
-
-    monkeypatch.setattr(synthetic._generate, "generate", recording_generate)
+    seen = _calls_seen(monkeypatch, synthetic._generate, "generate", out_dir)
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose("train", overrides=["debug=smoke", "evaluation.propagation=false"])
     assert cfg.data.root is None and cfg.data.preset == "tiny"

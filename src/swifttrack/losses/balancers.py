@@ -43,8 +43,8 @@ parameters get the plain gradient of ``sum_i w_i L_i`` (each head only sees its 
   ``torchjd.aggregation.GramianWeightedAggregator``. ``c >= 0`` (``conf/balancer/cagrad.yaml``).
 - ``pcgrad`` (``PCGrad``), ``mgda`` (``MGDA``), ``imtlg`` (``IMTLG``), ``alignedmtl``
   (``AlignedMTL``).
-- ``upgrad`` (``UPGrad``), ``dualproj`` (``DualProj``): with torchjd's quadprog projector
-  when qpsolvers/quadprog are installed, else :class:`ScipyDualConeProjector`.
+- ``upgrad`` (``UPGrad``), ``dualproj`` (``DualProj``): torchjd's quadprog projector
+  (the ``torchjd[quadprog-projector]`` dependency: qpsolvers and quadprog, about 3 MB).
 - ``nashmtl`` (``NashMTL``): needs cvxpy; creating it without cvxpy raises ImportError.
 """
 
@@ -55,16 +55,14 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import ClassVar
 
-import numpy as np
 import torch
-from scipy.optimize import minimize
 from torch import Tensor, nn
 from torchjd import aggregation, scalarization
 from torchjd.autojac import backward as jd_backward
 from torchjd.autojac import jac_to_grad, mtl_backward
-from torchjd.linalg import DualConeProjector
 
-from swifttrack.losses._base import check_params
+from swifttrack.losses._cagrad_scipy import ScipyCAGradWeighting, has_cvxpy
+from swifttrack.registry import Registry, SettingError, check_number, check_positive
 
 log = logging.getLogger(__name__)
 
@@ -264,9 +262,7 @@ class DWABalancer(_ScalarizerBalancer):
     def __init__(
         self, n_tasks: int, weights: Mapping[str, float] | None = None, *, temperature: float
     ) -> None:
-        if not temperature > 0:
-            raise ValueError(f"balancer.temperature must be > 0, got {temperature}")
-        self.temperature = float(temperature)
+        self.temperature = check_positive("balancer.temperature", temperature)
         super().__init__(n_tasks, weights)
 
     def _make_scalarizer(self) -> scalarization.Scalarizer:
@@ -281,112 +277,6 @@ class DWABalancer(_ScalarizerBalancer):
             w = torch.tensor([self.last_weights[k] for k in losses], dtype=values.dtype)
             return (w.to(values.device) * values).sum()
         return (self._own(losses) * values).sum()
-
-
-class ScipyCAGradWeighting(aggregation.Weighting):
-    """CAGrad's weighting (Liu et al., 2021, Algorithm 1), solved with ``scipy.optimize``.
-
-    Same mathematics as ``torchjd.aggregation.CAGradWeighting`` (which needs cvxpy): with the
-    Gramian ``G`` normalised by its trace, find ``w`` on the simplex minimising
-    ``w^T G 1/m + sqrt_phi sqrt(w^T G w)``, ``sqrt_phi = c ||g_0||``, ``g_0`` the mean
-    gradient; the weights are ``1/m + (sqrt_phi / ||g_w||) w`` (zeros on the Pareto front).
-
-    Args:
-        c: radius scale of the ball around the mean gradient, >= 0 (``c = 0``: mean).
-        norm_eps: threshold below which the gradients count as zero.
-    """
-
-    def __init__(self, c: float, norm_eps: float = 1e-4) -> None:
-        super().__init__()
-        self.c = c
-        self.norm_eps = norm_eps
-
-    def forward(self, gramian: Tensor, /) -> Tensor:
-        m = gramian.shape[0]
-        G = gramian.detach().cpu().double().numpy()
-        trace = float(np.trace(G))
-        if trace < self.norm_eps:
-            return torch.zeros(m, dtype=gramian.dtype, device=gramian.device)
-        G = G / trace
-        ones = np.full(m, 1.0 / m)
-        Gg0 = G @ ones  # (m,)
-        sqrt_phi = self.c * math.sqrt(max(float(ones @ Gg0), 0.0))
-
-        def cost(w: np.ndarray) -> float:
-            return float(w @ Gg0 + sqrt_phi * math.sqrt(max(float(w @ G @ w), 0.0) + 1e-12))
-
-        res = minimize(
-            cost,
-            ones,
-            method="SLSQP",
-            bounds=[(0.0, 1.0)] * m,
-            constraints=({"type": "eq", "fun": lambda w: np.sum(w) - 1.0},),
-        )
-        w = np.clip(res.x, 0.0, None)
-        g_w_norm = math.sqrt(max(float(w @ G @ w), 0.0))
-        # on the Pareto front (g_w ~ 0) there is no descent direction: zero weights
-        out = ones + (sqrt_phi / g_w_norm) * w if g_w_norm >= self.norm_eps else np.zeros(m)
-        return torch.from_numpy(out).to(device=gramian.device, dtype=gramian.dtype)
-
-
-class ScipyDualConeProjector(DualConeProjector):
-    """Dual-cone projection of UPGrad / DualProj solved with ``scipy.optimize`` (L-BFGS-B).
-
-    Same problem as torchjd's default ``QuadprogProjector`` (which needs qpsolvers and
-    quadprog): for each ``u``, ``min_v v^T G v`` subject to ``v >= u``, with ``G``
-    normalised by its trace and regularised by ``reg_eps I``. A bound-constrained convex
-    QP, which L-BFGS-B solves directly.
-
-    Args:
-        norm_eps: below this trace, ``G`` counts as zero.
-        reg_eps: ridge added to the normalised Gramian.
-    """
-
-    def __init__(self, norm_eps: float = 1e-4, reg_eps: float = 1e-4) -> None:
-        self.norm_eps = norm_eps
-        self.reg_eps = reg_eps
-
-    def __call__(self, U: Tensor, G: Tensor) -> Tensor:
-        Gn = G.detach().cpu().double().numpy()
-        m = Gn.shape[0]
-        trace = float(np.trace(Gn))
-        Gn = Gn / trace if trace >= self.norm_eps else np.zeros_like(Gn)
-        Gn = Gn + self.reg_eps * np.eye(m)
-        U_ = U.detach().cpu().double().numpy()
-
-        def project(u: np.ndarray) -> np.ndarray:
-            res = minimize(
-                lambda v: (float(v @ Gn @ v), 2.0 * Gn @ v),
-                np.maximum(u, 0.0) if (u >= 0).all() else u.copy(),
-                jac=True,
-                method="L-BFGS-B",
-                bounds=[(float(ui), None) for ui in u],
-                options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 500},
-            )
-            return res.x
-
-        W = np.apply_along_axis(project, -1, U_)
-        return torch.as_tensor(W, device=G.device, dtype=G.dtype)
-
-
-def _has_quadprog() -> bool:
-    from importlib.util import find_spec
-
-    return all(find_spec(n) is not None for n in ("qpsolvers", "quadprog"))
-
-
-def _projector() -> DualConeProjector | None:
-    """torchjd's default (quadprog) projector when installed, else the scipy one."""
-    return None if _has_quadprog() else ScipyDualConeProjector()
-
-
-def _has_cvxpy() -> bool:
-    try:
-        import clarabel  # noqa: F401
-        import cvxpy  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 class _AggregatorBalancer(Balancer):
@@ -432,6 +322,10 @@ class _AggregatorBalancer(Balancer):
         return self._record(losses, eff)
 
 
+CAGRAD_BACKENDS = ("auto", "cvxpy", "scipy")
+"""``cagrad``'s solvers: ``auto`` is torchjd's (cvxpy) when installed, else scipy's."""
+
+
 class CAGradBalancer(_AggregatorBalancer):
     """Conflict-Averse Gradient descent (``torchjd.aggregation.CAGrad`` or the scipy twin).
 
@@ -452,16 +346,14 @@ class CAGradBalancer(_AggregatorBalancer):
         c: float,
         backend: str = "auto",
     ) -> None:
-        if not (isinstance(c, int | float) and math.isfinite(c) and c >= 0):
-            raise ValueError(f"balancer.c must be >= 0, got {c!r}")
-        if backend not in ("auto", "cvxpy", "scipy"):
-            raise ValueError(f"balancer.backend must be auto, cvxpy or scipy, got {backend!r}")
-        self.c = float(c)
+        self.c = check_number("balancer.c", c)
+        if backend not in CAGRAD_BACKENDS:
+            raise SettingError("balancer.backend", f"one of {CAGRAD_BACKENDS}", backend, "")
         self.backend = backend
         super().__init__(n_tasks, weights)
 
     def _make_aggregator(self) -> aggregation.Aggregator:
-        use_cvxpy = self.backend == "cvxpy" or (self.backend == "auto" and _has_cvxpy())
+        use_cvxpy = self.backend == "cvxpy" or (self.backend == "auto" and has_cvxpy())
         if use_cvxpy:
             return aggregation.CAGrad(c=self.c)
         log.info("cagrad: cvxpy/clarabel not installed, solving CAGrad with scipy")
@@ -500,7 +392,7 @@ class NashMTLBalancer(_AggregatorBalancer):
         update_weights_every: int = 1,
         optim_niter: int = 20,
     ) -> None:
-        if not _has_cvxpy():
+        if not has_cvxpy():
             raise ImportError("balancer nashmtl needs cvxpy: pip install 'torchjd[nash_mtl]'")
         self._kw = {
             "max_norm": max_norm,
@@ -527,39 +419,37 @@ class MGDABalancer(_AggregatorBalancer):
         epsilon: float,
         max_iters: int = 100,
     ) -> None:
-        if not epsilon > 0:
-            raise ValueError(f"balancer.epsilon must be > 0, got {epsilon}")
-        if max_iters < 1:
-            raise ValueError(f"balancer.max_iters must be >= 1, got {max_iters}")
-        self.epsilon, self.max_iters = float(epsilon), int(max_iters)
+        self.epsilon = check_positive("balancer.epsilon", epsilon)
+        self.max_iters = int(check_number("balancer.max_iters", max_iters, 1))
         super().__init__(n_tasks, weights)
 
     def _make_aggregator(self) -> aggregation.Aggregator:
         return aggregation.MGDA(epsilon=self.epsilon, max_iters=self.max_iters)
 
 
-_BALANCERS: dict[str, type[Balancer]] = {
-    cls.name: cls
-    for cls in (
-        FixedBalancer,
-        RLWBalancer,
-        UncertaintyBalancer,
-        DWABalancer,
-        CAGradBalancer,
-        MGDABalancer,
-        NashMTLBalancer,
-        _simple("pcgrad", lambda n: aggregation.PCGrad()),
-        _simple("upgrad", lambda n: aggregation.UPGrad(projector=_projector())),
-        _simple("imtlg", lambda n: aggregation.IMTLG()),
-        _simple("dualproj", lambda n: aggregation.DualProj(projector=_projector())),
-        _simple("alignedmtl", lambda n: aggregation.AlignedMTL()),
-    )
-}
+BALANCERS: Registry[type[Balancer]] = Registry("balancer")
+"""The ``balancer`` group: ``conf/balancer/<name>.yaml`` <-> ``balancer=<name>``."""
+
+for _cls in (
+    FixedBalancer,
+    RLWBalancer,
+    UncertaintyBalancer,
+    DWABalancer,
+    CAGradBalancer,
+    MGDABalancer,
+    NashMTLBalancer,
+    _simple("pcgrad", lambda n: aggregation.PCGrad()),
+    _simple("upgrad", lambda n: aggregation.UPGrad()),
+    _simple("imtlg", lambda n: aggregation.IMTLG()),
+    _simple("dualproj", lambda n: aggregation.DualProj()),
+    _simple("alignedmtl", lambda n: aggregation.AlignedMTL()),
+):
+    BALANCERS.register(_cls.name)(_cls)
 
 
 def list_balancers() -> list[str]:
     """Names accepted by :func:`create_balancer` (``nashmtl`` needs cvxpy)."""
-    return sorted(_BALANCERS)
+    return BALANCERS.names()
 
 
 def create_balancer(
@@ -576,8 +466,4 @@ def create_balancer(
     Raises:
         ValueError: unknown name or invalid setting (named ``balancer.<key>``).
     """
-    if name not in _BALANCERS:
-        raise ValueError(f"balancer name must be one of {list_balancers()}, got {name!r}")
-    cls = _BALANCERS[name]
-    check_params("balancer", name, cls, params)
-    return cls(n_tasks, weights, **params)
+    return BALANCERS.build(name, n_tasks, weights, **params)
