@@ -148,6 +148,20 @@ def test_every_backbone_pretrains_and_loads(name):
     model.fc.load_state_dict(payload["fc"])
 
 
+@pytest.mark.parametrize("name", list_backbones())
+def test_deep_supervision_taps_the_stride_8_and_16_maps_of_every_backbone(name):
+    model = SwiftTrack(name, 64, width=0.125, fc_dim=32)
+    net = pretrain.MotionObjective(model, grid=8)
+    out, aux = net(torch.rand(3, 6, 64, 64))
+    assert out.shape == (3, 2 * 8 * 8 + 4)
+    assert {r: tuple(a.shape) for r, a in aux.items()} == {8: (3, 2, 8, 8), 16: (3, 2, 4, 4)}
+    flow = torch.randn(3, 2, 64, 64)
+    dense = pretrain.aux_targets(flow, 64, aux)
+    assert torch.allclose(dense[16] * 4.0, F.avg_pool2d(flow, 16))
+    # The taps keep nothing between passes: a second pass gives fresh maps.
+    assert not net._maps and net(torch.rand(2, 6, 64, 64))[1][8].shape == (2, 2, 8, 8)
+
+
 def _cfg(tmp_path: Path, *overrides: str):
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         return compose(

@@ -4,10 +4,11 @@ The role FlowNetS's FlyingChairs training plays in the thesis: before any tracki
 the trunk learns motion on :class:`~swifttrack.data.motion.MotionPairs` (textured shapes
 over textured backgrounds, analytic flow). A temporary linear head on the ``fc`` output
 predicts the flow on a coarse G x G grid and the central shape's motion (translation,
-rotation, scale change), L1; the head is dropped afterwards. It reads only the ``fc``
-output, so it fits every backbone whatever its feature map's size.
+rotation, scale change); 1x1-conv heads on the backbone's stride-8 and stride-16 maps
+predict the cell-averaged flow (deep supervision, as FlowNetS's multi-scale loss). All L1;
+the heads are dropped afterwards. The taps are found by shape, so every backbone fits.
 
-``backbone.init=motion`` (see :func:`prepare_init`) loads the trunk from
+``backbone.init=motion`` (see :func:`swifttrack.training.run.init_trunk`) loads the trunk from
 ``<data_dir>/pretrain/<backbone>_w<width>_s<input_size>_<hash>.pt``, the hash over every
 setting (:class:`PretrainSettings`), built on first use under a file lock (a temporary
 file renamed at the end: a killed build leaves no partial file) and shared by every run
@@ -29,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
@@ -38,7 +40,7 @@ from swifttrack.data.synthetic import _lock, _pid_alive
 log = logging.getLogger(__name__)
 
 #: Bumped whenever the objective or the training loop changes (part of the cache key).
-OBJECTIVE_VERSION = 1
+OBJECTIVE_VERSION = 2
 #: What a cached file says it is.
 FORMAT = "swifttrack-motion-pretrain"
 #: Target scales: flow and central translation in units of 4 px of a 64-px crop,
@@ -105,29 +107,82 @@ def settings_from_config(cfg: Any) -> PretrainSettings:
 
 
 class MotionObjective(nn.Module):
-    """The trunk of a SwiftTrack network plus a temporary linear motion head.
+    """The trunk of a SwiftTrack network plus temporary motion heads (dropped afterwards).
+
+    A linear head on the ``fc`` output predicts the G x G flow grid and the central shape's
+    motion. Deep supervision besides: a 1x1-conv flow head on the backbone's last feature
+    map at each stride of :data:`AUX_STRIDES` predicts the flow averaged over its cells.
+    Through the ``fc`` head alone a narrow, deep trunk (the compact widths) stays at the
+    zero prediction for thousands of steps; the short paths from the early layers to a
+    dense target end that plateau.
 
     Args:
         model: the SwiftTrack network whose ``backbone`` and ``fc`` are trained (its heads
             are not used).
-        grid: side G of the flow grid.
+        grid: side G of the flow grid of the ``fc`` head.
     """
 
     def __init__(self, model: nn.Module, grid: int) -> None:
         super().__init__()
         self.model, self.grid = model, grid
         self.head = nn.Linear(model.fc[1].out_features, 2 * grid * grid + 4)
+        taps = feature_taps(model.backbone, model.input_size, model.in_chs)
+        self._maps: dict[int, torch.Tensor] = {}
+        self.aux = nn.ModuleDict()
+        for stride, (module, chs) in taps.items():
+            self.aux[str(stride)] = nn.Conv2d(chs, 2, 1)
+            module.register_forward_hook(self._keep(stride))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 6, S, S) crop pair in [0, 1] -> (B, 2 G G + 4) scaled predictions."""
-        f = self.model.backbone(x - self.model.input_mean)  # (B, C, S/r, S/r)
-        return self.head(self.model.fc(f))  # (B, 2 G G + 4)
+    def _keep(self, stride: int):
+        def hook(_module: nn.Module, _inp: Any, out: torch.Tensor) -> None:
+            self._maps[stride] = out
+
+        return hook
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, dict[int, torch.Tensor]]:
+        """(B, 6, S, S) crop pair in [0, 1] -> the ``fc`` head's (B, 2 G G + 4) scaled
+        predictions, and per auxiliary stride r the (B, 2, S / r, S / r) scaled flow."""
+        f = self.model.backbone(x - self.model.input_mean)  # (B, C, S/R, S/R)
+        out = self.head(self.model.fc(f))  # (B, 2 G G + 4)
+        aux = {r: self.aux[str(r)](self._maps.pop(r)) for r in list(self._maps)}
+        return out, aux
+
+
+#: Strides of the backbone feature maps that get an auxiliary dense flow head.
+AUX_STRIDES: tuple[int, ...] = (8, 16)
+
+
+def feature_taps(backbone: nn.Module, S: int, in_chs: int) -> dict[int, tuple[nn.Module, int]]:
+    """Per stride r in :data:`AUX_STRIDES`, the last module (in forward order) of ``backbone``
+    whose output is an (B, C, S / r, S / r) map, and its C; found by one forward pass on
+    zeros (training mode kept off)."""
+    order: list[tuple[nn.Module, tuple[int, ...]]] = []
+    hooks = [
+        m.register_forward_hook(lambda m, _i, o: order.append((m, tuple(o.shape))))
+        for m in backbone.modules()
+        if not list(m.children())
+    ]
+    was = backbone.training
+    try:
+        backbone.eval()
+        with torch.no_grad():
+            backbone(torch.zeros(1, in_chs, S, S))
+    finally:
+        backbone.train(was)
+        for h in hooks:
+            h.remove()
+    taps: dict[int, tuple[nn.Module, int]] = {}
+    for m, shape in order:
+        for r in AUX_STRIDES:
+            if len(shape) == 4 and shape[-1] == S // r and S % r == 0:
+                taps[r] = (m, shape[1])
+    return taps
 
 
 def motion_targets(batch: dict[str, torch.Tensor], S: int) -> torch.Tensor:
-    """(B, 2 G G + 4) targets of :class:`MotionObjective` from a generator batch: the grid
-    flow and the central translation in 4-px units of a 64-px crop, the rotation (rad)
-    and log-scale change x 10."""
+    """(B, 2 G G + 4) targets of :class:`MotionObjective`'s ``fc`` head from a generator
+    batch: the grid flow and the central translation in 4-px units of a 64-px crop, the
+    rotation (rad) and log-scale change x 10."""
     unit = _PX_UNIT_AT_64 * S / 64
     central = batch["central"]  # (B, 4)
     return torch.cat(
@@ -138,6 +193,13 @@ def motion_targets(batch: dict[str, torch.Tensor], S: int) -> torch.Tensor:
         ],
         1,
     )
+
+
+def aux_targets(flow: torch.Tensor, S: int, strides: Any) -> dict[int, torch.Tensor]:
+    """Per stride r, the dense (B, 2, S, S) flow (px) averaged over r x r cells, in the
+    units of :func:`motion_targets`: (B, 2, S / r, S / r)."""
+    unit = _PX_UNIT_AT_64 * S / 64
+    return {r: F.avg_pool2d(flow, r) / unit for r in strides}
 
 
 def _bf16() -> bool:
@@ -167,20 +229,22 @@ def pretrain_trunk(s: PretrainSettings, progress: bool = True) -> dict[str, Any]
     losses, zeros = [], []
     t0 = time.perf_counter()
     for step in tqdm(range(s.steps), desc=f"pretrain {s.backbone}", disable=not progress):
-        batch = gen(s.batch_size, grid=s.grid)
+        batch = gen(s.batch_size, grid=s.grid, dense=True)
         x, target = batch["x"], motion_targets(batch, s.input_size)
         if bf16:
             x = x.contiguous(memory_format=torch.channels_last)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            pred = net(x)
-        loss = (pred.float() - target).abs().mean()
+            pred, aux = net(x)
+        dense = aux_targets(batch["flow"], s.input_size, aux)
+        fc_loss = (pred.float() - target).abs().mean()
+        loss = fc_loss + sum((a.float() - dense[r]).abs().mean() for r, a in aux.items())
         if not torch.isfinite(loss):
             raise FloatingPointError(f"motion pretraining: loss {loss.item()} at step {step}")
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         if step >= s.steps - tail:
-            losses.append(loss.item())
+            losses.append(fc_loss.item())
             zeros.append(target.abs().mean().item())
     return {
         "format": FORMAT,
