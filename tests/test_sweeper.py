@@ -548,3 +548,36 @@ def test_schema_race_retries_only_a_concurrent_create_of_the_same_schema():
     assert not schema_race(prog("42501"))  # insufficient_privilege: a real error
     assert schema_race(IntegrityError("INSERT", {}, Exception()))
     assert schema_race(OperationalError("INSERT", {}, Exception()))
+
+
+def _imported_modules(path: Path) -> set[str]:
+    """Every module named by an ``import`` / ``from ... import`` in one source file."""
+    import ast
+
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            names.add(node.module)
+    return names
+
+
+def test_plugin_and_app_depend_one_way_through_the_sweeps_api():
+    """The plugin imports swifttrack.sweeps_api and no other swifttrack module; the app never
+    imports the plugin."""
+    plugin = PROJECT_ROOT / "hydra_plugins" / "swifttrack_sweeper"
+    used = {
+        name
+        for path in plugin.glob("*.py")
+        for name in _imported_modules(path)
+        if name == "swifttrack" or name.startswith("swifttrack.")
+    }
+    assert used == {"swifttrack.sweeps_api"}
+    app = PROJECT_ROOT / "src" / "swifttrack"
+    into_plugin = {
+        str(path.relative_to(app))
+        for path in app.rglob("*.py")
+        if any(n.startswith("hydra_plugins") for n in _imported_modules(path))
+    }
+    assert into_plugin == set()
