@@ -19,92 +19,16 @@ import argparse
 import os
 import random
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import time
-import urllib.request
-import uuid
 from pathlib import Path
+
+from swifttrack.testing.services import PG_ENV, MlflowServer, fresh_db, worker_env
 
 ROOT = Path(__file__).resolve().parents[1]
 APP = ROOT / "tests" / "sweeper_app" / "app.py"
-
-
-def fresh_db(pg_url: str, prefix: str) -> str:
-    import psycopg
-    from sqlalchemy.engine import make_url
-
-    url = make_url(pg_url)
-    name = f"{prefix}_{uuid.uuid4().hex[:8]}"
-    libpq = url.set(drivername="postgresql").render_as_string(hide_password=False)
-    with psycopg.connect(libpq, autocommit=True) as conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
-    return url.set(database=name).render_as_string(hide_password=False)
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-class MlflowServer:
-    """``mlflow server`` on 127.0.0.1 with a PostgreSQL store; the password via PGPASSWORD."""
-
-    def __init__(self, db_url: str, root: Path) -> None:
-        from sqlalchemy.engine import make_url
-
-        url = make_url(db_url)
-        self.store = url.set(password=None).render_as_string(hide_password=False)
-        self.password = str(url.password)
-        self.root = root
-        self.port = free_port()
-        self.uri = f"http://127.0.0.1:{self.port}"
-        self.proc: subprocess.Popen | None = None
-
-    def start(self, timeout_s: float = 120) -> float:
-        t0 = time.monotonic()
-        log = open(self.root / "mlflow_server.log", "a")  # noqa: SIM115 - child keeps it
-        self.proc = subprocess.Popen(
-            [
-                str(Path(sys.executable).parent / "mlflow"),
-                "server",
-                "--backend-store-uri",
-                self.store,
-                "--artifacts-destination",
-                str(self.root / "artifacts"),
-                "--serve-artifacts",
-                "--host",
-                "127.0.0.1",
-                "--port",
-                str(self.port),
-                "--workers",
-                "1",
-            ],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            env=dict(os.environ, PGPASSWORD=self.password),
-            start_new_session=True,
-        )
-        while time.monotonic() - t0 < timeout_s:
-            try:
-                with urllib.request.urlopen(f"{self.uri}/health", timeout=2):
-                    return time.monotonic() - t0
-            except OSError:
-                time.sleep(0.3)
-        raise RuntimeError(f"mlflow server did not start; see {self.root / 'mlflow_server.log'}")
-
-    def stop(self) -> None:
-        if self.proc is None or self.proc.poll() is not None:
-            return
-        os.killpg(self.proc.pid, signal.SIGTERM)
-        try:
-            self.proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
 
 
 def main() -> int:
@@ -115,9 +39,9 @@ def main() -> int:
     parser.add_argument("--max-minutes", type=float, default=12.0)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    pg = os.environ.get("SWIFTTRACK_TEST_PG")
+    pg = os.environ.get(PG_ENV)
     if not pg:
-        print("SWIFTTRACK_TEST_PG is not set: scripts/pg_local.sh start && . <dir>/env")
+        print(f"{PG_ENV} is not set: scripts/pg_local.sh start && . <dir>/env")
         return 2
     rng = random.Random(args.seed)
     import optuna
@@ -134,13 +58,7 @@ def main() -> int:
     sys.stdout.reconfigure(line_buffering=True)
     print(f"work dir {work}; mlflow server up in {server.start():.1f} s at {server.uri}")
     experiment = "soak"
-    env = {k: v for k, v in os.environ.items() if k not in ("PGPASSWORD", "SWIFTTRACK_TEST_PG")}
-    env.update(
-        SWIFTTRACK_OPTUNA_STORAGE=storage,
-        MLFLOW_TRACKING_URI=server.uri,
-        MLFLOW_HTTP_REQUEST_MAX_RETRIES="2",
-        MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR="1",
-    )
+    env = worker_env(server.uri, SWIFTTRACK_OPTUNA_STORAGE=storage)
     cmd = [
         sys.executable,
         str(APP),

@@ -12,11 +12,9 @@ from __future__ import annotations
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
-import urllib.request
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -28,8 +26,9 @@ from mlflow.entities import ViewType
 from optuna.trial import TrialState
 from sqlalchemy.engine import make_url
 
+from swifttrack.testing.services import PG_ENV, MlflowServer, fresh_db, worker_env
+
 APP = Path(__file__).parent / "sweeper_app" / "app.py"
-PG_ENV = "SWIFTTRACK_TEST_PG"
 SKIP_REASON = (
     f"{PG_ENV} is not set: no PostgreSQL to test against. Start one with "
     "`scripts/pg_local.sh start && . /tmp/swifttrack-pg-$(id -un)/env` (bash .ci/run does)."
@@ -51,97 +50,21 @@ def pg_url() -> str:
     return dsn
 
 
-def _fresh_db(pg_url: str, prefix: str) -> str:
-    """Create an empty database; return its DSN (password included)."""
-    import psycopg
-
-    url = make_url(pg_url)
-    name = f"{prefix}_{uuid.uuid4().hex[:8]}"
-    libpq = url.set(drivername="postgresql").render_as_string(hide_password=False)
-    with psycopg.connect(libpq, autocommit=True) as conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
-    return url.set(database=name).render_as_string(hide_password=False)
-
-
 def _password(pg_url: str) -> str:
     password = make_url(pg_url).password
     assert password and len(password) >= 8, "the test role needs a real password"
     return str(password)
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def mlflow_server(pg_url: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     """A real ``mlflow server`` on PostgreSQL, artifacts proxied, on a free loopback port."""
-    root = tmp_path_factory.mktemp("mlflow_server")
-    url = make_url(_fresh_db(pg_url, "st_mlflow"))
-    port = _free_port()
-    env = dict(os.environ, PGPASSWORD=str(url.password))
-    env.pop("MLFLOW_TRACKING_URI", None)
-    log = open(root / "server.log", "w")  # noqa: SIM115 - closed below
-    proc = subprocess.Popen(
-        [
-            str(Path(sys.executable).parent / "mlflow"),
-            "server",
-            # No password on the command line: libpq reads PGPASSWORD.
-            "--backend-store-uri",
-            url.set(password=None).render_as_string(hide_password=False),
-            "--artifacts-destination",
-            str(root / "artifacts"),
-            "--serve-artifacts",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--workers",
-            "1",
-        ],
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        env=env,
-        start_new_session=True,
-    )
-    base = f"http://127.0.0.1:{port}"
+    server = MlflowServer(fresh_db(pg_url, "st_mlflow"), tmp_path_factory.mktemp("mlflow_server"))
+    server.start()
     try:
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                with urllib.request.urlopen(f"{base}/health", timeout=2) as resp:
-                    if resp.status == 200:
-                        break
-            except OSError:
-                pass
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise AssertionError(
-                    "mlflow server did not start:\n" + (root / "server.log").read_text()[-3000:]
-                )
-            time.sleep(0.5)
-        yield base
+        yield server.uri
     finally:
-        os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-        log.close()
-
-
-def _env(tracking_uri: str, **extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k not in ("PGPASSWORD", PG_ENV)}
-    env.update(
-        MLFLOW_TRACKING_URI=tracking_uri,
-        # A server restart is absorbed by RunLogger's retries; keep MLflow's own short.
-        MLFLOW_HTTP_REQUEST_MAX_RETRIES="2",
-        MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR="1",
-        **extra,
-    )
-    return env
+        server.stop()
 
 
 def _cmd(tmp_path: Path, storage: str, *overrides: str) -> list[str]:
@@ -206,9 +129,9 @@ def test_three_workers_share_one_postgres_study(
     """Three processes, one study on PostgreSQL (password from the environment), 9 trials."""
     from mlflow.tracking import MlflowClient
 
-    storage = _fresh_db(pg_url, "st_optuna")
+    storage = fresh_db(pg_url, "st_optuna")
     experiment = f"three_{uuid.uuid4().hex[:6]}"
-    env = _env(mlflow_server, SWIFTTRACK_OPTUNA_STORAGE=storage)
+    env = worker_env(mlflow_server, SWIFTTRACK_OPTUNA_STORAGE=storage)
     cmd = _cmd(
         tmp_path,
         "'${oc.env:SWIFTTRACK_OPTUNA_STORAGE}'",
@@ -244,7 +167,7 @@ def test_submitit_local_study_keeps_the_password_out(
     """
     from mlflow.tracking import MlflowClient
 
-    storage = _fresh_db(pg_url, "st_optuna")
+    storage = fresh_db(pg_url, "st_optuna")
     password = _password(storage)
     experiment = f"submitit_{uuid.uuid4().hex[:6]}"
     proc = subprocess.run(
@@ -262,7 +185,7 @@ def test_submitit_local_study_keeps_the_password_out(
         capture_output=True,
         text=True,
         timeout=150,
-        env=_env(mlflow_server),
+        env=worker_env(mlflow_server),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     study = optuna.load_study(study_name="toy", storage=storage)
@@ -299,9 +222,9 @@ def test_killed_worker_noticed_by_another_and_trial_rerun(
     re-runs its params, and ends the killed trial's MLflow run KILLED."""
     from mlflow.tracking import MlflowClient
 
-    storage = _fresh_db(pg_url, "st_optuna")
+    storage = fresh_db(pg_url, "st_optuna")
     experiment = f"kill_{uuid.uuid4().hex[:6]}"
-    env = _env(mlflow_server, SWIFTTRACK_OPTUNA_STORAGE=storage)
+    env = worker_env(mlflow_server, SWIFTTRACK_OPTUNA_STORAGE=storage)
     cmd = _cmd(
         tmp_path,
         "'${oc.env:SWIFTTRACK_OPTUNA_STORAGE}'",

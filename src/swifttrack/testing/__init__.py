@@ -1,0 +1,1 @@
+"""Helpers for the tests and the benchmarks that need real services (PostgreSQL, MLflow)."""
