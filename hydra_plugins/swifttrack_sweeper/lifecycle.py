@@ -46,6 +46,10 @@ _FINISHED = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)
 EndRun = Callable[[FrozenTrial, str, str], None]
 
 
+class SweepFailureRateError(RuntimeError):
+    """Too many trials of the study FAILed: the sweep stops."""
+
+
 class Tally:
     """Counts of the study's trials, as the sweeper counts them toward ``n_trials``.
 
@@ -74,6 +78,17 @@ class Tally:
         """One line: counts per state."""
         parts = [f"{s.name}={n}" for s, n in self.by_state.items() if n]
         return ", ".join(parts or ["no trials"]) + f" (stale re-queued: {self.n_stale})"
+
+
+def check_failure_rate(tally: Tally, max_failure_rate: float, study_name: str) -> None:
+    """Raise :class:`SweepFailureRateError` once FAIL / finished exceeds ``max_failure_rate``."""
+    if tally.finished and tally.failed / tally.finished > max_failure_rate:
+        raise SweepFailureRateError(
+            f"Study {study_name!r}: {tally.failed} of {tally.finished} finished "
+            f"trials FAILed ({tally.failed / tally.finished:.0%}), more than "
+            f"max_failure_rate={max_failure_rate}; see the trials' "
+            f"'{FAIL_REASON_ATTR}' user attr. {tally.summary()}"
+        )
 
 
 class HeartbeatThread:

@@ -24,31 +24,19 @@ from hydra.types import HydraContext, TaskFunction
 from hydra_plugins.swifttrack_sweeper import lifecycle, settings
 from hydra_plugins.swifttrack_sweeper import study as study_setup
 from hydra_plugins.swifttrack_sweeper.lifecycle import (  # noqa: F401 - re-exported
-    DISCARDED_ATTR,
     FAIL_REASON_ATTR,
-    HEARTBEAT_SYSTEM_ATTR,
     REQUEUED_FROM_ATTR,
     STALE_ATTR,
     HeartbeatThread,
+    SweepFailureRateError,
     Tally,
 )
-from hydra_plugins.swifttrack_sweeper.mlflow_link import (  # noqa: F401 - re-exported
-    MLFLOW_PARENT_ATTR,
-    PARENT_WAIT_S,
-    MlflowLink,
-)
-from hydra_plugins.swifttrack_sweeper.search_space import (
-    SearchSpace,
-    parse_search_space,
-)
+from hydra_plugins.swifttrack_sweeper.mlflow_link import MlflowLink
+from hydra_plugins.swifttrack_sweeper.search_space import SearchSpace, parse_search_space
 from omegaconf import DictConfig, OmegaConf
 from optuna.exceptions import UpdateFinishedTrialError
 
-from swifttrack.sweeps_api import (  # noqa: F401 - MLFLOW_RUN_ATTR re-exported
-    MLFLOW_RUN_ATTR,
-    PRUNER_ATTR,
-    instantiate_pruner,
-)
+from swifttrack.sweeps_api import PRUNER_ATTR, instantiate_pruner
 
 log = logging.getLogger(__name__)
 
@@ -56,8 +44,27 @@ log = logging.getLogger(__name__)
 Batch = list[tuple[optuna.trial.Trial, list[str]]]
 
 
-class SweepFailureRateError(RuntimeError):
-    """Too many trials of the study FAILed: the sweep stops."""
+class _Sweep:
+    """What one ``sweep()`` call works on: the study, its search space, the custom search
+    space function (or None), the storage URL the jobs open ('' if not shareable), the sweep
+    folder and the heartbeat thread. (Not a dataclass: Hydra's plugin scan executes this
+    module outside ``sys.modules``, where ``dataclasses`` cannot resolve annotations.)"""
+
+    def __init__(
+        self,
+        study: optuna.Study,
+        space: SearchSpace,
+        custom_fn: Any,
+        storage_url: str,
+        sweep_dir: Path,
+        heartbeat: HeartbeatThread,
+    ) -> None:
+        self.study = study
+        self.space = space
+        self.custom_fn = custom_fn
+        self.storage_url = storage_url
+        self.sweep_dir = sweep_dir
+        self.heartbeat = heartbeat
 
 
 class SwiftTrackOptunaSweeper(Sweeper):
@@ -207,7 +214,7 @@ class SwiftTrackOptunaSweeper(Sweeper):
         heartbeat = HeartbeatThread(study._storage, self.heartbeat_interval)
         heartbeat.start()
         try:
-            self._run(study, space, custom_fn, storage_url, sweep_dir, heartbeat)
+            self._run(_Sweep(study, space, custom_fn, storage_url, sweep_dir, heartbeat))
             self.mlflow.close_orphan_runs(study)
             # The study total is reached: close the parent run (a resume reopens it).
             self.mlflow.end_parent("FINISHED")
@@ -220,29 +227,13 @@ class SwiftTrackOptunaSweeper(Sweeper):
             study_setup.write_results(study, self.directions, sweep_dir)
         return study.get_trials()
 
-    def _check_failure_rate(self, tally: Tally) -> None:
-        if tally.finished and tally.failed / tally.finished > self.max_failure_rate:
-            raise SweepFailureRateError(
-                f"Study {self.study_name!r}: {tally.failed} of {tally.finished} finished "
-                f"trials FAILed ({tally.failed / tally.finished:.0%}), more than "
-                f"max_failure_rate={self.max_failure_rate}; see the trials' "
-                f"'{FAIL_REASON_ATTR}' user attr. {tally.summary()}"
-            )
-
-    def _run(
-        self,
-        study: optuna.Study,
-        space: SearchSpace,
-        custom_fn: Any,
-        storage_url: str,
-        sweep_dir: Path,
-        heartbeat: HeartbeatThread,
-    ) -> None:
+    def _run(self, sw: _Sweep) -> None:
         """Ask, launch and tell batches until the study total is reached."""
         while True:
-            lifecycle.fail_and_requeue_stale(study, self.grace_period, self.mlflow.end_trial_run)
-            tally = Tally(study.get_trials(deepcopy=False))
-            self._check_failure_rate(tally)
+            end_run = self.mlflow.end_trial_run
+            lifecycle.fail_and_requeue_stale(sw.study, self.grace_period, end_run)
+            tally = Tally(sw.study.get_trials(deepcopy=False))
+            lifecycle.check_failure_rate(tally, self.max_failure_rate, self.study_name)
             if tally.finished >= self.n_trials:
                 return
             slots = min(self.n_jobs, self.n_trials - tally.finished - tally.running)
@@ -250,52 +241,40 @@ class SwiftTrackOptunaSweeper(Sweeper):
                 log.debug("Remaining trials are in flight elsewhere; waiting.")
                 time.sleep(self.poll_interval)
                 continue
-            batch = self._ask_batch(
-                study, space, custom_fn, storage_url, sweep_dir, heartbeat, slots
-            )
+            batch = self._ask_batch(sw, slots)
             if not batch:
                 continue
-            self._launch_and_tell(study, batch, heartbeat)
-            self.mlflow.log_progress(study, sweep_dir)
+            self._launch_and_tell(sw, batch)
+            self.mlflow.log_progress(sw.study, sw.sweep_dir)
 
-    def _ask_batch(
-        self,
-        study: optuna.Study,
-        space: SearchSpace,
-        custom_fn: Any,
-        storage_url: str,
-        sweep_dir: Path,
-        heartbeat: HeartbeatThread,
-        slots: int,
-    ) -> Batch:
+    def _ask_batch(self, sw: _Sweep, slots: int) -> Batch:
         """Ask up to ``slots`` trials (fewer once the study total is reached elsewhere)."""
         batch: Batch = []
         for _ in range(slots):
             with warnings.catch_warnings():
                 # We run our own heartbeat thread around ask/tell, not Study.optimize.
                 warnings.filterwarnings("ignore", message="Heartbeat of storage")
-                trial = study.ask(fixed_distributions=space.distributions)
-            heartbeat.add(trial._trial_id)
-            if lifecycle.is_surplus(study, trial, self.n_trials):
-                heartbeat.remove(trial._trial_id)
-                lifecycle.discard(study, trial, "study total reached")
+                trial = sw.study.ask(fixed_distributions=sw.space.distributions)
+            sw.heartbeat.add(trial._trial_id)
+            if lifecycle.is_surplus(sw.study, trial, self.n_trials):
+                sw.heartbeat.remove(trial._trial_id)
+                lifecycle.discard(sw.study, trial, "study total reached")
                 break
-            if custom_fn is not None:
-                custom_fn(self.config, trial)
-            batch.append((trial, self._job_overrides(trial, space, storage_url, sweep_dir)))
+            if sw.custom_fn is not None:
+                sw.custom_fn(self.config, trial)
+            overrides = self._job_overrides(trial, sw.space, sw.storage_url, sw.sweep_dir)
+            batch.append((trial, overrides))
         return batch
 
-    def _launch_and_tell(
-        self, study: optuna.Study, batch: Batch, heartbeat: HeartbeatThread
-    ) -> None:
+    def _launch_and_tell(self, sw: _Sweep, batch: Batch) -> None:
         """Launch one batch of jobs and tell each trial its outcome."""
         assert self.launcher is not None
         try:
             self.validate_batch_is_legal([o for _, o in batch])
         except Exception:
             for trial, _ in batch:
-                heartbeat.remove(trial._trial_id)
-                lifecycle.discard(study, trial, "overrides do not compose")
+                sw.heartbeat.remove(trial._trial_id)
+                lifecycle.discard(sw.study, trial, "overrides do not compose")
             raise
         try:
             returns = self.launcher.launch([o for _, o in batch], initial_job_idx=self.job_idx)
@@ -305,13 +284,13 @@ class SwiftTrackOptunaSweeper(Sweeper):
         self.job_idx += len(batch)
         end_run = self.mlflow.end_trial_run
         for (trial, _), ret in zip(batch, returns, strict=True):
-            heartbeat.remove(trial._trial_id)
+            sw.heartbeat.remove(trial._trial_id)
             try:
                 if isinstance(ret, BaseException):
                     reason = f"launcher error {type(ret).__name__}: {ret}"
-                    lifecycle.fail(study, trial, reason, end_run)
+                    lifecycle.fail(sw.study, trial, reason, end_run)
                 else:
-                    lifecycle.tell(study, trial, ret, len(self.directions), end_run)
+                    lifecycle.tell(sw.study, trial, ret, len(self.directions), end_run)
             except (UpdateFinishedTrialError, ValueError) as exc:
                 # Another process judged the trial stale (missed heartbeats) and
                 # re-enqueued it; its outcome here is dropped.
