@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from _helpers import ROOT, isolated_env
 
 
 def test_bench_inference_writes_rows_for_every_mode_with_end_to_end_figures(tmp_path):
@@ -97,9 +95,7 @@ def test_bench_train_prints_every_variant_with_its_ratio_and_the_cpu_flags():
 
 @pytest.mark.slow
 def test_bench_time_to_accuracy_and_bench_strategies_print_their_tables(tiny_dataset, tmp_path):
-    env = {**os.environ, "SWIFTTRACK_OUTPUTS": str(tmp_path / "out"),
-           "SWIFTTRACK_DATA": str(tmp_path / "data")}  # fmt: skip
-    env.pop("MLFLOW_TRACKING_URI", None)
+    env = isolated_env(tmp_path, outputs="out")
     proc = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "bench_time_to_accuracy.py"), "--backbone",
          "lightflow", "--inits", "scratch", "--steps", "4", "--every", "2", "--",

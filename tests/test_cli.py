@@ -4,28 +4,21 @@ traceback."""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from _helpers import ROOT, isolated_env, run_python
+
 THETA = "Error: config key 'loss.theta' must be a number in [0, 1], got "
 
 
 def _run(tmp_path: Path, script: str, *args: str, full_error: bool = False):
-    env = {
-        **os.environ,
-        "SWIFTTRACK_OUTPUTS": str(tmp_path / "outputs"),
-        "SWIFTTRACK_DATA": str(tmp_path / "data"),
-    }
+    env = isolated_env(tmp_path)
     env.pop("HYDRA_FULL_ERROR", None)
     if full_error:
         env["HYDRA_FULL_ERROR"] = "1"
-    cmd = [sys.executable, str(ROOT / "src" / script), *args]
-    return subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    return run_python(ROOT / "src" / script, *args, cwd=tmp_path, env=env, timeout=120)
 
 
 def _lines(text: str) -> list[str]:

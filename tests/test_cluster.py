@@ -80,6 +80,24 @@ def _cmd(tmp_path: Path, storage: str, *overrides: str) -> list[str]:
     ]
 
 
+def _shared_study(
+    pg_url: str, mlflow_server: str, tmp_path: Path, tag: str, *overrides: str
+) -> tuple[str, str, dict[str, str], list[str]]:
+    """A fresh study database, an experiment ``<tag>_<hex>``, the workers' environment (the
+    storage URL in ``SWIFTTRACK_OPTUNA_STORAGE`` only) and their command line."""
+    storage = fresh_db(pg_url, "st_optuna")
+    experiment = f"{tag}_{uuid.uuid4().hex[:6]}"
+    env = worker_env(mlflow_server, SWIFTTRACK_OPTUNA_STORAGE=storage)
+    cmd = _cmd(
+        tmp_path,
+        "'${oc.env:SWIFTTRACK_OPTUNA_STORAGE}'",
+        f"hydra.sweeper.mlflow_experiment={experiment}",
+        f"mlflow_experiment={experiment}",
+        *overrides,
+    )
+    return storage, experiment, env, cmd
+
+
 def _child_runs(client, experiment: str) -> list:
     exp = client.get_experiment_by_name(experiment)
     assert exp is not None, f"no MLflow experiment {experiment!r}"
@@ -129,16 +147,8 @@ def test_three_workers_share_one_postgres_study(
     """Three processes, one study on PostgreSQL (password from the environment), 9 trials."""
     from mlflow.tracking import MlflowClient
 
-    storage = fresh_db(pg_url, "st_optuna")
-    experiment = f"three_{uuid.uuid4().hex[:6]}"
-    env = worker_env(mlflow_server, SWIFTTRACK_OPTUNA_STORAGE=storage)
-    cmd = _cmd(
-        tmp_path,
-        "'${oc.env:SWIFTTRACK_OPTUNA_STORAGE}'",
-        "hydra.sweeper.n_trials=9",
-        f"hydra.sweeper.mlflow_experiment={experiment}",
-        f"mlflow_experiment={experiment}",
-        "sleep_s=0.2",
+    storage, experiment, env, cmd = _shared_study(
+        pg_url, mlflow_server, tmp_path, "three", "hydra.sweeper.n_trials=9", "sleep_s=0.2"
     )
     procs = [
         subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
@@ -222,18 +232,10 @@ def test_killed_worker_noticed_by_another_and_trial_rerun(
     re-runs its params, and ends the killed trial's MLflow run KILLED."""
     from mlflow.tracking import MlflowClient
 
-    storage = fresh_db(pg_url, "st_optuna")
-    experiment = f"kill_{uuid.uuid4().hex[:6]}"
-    env = worker_env(mlflow_server, SWIFTTRACK_OPTUNA_STORAGE=storage)
-    cmd = _cmd(
-        tmp_path,
-        "'${oc.env:SWIFTTRACK_OPTUNA_STORAGE}'",
-        "hydra.sweeper.n_trials=4",
-        f"hydra.sweeper.mlflow_experiment={experiment}",
-        f"mlflow_experiment={experiment}",
-        "slow_on=0",
+    storage, experiment, env, cmd = _shared_study(
+        pg_url, mlflow_server, tmp_path, "kill", "hydra.sweeper.n_trials=4", "slow_on=0",
         "sleep_s=0.3",
-    )
+    )  # fmt: skip
     victim = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     other = None
     try:

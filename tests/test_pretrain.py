@@ -9,9 +9,8 @@ from pathlib import Path
 import pytest
 import torch
 import torch.nn.functional as F
-from hydra import compose, initialize_config_dir
 
-import swifttrack.config  # noqa: F401  (resolvers)
+from _helpers import compose_train, isolate
 from swifttrack.config import validate
 from swifttrack.data import motion
 from swifttrack.data.motion import MotionConfig, MotionPairs
@@ -20,7 +19,6 @@ from swifttrack.training import pretrain
 from swifttrack.training.pretrain import PretrainSettings, ensure_pretrained, load_trunk
 from swifttrack.training.run import init_trunk
 
-CONF = str(Path(__file__).resolve().parents[1] / "conf")
 TINY = PretrainSettings("flownets", 0.125, 32, 64, steps=2, batch_size=4)
 
 
@@ -149,18 +147,14 @@ def test_every_backbone_pretrains_and_loads(name):
 
 
 def _cfg(tmp_path: Path, *overrides: str):
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        return compose(
-            "train",
-            overrides=[
-                "debug=smoke",
-                "backbone=flownets",
-                f"paths.data_dir={tmp_path}",
-                "pretrain.steps=2",
-                "pretrain.batch_size=4",
-                *overrides,
-            ],
-        )
+    return compose_train(
+        "debug=smoke",
+        "backbone=flownets",
+        f"paths.data_dir={tmp_path}",
+        "pretrain.steps=2",
+        "pretrain.batch_size=4",
+        *overrides,
+    )
 
 
 def _build(cfg) -> SwiftTrack:
@@ -224,9 +218,7 @@ def test_motion_init_run_is_tagged_and_logs_its_trunk(tiny_dataset, tmp_path, mo
 
     from swifttrack.training.run import train
 
-    out = tmp_path / "outputs"
-    monkeypatch.setenv("SWIFTTRACK_OUTPUTS", str(out))
-    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    out = isolate(monkeypatch, tmp_path)
     cfg = _cfg(
         tmp_path / "data",
         f"data.root={tiny_dataset}",

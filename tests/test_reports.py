@@ -5,21 +5,17 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
-import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-import swifttrack.config  # noqa: F401  (resolvers)
+from _helpers import ROOT, TRAIN, isolated_env, run_python
+from _helpers import compose_train as _compose
 from swifttrack.config import validate
 
-ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "reports"))
 
 import _tables  # noqa: E402
@@ -79,11 +75,6 @@ ROW_SETTINGS = {
     "bb_flownets": {"backbone.name": "flownets"},
     "bb_lightflow": {"backbone.name": "lightflow"},
 }
-
-
-def _compose(*overrides: str, hydra: bool = False):
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose("train", overrides=list(overrides), return_hydra_config=hydra)
 
 
 @pytest.mark.parametrize("sweep", sorted(SHARED))
@@ -354,15 +345,9 @@ def test_markdown_table_escapes_pipes():
 def test_smoke_table_sweep_then_report(tiny_dataset, tmp_path):
     from mlflow.tracking import MlflowClient
 
-    env = {
-        **os.environ,
-        "SWIFTTRACK_OUTPUTS": str(tmp_path / "outputs"),
-        "SWIFTTRACK_DATA": str(tmp_path / "data"),
-    }
-    env.pop("MLFLOW_TRACKING_URI", None)
-    cmd = [
-        sys.executable,
-        str(ROOT / "src" / "train.py"),
+    env = isolated_env(tmp_path)
+    proc = run_python(
+        TRAIN,
         "-m",
         "sweeps=table_4_5",
         "debug=smoke",
@@ -370,29 +355,16 @@ def test_smoke_table_sweep_then_report(tiny_dataset, tmp_path):
         "evaluation.propagation=true",
         "seed=0",
         "trainer.num_threads=1",
-    ]
-    proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+        cwd=tmp_path,
+        env=env,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
 
     uri = f"sqlite:///{tmp_path / 'outputs' / 'mlflow.db'}"
     out = tmp_path / "report"
-    rc = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "reports" / "make_tables.py"),
-            "--out",
-            str(out),
-            "--tracking-uri",
-            uri,
-            "--seeds",
-            "1",
-        ],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    args = ["--out", str(out), "--tracking-uri", uri, "--seeds", "1"]
+    rc = run_python(ROOT / "reports" / "make_tables.py", *args, cwd=tmp_path, env=env, timeout=300)
     assert rc.returncode == 0, rc.stderr[-3000:]
 
     client = MlflowClient(tracking_uri=uri)

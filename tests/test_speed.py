@@ -6,27 +6,12 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
-import swifttrack.config  # noqa: F401  (resolvers)
+from _helpers import isolate
+from _helpers import smoke_cfg as _cfg
 from swifttrack.config import PRECISIONS, validate
 from swifttrack.models import list_backbones
 from swifttrack.training import speed
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _cfg(tiny_dataset: Path, *overrides: str):
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose(
-            "train",
-            overrides=[
-                "debug=smoke",
-                f"data.root={tiny_dataset}",
-                "evaluation.propagation=false",
-                *overrides,
-            ],
-        )
 
 
 def test_auto_is_the_default_and_every_backbone_size_has_a_rule(tiny_dataset):
@@ -138,8 +123,7 @@ def test_the_resolved_precision_is_logged_on_the_run(
 
     from swifttrack.training.run import train
 
-    monkeypatch.setenv("SWIFTTRACK_OUTPUTS", str(tmp_path / "outputs"))
-    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    isolate(monkeypatch, tmp_path)
     monkeypatch.setattr(speed, "native_bf16", lambda device: native)
     steps = ("trainer.max_steps=2", "trainer.val_every_steps=2")
     cfg = _cfg(tiny_dataset, "backbone=flownets", *steps)

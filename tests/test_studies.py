@@ -11,7 +11,6 @@ from pathlib import Path
 import optuna
 import pytest
 import yaml
-from hydra import compose, initialize_config_dir
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.utils import instantiate
 from hydra_plugins.swifttrack_sweeper import parse_search_space
@@ -20,12 +19,8 @@ from omegaconf import OmegaConf
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState
 
-import swifttrack.config  # noqa: F401  (resolvers)
+from _helpers import ROOT, TRAIN, compose_train, isolate, run_python
 from swifttrack.config import objective_names, validate
-
-ROOT = Path(__file__).resolve().parents[1]
-CONF = str(ROOT / "conf")
-TRAIN = ROOT / "src" / "train.py"
 
 #: study file -> (loss, objectives, directions, searched keys)
 STUDIES = {
@@ -65,15 +60,12 @@ THESIS_VALUES = {
 @pytest.fixture()
 def env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     """Outputs and data under tmp_path, no MLflow server of the developer's."""
-    monkeypatch.setenv("SWIFTTRACK_OUTPUTS", str(tmp_path / "out"))
-    monkeypatch.setenv("SWIFTTRACK_DATA", str(tmp_path / "data"))
-    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    isolate(monkeypatch, tmp_path, outputs="out")
     return dict(os.environ)
 
 
 def _compose(name: str, *overrides: str):
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        return compose("train", overrides=[f"sweeps={name}", *overrides], return_hydra_config=True)
+    return compose_train(f"sweeps={name}", *overrides, hydra=True)
 
 
 def _space(cfg):
@@ -138,23 +130,8 @@ def test_sweep_file_composes_with_the_real_config(name, env, tiny_dataset):
 @pytest.mark.parametrize("name", sorted(STUDIES))
 def test_sweep_file_selected_from_another_cwd(name, tmp_path, env):
     """``python src/train.py sweeps=NAME`` finds sweeps/ through the plugin's search path."""
-    res = subprocess.run(
-        [
-            sys.executable,
-            str(TRAIN),
-            f"sweeps={name}",
-            "--cfg",
-            "all",
-            "--resolve",
-            "-p",
-            "hydra.sweeper",
-        ],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    args = [f"sweeps={name}", "--cfg", "all", "--resolve", "-p", "hydra.sweeper"]
+    res = run_python(TRAIN, *args, cwd=tmp_path, env=env, timeout=120)
     assert res.returncode == 0, res.stderr[-3000:]
     sw = yaml.safe_load(res.stdout)  # the resolved hydra.sweeper node
     assert sw["_target_"].endswith("SwiftTrackOptunaSweeper") and sw["study_name"] == name

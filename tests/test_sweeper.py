@@ -6,7 +6,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -29,17 +28,14 @@ from omegaconf import OmegaConf
 from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
 from optuna.trial import TrialState
 
+from _helpers import clean_env as _env
+from swifttrack.testing.services import free_port as _free_port
 from swifttrack.training.trial import TrialReporter, schema_race
 
 APP = Path(__file__).parent / "sweeper_app" / "app.py"
 
 
 # ----------------------------------------------------------------------------- helpers
-
-
-def _env() -> dict[str, str]:
-    """The test's environment without an MLflow server of the developer's."""
-    return {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
 
 
 def _sweep_cmd(tmp_path: Path, *overrides: str) -> list[str]:
@@ -80,12 +76,6 @@ def _parent_run(tmp_path: Path):
 
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
     return client, client.get_run(_load(tmp_path).user_attrs["mlflow_parent_run_id"])
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 # ----------------------------------------------------------------------------- grammar

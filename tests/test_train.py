@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import os
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,34 +13,10 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
-import swifttrack.config  # noqa: F401  (resolvers)
+from _helpers import CONF, ROOT, TRAIN, isolated_env, run_python
+from _helpers import smoke_cfg as _cfg
 from swifttrack.config import validate
 from swifttrack.data.bop import BopDataset
-
-ROOT = Path(__file__).resolve().parents[1]
-CONF = str(ROOT / "conf")
-
-
-@pytest.fixture()
-def out_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    monkeypatch.setenv("SWIFTTRACK_OUTPUTS", str(tmp_path / "outputs"))
-    monkeypatch.setenv("SWIFTTRACK_DATA", str(tmp_path / "data"))
-    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
-    return tmp_path / "outputs"
-
-
-def _cfg(tiny_dataset: Path, *overrides: str):
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        cfg = compose(
-            "train",
-            overrides=[
-                "debug=smoke",
-                f"data.root={tiny_dataset}",
-                "evaluation.propagation=false",
-                *overrides,
-            ],
-        )
-    return cfg
 
 
 def _runs(out_dir: Path):
@@ -346,22 +319,17 @@ def test_nan_loss_marks_run_failed_and_keeps_its_logs(tiny_dataset, out_dir, mon
 
 @pytest.mark.slow
 def test_multirun_over_backbones_leaves_three_runs(tiny_dataset, tmp_path):
-    env = {
-        **os.environ,
-        "SWIFTTRACK_OUTPUTS": str(tmp_path / "out"),
-        "SWIFTTRACK_DATA": str(tmp_path / "data"),
-    }
-    env.pop("MLFLOW_TRACKING_URI", None)
-    cmd = [
-        sys.executable,
-        str(ROOT / "src" / "train.py"),
+    res = run_python(
+        TRAIN,
         "-m",
         "backbone=flownets,lightflow,vgg16",
         "debug=smoke",
         f"data.root={tiny_dataset}",
         "evaluation.propagation=false",
-    ]
-    res = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+        cwd=tmp_path,
+        env=isolated_env(tmp_path, outputs="out"),
+        timeout=600,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     _, runs = _runs(tmp_path / "out")
     assert sorted(r.data.tags["backbone"] for r in runs) == ["flownets", "lightflow", "vgg16"]
