@@ -77,8 +77,3 @@ def run_python(
         text=True,
         timeout=timeout,
     )
-
-
-def sqlite_uri(path: Path) -> str:
-    """The SQLAlchemy / MLflow URI of an SQLite file."""
-    return f"sqlite:///{path}"
