@@ -6,7 +6,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -29,17 +28,14 @@ from omegaconf import OmegaConf
 from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
 from optuna.trial import TrialState
 
+from _helpers import clean_env as _env
+from swifttrack.testing.services import free_port as _free_port
 from swifttrack.training.trial import TrialReporter, schema_race
 
 APP = Path(__file__).parent / "sweeper_app" / "app.py"
 
 
 # ----------------------------------------------------------------------------- helpers
-
-
-def _env() -> dict[str, str]:
-    """The test's environment without an MLflow server of the developer's."""
-    return {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
 
 
 def _sweep_cmd(tmp_path: Path, *overrides: str) -> list[str]:
@@ -80,12 +76,6 @@ def _parent_run(tmp_path: Path):
 
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
     return client, client.get_run(_load(tmp_path).user_attrs["mlflow_parent_run_id"])
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 # ----------------------------------------------------------------------------- grammar
@@ -548,3 +538,36 @@ def test_schema_race_retries_only_a_concurrent_create_of_the_same_schema():
     assert not schema_race(prog("42501"))  # insufficient_privilege: a real error
     assert schema_race(IntegrityError("INSERT", {}, Exception()))
     assert schema_race(OperationalError("INSERT", {}, Exception()))
+
+
+def _imported_modules(path: Path) -> set[str]:
+    """Every module named by an ``import`` / ``from ... import`` in one source file."""
+    import ast
+
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            names.add(node.module)
+    return names
+
+
+def test_plugin_and_app_depend_one_way_through_the_sweeps_api():
+    """The plugin imports swifttrack.sweeps_api and no other swifttrack module; the app never
+    imports the plugin."""
+    plugin = PROJECT_ROOT / "hydra_plugins" / "swifttrack_sweeper"
+    used = {
+        name
+        for path in plugin.glob("*.py")
+        for name in _imported_modules(path)
+        if name == "swifttrack" or name.startswith("swifttrack.")
+    }
+    assert used == {"swifttrack.sweeps_api"}
+    app = PROJECT_ROOT / "src" / "swifttrack"
+    into_plugin = {
+        str(path.relative_to(app))
+        for path in app.rglob("*.py")
+        if any(n.startswith("hydra_plugins") for n in _imported_modules(path))
+    }
+    assert into_plugin == set()
