@@ -1,11 +1,12 @@
 """SwiftTrack inference speed, in the layout of thesis Tables 4.12 / 4.13.
 
 For each backbone (flownets, lightflow, vgg16), input size (64, 128), preset (compact,
-full) and inference mode (eager, bf16, compile = ``export_inference``; fast = exact
-specialisation + bf16 + AOTInductor, fast_int8 = the same with int8 weights where a GEMM
-has <= 4 rows, fast_w8a8 = int8 weights and activations in every layer, calibrated on
-uniform random crops like the benchmark's inputs, fast_compile = fast through
-torch.compile, all :mod:`swifttrack.tracking.fast`): batch-1 latency (mean, median,
+full) and inference pair (``inference.backend`` x ``inference.weights``, named
+``<backend>_<weights>``: the offered :data:`swifttrack.inference.COMBINATIONS`, the
+:data:`~swifttrack.inference.DROPPED` ones that show why they were dropped, or an old mode
+name such as ``fast_w8a8``; w8a8 calibrates on uniform random crops like the benchmark's
+inputs), and ``auto`` (:mod:`swifttrack.inference.auto`, choosing for batch 1, 8 and
+``--batch``, not cached, its choice printed): batch-1 latency (mean, median,
 sd, fps), batched throughput (batch 64), and the framework's end-to-end per-frame
 cost (the decoded frame's copy into the tracker's buffer + the crops' window to float +
 one batched crop + forward + decode) for 1 and 8 objects. CPU always; a CUDA GPU when
@@ -22,10 +23,12 @@ lowest 8-object / 1-object ratio the roofline allows (8x the FLOPs, the same wei
 Targets reported against (never asserted): end-to-end 8 objects <= 2x 1 object;
 batch-1 full FlowNetS@64 <= 2.5 ms and compact <= 1.0 ms with the optimised path.
 
-    python benchmarks/bench_inference.py --quick
-    python benchmarks/bench_inference.py --modes eager,bf16,compile,fast,fast_int8 --csv out.csv
+The CPU's model and the flags ``auto`` prunes by are printed first.
 
-``fast`` packages are cached under outputs/cache/aoti (a rerun loads them: build_s small).
+    python benchmarks/bench_inference.py --quick
+    python benchmarks/bench_inference.py --modes eager_fp32,aoti_bf16,aoti_w8a8,auto --csv out.csv
+
+``aoti`` packages are cached under outputs/cache/aoti (a rerun loads them: build_s small).
 """
 
 from __future__ import annotations
@@ -42,34 +45,47 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from swifttrack.config import INFERENCE_MODES
-from swifttrack.models import (
-    SwiftTrack,
-    count_macs,
-    export_inference,
-    model_preset,
-    model_summary,
+from swifttrack.inference import (
+    ALIASES,
+    COMBINATIONS,
+    DROPPED,
+    EAGER,
+    TOLERANCE,
+    Combination,
+    build,
+    cpu_info,
+    make_predict,
     specialise,
 )
+from swifttrack.models import SwiftTrack, count_macs, model_preset, model_summary
 from swifttrack.tracking.estimators import Estimate
-from swifttrack.tracking.pipeline import make_predict
 from swifttrack.tracking.tracker import Tracker, no_motion
 
 ROOT = Path(__file__).resolve().parents[1]
 BACKBONES = ("flownets", "lightflow", "vgg16")
 SIZES = (64, 128)
 PRESETS = ("compact", "full")
-# Max abs difference to the fp32 eager outputs, relative to their max magnitude.
-TOLERANCE = {
-    "eager": 0.0, "compile": 1e-3, "bf16": 5e-2, "fast": 5e-2, "fast_int8": 5e-2,
-    "fast_w8a8": 5e-2, "fast_compile": 5e-2,
-    "cudagraphs": 1e-3,
-}  # fmt: skip
 AOTI_CACHE = ROOT / "outputs" / "cache" / "aoti"
 CALIBRATION_PAIRS = 64
 MAX_OBJECTS = 36  # end-to-end boxes of 60 x 80 px: 4 rows of 9 fit a 640 x 480 frame
-# make_predict's modes (inference.mode), the no-network framework, and CUDA graphs (GPU).
-BENCH_MODES = (*INFERENCE_MODES, "identity", "cudagraphs")
+# Besides the pairs (by label or old mode name): auto, the no-network framework, CUDA graphs.
+SPECIAL = ("auto", "identity", "cudagraphs")
+DEFAULT_MODES = ",".join([c.label for c in COMBINATIONS] + ["auto", "identity"])
+
+
+def pair_of(mode: str) -> Combination | None:
+    """The (backend, weights) pair a ``--modes`` name stands for (None: auto or special)."""
+    if mode in ALIASES:
+        return ALIASES[mode]
+    return next((c for c in (*COMBINATIONS, *DROPPED) if c.label == mode), None)
+
+
+def tolerance(mode: str) -> float:
+    """Max relative difference to eager fp32 that ``mode`` may show (eager itself: 0)."""
+    pair = pair_of(mode)
+    if pair == EAGER:
+        return 0.0
+    return TOLERANCE[pair.weights] if pair is not None else max(TOLERANCE.values())
 
 
 def _sync(device: str) -> None:
@@ -142,10 +158,11 @@ def roofline(device: str, quick: bool) -> dict[str, float]:
     return res
 
 
-def make_fn(model: SwiftTrack, mode: str, device: str):
-    """The inference callable of ``mode``: the tracker's own (``make_predict``), plus
-    ``cudagraphs`` on a GPU and ``identity`` (the identity tracker's no-op network: the
-    framework's cost without a network)."""
+def make_fn(model: SwiftTrack, mode: str, device: str, batch: int = 64):
+    """The inference callable of ``mode``: a pair (``build``, dropped ones included),
+    ``auto`` (``make_predict``, choosing for batch 1, 8 and ``batch``), ``cudagraphs`` on a
+    GPU and ``identity`` (the identity tracker's no-op network: the framework's cost
+    without a network)."""
     if mode == "identity":
         return no_motion
     if mode == "cudagraphs":
@@ -162,7 +179,14 @@ def make_fn(model: SwiftTrack, mode: str, device: str):
     def calibration() -> torch.Tensor:  # fast_w8a8: crops like the benchmark's inputs
         return torch.rand(CALIBRATION_PAIRS, 6, S, S, generator=torch.Generator().manual_seed(0))
 
-    return make_predict(model, mode, device, cache_dir=AOTI_CACHE, calibration=calibration)
+    if mode == "auto":
+        return make_predict(model, "auto", "auto", device, AOTI_CACHE, calibration=calibration,
+                            batch_sizes=(1, 8, batch))  # fmt: skip
+    pair = pair_of(mode)
+    if pair.backend != "eager" and device != "cpu":
+        raise ValueError(f"{pair.label} is the CPU path")
+    cal = calibration() if pair.weights == "w8a8" else None
+    return build(model.to(device).eval(), pair, AOTI_CACHE, calibration=cal)
 
 
 def max_diff(fn, ref, x) -> tuple[float, float]:
@@ -287,19 +311,24 @@ def bench(args) -> list[dict]:
                     torch.manual_seed(0)
                     model = SwiftTrack(backbone, S, **model_preset(preset)).eval().to(device)
                     s = model_summary(model)
-                    ref = export_inference(model, "eager")
+                    ref = build(model, EAGER)
                     x1 = torch.rand(1, 6, S, S, device=device)
                     fns, builds = {}, {}
                     for mode in modes:
                         if device == "cpu" and mode == "cudagraphs":
                             continue
-                        heavy = mode in ("compile", "cudagraphs") or mode.startswith("fast")
+                        heavy = mode not in ("identity", "eager", EAGER.label, "bf16")
                         if heavy and args.quick and (backbone, S) != ("flownets", 64):
                             continue  # --quick compiles only the thesis network
                         try:
                             t0 = time.perf_counter()
-                            fns[mode] = make_fn(model, mode, device)
+                            fns[mode] = make_fn(model, mode, device, args.batch)
                             builds[mode] = time.perf_counter() - t0
+                            if hasattr(fns[mode], "choice"):
+                                c = fns[mode].choice
+                                print(f"  {backbone}@{S} {preset} auto chose in "
+                                      f"{builds[mode]:.1f} s: {c.summary()}; rejected: "
+                                      f"{c.rejected or 'none'}", flush=True)  # fmt: skip
                         except (RuntimeError, ValueError) as err:  # e.g. fast on cuda
                             print(f"  {backbone}@{S} {preset} {mode}: unavailable ({err})")
                     # Batch 1: the modes in alternating rounds, so a slow spell of the
@@ -337,8 +366,9 @@ def bench(args) -> list[dict]:
                             "e2e_1obj_network_s": net.get(1, math.nan),
                             "e2e_8obj_network_s": net.get(8, math.nan),
                             "max_abs_diff": d_abs, "rel_diff": d_rel,
-                            "tolerance": TOLERANCE.get(mode, math.nan),
-                            "within_tol": d_rel <= TOLERANCE.get(mode, math.inf),
+                            "tolerance": tolerance(mode),
+                            "within_tol": d_rel <= tolerance(mode),
+                            "pair": getattr(fn, "choice", None) and fn.choice.summary() or mode,
                             "build_s": builds[mode], "threads": torch.get_num_threads(),
                         }  # fmt: skip
                         for n in sorted(set(e2e) - {1, 8}):  # --objects beyond 1 and 8
@@ -418,9 +448,12 @@ def print_tables(rows: list[dict]) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="few iterations; compile only FlowNetS@64")
-    p.add_argument("--modes", default="eager,bf16,compile,fast,fast_int8,identity",
-                   help=f"comma list of {', '.join(BENCH_MODES)} (identity: no network, the "
-                   "framework alone; cudagraphs: GPU only)")  # fmt: skip
+    p.add_argument("--modes", default=DEFAULT_MODES,
+                   help="comma list of pairs <backend>_<weights> (offered: "
+                   f"{', '.join(c.label for c in COMBINATIONS)}; dropped: "
+                   f"{', '.join(c.label for c in DROPPED)}), old mode names "
+                   f"({', '.join(ALIASES)}), or {', '.join(SPECIAL)} (identity: no network, "
+                   "the framework alone; cudagraphs: GPU only)")  # fmt: skip
     p.add_argument("--backbones", default=",".join(BACKBONES))
     p.add_argument("--sizes", default="64,128")
     p.add_argument("--presets", default="compact,full")
@@ -441,13 +474,17 @@ def main(argv: list[str] | None = None) -> int:
     if any(not 1 <= n <= MAX_OBJECTS for n in args.objects):
         p.error(f"--objects must be counts in 1..{MAX_OBJECTS} (the boxes that fit), "
                 f"got {args.objects}")  # fmt: skip
-    if unknown := [m for m in args.modes if m not in BENCH_MODES]:
-        p.error(f"--modes: unknown {unknown}; choose from {', '.join(BENCH_MODES)}")
+    if unknown := [m for m in args.modes if m not in SPECIAL and pair_of(m) is None]:
+        p.error(f"--modes: unknown {unknown}; see --help for the pairs and names")
     args.iters = args.iters or (30 if args.quick else 200)
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
     print(
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
         f"load average {os.getloadavg()[0]:.1f} (other processes distort CPU timings)"
+    )
+    cpu = cpu_info()
+    print(
+        f"CPU {cpu.model or 'unknown'}; flags auto uses: {', '.join(cpu.reported) or 'none read'}"
     )
     rows = bench(args)
     print_tables(rows)

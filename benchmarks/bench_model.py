@@ -28,10 +28,10 @@ from typing import Any
 
 import torch
 
+from swifttrack.inference import export_inference
 from swifttrack.models import (
     HEADS,
     SwiftTrack,
-    export_inference,
     list_backbones,
     model_preset,
     model_summary,

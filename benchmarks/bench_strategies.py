@@ -46,7 +46,8 @@ def _config(meta: dict, args: argparse.Namespace):
             cfg = compose("train", overrides=[f"input_size={meta['input_size']}"])
     cfg.evaluation.period = args.period
     cfg.evaluation.max_frames = args.max_frames
-    cfg.evaluation.inference_mode = "eager"
+    cfg.evaluation.inference_mode = None  # an old run's saved alias: replaced by the group
+    cfg.inference = {"backend": "eager", "weights": "fp32"}
     return cfg
 
 

@@ -6,6 +6,7 @@ defaults:
   - paths: default
   - data: synthetic        # used only when dataset_root is null (the cached synthetic set)
   - estimator: oracle
+  - inference: default     # backend / weights (auto); e.g. inference.backend=aoti inference.weights=w8a8
   - _self_
   - override hydra/job_logging: default
 
@@ -24,11 +25,6 @@ tracker:
   min_box_px: 4            # a box leaving the image / narrower than this is lost
   propagation: anchored   # anchored (k -> t, k = last anchor; measured best) | chained (t-1 -> t, the thesis)
   anchor_every: 10         # anchored: re-anchor on its own output every N propagated frames; null = at estimator frames only
-inference:
-  mode: eager              # eager | bf16 | compile | fast | fast_int8 | fast_w8a8 | fast_compile (README)
-  device: cpu
-  cache_dir: ${paths.aoti_dir}   # compiled packages of the fast modes, reused
-  num_threads: null        # torch intra-op threads; null = torch's default
 outputs:
   video: true              # annotated MP4 (mp4v)
   strip: true              # 8-frame strip PNG (estimator frame + 7 propagated)

@@ -15,6 +15,7 @@ defaults:
   - trainer: default
   - logger: mlflow
   - evaluation: default
+  - inference: default      # how the video evaluation runs the network (auto)
   - sweeps: null
   - debug: null
   - override hydra/job_logging: default

@@ -6,18 +6,12 @@ import pytest
 import torch
 from torch import nn
 
-import swifttrack.tracking.fast as fast_module
-from swifttrack.models import SwiftTrack, list_backbones, model_preset, specialise
-from swifttrack.models._specialise import FlattenLinear, used_taps
-from swifttrack.tracking.fast import (
-    FastInference,
-    Int8Conv,
-    Int8Linear,
-    _bucket,
-    _int8_small_gemms,
-    _w8a8,
-)
-from swifttrack.tracking.pipeline import make_predict
+import swifttrack.inference.compiled as fast_module
+from swifttrack.inference import FastInference, make_predict, specialise
+from swifttrack.inference.compiled import _bucket
+from swifttrack.inference.quantise import Int8Conv, Int8Linear, _int8_small_gemms, _w8a8
+from swifttrack.inference.specialise import FlattenLinear, used_taps
+from swifttrack.models import SwiftTrack, list_backbones, model_preset
 
 COMPACT = model_preset("compact")
 # w8a8 quantises every activation but the heads' input to 8 bits per tensor.

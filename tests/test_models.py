@@ -5,12 +5,12 @@ from __future__ import annotations
 import pytest
 import torch
 
+from swifttrack.inference import export_inference
 from swifttrack.models import (
     FlowNetSEncoder,
     FlowNetSFull,
     SwiftTrack,
     create_backbone,
-    export_inference,
     flownets_full_parameter_count,
     list_backbones,
     load_flownets_checkpoint,

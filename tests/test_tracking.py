@@ -19,6 +19,7 @@ from swifttrack import geometry as G
 from swifttrack.config import PROPAGATIONS
 from swifttrack.data.bop import BopDataset, BopFormatError
 from swifttrack.data.pairs import sample_crops
+from swifttrack.inference import CALIBRATION_PAIRS, make_predict
 from swifttrack.models import SwiftTrack
 from swifttrack.tracking import (
     BopCsvEstimator,
@@ -38,13 +39,9 @@ from swifttrack.tracking import (
     track_video,
     write_bop_results,
 )
+from swifttrack.tracking.calibration import split_calibration
 from swifttrack.tracking.curve import error_vs_frames
-from swifttrack.tracking.pipeline import (
-    CALIBRATION_PAIRS,
-    make_predict,
-    split_calibration,
-    track_and_write,
-)
+from swifttrack.tracking.pipeline import track_and_write
 from swifttrack.tracking.propagation import evaluate_videos
 from swifttrack.tracking.tracker import VideoTrack
 from swifttrack.tracking.visualize import LEGEND, LEGEND_H, strip_image, strip_labels
@@ -175,7 +172,7 @@ def test_track_cli(tiny_dataset, model_pt, tmp_path, propagation):
         sys.executable, str(ROOT / "src" / "track.py"), f"checkpoint={model_pt}",
         f"dataset_root={tiny_dataset}", f"output_dir={out}", "video.max_frames=9", "period=4",
         "video.obj_ids=[3]", f"hydra.run.dir={tmp_path / 'hydra'}", "inference.num_threads=1",
-        f"tracker.propagation={propagation}",
+        f"tracker.propagation={propagation}", "inference.backend=eager", "inference.weights=fp32",
     ]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -471,7 +468,8 @@ def test_track_config_composes(estimator, model_pt):
             "track", overrides=[f"estimator={estimator}", f"checkpoint={model_pt}", *extra]
         )
     assert cfg.estimator.name == estimator  # file name == command-line value == registry key
-    assert cfg.period == 30 and cfg.inference.mode == "eager"
+    # issue 15: auto is the new default (the one change of behaviour).
+    assert cfg.period == 30 and (cfg.inference.backend, cfg.inference.weights) == ("auto", "auto")
     OmegaConf.to_container(cfg.video, resolve=True)
 
 

@@ -14,5 +14,8 @@ trainer:
   progress: false
 evaluation:
   max_frames: 40
+inference:                 # no auto measurement in a smoke run
+  backend: eager
+  weights: fp32
 logger:
   log_checkpoint: true

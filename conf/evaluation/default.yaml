@@ -11,4 +11,4 @@ tracker:                 # as track.yaml's tracker block (README "Propagation st
 videos: null             # null = every test video; an int n = the first n; or a list of scene ids
 objects: null            # null = the object each video follows (videos.json)
 max_frames: null         # null = whole video
-inference_mode: eager    # eager | bf16 | compile | fast | fast_int8 | fast_w8a8 | fast_compile
+inference_mode: null     # deprecated alias (fast, fast_w8a8, ...): the inference group's backend / weights

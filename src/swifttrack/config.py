@@ -20,10 +20,6 @@ METRICS = ("iou", "add", "adds")
 PRECISIONS = ("auto", "fp32", "bf16")
 # trainer.compile: torch.compile of the training step; auto resolves in training.speed.
 COMPILES = ("auto", True, False)
-# inference.mode / evaluation.inference_mode: export_inference's modes + the fast path.
-INFERENCE_MODES = (
-    "eager", "bf16", "compile", "fast", "fast_int8", "fast_w8a8", "fast_compile",
-)  # fmt: skip
 # tracker.propagation / evaluation.tracker.propagation: what a propagated frame's motion is
 # relative to (swifttrack.tracking.Tracker): the previous frame's output (chained, t-1 -> t)
 # or the last estimator frame's pose (anchored, k -> t).
@@ -266,8 +262,7 @@ def validate(cfg: DictConfig) -> None:
     _check(
         isinstance(ev.period, int) and ev.period >= 1, "evaluation.period", "an int >= 1", ev.period
     )
-    mode = ev.get("inference_mode") or "eager"
-    _check(mode in INFERENCE_MODES, "evaluation.inference_mode", f"one of {INFERENCE_MODES}", mode)
+    validate_inference(cfg.get("inference"), ev.get("inference_mode"))
     propagation_settings(ev.get("tracker"), "evaluation.tracker")
     if backbone_init(cfg.backbone) == "motion":
         p = cfg.pretrain
@@ -284,3 +279,17 @@ def validate(cfg: DictConfig) -> None:
             f"a metric name such as d10f/add (one of {sorted(valid)})",
             name,
         )
+
+
+def validate_inference(node: Any, mode: str | None = None) -> None:
+    """Check the ``inference`` group's keys (and the deprecated ``evaluation.inference_mode``)
+    against the one list of each, :mod:`swifttrack.inference.settings` (imported here, not
+    at the top: the inference package sits above this module). Raises ValueError naming
+    the key."""
+    from swifttrack.inference.settings import requested
+
+    get = (node or {}).get
+    if mode:
+        requested(mode=str(mode), mode_key="evaluation.inference_mode")
+    else:
+        requested(get("backend", "eager"), get("weights", "fp32"), get("mode", None))

@@ -11,7 +11,6 @@ from swifttrack.models._registry import (
     register_backbone,
     scale_channels,
 )
-from swifttrack.models._specialise import SpecialisedSwiftTrack, specialise
 from swifttrack.models.flownets import (
     FlowNetSEncoder,
     FlowNetSFull,
@@ -20,28 +19,23 @@ from swifttrack.models.flownets import (
 )
 from swifttrack.models.lightflow import LightFlowEncoder
 from swifttrack.models.swifttrack import (
-    EXPORT_MODES,
     HEADS,
     SwiftTrack,
     count_macs,
-    export_inference,
     model_preset,
     model_summary,
 )
 from swifttrack.models.vgg16 import VGG16Features
 
 __all__ = [
-    "EXPORT_MODES",
     "HEADS",
     "FlowNetSEncoder",
     "FlowNetSFull",
     "LightFlowEncoder",
-    "SpecialisedSwiftTrack",
     "SwiftTrack",
     "VGG16Features",
     "count_macs",
     "create_backbone",
-    "export_inference",
     "flownets_full_parameter_count",
     "list_backbones",
     "load_flownets_checkpoint",
@@ -49,5 +43,4 @@ __all__ = [
     "model_summary",
     "register_backbone",
     "scale_channels",
-    "specialise",
 ]

@@ -2,15 +2,13 @@
 pair, two fully connected layers, and four heads (centre 2, size 2, translation 3,
 rotation 9) whose targets are defined in docs/DESIGN.md.
 
-Also: width/fc presets, a model summary (parameters, bytes, MACs) and an inference
-export (eager, bf16 + channels_last, torch.compile) for speed work.
+Also: width/fc presets and a model summary (parameters, bytes, MACs); how a trained
+network runs fast is :mod:`swifttrack.inference`.
 """
 
 from __future__ import annotations
 
-import copy
 import logging
-from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -236,86 +234,3 @@ def model_summary(model: SwiftTrack) -> dict[str, Any]:
         "mb": nbytes / 1e6,
         "macs": macs,
     }
-
-
-InferenceFn = Callable[[torch.Tensor], dict[str, torch.Tensor]]
-
-EXPORT_MODES: tuple[str, ...] = ("eager", "bf16", "compile")
-
-
-def export_inference(model: SwiftTrack, mode: str) -> InferenceFn:
-    """An inference callable for a trained network.
-
-    Modes:
-        ``eager``: the model itself, put in eval mode, under ``torch.no_grad``.
-        ``bf16``: the network rewritten by :func:`~swifttrack.models.specialise` (exact;
-            a backbone it cannot read is copied as is), weights in bfloat16 and
-            channels_last; the input is cast once; the head outputs are cast back to
-            float32 before the Cayley map, so ``R_delta`` is an exact float32 rotation.
-            Head outputs differ from fp32 by up to ~1.5% of their scale (bf16 has an
-            8-bit mantissa; the test allows 5%).
-        ``compile``: ``torch.compile`` (inductor) of the specialised fp32 copy, with
-            ``torch._inductor.config.freezing = True`` and ``torch.no_grad``; compiled on
-            a warm-up call at export time, so failures surface here.
-
-    Args:
-        model: the network.
-        mode: one of ``EXPORT_MODES``.
-
-    Returns:
-        ``fn(x: (B, in_chs, S, S) float32 in [0, 1]) -> dict`` as :meth:`SwiftTrack.forward`.
-
-    Raises:
-        ValueError: unknown mode.
-        RuntimeError: ``compile`` is unavailable or compilation fails.
-    """
-    if mode not in EXPORT_MODES:
-        raise ValueError(f"Unknown export mode {mode!r}; modes: {list(EXPORT_MODES)}.")
-    if mode == "eager":
-        model.eval()
-
-        def eager_fn(x: torch.Tensor) -> dict[str, torch.Tensor]:
-            with torch.no_grad():
-                return model(x)
-
-        return eager_fn
-
-    from swifttrack.models._specialise import specialise
-
-    try:  # exact (float rounding): BN folded, padding-only taps dropped
-        m: nn.Module = specialise(model)
-    except ValueError as err:  # e.g. a registered backbone with its own forward
-        log.info("export_inference: %s; using an unspecialised copy.", err)
-        m = copy.deepcopy(model).eval()
-    if mode == "bf16":
-        m = m.to(dtype=torch.bfloat16, memory_format=torch.channels_last)
-
-        def bf16_fn(x: torch.Tensor) -> dict[str, torch.Tensor]:
-            with torch.no_grad():
-                xb = x.to(dtype=torch.bfloat16, memory_format=torch.channels_last)
-                raw = m.forward_heads(xb).float()  # (B, 16)
-                return m.outputs_from_heads(raw)
-
-        return bf16_fn
-
-    # mode == "compile"
-    try:
-        import torch._inductor.config as inductor_config
-
-        compiled = torch.compile(m, backend="inductor")
-    except Exception as err:
-        raise RuntimeError(f"torch.compile (inductor) is unavailable: {err}") from err
-
-    def compiled_fn(x: torch.Tensor) -> dict[str, torch.Tensor]:
-        with torch.no_grad(), inductor_config.patch(freezing=True):
-            return compiled(x)
-
-    p = next(m.parameters())
-    example = torch.rand(1, m.in_chs, m.input_size, m.input_size, device=p.device)
-    try:
-        compiled_fn(example)
-    except Exception as err:
-        raise RuntimeError(
-            f"torch.compile (inductor) failed for {m.backbone_name!r}@{m.input_size}: {err}"
-        ) from err
-    return compiled_fn

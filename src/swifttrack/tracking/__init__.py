@@ -6,6 +6,8 @@ GDR-Net) resets boxes and poses every ``period`` frames; SwiftTrack propagates t
 between, all objects of a frame in one forward pass.
 """
 
+from swifttrack.tracking.calibration import calibration_crops, split_calibration
+from swifttrack.tracking.crops import crop_pairs, crop_window
 from swifttrack.tracking.estimators import (
     ESTIMATORS,
     BopCsvEstimator,
@@ -27,9 +29,6 @@ from swifttrack.tracking.tracker import (
     TrackState,
     VideoTrack,
     box_lost,
-    calibration_crops,
-    crop_pairs,
-    crop_window,
     frame_errors,
     no_motion,
     track_errors,
@@ -57,6 +56,7 @@ __all__ = [
     "no_motion",
     "read_bop_results",
     "resolve_checkpoint",
+    "split_calibration",
     "track_errors",
     "track_video",
     "write_bop_results",

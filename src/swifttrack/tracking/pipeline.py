@@ -9,7 +9,7 @@ import csv
 import logging
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,15 +17,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from swifttrack.data.bop import BopDataset, BopFormatError, BopScene, ObjectModel
-from swifttrack.tracking.estimators import OracleEstimator, PoseEstimator, create_estimator
+from swifttrack.data.bop import BopDataset, BopScene, ObjectModel
+from swifttrack.inference import predict_from_config
+from swifttrack.tracking.calibration import split_calibration
+from swifttrack.tracking.estimators import PoseEstimator, create_estimator
 from swifttrack.tracking.io import load_checkpoint, write_bop_results
 from swifttrack.tracking.tracker import (
     PredictFn,
     Tracker,
     TrackState,
     VideoTrack,
-    calibration_crops,
     ground_truth,
     track_errors,
     track_video,
@@ -63,110 +64,6 @@ def summarize_errors(rows: Sequence[dict]) -> dict[str, float]:
     if not rows:
         return {k: math.nan for k in ("iou", "add", "adds", "lost")}
     return {k: float(np.mean([float(r[k]) for r in rows])) for k in ("iou", "add", "adds", "lost")}
-
-
-CALIBRATION_PAIRS = 128  # fast_w8a8: crop pairs the activation ranges are observed on
-CALIBRATION_SCENES = 4  # ... shared out over the first scenes of the split
-
-
-def split_calibration(
-    root: Path, split: str, input_size: int, enlarge: float = 0.5
-) -> torch.Tensor:
-    """``fast_w8a8``'s calibration crops: :func:`calibration_crops` with the ground truth
-    (oracle) of the first ``CALIBRATION_SCENES`` scenes of ``split`` (the training split in
-    ``track.py`` and the video protocol), ``CALIBRATION_PAIRS`` in all.
-
-    The same dataset gives the same crops, so the packages compiled for a checkpoint serve
-    every video tracked with it, and no tracked video's frames are used.
-
-    Returns:
-        ``(N, 6, S, S)`` float32.
-
-    Raises:
-        BopFormatError: the split is missing or malformed (the message names the path).
-    """
-    try:
-        ds = BopDataset.open(root, split, load_points=False, max_scenes=CALIBRATION_SCENES)
-    except BopFormatError as err:
-        raise BopFormatError(
-            f"{err} fast_w8a8 calibrates on the ground truth of this split (data.train_split)."
-        ) from err
-    share = -(-CALIBRATION_PAIRS // max(len(ds.scenes), 1))
-    crops = [calibration_crops(sc, OracleEstimator(ds.models), input_size, enlarge, max_pairs=share)
-             for sc in ds.scenes]  # fmt: skip
-    return torch.cat(crops)[:CALIBRATION_PAIRS]
-
-
-def make_predict(
-    model: torch.nn.Module,
-    mode: str = "eager",
-    device: str = "cpu",
-    cache_dir: str | os.PathLike[str] | None = None,
-    warmup_batch: int = 1,
-    calibration: Callable[[], torch.Tensor] | None = None,
-) -> PredictFn:
-    """The network's inference function for the tracker.
-
-    Args:
-        model: the trained network.
-        mode: as ``inference.mode``: ``eager``, ``bf16``, ``compile``
-            (:func:`swifttrack.models.export_inference`), or, of
-            :mod:`swifttrack.tracking.fast` (CPU only), ``fast`` (AOTInductor),
-            ``fast_int8`` (the same with int8 weights in the batch-1 memory-bound layers),
-            ``fast_w8a8`` (int8 weights and activations in every layer, calibrated) or
-            ``fast_compile`` (torch.compile).
-        device: ``cpu`` or ``cuda``.
-        cache_dir: where ``fast`` keeps its compiled packages (None = a temporary folder).
-        warmup_batch: the batch ``fast`` modes compile first (the expected object count;
-            other counts compile on first use).
-        calibration: returns ``(N, 6, S, S)`` crop pairs (e.g. :func:`split_calibration`);
-            called only by ``fast_w8a8``, which needs it.
-
-    Raises:
-        ValueError: unknown mode, a ``fast`` mode on a non-CPU device, or ``fast_w8a8``
-            without calibration crops.
-    """
-    from swifttrack.config import INFERENCE_MODES
-
-    if mode not in INFERENCE_MODES:
-        raise ValueError(
-            f"config key 'inference.mode' must be one of {INFERENCE_MODES}, got {mode!r}"
-        )
-    fast = mode.startswith("fast")
-    if fast and device != "cpu":
-        raise ValueError(f"inference.mode={mode} is the CPU path, but got {device=}.")
-    model = model.to(device).eval()
-    if fast:
-        from swifttrack.tracking.fast import fast_inference
-
-        weights = {"fast_int8": "int8", "fast_w8a8": "w8a8"}.get(mode, "bf16")
-        crops = None
-        if weights == "w8a8":
-            crops = calibration() if calibration is not None else None
-            if crops is None or not len(crops):
-                raise ValueError(
-                    f"inference.mode={mode} calibrates on crop pairs, but got none "
-                    "(no calibration source, or no object of its split lies in the image)."
-                )
-        fn = fast_inference(
-            model,
-            backend="compile" if mode == "fast_compile" else "aoti",
-            cache_dir=cache_dir,
-            warmup_batch=warmup_batch,
-            weights=weights,
-            calibration=crops,
-        )
-    else:
-        from swifttrack.models import export_inference
-
-        fn = export_inference(model, mode)
-    if device == "cpu":
-        return fn
-
-    def on_device(x: torch.Tensor) -> dict[str, torch.Tensor]:
-        return fn(x.to(device, non_blocking=True))
-
-    return on_device
 
 
 @dataclass
@@ -308,18 +205,15 @@ def run_tracking(cfg: Any, out_dir: Path | None = None) -> dict[str, float]:
     obj_ids = None if v.get("obj_ids") is None else [int(o) for o in v.obj_ids]
     est_cfg = OmegaConf.to_container(cfg.estimator, resolve=True)
     estimator = create_estimator(est_cfg, scene, ds.models, obj_ids)
-    # The fast modes compile per batch bucket: warm up with frame 0's object count.
+    # The compiled pairs compile per batch bucket, and auto measures: frame 0's object count.
     first = [o for o in ground_truth(scene, 0, ds.models) if obj_ids is None or o in obj_ids]
-    predict = make_predict(
-        model,
-        str(cfg.inference.mode),
-        str(cfg.inference.device),
-        cfg.inference.get("cache_dir"),
-        warmup_batch=max(len(first), 1),
+    predict = predict_from_config(
+        model, cfg.inference,
         calibration=lambda: split_calibration(
             root, str(cfg.data.train_split), meta["input_size"], meta["enlarge"]
         ),
-    )
+        warmup_batch=max(len(first), 1),
+    )  # fmt: skip
     if out_dir is None:
         out_dir = Path(cfg.get("output_dir") or os.getcwd())
     o = cfg.outputs

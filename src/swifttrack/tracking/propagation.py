@@ -39,14 +39,11 @@ import numpy as np
 import torch
 
 from swifttrack.data.bop import BopDataset, BopScene
+from swifttrack.inference import predict_from_config
+from swifttrack.tracking.calibration import split_calibration
 from swifttrack.tracking.curve import at_frames, write_error_curve
 from swifttrack.tracking.estimators import OracleEstimator
-from swifttrack.tracking.pipeline import (
-    STRIP_FRAMES,
-    split_calibration,
-    summarize_errors,
-    write_rows_csv,
-)
+from swifttrack.tracking.pipeline import STRIP_FRAMES, summarize_errors, write_rows_csv
 from swifttrack.tracking.tracker import (
     Tracker,
     TrackState,
@@ -107,9 +104,10 @@ def evaluate_videos(
     Config read: ``cfg.evaluation.period`` (estimator period, frames), ``videos`` (null =
     every test video, an int = the first n, or a list of scene ids), ``max_frames`` (null =
     whole videos), optional ``objects`` (null = the followed object of ``videos.json``, or a
-    list of obj_ids to follow in every video), optional ``inference_mode`` (default
-    ``eager``); ``cfg.data.test_split``, ``cfg.data.enlarge``, ``cfg.input_size``;
-    ``cfg.data.train_split`` for ``fast_w8a8``'s calibration crops; optional
+    list of obj_ids to follow in every video); ``cfg.inference`` (the ``conf/inference``
+    group; absent: eager) and the deprecated alias ``evaluation.inference_mode``;
+    ``cfg.data.test_split``, ``cfg.data.enlarge``, ``cfg.input_size``;
+    ``cfg.data.train_split`` for the calibration crops of ``w8a8`` and ``auto``; optional
     ``evaluation.tracker.propagation`` / ``anchor_every`` (default ``chained``; SwiftTrack
     and the identity tracker both run it), tagged on the run as ``propagation``.
 
@@ -131,7 +129,6 @@ def evaluate_videos(
         the logged metrics.
     """
     from swifttrack.config import propagation_label, propagation_settings
-    from swifttrack.tracking.pipeline import make_predict
 
     ev = cfg.evaluation
     period = int(ev.period)
@@ -147,14 +144,13 @@ def evaluate_videos(
     scenes = _select_scenes(ds, videos)
     followed = followed_objects(Path(dataset_root), str(cfg.data.test_split), scenes)
     S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
-    cache = cfg.paths.aoti_dir if cfg.get("paths") else None
-
-    mode = str(ev.get("inference_mode") or "eager")
-    predict = make_predict(
-        model.cpu(), mode, cache_dir=cache,
+    predict = predict_from_config(
+        model.cpu(), cfg.get("inference"),
         calibration=lambda: split_calibration(
             Path(dataset_root), str(cfg.data.train_split), S, enlarge
         ),
+        batch_sizes=[len(objects)] if objects is not None else None,
+        mode=ev.get("inference_mode"), mode_key="evaluation.inference_mode",
     )  # fmt: skip
     folder = Path(out_dir) / "propagation"
     res: dict[str, float] = {}

@@ -2,16 +2,7 @@
 every ``period`` frames; SwiftTrack propagates its own output in between, every object
 of a frame in one batched forward pass.
 
-Cropping: both decoded frames (t-1, t) live in one uint8 buffer ``(2, H, W, 3)``, as
-decoded. Each step converts to float only the window of the two frames that the crops of
-its objects read (their union, plus the bilinear taps' margin, clipped to the image:
-about 94 x 124 px for one 60 x 80 px object, instead of the whole frame), and cuts all
-B crops with ONE ``grid_sample`` call whose grid is the
-:func:`swifttrack.data.pairs.sample_crops` grid with that window as the context, stacked
-as ``(B*S, S, 2)`` and shared by the two frames (a batch of 2), so no per-object copy of
-the frame is made (``sample_crops`` itself needs a context per object: an expanded frame
-there costs a 6 x H x W copy per object). Outside the image the crops are zero, as in
-training.
+Cropping: :mod:`swifttrack.tracking.crops` (one ``grid_sample`` for all objects).
 
 Propagation strategies (``propagation``, :data:`swifttrack.config.PROPAGATIONS`): what the
 network's motion is relative to.
@@ -35,114 +26,26 @@ exactly, so under either strategy it holds the estimator's pose.
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from swifttrack import geometry as G
 from swifttrack.config import PROPAGATIONS
 from swifttrack.data.bop import BopScene, ObjectModel
 from swifttrack.data.identity import followed_instances_cached
-from swifttrack.data.pairs import crop_grid as pairs_crop_grid
 from swifttrack.losses import decode_prediction
 from swifttrack.metrics import add, adi, iou
+from swifttrack.tracking.crops import crop_pairs, crop_window, frame_size
 from swifttrack.tracking.estimators import Estimate, PoseEstimator
 from swifttrack.tracking.io import PoseResult
 
 log = logging.getLogger(__name__)
 
 PredictFn = Callable[[torch.Tensor], dict[str, torch.Tensor]]
-
-
-def frame_size(frames: torch.Tensor) -> tuple[int, int]:
-    """``(H, W)`` of the two frames of :func:`crop_pairs`: ``(2, H, W, 3)`` uint8 as decoded,
-    or ``(2, 3, H, W)`` float."""
-    if frames.dtype == torch.uint8:
-        if frames.dim() != 4 or frames.shape[0] != 2 or frames.shape[-1] != 3:
-            raise ValueError(
-                f"uint8 frames must be (2, H, W, 3), but got shape {tuple(frames.shape)}."
-            )
-        return int(frames.shape[1]), int(frames.shape[2])
-    return int(frames.shape[-2]), int(frames.shape[-1])
-
-
-def crop_pairs(
-    frames: torch.Tensor, prev_slot: int, crop_cxcywh: torch.Tensor, size: int
-) -> torch.Tensor:
-    """Network inputs of all objects with one ``grid_sample`` call.
-
-    Args:
-        frames: the two frames t-1 and t (either order), either ``(2, H, W, 3)`` uint8 RGB
-            as decoded (only the window the crops read is converted to float), or
-            ``(2, 3, H, W)`` float in [0, 1].
-        prev_slot: which slot of ``frames`` holds frame t-1 (the other holds t).
-        crop_cxcywh: (B, 4) crop regions, px (the same region in both frames).
-        size: crop side S.
-
-    Returns:
-        (B, 6, S, S) float32: channels 0-2 the t-1 crop, 3-5 the t crop, in [0, 1]; zero
-        outside the image.
-    """
-    B = crop_cxcywh.shape[0]
-    if B == 0:
-        return torch.zeros(0, 6, size, size)
-    H, W = frame_size(frames)
-    if frames.dtype == torch.uint8:
-        window = crop_window(crop_cxcywh, W, H)
-        if window is None:  # every crop lies outside the image
-            return torch.zeros(B, 6, size, size)
-        x0, y0, x1, y1 = window
-        # (2, h, w, 3) -> float in one contiguous pass, seen as (2, 3, h, w) channels_last:
-        # grid_sample reads it as fast as a contiguous NCHW copy, which costs a strided pass.
-        both = torch.mul(frames[:, y0:y1, x0:x1], 1.0 / 255.0).permute(0, 3, 1, 2)
-        region = torch.tensor(
-            [0.5 * (x0 + x1), 0.5 * (y0 + y1), x1 - x0, y1 - y0], dtype=torch.float64
-        )
-    else:
-        both = frames.float()
-        region = torch.tensor([0.5 * W, 0.5 * H, W, H], dtype=torch.float64)
-    C = both.shape[1]
-    # float64 grid, cast once: the window's offset adds no rounding of its own.
-    grid = pairs_crop_grid(region, crop_cxcywh.double(), size, torch.float64).float()
-    # All B crops as one (B*S, S) grid, shared (expanded, no copy) by the two frames:
-    # grid_sample parallelises over its batch, so 2 frames keep 2 cores busy (8 objects:
-    # ~0.29 ms instead of ~0.5 ms as one 6-channel image).
-    grid = grid.reshape(1, B * size, size, 2).expand(2, -1, -1, -1)
-    out = F.grid_sample(both, grid, "bilinear", "zeros", align_corners=False)
-    out = out.reshape(2, C, B, size, size)  # (slot, C, B, S, S)
-    prev, cur = out[prev_slot], out[1 - prev_slot]  # (C, B, S, S)
-    return torch.cat([prev, cur], dim=0).transpose(0, 1).contiguous()  # (B, 2C, S, S)
-
-
-def crop_window(
-    crop_cxcywh: torch.Tensor, width: int, height: int, margin: int = 2
-) -> tuple[int, int, int, int] | None:
-    """The pixels the bilinear crops read: their union plus ``margin`` px, in the image.
-
-    Args:
-        crop_cxcywh: (B, 4) crop regions, px.
-        width, height: image size, px.
-        margin: px added on every side (bilinear taps reach 1 px beyond a crop's edge).
-
-    Returns:
-        ``(x0, y0, x1, y1)`` int px, half-open, inside the image; None if empty (every
-        crop is outside the image, so every crop pixel is zero).
-    """
-    rows = crop_cxcywh.tolist()  # B is small: Python floats beat tensor reductions here
-    lo_x = min(cx - 0.5 * w for cx, _, w, _ in rows)
-    lo_y = min(cy - 0.5 * h for _, cy, _, h in rows)
-    hi_x = max(cx + 0.5 * w for cx, _, w, _ in rows)
-    hi_y = max(cy + 0.5 * h for _, cy, _, h in rows)
-    if not all(map(math.isfinite, (lo_x, lo_y, hi_x, hi_y))):
-        return 0, 0, width, height  # let grid_sample zero the non-finite samples
-    x0, y0 = max(0, math.floor(lo_x) - margin), max(0, math.floor(lo_y) - margin)
-    x1, y1 = min(width, math.ceil(hi_x) + margin), min(height, math.ceil(hi_y) + margin)
-    return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
 
 
 def no_motion(x: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -227,7 +130,7 @@ class Tracker:
 
     Args:
         predict: the network's inference function (``(B, 6, S, S) -> outputs``), e.g.
-            from :func:`swifttrack.models.export_inference`; :func:`no_motion` for the
+            from :func:`swifttrack.inference.make_predict`; :func:`no_motion` for the
             identity tracker; None for the estimator-only baseline (hold the last
             estimate: no crop, no network).
         input_size: crop side S the network expects.
@@ -491,47 +394,6 @@ def track_video(
             on_frame(f, rgb, {t.name: out[t.name].states[-1] for t in trackers})
         slot = cur
     return out
-
-
-def calibration_crops(
-    scene: BopScene,
-    estimator: PoseEstimator,
-    input_size: int,
-    enlarge: float = 0.5,
-    period: int = 30,
-    max_pairs: int = 128,
-    min_box_px: float = 4.0,
-) -> torch.Tensor:
-    """Crop pairs to calibrate a quantised network on (``inference.mode: fast_w8a8``).
-
-    At the estimator frames ``0, period, ...`` of ``scene``, the estimator's boxes cut the
-    pair (f, f + 1) as :meth:`Tracker.step` does on the first frame after an update, under
-    every strategy (both through :meth:`Tracker.crops` and :func:`crop_pairs`).
-    No network and no ground truth are used (only what tracking reads anyway), and only the
-    input statistics matter: the quantiser observes activation ranges.
-
-    Returns:
-        ``(N, 6, S, S)`` float32 in [0, 1], ``N <= max_pairs`` (0 where no estimate is in
-        the image).
-    """
-    if max_pairs < 1:
-        raise ValueError(f"max_pairs must be >= 1, but got {max_pairs=}.")
-    probe = Tracker(None, input_size, enlarge, min_box_px, name="calibration")
-    frames = torch.zeros(2, scene.height, scene.width, 3, dtype=torch.uint8)
-    out: list[torch.Tensor] = []
-    n = 0
-    for f in sorted(update_frames(scene.num_frames - 1, period)):
-        state = probe.reset(estimator.estimate(scene, f), scene.width, scene.height)
-        active = torch.nonzero(~state.lost).flatten()[: max_pairs - n]
-        if not len(active):
-            continue
-        for slot, g in enumerate((f, f + 1)):
-            frames[slot].copy_(torch.from_numpy(np.ascontiguousarray(scene.load_rgb(g))))
-        out.append(probe.inputs(frames, 0, active)[1])
-        n += len(active)
-        if n >= max_pairs:
-            break
-    return torch.cat(out) if out else torch.zeros(0, 6, input_size, input_size)
 
 
 def tracked_poses(state: TrackState) -> dict[int, np.ndarray] | None:

@@ -1,0 +1,350 @@
+"""``auto``: the fastest correct (backend, weights) pair for this machine and checkpoint,
+per batch size that tracking uses.
+
+No fixed pair is best everywhere: bf16 wins where the CPU has AVX512-BF16 or AMX and loses
+where it is emulated, a pair that wins at batch 1 can lose at the batch of 8 objects, and
+int8 helps the full model more than the compact one. So ``auto``
+
+1. keeps the offered pairs the request allows (``inference.backend`` / ``weights``, either
+   may be fixed) that the CPU's flags do not rule out (:mod:`~swifttrack.inference.cpu`);
+2. builds each, checks it against eager fp32 on calibration crops (max abs difference of
+   the head outputs within :data:`~swifttrack.inference.settings.TOLERANCE` of their
+   scale) and rejects one that fails or does not build;
+3. times the survivors at every batch size (in alternating rounds, ``budget_s`` each),
+   eager included, and takes the fastest per batch size, so it is never slower than eager
+   where it measured; a batch runs on the pair of the smallest measured size >= it.
+
+The choice is cached as JSON in ``auto_dir``, keyed by the CPU model and flags, the torch
+version and threads, the checkpoint's content hash, the batch sizes, the request and the
+compiled code's hash: a second run reuses it without measuring.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from swifttrack.inference.cpu import CpuInfo, cpu_info, unsupported
+from swifttrack.inference.settings import EAGER, TOLERANCE, Combination, matching, parse_label
+
+log = logging.getLogger(__name__)
+
+PredictFn = Callable[[torch.Tensor], dict[str, torch.Tensor]]
+BUDGET_S = 0.3  # measurement per candidate and batch size, s
+ROUNDS = 3  # ... in this many alternating rounds
+CHECK_CROPS = 32  # calibration crops the correctness check compares on
+HEAD_KEYS = ("centre", "size", "trans", "rot_raw")
+
+
+@dataclass
+class AutoChoice:
+    """What ``auto`` chose, and why.
+
+    Attributes:
+        pairs: ``{batch size: pair}``.
+        median_ms: ``{pair label: {batch size: median ms per call}}`` of the measured pairs.
+        rel_diff: ``{pair label: relative max difference to eager}``.
+        rejected: ``{pair label: reason}`` (pruned by the CPU flags, failed to build, or
+            outside its tolerance).
+        built: the predict functions built while measuring (not cached).
+    """
+
+    pairs: dict[int, Combination]
+    median_ms: dict[str, dict[int, float]] = field(default_factory=dict)
+    rel_diff: dict[str, float] = field(default_factory=dict)
+    rejected: dict[str, str] = field(default_factory=dict)
+    built: dict[Combination, PredictFn] = field(default_factory=dict, repr=False)
+
+    def to_json(self) -> dict:
+        return {
+            "pairs": {str(b): p.label for b, p in self.pairs.items()},
+            "median_ms": {k: {str(b): v for b, v in d.items()} for k, d in self.median_ms.items()},
+            "rel_diff": self.rel_diff,
+            "rejected": self.rejected,
+        }
+
+    @classmethod
+    def from_json(cls, d: dict) -> AutoChoice:
+        return cls(
+            {int(b): parse_label(p) for b, p in d["pairs"].items()},
+            {k: {int(b): float(v) for b, v in t.items()} for k, t in d["median_ms"].items()},
+            {k: float(v) for k, v in d["rel_diff"].items()},
+            dict(d["rejected"]),
+        )
+
+    def summary(self) -> str:
+        """One line: the pair per batch size, its time and eager's."""
+        parts = []
+        for b, p in sorted(self.pairs.items()):
+            ms, eager = self.median_ms.get(p.label, {}).get(b), self.median_ms.get(EAGER.label, {})
+            parts.append(
+                f"batch {b}: {p.label}"
+                + (
+                    f" {ms:.3f} ms (eager {eager[b]:.3f} ms)"
+                    if ms is not None and b in eager
+                    else ""
+                )
+            )
+        return "; ".join(parts)
+
+
+def candidates(
+    backend: str, weights: str, flags: frozenset[str], calibrated: bool
+) -> tuple[list[Combination], dict[str, str]]:
+    """The pairs worth measuring for a request, and the reasons the others were pruned.
+
+    Eager fp32 is always among them (the reference, and the fallback)."""
+    kept, pruned = [EAGER], {}
+    for pair in matching(backend, weights):
+        why = unsupported(pair, flags) if flags else None
+        if pair.weights == "w8a8" and not calibrated:
+            why = "no calibration crops"
+        if why:
+            pruned[pair.label] = why
+        elif pair != EAGER:
+            kept.append(pair)
+    return kept, pruned
+
+
+def choose(
+    median_s: dict[Combination, dict[int, float]], batch_sizes: Sequence[int]
+) -> dict[int, Combination]:
+    """The fastest measured pair per batch size (eager where nothing beat it).
+
+    Args:
+        median_s: ``{pair: {batch size: median s per call}}`` of the correct pairs; eager's
+            must be there.
+    """
+    res = {}
+    for b in batch_sizes:
+        timed = {p: t[b] for p, t in median_s.items() if b in t and math.isfinite(t[b])}
+        res[b] = min(timed, key=lambda p: (timed[p], p != EAGER)) if timed else EAGER
+    return res
+
+
+def rel_diff(fn: PredictFn, ref: dict[str, torch.Tensor], x: torch.Tensor) -> float:
+    """Max abs difference of ``fn(x)``'s head outputs to ``ref``'s, over their max magnitude
+    (NaN-safe: a NaN output gives inf)."""
+    with torch.no_grad():
+        out = fn(x)
+    a = torch.cat([out[k].float() for k in HEAD_KEYS], 1)
+    b = torch.cat([ref[k].float() for k in HEAD_KEYS], 1)
+    d = float((a - b).abs().max()) if len(a) else 0.0
+    return d / max(float(b.abs().max()), 1e-12) if math.isfinite(d) else math.inf
+
+
+def time_call(fn: PredictFn, x: torch.Tensor, budget_s: float) -> list[float]:
+    """Per-call wall times, s: one warm-up call, then calls until ``budget_s`` (at least 3)."""
+    fn(x)
+    times: list[float] = []
+    start = time.perf_counter()
+    while len(times) < 3 or time.perf_counter() - start < budget_s:
+        t0 = time.perf_counter()
+        fn(x)
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def measure(
+    fns: dict[Combination, PredictFn], inputs: dict[int, torch.Tensor], budget_s: float
+) -> dict[Combination, dict[int, float]]:
+    """Median s per call of every pair at every batch size, in ``ROUNDS`` alternating rounds
+    (a slow spell of the machine reaches every pair alike)."""
+    times: dict[Combination, dict[int, list[float]]] = {p: {b: [] for b in inputs} for p in fns}
+    for _ in range(ROUNDS):
+        for b, x in inputs.items():
+            for p, fn in fns.items():
+                times[p][b] += time_call(fn, x, budget_s / ROUNDS)
+    return {p: {b: statistics.median(ts) for b, ts in d.items()} for p, d in times.items()}
+
+
+def checkpoint_hash(model: torch.nn.Module) -> str:
+    """sha256 over the architecture and every parameter / buffer's bytes (16 hex digits)."""
+    from swifttrack.inference.compiled import _weights_hash
+
+    return _weights_hash(model)
+
+
+def cache_key(
+    model: torch.nn.Module, batch_sizes: Sequence[int], request: tuple[str, str],
+    cpu: CpuInfo,
+) -> dict:  # fmt: skip
+    """What a cached choice depends on (the JSON file is named by its hash)."""
+    from swifttrack.inference.compiled import CODE_HASH
+
+    return {
+        "cpu": cpu.model,
+        "flags": hashlib.sha256(" ".join(sorted(cpu.flags)).encode()).hexdigest()[:16],
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "checkpoint": checkpoint_hash(model),
+        "batch_sizes": sorted(set(int(b) for b in batch_sizes)),
+        "request": list(request),
+        "code": CODE_HASH,
+    }
+
+
+def _cache_path(auto_dir: Path, key: dict) -> Path:
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    return Path(auto_dir) / f"auto_{digest}.json"
+
+
+def load_choice(auto_dir: Path | None, key: dict) -> AutoChoice | None:
+    """The cached choice for ``key``, or None (absent, unreadable or of another key)."""
+    if auto_dir is None:
+        return None
+    path = _cache_path(auto_dir, key)
+    try:
+        d = json.loads(path.read_text())
+        if d.get("key") == key:
+            return AutoChoice.from_json(d["choice"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        if path.exists():
+            log.warning("auto: ignoring the unreadable cache %s (%s)", path, err)
+    return None
+
+
+def save_choice(auto_dir: Path | None, key: dict, choice: AutoChoice) -> Path | None:
+    """Write the choice atomically (a concurrent process reads all or nothing)."""
+    if auto_dir is None:
+        return None
+    path = _cache_path(auto_dir, key)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps({"key": key, "choice": choice.to_json()}, indent=1))
+    os.replace(tmp, path)
+    return path
+
+
+def _checked(
+    pairs: list[Combination], build: Callable[[Combination, int], PredictFn],
+    crops: torch.Tensor, choice: AutoChoice,
+) -> dict[Combination, PredictFn]:  # fmt: skip
+    """Build every pair and keep those whose outputs match eager's on ``crops``."""
+    fns = {EAGER: build(EAGER, 1)}
+    with torch.no_grad():
+        ref = fns[EAGER](crops)
+    for pair in pairs:
+        if pair == EAGER:
+            continue
+        try:
+            fn = build(pair, 1)
+        except (RuntimeError, ValueError) as err:
+            choice.rejected[pair.label] = f"failed to build: {err}"
+            continue
+        d = choice.rel_diff[pair.label] = rel_diff(fn, ref, crops)
+        if d <= TOLERANCE[pair.weights]:
+            fns[pair] = fn
+        else:
+            choice.rejected[pair.label] = (
+                f"outputs {d:.1e} from eager > {TOLERANCE[pair.weights]:g}"
+            )
+    return fns
+
+
+def select(
+    backend: str, weights: str, batch_sizes: Sequence[int],
+    build: Callable[[Combination, int], PredictFn], crops: torch.Tensor | None,
+    shape: tuple[int, int], flags: frozenset[str], budget_s: float = BUDGET_S,
+    timer: Callable[..., dict[Combination, dict[int, float]]] = measure,
+) -> AutoChoice:  # fmt: skip
+    """Measure and choose (steps 1 to 3 of the module docstring).
+
+    Args:
+        backend, weights: the request (a name or ``auto`` each).
+        batch_sizes: the batch sizes to choose for.
+        build: ``build(pair, warmup_batch) -> predict`` (raises RuntimeError / ValueError
+            where the pair cannot be built).
+        crops: ``(N, C, S, S)`` calibration crops (None: w8a8 is pruned and the check runs
+            on uniform random crops).
+        shape: the network's ``(in_chs, S)``.
+        flags: the CPU's flags (empty: nothing is pruned by them).
+        timer: ``timer(fns, inputs, budget_s) -> {pair: {batch: median s}}`` (tests inject
+            timings here).
+    """
+    C, S = shape
+    pairs, pruned = candidates(backend, weights, flags, crops is not None and len(crops) > 0)
+    choice = AutoChoice({}, rejected=dict(pruned))
+    if crops is None or not len(crops):
+        crops = torch.rand(CHECK_CROPS, C, S, S, generator=torch.Generator().manual_seed(0))
+    fns = _checked(pairs, build, crops[:CHECK_CROPS], choice)
+    g = torch.Generator().manual_seed(1)
+    inputs = {
+        b: crops[torch.randint(len(crops), (b,), generator=g)] for b in sorted(set(batch_sizes))
+    }
+    median_s = (
+        timer(fns, inputs, budget_s) if len(fns) > 1 else {EAGER: {b: math.nan for b in inputs}}
+    )
+    choice.median_ms = {p.label: {b: 1e3 * t for b, t in d.items()} for p, d in median_s.items()}
+    choice.pairs = choose(median_s, sorted(inputs))
+    choice.built = {p: fn for p, fn in fns.items() if p in choice.pairs.values()}
+    return choice
+
+
+class AutoInference:
+    """The predict function of a choice: a batch runs on the pair chosen for the smallest
+    measured batch size >= it (the largest for bigger batches).
+
+    Attributes:
+        choice: the :class:`AutoChoice`.
+    """
+
+    def __init__(self, choice: AutoChoice, build: Callable[[Combination, int], PredictFn]) -> None:
+        self.choice = choice
+        self.sizes = sorted(choice.pairs)
+        built = dict(choice.built)
+        self._fns: dict[int, PredictFn] = {}
+        for b in self.sizes:
+            pair = choice.pairs[b]
+            if pair not in built:
+                built[pair] = build(pair, b)
+            self._fns[b] = built[pair]
+
+    def __call__(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        n = x.shape[0]
+        b = next((s for s in self.sizes if s >= n), self.sizes[-1])
+        return self._fns[b](x)
+
+
+def auto_inference(
+    model: torch.nn.Module, backend: str, weights: str, batch_sizes: Sequence[int],
+    build: Callable[[Combination, int], PredictFn],
+    calibration: Callable[[], torch.Tensor | None], auto_dir: str | os.PathLike[str] | None,
+    budget_s: float = BUDGET_S, timer: Callable[..., dict] = measure,
+) -> AutoInference:  # fmt: skip
+    """``auto``: the cached choice for this machine and checkpoint, or a new one (measured,
+    logged and cached); see the module docstring.
+
+    Args:
+        calibration: returns the calibration crops (or None); called only to measure.
+        budget_s, timer: as :func:`select`.
+    """
+    cpu = cpu_info()
+    key = cache_key(model, batch_sizes, (backend, weights), cpu)
+    choice = load_choice(auto_dir, key)
+    flags = ", ".join(cpu.reported) or "unknown"
+    if choice is not None:
+        log.info("auto: cached choice (%s; CPU flags %s): %s", auto_dir, flags, choice.summary())
+    else:
+        t0 = time.perf_counter()
+        shape = (model.in_chs, model.input_size)
+        choice = select(
+            backend, weights, batch_sizes, build, calibration(), shape, cpu.flags, budget_s, timer
+        )
+        path = save_choice(auto_dir, key, choice)
+        log.info(
+            "auto: chose in %.1f s on %s (CPU flags %s): %s; rejected: %s; cached in %s",
+            time.perf_counter() - t0, cpu.model or "an unknown CPU", flags, choice.summary(),
+            "; ".join(f"{k} ({v})" for k, v in choice.rejected.items()) or "none", path,
+        )  # fmt: skip
+    return AutoInference(choice, build)
