@@ -44,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _inference_timing import bounds, interleaved, time_calls
 
 from swifttrack.inference import (
     ALIASES,
@@ -55,9 +56,8 @@ from swifttrack.inference import (
     build,
     cpu_info,
     make_predict,
-    specialise,
 )
-from swifttrack.models import SwiftTrack, count_macs, model_preset, model_summary
+from swifttrack.models import SwiftTrack, model_preset, model_summary
 from swifttrack.tracking.estimators import Estimate
 from swifttrack.tracking.tracker import Tracker, no_motion
 
@@ -86,76 +86,6 @@ def tolerance(mode: str) -> float:
     if pair == EAGER:
         return 0.0
     return TOLERANCE[pair.weights] if pair is not None else max(TOLERANCE.values())
-
-
-def _sync(device: str) -> None:
-    if device == "cuda":
-        torch.cuda.synchronize()
-
-
-def time_calls(fn, warmup: int, iters: int, device: str = "cpu", budget_s: float = 5.0, setup=None):
-    """Per-call wall times, s (stops early after ``budget_s``, at least 3 calls);
-    ``setup()``, if given, runs untimed before every call, warm-up ones included."""
-    for _ in range(warmup):
-        if setup is not None:
-            setup()
-        fn()
-    _sync(device)
-    times = []
-    start = time.perf_counter()
-    for _ in range(iters):
-        if setup is not None:
-            setup()
-        t0 = time.perf_counter()
-        fn()
-        _sync(device)
-        times.append(time.perf_counter() - t0)
-        if len(times) >= 3 and time.perf_counter() - start > budget_s:
-            break
-    return times
-
-
-def interleaved(fns: dict, iters: int, device: str = "cpu", rounds: int = 5) -> dict:
-    """Per-call wall times, s, of several callables timed in alternating rounds.
-
-    Each round times every callable for ``iters / rounds`` calls (at least 10) after 3
-    warm-up calls, so machine drift between rounds reaches all of them alike.
-    """
-    times: dict = {k: [] for k in fns}
-    per_round = max(iters // rounds, 10)
-    for _ in range(rounds):
-        for k, fn in fns.items():
-            times[k] += time_calls(fn, 3, per_round, device, budget_s=2.0)
-    return times
-
-
-def roofline(device: str, quick: bool) -> dict[str, float]:
-    """Peak matmul FLOP/s (fp32, bf16; on CPU also int8: oneDNN's u8 x s8 GEMM, the kernel of
-    ``fast_w8a8``) and memory read bandwidth (B/s) of ``device``."""
-    n = 2048
-    res = {}
-    for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
-        a = torch.randn(n, n, device=device, dtype=dtype)
-        b = torch.randn(n, n, device=device, dtype=dtype)
-        ts = time_calls(lambda a=a, b=b: a @ b, 2, 5 if quick else 20, device, 3.0)
-        res[f"peak_{name}_flops"] = 2 * n**3 / min(ts)
-    if device == "cpu":
-        x = torch.randint(0, 256, (n, n), dtype=torch.uint8)
-        w = torch.ops.onednn.qlinear_prepack(
-            torch.randint(-127, 128, (n, n), dtype=torch.int8), [n, n]
-        )
-        ws, wz = torch.ones(n), torch.zeros(n, dtype=torch.int64)
-        qlinear = torch.ops.onednn.qlinear_pointwise
-
-        def int8_mm():
-            return qlinear(x, 1.0, 128, w, ws, wz, None, 1.0, 0, torch.float32, "none", [], "")
-
-        res["peak_int8_flops"] = 2 * n**3 / min(time_calls(int8_mm, 2, 5 if quick else 20))
-    numel = (64 if quick else 256) * 2**20 // 4  # fp32 elements (64 / 256 MiB)
-    x = torch.rand(numel, device=device)
-    ts = time_calls(lambda: x.sum(), 2, 5 if quick else 20, device, 3.0)
-    res["bandwidth_Bps"] = x.numel() * 4 / min(ts)
-    return res
 
 
 def make_fn(model: SwiftTrack, mode: str, device: str, batch: int = 64):
@@ -261,47 +191,109 @@ def end_to_end(
     return times
 
 
+def build_fns(model, modes, device: str, args, name: str) -> tuple[dict, dict]:
+    """``{mode: fn}`` and ``{mode: build s}`` of the modes that build here (--quick compiles
+    only FlowNetS@64); prints auto's choice."""
+    fns, builds = {}, {}
+    thesis = (model.backbone_name, model.input_size) == ("flownets", 64)
+    for mode in modes:
+        if device == "cpu" and mode == "cudagraphs":
+            continue
+        heavy = mode not in ("identity", "eager", EAGER.label, "bf16", "eager_bf16")
+        if heavy and args.quick and not thesis:
+            continue
+        try:
+            t0 = time.perf_counter()
+            fns[mode] = make_fn(model, mode, device, args.batch)
+            builds[mode] = time.perf_counter() - t0
+        except (RuntimeError, ValueError) as err:  # e.g. aoti on cuda
+            print(f"  {name} {mode}: unavailable ({err})")
+            continue
+        if hasattr(fns[mode], "choice"):
+            c = fns[mode].choice
+            print(f"  {name} auto chose in {builds[mode]:.1f} s: {c.summary()}; rejected: "
+                  f"{c.rejected or 'none'}", flush=True)  # fmt: skip
+    return fns, builds
+
+
+def end_to_end_row(fn, S: int, args) -> dict:
+    """The end-to-end columns (FlowNetS@64 on the CPU): per-frame medians and means, s."""
+    inside: dict[int, list[float]] = {}
+    timed = end_to_end(fn, S, args.iters, sorted({1, 8, *args.objects}), network=inside)
+    row = {}
+    for n, ts in timed.items():
+        row[f"e2e_{n}obj_s"] = statistics.median(ts)
+        row[f"e2e_{n}obj_network_s"] = statistics.median(inside[n])
+        if n in (1, 8):
+            row[f"e2e_{n}obj_mean_s"] = statistics.mean(ts)
+    row["e2e_ratio"] = row["e2e_8obj_s"] / row["e2e_1obj_s"]
+    return row
+
+
+def print_row(row: dict, name: str) -> None:
+    """One mode's line."""
+    e2e = "e2e_1obj_s" in row and not math.isnan(row["e2e_1obj_s"])
+    print(
+        f"  {name} {row['mode']:12s} {row['mean_s'] * 1e3:8.3f} ms (median "
+        f"{row['median_s'] * 1e3:.3f}, sd {row['sd_s'] * 1e3:.3f})  {row['fps']:7.1f} fps  "
+        f"b{row['batch']} {row['batch_fps']:8.1f}/s  "
+        + (
+            f"e2e 1 obj {row['e2e_1obj_s'] * 1e3:.2f} ms, 8 obj {row['e2e_8obj_s'] * 1e3:.2f} ms "
+            f"(x{row['e2e_ratio']:.2f}; network in the loop "
+            f"{row['e2e_1obj_network_s'] * 1e3:.2f} / {row['e2e_8obj_network_s'] * 1e3:.2f} ms)  "
+            if e2e
+            else ""
+        )
+        + (
+            "(no network)"
+            if row["mode"] == "identity"
+            else f"maxdiff {row['max_abs_diff']:.2e} (rel {row['rel_diff']:.1e} "
+            f"{'<=' if row['within_tol'] else '>'} {row['tolerance']:g})"
+        ),
+        flush=True,
+    )
+
+
+def bench_model(model, preset: str, modes, device: str, args) -> list[dict]:
+    """Every mode of one network: batch 1 (the modes in alternating rounds, so a slow spell
+    of the machine hits them alike), batch ``args.batch`` and, for FlowNetS@64 on the CPU,
+    the end-to-end frames."""
+    S = model.input_size
+    name = f"{model.backbone_name:9s}@{S:<3d} {preset:7s}"
+    s, ref, x1 = model_summary(model), build(model, EAGER), torch.rand(1, 6, S, S, device=device)
+    fns, builds = build_fns(model, modes, device, args, name)
+    batch1 = interleaved({m: (lambda fn=fn: fn(x1)) for m, fn in fns.items()}, args.iters, device)
+    rows = []
+    for mode, fn in fns.items():
+        d_abs, d_rel = (math.nan, math.nan) if mode == "identity" else max_diff(fn, ref, x1)
+        ts, xb = batch1[mode], torch.rand(args.batch, 6, S, S, device=device)
+        tb = time_calls(lambda fn=fn, xb=xb: fn(xb), 1, 3 if args.quick else 10, device, 5.0)
+        mean = statistics.mean(ts)
+        row = {
+            "device": device, "kind": "model", "backbone": model.backbone_name,
+            "input_size": S, "preset": preset, "mode": mode,
+            "params_M": s["params"] / 1e6, "gmacs": s["macs"] / 1e9,
+            "mean_s": mean, "median_s": statistics.median(ts),
+            "sd_s": statistics.stdev(ts) if len(ts) > 1 else math.nan, "fps": 1 / mean,
+            "batch": args.batch, "batch_fps": args.batch / statistics.median(tb),
+            "e2e_1obj_s": math.nan, "e2e_8obj_s": math.nan, "e2e_ratio": math.nan,
+            "max_abs_diff": d_abs, "rel_diff": d_rel, "tolerance": tolerance(mode),
+            "within_tol": d_rel <= tolerance(mode),
+            "pair": fn.choice.summary() if hasattr(fn, "choice") else mode,
+            "build_s": builds[mode], "threads": torch.get_num_threads(),
+        }  # fmt: skip
+        if (model.backbone_name, S, device) == ("flownets", 64, "cpu"):
+            row.update(end_to_end_row(fn, S, args))
+        rows.append(row)
+        print_row(row, name)
+    return rows
+
+
 def bench(args) -> list[dict]:
     rows = []
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() and not args.cpu_only else [])
     for device in devices:
-        roof = roofline(device, args.quick)
-        int8 = roof.get("peak_int8_flops")
-        print(
-            f"[{device}] roofline: fp32 {roof['peak_fp32_flops'] / 1e9:.1f} GFLOP/s, "
-            f"bf16 {roof['peak_bf16_flops'] / 1e9:.1f} GFLOP/s, "
-            + (f"int8 {int8 / 1e9:.1f} GOP/s, " if int8 else "")
-            + f"read {roof['bandwidth_Bps'] / 1e9:.1f} GB/s"
-        )
-        for preset in ("full", "compact"):
-            m = SwiftTrack("flownets", 64, **model_preset(preset))
-            s = model_summary(m)
-            spec = specialise(m)
-            n_spec = sum(p.numel() for p in spec.parameters())
-            macs_spec = count_macs(spec.forward_heads, torch.rand(1, 6, 64, 64))
-            kinds = [
-                ("fp32", s["params"], s["macs"], 4, roof["peak_fp32_flops"]),
-                ("bf16", s["params"], s["macs"], 2, roof["peak_bf16_flops"]),
-                ("bf16_specialised", n_spec, macs_spec, 2, roof["peak_bf16_flops"]),
-            ]
-            if int8:  # fast_w8a8: the specialised network, one byte per weight
-                kinds.append(("int8_specialised", n_spec, macs_spec, 1, int8))
-            for name, params, macs, nbytes, peak in kinds:
-                wbytes = params * nbytes
-                t_flop, t_mem = 2 * macs / peak, wbytes / roof["bandwidth_Bps"]
-                bound = max(t_flop, t_mem)
-                ratio8 = max(8 * t_flop, t_mem) / bound
-                print(
-                    f"[{device}] bound FlowNetS@64 {preset} {name}: {bound * 1e3:.3f} ms "
-                    f"(compute {t_flop * 1e3:.3f} ms, weights {t_mem * 1e3:.3f} ms; "
-                    f"{2 * macs / 1e9:.3f} GFLOP, {params / 1e6:.2f} M params = "
-                    f"{wbytes / 1e6:.1f} MB); 8 objects / 1 object >= x{ratio8:.2f}"
-                )
-                rows.append(
-                    {"device": device, "kind": "bound", "backbone": "flownets", "input_size": 64,
-                     "preset": preset, "mode": name, "mean_s": bound, "params_M": params / 1e6,
-                     "e2e_ratio": ratio8}
-                )  # fmt: skip
+        rows += bounds(device, args.quick)
         modes = list(args.modes)
         if device == "cuda" and "cudagraphs" not in modes:
             modes.append("cudagraphs")
@@ -310,91 +302,7 @@ def bench(args) -> list[dict]:
                 for preset in args.presets:
                     torch.manual_seed(0)
                     model = SwiftTrack(backbone, S, **model_preset(preset)).eval().to(device)
-                    s = model_summary(model)
-                    ref = build(model, EAGER)
-                    x1 = torch.rand(1, 6, S, S, device=device)
-                    fns, builds = {}, {}
-                    for mode in modes:
-                        if device == "cpu" and mode == "cudagraphs":
-                            continue
-                        heavy = mode not in ("identity", "eager", EAGER.label, "bf16")
-                        if heavy and args.quick and (backbone, S) != ("flownets", 64):
-                            continue  # --quick compiles only the thesis network
-                        try:
-                            t0 = time.perf_counter()
-                            fns[mode] = make_fn(model, mode, device, args.batch)
-                            builds[mode] = time.perf_counter() - t0
-                            if hasattr(fns[mode], "choice"):
-                                c = fns[mode].choice
-                                print(f"  {backbone}@{S} {preset} auto chose in "
-                                      f"{builds[mode]:.1f} s: {c.summary()}; rejected: "
-                                      f"{c.rejected or 'none'}", flush=True)  # fmt: skip
-                        except (RuntimeError, ValueError) as err:  # e.g. fast on cuda
-                            print(f"  {backbone}@{S} {preset} {mode}: unavailable ({err})")
-                    # Batch 1: the modes in alternating rounds, so a slow spell of the
-                    # machine (+-20 % here) hits them alike and their ratios hold.
-                    calls = {m: (lambda fn=fn, x1=x1: fn(x1)) for m, fn in fns.items()}
-                    batch1 = interleaved(calls, args.iters, device)
-                    for mode, fn in fns.items():
-                        no_net = mode == "identity"
-                        d_abs, d_rel = (math.nan, math.nan) if no_net else max_diff(fn, ref, x1)
-                        ts = batch1[mode]
-                        mean, median = statistics.mean(ts), statistics.median(ts)
-                        sd = statistics.stdev(ts) if len(ts) > 1 else math.nan
-                        xb = torch.rand(args.batch, 6, S, S, device=device)
-                        tb = time_calls(lambda fn=fn, xb=xb: fn(xb), 1, 3 if args.quick else 10,
-                                        device, 5.0)  # fmt: skip
-                        e2e, e2e_mean, net = {}, {}, {}
-                        if backbone == "flownets" and S == 64 and device == "cpu":
-                            inside: dict[int, list[float]] = {}
-                            counts = sorted({1, 8, *args.objects})
-                            timed = end_to_end(fn, S, args.iters, counts, network=inside)
-                            for n, ts_n in timed.items():
-                                e2e[n] = statistics.median(ts_n)
-                                e2e_mean[n] = statistics.mean(ts_n)
-                                net[n] = statistics.median(inside[n])
-                        row = {
-                            "device": device, "kind": "model", "backbone": backbone,
-                            "input_size": S, "preset": preset, "mode": mode,
-                            "params_M": s["params"] / 1e6, "gmacs": s["macs"] / 1e9,
-                            "mean_s": mean, "median_s": median, "sd_s": sd, "fps": 1 / mean,
-                            "batch": args.batch, "batch_fps": args.batch / statistics.median(tb),
-                            "e2e_1obj_s": e2e.get(1, math.nan), "e2e_8obj_s": e2e.get(8, math.nan),
-                            "e2e_ratio": e2e[8] / e2e[1] if e2e else math.nan,
-                            "e2e_1obj_mean_s": e2e_mean.get(1, math.nan),
-                            "e2e_8obj_mean_s": e2e_mean.get(8, math.nan),
-                            "e2e_1obj_network_s": net.get(1, math.nan),
-                            "e2e_8obj_network_s": net.get(8, math.nan),
-                            "max_abs_diff": d_abs, "rel_diff": d_rel,
-                            "tolerance": tolerance(mode),
-                            "within_tol": d_rel <= tolerance(mode),
-                            "pair": getattr(fn, "choice", None) and fn.choice.summary() or mode,
-                            "build_s": builds[mode], "threads": torch.get_num_threads(),
-                        }  # fmt: skip
-                        for n in sorted(set(e2e) - {1, 8}):  # --objects beyond 1 and 8
-                            row[f"e2e_{n}obj_s"] = e2e[n]
-                            row[f"e2e_{n}obj_network_s"] = net[n]
-                        rows.append(row)
-                        print(
-                            f"  {backbone:9s}@{S:<3d} {preset:7s} {mode:10s} "
-                            f"{mean * 1e3:8.3f} ms (median {median * 1e3:.3f}, sd {sd * 1e3:.3f})  "
-                            f"{1 / mean:7.1f} fps  "
-                            f"b{args.batch} {row['batch_fps']:8.1f}/s  "
-                            + (
-                                f"e2e 1 obj {e2e[1] * 1e3:.2f} ms, 8 obj {e2e[8] * 1e3:.2f} ms "
-                                f"(x{row['e2e_ratio']:.2f}; network in the loop "
-                                f"{net[1] * 1e3:.2f} / {net[8] * 1e3:.2f} ms)  "
-                                if e2e
-                                else ""
-                            )
-                            + (
-                                "(no network)"
-                                if no_net
-                                else f"maxdiff {d_abs:.2e} (rel {d_rel:.1e} "
-                                f"{'<=' if row['within_tol'] else '>'} {row['tolerance']:g})"
-                            ),
-                            flush=True,
-                        )
+                    rows += bench_model(model, preset, modes, device, args)
     return rows
 
 

@@ -96,6 +96,66 @@ def _strip_collector(tiles: list[np.ndarray], scene: BopScene, models: dict, obj
     return on_frame
 
 
+def _video_predict(cfg: Any, model: torch.nn.Module, root: Path, objects: Any):
+    """The network's predict function as the ``inference`` group (and the deprecated
+    ``evaluation.inference_mode``) say, calibrated on ``data.train_split``."""
+    S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
+    return predict_from_config(
+        model.cpu(), cfg.get("inference"),
+        calibration=lambda: split_calibration(root, str(cfg.data.train_split), S, enlarge),
+        batch_sizes=[len(objects)] if objects is not None else None,
+        mode=cfg.evaluation.get("inference_mode"), mode_key="evaluation.inference_mode",
+    )  # fmt: skip
+
+
+def _pooled(
+    res: dict[str, float], n_videos: int, rows: list[dict], period: int, folder: Path,
+    run: Any, n_frames: int,
+) -> None:  # fmt: skip
+    """Add the means over videos (``video/<metric>``) and the error curve's points to
+    ``res``; write (and log) the curve."""
+    for name in [f"{p}{m}" for p in BASELINES.values() for m in METRICS] + ["lost"]:
+        vals = [res[f"video{k}/{name}"] for k in range(1, n_videos + 1)]
+        finite = [v for v in vals if not math.isnan(v)]
+        if vals:
+            res[f"video/{name}"] = float(np.mean(finite)) if finite else math.nan
+    if rows:
+        title = f"{n_videos} video(s), {n_frames} frames, estimator every {period} frames"
+        curve, curve_csv, curve_png = write_error_curve(rows, period, folder, title)
+        res.update(at_frames(curve, {t: BASELINES[t] for t in ("swifttrack", "estimator")}))
+        if run is not None:
+            run.log_artifact(curve_csv, "propagation")
+            run.log_artifact(curve_png, "propagation")
+
+
+def _video_errors(
+    k: int, scene: BopScene, tracks: dict, models: dict, res: dict[str, float]
+) -> list[dict]:
+    """Per-frame error rows of every tracker of video ``k``; their means go into ``res``."""
+    rows = []
+    for name, prefix in BASELINES.items():
+        errs = track_errors(scene, tracks[name], models)
+        rows.extend(errs)
+        summ = summarize_errors(errs)
+        for m in METRICS:
+            res[f"video{k}/{prefix}{m}"] = summ[m]
+        if name == "swifttrack":
+            res[f"video{k}/lost"] = summ["lost"]
+    return rows
+
+
+def _write_video(
+    folder: Path, k: int, rows: list[dict], track: Any, tiles: list[np.ndarray], run: Any
+) -> None:
+    """Video ``k``'s errors CSV and strip PNG (frames 0..7), logged to ``run`` if any."""
+    csv_path = write_rows_csv(folder / f"video{k}_errors.csv", rows)
+    labels = strip_labels(track, list(range(len(tiles))))
+    strip_path = write_png(folder / f"video{k}_strip.png", strip_image(tiles, labels=labels))
+    if run is not None:
+        run.log_artifact(strip_path, "strips")
+        run.log_artifact(csv_path, "propagation")
+
+
 def evaluate_videos(
     cfg: Any, model: torch.nn.Module, dataset_root: Path, run: Any, out_dir: Path
 ) -> dict[str, float]:
@@ -144,14 +204,7 @@ def evaluate_videos(
     scenes = _select_scenes(ds, videos)
     followed = followed_objects(Path(dataset_root), str(cfg.data.test_split), scenes)
     S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
-    predict = predict_from_config(
-        model.cpu(), cfg.get("inference"),
-        calibration=lambda: split_calibration(
-            Path(dataset_root), str(cfg.data.train_split), S, enlarge
-        ),
-        batch_sizes=[len(objects)] if objects is not None else None,
-        mode=ev.get("inference_mode"), mode_key="evaluation.inference_mode",
-    )  # fmt: skip
+    predict = _video_predict(cfg, model, Path(dataset_root), objects)
     folder = Path(out_dir) / "propagation"
     res: dict[str, float] = {}
     all_rows: list[dict] = []
@@ -167,23 +220,10 @@ def evaluate_videos(
         on_frame = _strip_collector(tiles, scene, ds.models, set(obj_ids))
         oracle = OracleEstimator(ds.models, obj_ids=obj_ids)
         tracks = track_video(scene, oracle, trackers, period, max_frames, 0, on_frame)
-        rows = []
-        for name, prefix in BASELINES.items():
-            errs = track_errors(scene, tracks[name], ds.models)
-            rows.extend(errs)
-            summ = summarize_errors(errs)
-            for m in METRICS:
-                res[f"video{k}/{prefix}{m}"] = summ[m]
-            if name == "swifttrack":
-                res[f"video{k}/lost"] = summ["lost"]
+        rows = _video_errors(k, scene, tracks, ds.models, res)
         all_rows.extend(rows)
         n_frames += len(tracks["swifttrack"].frames)
-        csv_path = write_rows_csv(folder / f"video{k}_errors.csv", rows)
-        labels = strip_labels(tracks["swifttrack"], list(range(len(tiles))))  # frames 0..7
-        strip_path = write_png(folder / f"video{k}_strip.png", strip_image(tiles, labels=labels))
-        if run is not None:
-            run.log_artifact(strip_path, "strips")
-            run.log_artifact(csv_path, "propagation")
+        _write_video(folder, k, rows, tracks["swifttrack"], tiles, run)
         log.info(
             "video%d (scene %d, obj %s, %d frames, %s): IoU %.2f%% ADD %.2f mm (estimator "
             "only %.2f%% %.2f mm)",
@@ -191,18 +231,7 @@ def evaluate_videos(
             res[f"video{k}/iou"], res[f"video{k}/add"],
             res[f"video{k}/estimator_iou"], res[f"video{k}/estimator_add"],
         )  # fmt: skip
-    if scenes:
-        for name in [f"{p}{m}" for p in BASELINES.values() for m in METRICS] + ["lost"]:
-            vals = [res[f"video{k}/{name}"] for k in range(1, len(scenes) + 1)]
-            finite = [v for v in vals if not math.isnan(v)]
-            res[f"video/{name}"] = float(np.mean(finite)) if finite else math.nan
-    if all_rows:
-        title = f"{len(scenes)} video(s), {n_frames} frames, estimator every {period} frames"
-        curve, curve_csv, curve_png = write_error_curve(all_rows, period, folder, title)
-        res.update(at_frames(curve, {t: BASELINES[t] for t in ("swifttrack", "estimator")}))
-        if run is not None:
-            run.log_artifact(curve_csv, "propagation")
-            run.log_artifact(curve_png, "propagation")
+    _pooled(res, len(scenes), all_rows, period, folder, run, n_frames)
     if run is not None and res:
         run.set_tags({"propagation": strategy})
         run.log_metrics(res)
