@@ -158,8 +158,7 @@ def _w8a8(spec: nn.Module, calibration: torch.Tensor) -> nn.Module:
     quantizer = xiq.X86InductorQuantizer()
     quantizer.set_global(xiq.get_default_x86_inductor_quantization_config())
     # The heads (512 -> 16, 8 k MACs) stay float32: quantising their input and weights put
-    # most of the error onto the outputs (a trained compact model on real crops: 3.3e-3 of
-    # the outputs' scale quantised, 6.9e-4 kept; bf16's is 3.3e-3).
+    # most of the error onto the outputs (docs/RESULTS.md, Inference).
     quantizer.set_module_name_qconfig("spec.head", None)
     spec = copy.deepcopy(spec)
     for i, m in enumerate(spec.layers):  # the quantizer matches nn.Linear by exact type
