@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 import swifttrack.inference.compiled as fast_module
-from swifttrack.inference import FastInference, make_predict, specialise
+from swifttrack.inference import Combination, FastInference, build, make_predict, specialise
 from swifttrack.inference.compiled import _bucket
 from swifttrack.inference.quantise import Int8Conv, Int8Linear, _int8_small_gemms, _w8a8
 from swifttrack.inference.specialise import FlattenLinear, used_taps
@@ -169,9 +169,11 @@ def test_fast_int8_matches_fp32(tmp_path) -> None:
 
 
 @pytest.mark.slow
-def test_fast_compile_backend_through_make_predict() -> None:
+def test_fast_compile_backend_through_build() -> None:
+    # compile_bf16 (the old fast_compile) is no longer offered, but still built for the
+    # benchmark's figure that shows why.
     model = _trained_like(SwiftTrack("lightflow", 64, **COMPACT))
-    predict = make_predict(model, "fast_compile")
+    predict = build(model, Combination("compile", "bf16"))
     x = torch.rand(2, 6, 64, 64)
     with torch.no_grad():
         ref = model(x)

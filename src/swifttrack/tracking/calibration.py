@@ -23,7 +23,7 @@ def calibration_crops(
     input_size: int,
     enlarge: float = 0.5,
     period: int = 30,
-    max_pairs: int = 128,
+    max_pairs: int = CALIBRATION_PAIRS,
     min_box_px: float = 4.0,
 ) -> torch.Tensor:
     """Crop pairs to calibrate a quantised network on (``inference.weights: w8a8``) and to
