@@ -74,6 +74,9 @@ def test_choose_takes_the_fastest_pair_per_batch_size_and_eager_on_a_tie():
         AOTI_W8A8: {1: 5.0, 8: 12.0, 64: 100.0},  # ties eager at 64
     }
     assert choose(timings, [1, 8, 64]) == {1: AOTI_BF16, 8: AOTI_W8A8, 64: EAGER}
+    # A lead within the noise margin (4 %) keeps eager; 10 % replaces it.
+    assert choose({EAGER: {1: 1.0}, AOTI_W8A8: {1: 0.96}}, [1]) == {1: EAGER}
+    assert choose({EAGER: {1: 1.0}, AOTI_W8A8: {1: 0.90}}, [1]) == {1: AOTI_W8A8}
     assert choose({EAGER: {1: math.nan}}, [1]) == {1: EAGER}
 
 

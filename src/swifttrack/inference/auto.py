@@ -11,8 +11,9 @@ int8 helps the full model more than the compact one. So ``auto``
    the head outputs within :data:`~swifttrack.inference.settings.TOLERANCE` of their
    scale) and rejects one that fails or does not build;
 3. times the survivors at every batch size (in alternating rounds, ``budget_s`` each),
-   eager included, and takes the fastest per batch size, so it is never slower than eager
-   where it measured; a batch runs on the pair of the smallest measured size >= it.
+   eager included, and takes the fastest per batch size, eager unless another is faster
+   by more than ``MARGIN``, so it is not slower than eager where it measured; a batch
+   runs on the pair of the smallest measured size >= it.
 
 The choice is cached as JSON in ``auto_dir``, keyed by the CPU model and flags, the torch
 version and threads, the checkpoint's content hash, the batch sizes, the request and the
@@ -43,6 +44,7 @@ PredictFn = Callable[[torch.Tensor], dict[str, torch.Tensor]]
 BUDGET_S = 0.3  # measurement per candidate and batch size, s
 ROUNDS = 3  # ... in this many alternating rounds
 CHECK_CROPS = 32  # calibration crops the correctness check compares on
+MARGIN = 0.05  # a pair replaces eager only where it is faster by more than this fraction
 HEAD_KEYS = ("centre", "size", "trans", "rot_raw")
 
 
@@ -119,7 +121,8 @@ def candidates(
 def choose(
     median_s: dict[Combination, dict[int, float]], batch_sizes: Sequence[int]
 ) -> dict[int, Combination]:
-    """The fastest measured pair per batch size (eager where nothing beat it).
+    """The fastest measured pair per batch size; eager unless another beats it by more than
+    ``MARGIN`` (a lead within the measurement's noise could be a loss).
 
     Args:
         median_s: ``{pair: {batch size: median s per call}}`` of the correct pairs; eager's
@@ -128,7 +131,10 @@ def choose(
     res = {}
     for b in batch_sizes:
         timed = {p: t[b] for p, t in median_s.items() if b in t and math.isfinite(t[b])}
-        res[b] = min(timed, key=lambda p: (timed[p], p != EAGER)) if timed else EAGER
+        best = min(timed, key=lambda p: (timed[p], p != EAGER)) if timed else EAGER
+        if best != EAGER and EAGER in timed and timed[best] > (1 - MARGIN) * timed[EAGER]:
+            best = EAGER
+        res[b] = best
     return res
 
 
