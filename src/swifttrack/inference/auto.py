@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 PredictFn = Callable[[torch.Tensor], dict[str, torch.Tensor]]
 BUDGET_S = 0.3  # measurement per candidate and batch size, s
 ROUNDS = 3  # ... in this many alternating rounds
-CHECK_CROPS = 32  # calibration crops the correctness check compares on
+CHECK_CROPS = 32  # calibration crops the correctness check compares on (at least)
 MARGIN = 0.05  # a pair replaces eager only where it is faster by more than this fraction
 HEAD_KEYS = ("centre", "size", "trans", "rot_raw")
 
@@ -138,11 +138,20 @@ def choose(
     return res
 
 
-def rel_diff(fn: PredictFn, ref: dict[str, torch.Tensor], x: torch.Tensor) -> float:
-    """Max abs difference of ``fn(x)``'s head outputs to ``ref``'s, over their max magnitude
-    (NaN-safe: a NaN output gives inf)."""
+def _heads(fn: PredictFn, x: torch.Tensor, batch: int) -> dict[str, torch.Tensor]:
+    """``fn`` over ``x`` in chunks of ``batch`` rows (a compiled pair then compiles no
+    bucket beyond those it is measured at)."""
     with torch.no_grad():
-        out = fn(x)
+        outs = [fn(c) for c in x.split(batch)]
+    return {k: torch.cat([o[k] for o in outs]) for k in HEAD_KEYS}
+
+
+def rel_diff(
+    fn: PredictFn, ref: dict[str, torch.Tensor], x: torch.Tensor, batch: int | None = None
+) -> float:
+    """Max abs difference of ``fn(x)``'s head outputs (in chunks of ``batch`` rows; None =
+    one call) to ``ref``'s, over their max magnitude (NaN-safe: a NaN output gives inf)."""
+    out = _heads(fn, x, batch or max(len(x), 1))
     a = torch.cat([out[k].float() for k in HEAD_KEYS], 1)
     b = torch.cat([ref[k].float() for k in HEAD_KEYS], 1)
     d = float((a - b).abs().max()) if len(a) else 0.0
@@ -234,21 +243,21 @@ def save_choice(auto_dir: Path | None, key: dict, choice: AutoChoice) -> Path | 
 
 def _checked(
     pairs: list[Combination], build: Callable[[Combination, int], PredictFn],
-    crops: torch.Tensor, choice: AutoChoice,
+    crops: torch.Tensor, batch: int, choice: AutoChoice,
 ) -> dict[Combination, PredictFn]:  # fmt: skip
-    """Build every pair and keep those whose outputs match eager's on ``crops``."""
-    fns = {EAGER: build(EAGER, 1)}
-    with torch.no_grad():
-        ref = fns[EAGER](crops)
+    """Build every pair and keep those whose outputs match eager's on ``crops`` (run in
+    chunks of ``batch``, the largest size measured)."""
+    fns = {EAGER: build(EAGER, batch)}
+    ref = _heads(fns[EAGER], crops, batch)
     for pair in pairs:
         if pair == EAGER:
             continue
         try:
-            fn = build(pair, 1)
+            fn = build(pair, batch)
         except (RuntimeError, ValueError) as err:
             choice.rejected[pair.label] = f"failed to build: {err}"
             continue
-        d = choice.rel_diff[pair.label] = rel_diff(fn, ref, crops)
+        d = choice.rel_diff[pair.label] = rel_diff(fn, ref, crops, batch)
         if d <= TOLERANCE[pair.weights]:
             fns[pair] = fn
         else:
@@ -283,7 +292,9 @@ def select(
     choice = AutoChoice({}, rejected=dict(pruned))
     if crops is None or not len(crops):
         crops = torch.rand(CHECK_CROPS, C, S, S, generator=torch.Generator().manual_seed(0))
-    fns = _checked(pairs, build, crops[:CHECK_CROPS], choice)
+    top = max(batch_sizes)
+    check = crops[torch.arange(-(-CHECK_CROPS // top) * top) % len(crops)]  # whole chunks
+    fns = _checked(pairs, build, check, top, choice)
     g = torch.Generator().manual_seed(1)
     inputs = {
         b: crops[torch.randint(len(crops), (b,), generator=g)] for b in sorted(set(batch_sizes))
