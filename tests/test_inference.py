@@ -202,6 +202,18 @@ def test_a_fixed_eager_request_builds_eager_without_measuring(tmp_path):
     assert not fn.choice.median_ms["eager_fp32"] or math.isnan(fn.choice.median_ms["eager_fp32"][1])
 
 
+def test_auto_goes_on_without_w8a8_where_the_calibration_source_fails(tmp_path, caplog):
+    def missing() -> torch.Tensor:
+        raise ValueError("train: split directory not found")
+
+    model = SwiftTrack("flownets", 64, **model_preset("compact")).eval()
+    with caplog.at_level(logging.WARNING, logger="swifttrack.inference.predict"):
+        fn = make_predict(model, "eager", "auto", calibration=missing, auto_dir=tmp_path)
+    assert "no calibration crops" in caplog.text and fn.choice.pairs == {1: EAGER}
+    with pytest.raises(ValueError, match="split directory not found"):  # fixed w8a8: fails
+        make_predict(model, "aoti", "w8a8", calibration=missing)
+
+
 @pytest.mark.slow
 def test_auto_measures_real_pairs_and_matches_eager(tmp_path):
     model = SwiftTrack("flownets", 64, **model_preset("compact")).eval()

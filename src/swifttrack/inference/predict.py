@@ -129,8 +129,13 @@ def _auto(
     crops: list[torch.Tensor | None] = []
 
     def source() -> torch.Tensor | None:
+        """The crops, once; None where there are none (auto then goes on without w8a8)."""
         if not crops:
-            crops.append(calibration() if calibration is not None else None)
+            try:
+                crops.append(calibration() if calibration is not None else None)
+            except (OSError, ValueError) as err:  # e.g. no training split beside the video
+                log.warning("auto: no calibration crops (%s); w8a8 is not considered.", err)
+                crops.append(None)
         return crops[0]
 
     def make(pair: Combination, batch: int) -> PredictFn:
