@@ -14,7 +14,6 @@ from swifttrack.models._registry import (
     register_backbone,
     scale_channels,
 )
-from swifttrack.models._specialise import SpecialisedSwiftTrack, specialise
 from swifttrack.models.flownets import (
     FlowNetSEncoder,
     FlowNetSFull,
@@ -23,12 +22,10 @@ from swifttrack.models.flownets import (
 )
 from swifttrack.models.lightflow import LightFlowEncoder
 from swifttrack.models.swifttrack import (
-    EXPORT_MODES,
     HEADS,
     MODELS,
     SwiftTrack,
     count_macs,
-    export_inference,
     model_preset,
     model_summary,
 )
@@ -36,18 +33,15 @@ from swifttrack.models.vgg16 import VGG16Features
 
 __all__ = [
     "BACKBONES",
-    "EXPORT_MODES",
     "HEADS",
     "MODELS",
     "FlowNetSEncoder",
     "FlowNetSFull",
     "LightFlowEncoder",
-    "SpecialisedSwiftTrack",
     "SwiftTrack",
     "VGG16Features",
     "count_macs",
     "create_backbone",
-    "export_inference",
     "flownets_full_parameter_count",
     "list_backbones",
     "load_flownets_checkpoint",
@@ -55,5 +49,4 @@ __all__ = [
     "model_summary",
     "register_backbone",
     "scale_channels",
-    "specialise",
 ]

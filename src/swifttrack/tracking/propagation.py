@@ -39,14 +39,11 @@ import numpy as np
 import torch
 
 from swifttrack.data.bop import BopDataset, BopScene
+from swifttrack.inference import predict_from_config
+from swifttrack.tracking.calibration import split_calibration
 from swifttrack.tracking.curve import at_frames, write_error_curve
 from swifttrack.tracking.estimators import OracleEstimator
-from swifttrack.tracking.pipeline import (
-    STRIP_FRAMES,
-    split_calibration,
-    summarize_errors,
-    write_rows_csv,
-)
+from swifttrack.tracking.pipeline import STRIP_FRAMES, summarize_errors, write_rows_csv
 from swifttrack.tracking.tracker import (
     Tracker,
     TrackState,
@@ -99,6 +96,66 @@ def _strip_collector(tiles: list[np.ndarray], scene: BopScene, models: dict, obj
     return on_frame
 
 
+def _video_predict(cfg: Any, model: torch.nn.Module, root: Path, objects: Any):
+    """The network's predict function as the ``inference`` group (and the deprecated
+    ``evaluation.inference_mode``) say, calibrated on ``data.train_split``."""
+    S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
+    return predict_from_config(
+        model.cpu(), cfg.get("inference"),
+        calibration=lambda: split_calibration(root, str(cfg.data.train_split), S, enlarge),
+        batch_sizes=[len(objects)] if objects is not None else None,
+        mode=cfg.evaluation.get("inference_mode"), mode_key="evaluation.inference_mode",
+    )  # fmt: skip
+
+
+def _pooled(
+    res: dict[str, float], n_videos: int, rows: list[dict], period: int, folder: Path,
+    run: Any, n_frames: int,
+) -> None:  # fmt: skip
+    """Add the means over videos (``video/<metric>``) and the error curve's points to
+    ``res``; write (and log) the curve."""
+    for name in [f"{p}{m}" for p in BASELINES.values() for m in METRICS] + ["lost"]:
+        vals = [res[f"video{k}/{name}"] for k in range(1, n_videos + 1)]
+        finite = [v for v in vals if not math.isnan(v)]
+        if vals:
+            res[f"video/{name}"] = float(np.mean(finite)) if finite else math.nan
+    if rows:
+        title = f"{n_videos} video(s), {n_frames} frames, estimator every {period} frames"
+        curve, curve_csv, curve_png = write_error_curve(rows, period, folder, title)
+        res.update(at_frames(curve, {t: BASELINES[t] for t in ("swifttrack", "estimator")}))
+        if run is not None:
+            run.log_artifact(curve_csv, "propagation")
+            run.log_artifact(curve_png, "propagation")
+
+
+def _video_errors(
+    k: int, scene: BopScene, tracks: dict, models: dict, res: dict[str, float]
+) -> list[dict]:
+    """Per-frame error rows of every tracker of video ``k``; their means go into ``res``."""
+    rows = []
+    for name, prefix in BASELINES.items():
+        errs = track_errors(scene, tracks[name], models)
+        rows.extend(errs)
+        summ = summarize_errors(errs)
+        for m in METRICS:
+            res[f"video{k}/{prefix}{m}"] = summ[m]
+        if name == "swifttrack":
+            res[f"video{k}/lost"] = summ["lost"]
+    return rows
+
+
+def _write_video(
+    folder: Path, k: int, rows: list[dict], track: Any, tiles: list[np.ndarray], run: Any
+) -> None:
+    """Video ``k``'s errors CSV and strip PNG (frames 0..7), logged to ``run`` if any."""
+    csv_path = write_rows_csv(folder / f"video{k}_errors.csv", rows)
+    labels = strip_labels(track, list(range(len(tiles))))
+    strip_path = write_png(folder / f"video{k}_strip.png", strip_image(tiles, labels=labels))
+    if run is not None:
+        run.log_artifact(strip_path, "strips")
+        run.log_artifact(csv_path, "propagation")
+
+
 def evaluate_videos(
     cfg: Any, model: torch.nn.Module, dataset_root: Path, run: Any, out_dir: Path
 ) -> dict[str, float]:
@@ -107,9 +164,10 @@ def evaluate_videos(
     Config read: ``cfg.evaluation.period`` (estimator period, frames), ``videos`` (null =
     every test video, an int = the first n, or a list of scene ids), ``max_frames`` (null =
     whole videos), optional ``objects`` (null = the followed object of ``videos.json``, or a
-    list of obj_ids to follow in every video), optional ``inference_mode`` (default
-    ``eager``); ``cfg.data.test_split``, ``cfg.data.enlarge``, ``cfg.input_size``;
-    ``cfg.data.train_split`` for ``fast_w8a8``'s calibration crops; optional
+    list of obj_ids to follow in every video); ``cfg.inference`` (the ``conf/inference``
+    group; absent: eager) and the deprecated alias ``evaluation.inference_mode``;
+    ``cfg.data.test_split``, ``cfg.data.enlarge``, ``cfg.input_size``;
+    ``cfg.data.train_split`` for the calibration crops of ``w8a8`` and ``auto``; optional
     ``evaluation.tracker.propagation`` / ``anchor_every`` (default ``chained``; SwiftTrack
     and the identity tracker both run it), tagged on the run as ``propagation``.
 
@@ -131,7 +189,6 @@ def evaluate_videos(
         the logged metrics.
     """
     from swifttrack.config import propagation_label, propagation_settings
-    from swifttrack.tracking.pipeline import make_predict
 
     ev = cfg.evaluation
     period = int(ev.period)
@@ -147,15 +204,7 @@ def evaluate_videos(
     scenes = _select_scenes(ds, videos)
     followed = followed_objects(Path(dataset_root), str(cfg.data.test_split), scenes)
     S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
-    cache = cfg.paths.aoti_dir if cfg.get("paths") else None
-
-    mode = str(ev.get("inference_mode") or "eager")
-    predict = make_predict(
-        model.cpu(), mode, cache_dir=cache,
-        calibration=lambda: split_calibration(
-            Path(dataset_root), str(cfg.data.train_split), S, enlarge
-        ),
-    )  # fmt: skip
+    predict = _video_predict(cfg, model, Path(dataset_root), objects)
     folder = Path(out_dir) / "propagation"
     res: dict[str, float] = {}
     all_rows: list[dict] = []
@@ -171,23 +220,10 @@ def evaluate_videos(
         on_frame = _strip_collector(tiles, scene, ds.models, set(obj_ids))
         oracle = OracleEstimator(ds.models, obj_ids=obj_ids)
         tracks = track_video(scene, oracle, trackers, period, max_frames, 0, on_frame)
-        rows = []
-        for name, prefix in BASELINES.items():
-            errs = track_errors(scene, tracks[name], ds.models)
-            rows.extend(errs)
-            summ = summarize_errors(errs)
-            for m in METRICS:
-                res[f"video{k}/{prefix}{m}"] = summ[m]
-            if name == "swifttrack":
-                res[f"video{k}/lost"] = summ["lost"]
+        rows = _video_errors(k, scene, tracks, ds.models, res)
         all_rows.extend(rows)
         n_frames += len(tracks["swifttrack"].frames)
-        csv_path = write_rows_csv(folder / f"video{k}_errors.csv", rows)
-        labels = strip_labels(tracks["swifttrack"], list(range(len(tiles))))  # frames 0..7
-        strip_path = write_png(folder / f"video{k}_strip.png", strip_image(tiles, labels=labels))
-        if run is not None:
-            run.log_artifact(strip_path, "strips")
-            run.log_artifact(csv_path, "propagation")
+        _write_video(folder, k, rows, tracks["swifttrack"], tiles, run)
         log.info(
             "video%d (scene %d, obj %s, %d frames, %s): IoU %.2f%% ADD %.2f mm (estimator "
             "only %.2f%% %.2f mm)",
@@ -195,18 +231,7 @@ def evaluate_videos(
             res[f"video{k}/iou"], res[f"video{k}/add"],
             res[f"video{k}/estimator_iou"], res[f"video{k}/estimator_add"],
         )  # fmt: skip
-    if scenes:
-        for name in [f"{p}{m}" for p in BASELINES.values() for m in METRICS] + ["lost"]:
-            vals = [res[f"video{k}/{name}"] for k in range(1, len(scenes) + 1)]
-            finite = [v for v in vals if not math.isnan(v)]
-            res[f"video/{name}"] = float(np.mean(finite)) if finite else math.nan
-    if all_rows:
-        title = f"{len(scenes)} video(s), {n_frames} frames, estimator every {period} frames"
-        curve, curve_csv, curve_png = write_error_curve(all_rows, period, folder, title)
-        res.update(at_frames(curve, {t: BASELINES[t] for t in ("swifttrack", "estimator")}))
-        if run is not None:
-            run.log_artifact(curve_csv, "propagation")
-            run.log_artifact(curve_png, "propagation")
+    _pooled(res, len(scenes), all_rows, period, folder, run, n_frames)
     if run is not None and res:
         run.set_tags({"propagation": strategy})
         run.log_metrics(res)
