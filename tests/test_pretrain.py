@@ -190,7 +190,9 @@ def test_init_motion_loads_the_cached_trunk(tmp_path):
     state = model.state_dict()
     assert all(torch.equal(state[k], v) for k, v in trunk.items())
     scratch = _build(cfg)
-    assert init_trunk(_cfg(tmp_path), scratch, progress=False) == {"backbone_init": "scratch"}
+    assert init_trunk(_cfg(tmp_path, "backbone.init=scratch"), scratch, progress=False) == {
+        "backbone_init": "scratch"
+    }
     assert not torch.equal(scratch.state_dict()["fc.1.weight"], state["fc.1.weight"])
     # the same trunk file given as a path, and a network of another size refusing it
     other = _build(cfg)

@@ -12,6 +12,9 @@ trainer:
   batch_size: 32
   val_batch_size: 64
   progress: false
+pretrain:                # the default backbone.init=motion, in seconds
+  steps: 2
+  batch_size: 4
 evaluation:
   max_frames: 40
 inference:                 # no auto measurement in a smoke run

@@ -174,18 +174,48 @@ def validate(cfg: DictConfig) -> None:
     Raises:
         ValueError: on the first impossible value.
     """
-    aug = cfg.augmentation
-    for k in ("a_m", "b_deg", "c_px", "extra_m", "brightness", "saturation"):
-        _check(_number(aug[k]) and aug[k] >= 0, f"augmentation.{k}", "a number >= 0", aug[k])
-    _check(aug.b_deg < 180, "augmentation.b_deg", "below 180 (degrees)", aug.b_deg)
-    _check(aug.a_m < 1, "augmentation.a_m", "in metres, below 1", aug.a_m)
+    _validate_augmentation(cfg.augmentation)
     _check(
         isinstance(cfg.input_size, int) and cfg.input_size >= 16,
         "input_size",
         "an integer crop side (64 or 128)",
         cfg.input_size,
     )
-    d = cfg.data
+    _validate_data(cfg.data)
+    _validate_trainer(cfg.trainer)
+    ev = cfg.evaluation
+    for s in ev.val_sets:
+        _check(
+            s in VAL_SETS, "evaluation.val_sets", f"a list drawn from {VAL_SETS}", list(ev.val_sets)
+        )
+    _check(
+        isinstance(ev.period, int) and ev.period >= 1, "evaluation.period", "an int >= 1", ev.period
+    )
+    validate_inference(cfg.get("inference"), ev.get("inference_mode"))
+    propagation_settings(ev.get("tracker"), "evaluation.tracker")
+    if backbone_init(cfg.backbone) == "motion":
+        p = cfg.pretrain
+        for k in ("steps", "batch_size", "grid"):
+            _check(isinstance(p[k], int) and p[k] >= 1, f"pretrain.{k}", "an int >= 1", p[k])
+        _check(_number(p.lr) and p.lr > 0, "pretrain.lr", "a number > 0", p.lr)
+    valid = {f"{s}/{k}" for s in VAL_SETS for k in METRICS} | {"val_loss"}
+    for name in objective_names(cfg):
+        _check(
+            name in valid,
+            "objective",
+            f"a metric name such as d10f/add (one of {sorted(valid)})",
+            name,
+        )
+
+
+def _validate_augmentation(aug: Any) -> None:
+    for k in ("a_m", "b_deg", "c_px", "extra_m", "brightness", "saturation"):
+        _check(_number(aug[k]) and aug[k] >= 0, f"augmentation.{k}", "a number >= 0", aug[k])
+    _check(aug.b_deg < 180, "augmentation.b_deg", "below 180 (degrees)", aug.b_deg)
+    _check(aug.a_m < 1, "augmentation.a_m", "in metres, below 1", aug.a_m)
+
+
+def _validate_data(d: Any) -> None:
     _check(_number(d.enlarge) and d.enlarge >= 0, "data.enlarge", "a number >= 0", d.enlarge)
     _check(
         _number(d.context_scale) and d.context_scale > 1 + d.enlarge,
@@ -218,7 +248,9 @@ def validate(cfg: DictConfig) -> None:
         )
     elif d.name == "synthetic":
         _check(d.preset in ("tiny", "default"), "data.preset", "'tiny' or 'default'", d.preset)
-    tr = cfg.trainer
+
+
+def _validate_trainer(tr: Any) -> None:
     for k in ("max_steps", "val_every_steps", "batch_size", "val_batch_size"):
         _check(isinstance(tr.get(k), int) and tr[k] >= 1, f"trainer.{k}", "an int >= 1", tr.get(k))
     if tr.get("max_epochs") is not None:
@@ -251,29 +283,6 @@ def validate(cfg: DictConfig) -> None:
             "trainer.max_time_min",
             "a number of minutes > 0 or null (a safety cap; the budget is trainer.max_steps)",
             tr.max_time_min,
-        )
-    ev = cfg.evaluation
-    for s in ev.val_sets:
-        _check(
-            s in VAL_SETS, "evaluation.val_sets", f"a list drawn from {VAL_SETS}", list(ev.val_sets)
-        )
-    _check(
-        isinstance(ev.period, int) and ev.period >= 1, "evaluation.period", "an int >= 1", ev.period
-    )
-    validate_inference(cfg.get("inference"), ev.get("inference_mode"))
-    propagation_settings(ev.get("tracker"), "evaluation.tracker")
-    if backbone_init(cfg.backbone) == "motion":
-        p = cfg.pretrain
-        for k in ("steps", "batch_size", "grid"):
-            _check(isinstance(p[k], int) and p[k] >= 1, f"pretrain.{k}", "an int >= 1", p[k])
-        _check(_number(p.lr) and p.lr > 0, "pretrain.lr", "a number > 0", p.lr)
-    valid = {f"{s}/{k}" for s in VAL_SETS for k in METRICS} | {"val_loss"}
-    for name in objective_names(cfg):
-        _check(
-            name in valid,
-            "objective",
-            f"a metric name such as d10f/add (one of {sorted(valid)})",
-            name,
         )
 
 

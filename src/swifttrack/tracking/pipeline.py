@@ -149,11 +149,6 @@ def track_and_write(
         if writer is not None:
             writer.close()
     errors = track_errors(scene, track, models)
-    prop = [t for t, s in zip(track.times_s, track.sources, strict=True) if s == "tracker"]
-    summary = {
-        **summarize_errors(errors),
-        "time_ms": 1e3 * float(np.mean(prop)) if prop else math.nan,
-    }
     paths = {
         "results": write_bop_results(out_dir / f"{prefix}results.csv", track.results(scene)),
         "errors": write_rows_csv(out_dir / f"{prefix}errors.csv", errors),
@@ -164,7 +159,16 @@ def track_and_write(
         labels = strip_labels(track, list(range(s0, s0 + len(tiles))))
         strip_png = strip_image(tiles, labels=labels)
         paths["strip"] = write_png(out_dir / f"{prefix}strip.png", strip_png)
-    return TrackOutputs(track, errors, summary, paths)
+    return TrackOutputs(track, errors, _summary(track, errors), paths)
+
+
+def _summary(track: Any, errors: list[dict]) -> dict[str, float]:
+    """Mean errors of a track and its mean propagation time per frame, ms."""
+    prop = [t for t, s in zip(track.times_s, track.sources, strict=True) if s == "tracker"]
+    return {
+        **summarize_errors(errors),
+        "time_ms": 1e3 * float(np.mean(prop)) if prop else math.nan,
+    }
 
 
 def run_tracking(cfg: Any, out_dir: Path | None = None) -> dict[str, float]:

@@ -69,7 +69,7 @@ class PretrainSettings:
     width: float
     fc_dim: int
     input_size: int
-    steps: int = 1000
+    steps: int = 3000
     batch_size: int = 64
     lr: float = 1e-3
     seed: int = 0
@@ -202,12 +202,19 @@ def aux_targets(flow: torch.Tensor, S: int, strides: Any) -> dict[int, torch.Ten
     return {r: F.avg_pool2d(flow, r) / unit for r in strides}
 
 
-def _bf16() -> bool:
-    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+def _bf16(s: PretrainSettings) -> bool:
+    """bf16 where training's ``precision: auto`` takes it for this backbone and size (native
+    bf16 and measured faster: the compact lightflow at 64 px is 2x slower in bf16)."""
+    from swifttrack.training.speed import resolve_precision
+
+    return resolve_precision("auto", s.backbone, s.input_size, "cpu") == "bf16"
 
 
 def pretrain_trunk(s: PretrainSettings, progress: bool = True) -> dict[str, Any]:
-    """Train a trunk as ``s`` says; bf16 autocast + channels_last where the CPU has bf16.
+    """Train a trunk as ``s`` says; bf16 autocast + channels_last where :func:`_bf16`.
+
+    Seeded by ``s.seed`` on a forked random state: the caller's torch RNG is as before, so
+    a run that built the trunk and one that found it cached draw the same numbers after.
 
     Returns:
         The payload a cache file holds: ``format``, ``settings`` (:meth:`~PretrainSettings.
@@ -215,12 +222,17 @@ def pretrain_trunk(s: PretrainSettings, progress: bool = True) -> dict[str, Any]
         the steps), ``zero_loss`` (a zero prediction's on the same batches), ``seconds``
         and ``precision``.
     """
+    with torch.random.fork_rng(devices=[]):
+        return _pretrain_trunk(s, progress)
+
+
+def _pretrain_trunk(s: PretrainSettings, progress: bool) -> dict[str, Any]:
     from swifttrack.models import SwiftTrack
 
     torch.manual_seed(s.seed)
     model = SwiftTrack(s.backbone, s.input_size, width=s.width, fc_dim=s.fc_dim)
     net = MotionObjective(model, s.grid)
-    bf16 = _bf16()
+    bf16 = _bf16(s)
     if bf16:
         net = net.to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(net.parameters(), lr=s.lr)
