@@ -52,9 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--steps-per-run",
         type=int,
-        default=45,
+        default=200,
         help="training budget of each table run in the quick reproduction, in optimizer steps"
-        " (default 45)",
+        " (default 200: from the motion-pretrained trunk the compact flownets is 3.7 S-10F IoU"
+        " points over identity at step 200)",
     )
     p.add_argument("--minutes-per-run", type=float, default=None, help=argparse.SUPPRESS)
     p.add_argument("--tables", default=",".join(TABLES), help="comma list of table sweeps")
@@ -64,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.minutes_per_run is not None:
         p.error(
             "--minutes-per-run is gone: a run's budget is optimizer steps, so its result does not"
-            " depend on the machine's load; use --steps-per-run (default 45)"
+            " depend on the machine's load; use --steps-per-run (default 200)"
         )
     if args.steps_per_run <= 0:
         p.error(f"--steps-per-run must be > 0, got {args.steps_per_run}")
@@ -73,7 +74,14 @@ def main(argv: list[str] | None = None) -> int:
     outputs = Path(os.environ.get("SWIFTTRACK_OUTPUTS", ROOT / "outputs"))
     common = ["trainer.progress=false"]
     if not args.full:
-        common += ["seed=0", f"trainer.max_steps={args.steps_per_run}"]
+        # The tables compare accuracy: their video evaluations run the reference eager fp32
+        # network rather than measuring inference.backend/weights=auto for every checkpoint.
+        common += [
+            "seed=0",
+            f"trainer.max_steps={args.steps_per_run}",
+            "inference.backend=eager",
+            "inference.weights=fp32",
+        ]
     log: list[tuple[str, float, int]] = []
     t0 = time.perf_counter()
     for table in [t for t in args.tables.split(",") if t]:
