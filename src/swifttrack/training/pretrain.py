@@ -112,9 +112,9 @@ class MotionObjective(nn.Module):
     A linear head on the ``fc`` output predicts the G x G flow grid and the central shape's
     motion. Deep supervision besides: a 1x1-conv flow head on the backbone's last feature
     map at each stride of :data:`AUX_STRIDES` predicts the flow averaged over its cells.
-    Through the ``fc`` head alone a narrow, deep trunk (the compact widths) stays at the
-    zero prediction for thousands of steps; the short paths from the early layers to a
-    dense target end that plateau.
+    Through the ``fc`` head alone a narrow, deep trunk (the compact widths) stayed at the
+    zero prediction for over a thousand steps; the short paths from the early layers to a
+    dense target end that plateau after a few hundred.
 
     Args:
         model: the SwiftTrack network whose ``backbone`` and ``fc`` are trained (its heads
