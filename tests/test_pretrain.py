@@ -249,3 +249,12 @@ def test_motion_init_run_is_tagged_and_logs_its_trunk(tiny_dataset, tmp_path, mo
     assert run.data.params["pretrain_file"] == str(cached)
     assert run.data.params["pretrain_hash"] in cached.name
     assert run.data.params["backbone.init"] == "motion" and run.data.params["pretrain.steps"] == "2"
+
+
+def test_pretraining_logs_its_progress(caplog):
+    """Sweeps turn the progress bar off; a log line each tenth of the steps says how far it is."""
+    s = dataclasses.replace(TINY, steps=2)
+    with caplog.at_level("INFO", logger="swifttrack.training.pretrain"):
+        pretrain.pretrain_trunk(s, progress=False)
+    lines = [r.getMessage() for r in caplog.records if "step" in r.getMessage()]
+    assert len(lines) == 2 and "step 2/2" in lines[-1] and "motion L1" in lines[-1]

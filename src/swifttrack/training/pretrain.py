@@ -258,6 +258,12 @@ def _pretrain_trunk(s: PretrainSettings, progress: bool) -> dict[str, Any]:
         if step >= s.steps - tail:
             losses.append(fc_loss.item())
             zeros.append(target.abs().mean().item())
+        if (step + 1) % tail == 0:  # a log line every tenth: the bar is off in sweeps
+            log.info(
+                "pretrain %s: step %d/%d in %.0f s, motion L1 %.3f (a zero prediction's %.3f)",
+                s.backbone, step + 1, s.steps, time.perf_counter() - t0, fc_loss.item(),
+                target.abs().mean().item(),
+            )  # fmt: skip
     return {
         "format": FORMAT,
         "settings": s.key(),
