@@ -237,6 +237,11 @@ def test_pruned_trial_kills_its_mlflow_run(tiny_dataset, tmp_path, env):
     run = runs[trial.user_attrs["mlflow_run_id"]]
     assert run.info.status == "KILLED"
     assert "pruned" in run.data.tags["end_reason"]
+    # Where and why it stopped: the step (the resource), its value, the pruner's rule.
+    assert run.data.tags["pruned_at_step"] == "3"
+    assert float(run.data.tags["pruned_value"]) == pytest.approx(trial.intermediate_values[3])
+    assert run.data.tags["prune_reason"].startswith("ThresholdPruner(")
+    assert trial.user_attrs["pruned_at_step"] == 3
     assert run.data.tags["mlflow.parentRunId"] == study.user_attrs["mlflow_parent_run_id"]
 
 

@@ -253,6 +253,41 @@ def test_trial_reporter_reports_and_prunes(tmp_path: Path) -> None:
     assert frozen.user_attrs["mlflow_run_id"] == "child"
 
 
+def test_hyperband_prunes_on_steps_and_says_where_and_why(tmp_path: Path) -> None:
+    """Multi-fidelity: the resource is the optimizer step the reports carry; the pruned
+    trial records the step, its value and a reason naming the pruner and its resource."""
+    url = f"sqlite:///{tmp_path}/h.db"
+    pruner_cfg = {
+        "_target_": "optuna.pruners.SuccessiveHalvingPruner",
+        "min_resource": 100,
+        "reduction_factor": 3,
+    }
+    study = optuna.create_study(study_name="h", storage=url)
+    study.set_user_attr("swifttrack_pruner", pruner_cfg)
+
+    def reporter_for(trial):
+        node = {"storage": url, "study_name": "h", "trial_id": trial._trial_id, "number": 0}
+        return TrialReporter.from_config(OmegaConf.create({"optuna_trial": node}))
+
+    for good in (3.0, 2.0, 1.0):  # each better than the last: promoted to step 300
+        trial = study.ask()
+        reporter = reporter_for(trial)
+        for step in (100, 200, 300):
+            reporter.report(good, step=step)
+        study.tell(trial, good)
+    trial = study.ask()
+    reporter = reporter_for(trial)
+    with pytest.raises(optuna.TrialPruned) as err:
+        reporter.report(50.0, step=100)
+    assert reporter.pruned["pruned_at_step"] == "100"
+    reason = reporter.pruned["prune_reason"]
+    assert "SuccessiveHalvingPruner" in reason and "min_resource=100" in reason
+    assert "3 of 3 other trials better at that step" in reason and str(err.value) == reason
+    frozen = study.get_trials()[-1]
+    assert frozen.user_attrs["pruned_at_step"] == 100
+    assert frozen.intermediate_values == {100: 50.0}
+
+
 def test_search_path_plugin_adds_project_root() -> None:
     from hydra._internal.config_search_path_impl import ConfigSearchPathImpl
 
@@ -299,6 +334,32 @@ def test_sweep_complete_pruned_fail_with_joblib(tmp_path: Path) -> None:
     # Re-running the same command runs nothing more: n_trials is the study total.
     _run_sweep(tmp_path, "hydra.sweeper.n_trials=5", "nan_on=2")
     assert len(_load(tmp_path).get_trials()) == 5
+
+
+@pytest.mark.slow
+def test_a_free_worker_starts_the_next_trial_while_a_slow_one_runs(tmp_path: Path) -> None:
+    """No idle workers: with 2 joblib workers and trial 0 slow, trials 1-3 run one after the
+    other beside it (a batch of 2 would hold trial 2 until trial 0 had ended)."""
+    proc = _run_sweep(
+        tmp_path,
+        "hydra/launcher=joblib",
+        "hydra.sweeper.n_jobs=2",
+        "hydra.sweeper.n_trials=4",
+        "hydra.sweeper.heartbeat_interval=1",
+        "hydra.sweeper.grace_period=60",
+        "slow_on=0",
+        "slow_s=12",
+        *_parent_overrides(tmp_path),
+    )
+    trials = {t.number: t for t in _load(tmp_path).get_trials()}
+    assert sorted(trials) == [0, 1, 2, 3]
+    assert all(t.state == TrialState.COMPLETE for t in trials.values())
+    slow = trials[0]
+    for n in (1, 2, 3):
+        assert trials[n].datetime_complete < slow.datetime_complete, n
+    assert "worker utilisation" in proc.stderr + proc.stdout
+    _, parent = _parent_run(tmp_path)
+    assert 0.0 < parent.data.metrics["sweep/worker_utilisation"] <= 1.0
 
 
 @pytest.mark.slow

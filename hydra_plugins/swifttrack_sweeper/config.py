@@ -25,7 +25,8 @@ class SwiftTrackOptunaSweeperConf:
         study_name: Name of the study; the sweep dir gets a sub-folder of this name.
         n_trials: TOTAL number of finished trials (COMPLETE + PRUNED + FAIL) of the study,
             counted across all cooperating sweep processes and across restarts.
-        n_jobs: Trials in flight at once (one launcher batch).
+        n_jobs: Workers, i.e. trials in flight at once; each launches one trial at a time
+            and asks the next as soon as it is free (1 with Hydra's in-process launcher).
         max_failure_rate: 0..1; the sweep stops with an error once FAIL / finished exceeds it.
         pruner: ``_target_`` config of an ``optuna.pruners`` class, or null for no pruning.
         params: Name -> grammar string (stock hydra-optuna-sweeper grammar).

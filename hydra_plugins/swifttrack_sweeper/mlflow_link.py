@@ -201,6 +201,11 @@ class MlflowLink:
         if self.parent[0]:
             parent_run.log_progress(self.parent[1], self.parent[0], study, sweep_dir)
 
+    def log_utilisation(self, fraction: float) -> None:
+        """Log this sweep process's worker utilisation on the parent run."""
+        if self.parent[0]:
+            parent_run.log_utilisation(self.parent[1], self.parent[0], fraction)
+
     def end_parent(self, status: str, reason: str | None = None) -> None:
         """End the parent run (a resume reopens it; MLflow accepts children of a finished one)."""
         if self.parent[0]:

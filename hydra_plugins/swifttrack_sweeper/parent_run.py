@@ -147,3 +147,11 @@ def end(tracking_uri: str, run_id: str, status: str, reason: str | None = None) 
         client.set_terminated(run_id, status)
     except Exception as exc:  # noqa: BLE001 - the sweep's own error must not be masked
         log.warning("Could not end parent run %s %s: %s", run_id, status, exc)
+
+
+def log_utilisation(tracking_uri: str, run_id: str, fraction: float) -> None:
+    """Log ``sweep/worker_utilisation`` (busy / (workers x wall) of this sweep process)."""
+    try:
+        _client(tracking_uri).log_metric(run_id, "sweep/worker_utilisation", float(fraction))
+    except Exception as exc:  # noqa: BLE001 - a tracking outage must not stop the sweep
+        log.warning("Could not log the worker utilisation on parent run %s: %s", run_id, exc)

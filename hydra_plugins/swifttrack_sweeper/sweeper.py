@@ -10,9 +10,10 @@ plugin uses of the app comes through ``swifttrack.sweeps_api`` only. See
 from __future__ import annotations
 
 import logging
+import threading
 import time
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.plugins.launcher import Launcher
 from hydra.plugins.sweeper import Sweeper
 from hydra.types import HydraContext, TaskFunction
-from hydra_plugins.swifttrack_sweeper import lifecycle, settings
+from hydra_plugins.swifttrack_sweeper import lifecycle, settings, workers
 from hydra_plugins.swifttrack_sweeper import study as study_setup
 from hydra_plugins.swifttrack_sweeper.lifecycle import (  # noqa: F401 - re-exported
     FAIL_REASON_ATTR,
@@ -65,6 +66,7 @@ class _Sweep:
         self.storage_url = storage_url
         self.sweep_dir = sweep_dir
         self.heartbeat = heartbeat
+        self.utilisation = workers.Utilisation(1)
 
 
 class SwiftTrackOptunaSweeper(Sweeper):
@@ -117,6 +119,8 @@ class SwiftTrackOptunaSweeper(Sweeper):
         self.config: DictConfig | None = None
         self.launcher: Launcher | None = None
         self.job_idx = 0
+        # Guards the study, the job counter and MLflow between the worker threads.
+        self._lock = threading.Lock()
 
     def setup(
         self,
@@ -228,24 +232,42 @@ class SwiftTrackOptunaSweeper(Sweeper):
         return study.get_trials()
 
     def _run(self, sw: _Sweep) -> None:
-        """Ask, launch and tell batches until the study total is reached."""
-        while True:
-            end_run = self.mlflow.end_trial_run
-            lifecycle.fail_and_requeue_stale(sw.study, self.grace_period, end_run)
-            tally = Tally(sw.study.get_trials(deepcopy=False))
-            lifecycle.check_failure_rate(tally, self.max_failure_rate, self.study_name)
-            if tally.finished >= self.n_trials:
-                return
-            slots = min(self.n_jobs, self.n_trials - tally.finished - tally.running)
-            if slots <= 0:
+        """Run the workers until the study total is reached (:mod:`.workers`)."""
+        assert self.launcher is not None
+        n = workers.worker_count(self.launcher, self.n_jobs)
+        sw.utilisation = workers.Utilisation(n)
+        stop = threading.Event()
+        try:
+            workers.run_workers(lambda i: self._work(sw, i, stop), n, stop)
+        finally:
+            sw.utilisation.stop()
+            log.info("Study %r: %s", self.study_name, sw.utilisation.summary())
+            self.mlflow.log_utilisation(sw.utilisation.fraction)
+
+    def _work(self, sw: _Sweep, worker: int, stop: threading.Event) -> None:
+        """One worker: ask a trial, launch it alone, tell its outcome; until the study
+        total is reached (or ``stop`` is set by another worker's error)."""
+        while not stop.is_set():
+            with self._lock:
+                end_run = self.mlflow.end_trial_run
+                lifecycle.fail_and_requeue_stale(sw.study, self.grace_period, end_run)
+                tally = Tally(sw.study.get_trials(deepcopy=False))
+                lifecycle.check_failure_rate(tally, self.max_failure_rate, self.study_name)
+                if tally.finished >= self.n_trials:
+                    return
+                free = self.n_trials - tally.finished - tally.running
+                batch = self._ask_batch(sw, 1) if free > 0 else None
+            if batch is None:
                 log.debug("Remaining trials are in flight elsewhere; waiting.")
-                time.sleep(self.poll_interval)
+                stop.wait(self.poll_interval)
                 continue
-            batch = self._ask_batch(sw, slots)
             if not batch:
                 continue
+            started = time.monotonic()
             self._launch_and_tell(sw, batch)
-            self.mlflow.log_progress(sw.study, sw.sweep_dir)
+            sw.utilisation.add(worker, time.monotonic() - started)
+            with self._lock:
+                self.mlflow.log_progress(sw.study, sw.sweep_dir)
 
     def _ask_batch(self, sw: _Sweep, slots: int) -> Batch:
         """Ask up to ``slots`` trials (fewer once the study total is reached elsewhere)."""
@@ -269,19 +291,26 @@ class SwiftTrackOptunaSweeper(Sweeper):
     def _launch_and_tell(self, sw: _Sweep, batch: Batch) -> None:
         """Launch one batch of jobs and tell each trial its outcome."""
         assert self.launcher is not None
+        with self._lock:
+            try:
+                self.validate_batch_is_legal([o for _, o in batch])
+            except Exception:
+                for trial, _ in batch:
+                    sw.heartbeat.remove(trial._trial_id)
+                    lifecycle.discard(sw.study, trial, "overrides do not compose")
+                raise
+            job_idx = self.job_idx
+            self.job_idx += len(batch)
         try:
-            self.validate_batch_is_legal([o for _, o in batch])
-        except Exception:
-            for trial, _ in batch:
-                sw.heartbeat.remove(trial._trial_id)
-                lifecycle.discard(sw.study, trial, "overrides do not compose")
-            raise
-        try:
-            returns = self.launcher.launch([o for _, o in batch], initial_job_idx=self.job_idx)
+            returns = self.launcher.launch([o for _, o in batch], initial_job_idx=job_idx)
         except Exception as exc:
             log.exception("The launcher failed on a batch of %d trial(s).", len(batch))
             returns = [exc] * len(batch)  # type: ignore[list-item]
-        self.job_idx += len(batch)
+        with self._lock:
+            self._tell(sw, batch, returns)
+
+    def _tell(self, sw: _Sweep, batch: Batch, returns: Sequence[Any]) -> None:
+        """Tell each trial of ``batch`` its launcher return (under the sweep's lock)."""
         end_run = self.mlflow.end_trial_run
         for (trial, _), ret in zip(batch, returns, strict=True):
             sw.heartbeat.remove(trial._trial_id)

@@ -68,7 +68,7 @@ def recorded_run(
         status = "FINISHED"
     except BaseException as err:
         status, end_tags = _ending(err)
-        run.set_tags(end_tags)
+        run.set_tags({**end_tags, **(getattr(reporter, "pruned", None) or {})})
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)

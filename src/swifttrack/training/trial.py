@@ -187,6 +187,9 @@ class TrialReporter:
         self._study = study
         self._trial = optuna.trial.Trial(study, trial_id)
         self._mlflow_parent_run_id = mlflow_parent_run_id or None
+        #: Set when the pruner stopped the trial: MLflow tags ``pruned_at_step``,
+        #: ``pruned_value`` and ``prune_reason`` (the run records them as it ends).
+        self.pruned: dict[str, str] = {}
 
     @classmethod
     def from_config(cls, cfg: Any) -> TrialReporter | None:
@@ -278,8 +281,13 @@ class TrialReporter:
             )
         self._trial.report(value, step)
         if self._trial.should_prune():
-            log.info("Trial %d pruned at step %d (value %s).", self.number, step, value)
-            raise optuna.TrialPruned(f"Trial {self.number} pruned at step {step} ({value=}).")
+            reason = prune_reason(self._study, self.number, step, value)
+            self.pruned = {"pruned_at_step": str(step), "pruned_value": repr(value)}
+            self.pruned["prune_reason"] = reason
+            self._trial.set_user_attr("pruned_at_step", step)
+            self._trial.set_user_attr("prune_reason", reason)
+            log.info("Trial %d pruned: %s", self.number, reason)
+            raise optuna.TrialPruned(reason)
 
     def set_user_attr(self, key: str, value: Any) -> None:
         """Store a JSON-serializable user attribute on the trial (e.g. ``mlflow_run_id``).
@@ -289,3 +297,58 @@ class TrialReporter:
             value: JSON-serializable value.
         """
         self._trial.set_user_attr(key, value)
+
+
+def prune_reason(study: optuna.Study, number: int, step: int, value: float) -> str:
+    """Why the study's pruner stopped trial ``number`` at ``step``, in one sentence.
+
+    Names the pruner and its resource settings, the trial's value, how many other trials
+    reported a better value at the same step (and their median), and for successive halving
+    or Hyperband the rung the trial reached (Optuna's ``completed_rung_<k>`` system attrs).
+
+    Args:
+        study: The study, loaded with the sweep's pruner.
+        number: The pruned trial's number.
+        step: The optimizer step of the report that was pruned.
+        value: The objective at that step.
+    """
+    pruner = study.pruner
+    name = type(pruner).__name__
+    settings = {
+        k.lstrip("_"): v
+        for k, v in vars(pruner).items()
+        if k.lstrip("_") in _PRUNER_SETTINGS and isinstance(v, int | float | str)
+    }
+    minimize = study.direction == optuna.study.StudyDirection.MINIMIZE
+    others = [
+        t.intermediate_values[step]
+        for t in study.get_trials(deepcopy=False)
+        if t.number != number and step in t.intermediate_values
+    ]
+    better = sum(1 for v in others if (v < value if minimize else v > value))
+    said = ", ".join(f"{k}={v}" for k, v in sorted(settings.items()))
+    reason = f"{name}({said}) pruned trial {number} at step {step}: value {value:.4g}"
+    if others:
+        median = sorted(others)[len(others) // 2]
+        reason += (
+            f", {better} of {len(others)} other trials better at that step (median {median:.4g})"
+        )
+    rungs = [
+        k
+        for k in study._storage.get_trial_system_attrs(_trial_id(study, number))
+        if k.startswith("completed_rung_")
+    ]
+    if rungs:
+        reason += f"; reached rung {max(int(k.rsplit('_', 1)[1]) for k in rungs)}"
+    return reason
+
+
+#: Pruner fields :func:`prune_reason` names (the resource and the rule's settings).
+_PRUNER_SETTINGS = frozenset(
+    {"min_resource", "max_resource", "reduction_factor", "n_startup_trials", "n_warmup_steps",
+     "min_early_stopping_rate", "percentile", "lower", "upper"}
+)  # fmt: skip
+
+
+def _trial_id(study: optuna.Study, number: int) -> int:
+    return study._storage.get_trial_id_from_study_id_trial_number(study._study_id, number)

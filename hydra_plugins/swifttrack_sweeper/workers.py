@@ -1,0 +1,130 @@
+"""Workers of a sweep: ``n_jobs`` loops of ask -> launch one job -> tell, none left idle.
+
+Hydra's launcher API is synchronous: ``launch(batch)`` returns when the batch's slowest job
+has. Launching ``n_jobs`` trials per call leaves a worker idle from the moment its trial ends
+(or is pruned) until the batch's last one does. Here each worker is a thread that launches
+batches of one trial, so a new trial starts as soon as any worker is free, through the same
+launcher (joblib's processes, submitit's jobs). A launcher that runs its job in this process
+(Hydra's basic launcher: the job changes the working directory and installs signal
+handlers, which only the main thread may) gets one worker, in the main thread.
+
+Busy time is what the launches of this process took; :class:`Utilisation` turns it into
+busy / (workers x wall), the figure the study benchmark prints.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+#: Launchers that run the job inside the sweeper process (not thread-safe, main thread only).
+IN_PROCESS_LAUNCHERS = frozenset({"BasicLauncher"})
+
+
+def worker_count(launcher: Any, n_jobs: int) -> int:
+    """How many workers a sweep runs: ``n_jobs``, or 1 for an in-process launcher.
+
+    Args:
+        launcher: The instantiated Hydra launcher.
+        n_jobs: ``hydra.sweeper.n_jobs``, >= 1.
+    """
+    name = type(launcher).__name__
+    if name in IN_PROCESS_LAUNCHERS and n_jobs > 1:
+        log.warning(
+            "hydra.sweeper.n_jobs=%d but the %s runs jobs in this process one at a time; "
+            "use hydra/launcher=joblib (or submitit_*) for trials in parallel.",
+            n_jobs,
+            name,
+        )
+        return 1
+    return n_jobs
+
+
+class Utilisation:
+    """Busy seconds of each worker of this process, and the wall time since it started.
+
+    Args:
+        workers: Number of workers, >= 1.
+    """
+
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self.busy_s = [0.0] * workers
+        self._start = time.monotonic()
+        self._end: float | None = None
+        self._lock = threading.Lock()
+
+    def add(self, worker: int, seconds: float) -> None:
+        """Count ``seconds`` of launched work for ``worker``."""
+        with self._lock:
+            self.busy_s[worker] += seconds
+
+    def stop(self) -> None:
+        """Freeze the wall time (the last worker ended)."""
+        self._end = time.monotonic()
+
+    @property
+    def wall_s(self) -> float:
+        """Seconds from the first worker's start to the last one's end (or now)."""
+        return (self._end or time.monotonic()) - self._start
+
+    @property
+    def fraction(self) -> float:
+        """busy / (workers x wall), in [0, 1]; 0 before any time has passed."""
+        wall = self.wall_s
+        return sum(self.busy_s) / (self.workers * wall) if wall > 0 else 0.0
+
+    def summary(self) -> str:
+        """One line: the fraction and what it is made of."""
+        return (
+            f"worker utilisation {self.fraction:.1%} (busy {sum(self.busy_s):.0f} s over "
+            f"{self.workers} worker(s) x {self.wall_s:.0f} s wall)"
+        )
+
+
+def run_workers(work: Callable[[int], None], workers: int, stop: threading.Event) -> None:
+    """Run ``work(index)`` in ``workers`` threads (in the calling thread when one) until all
+    return; the first exception sets ``stop`` (the others finish their trial in flight and
+    return) and is raised here once all have ended.
+
+    Args:
+        work: The worker loop; it must return soon after ``stop`` is set.
+        workers: Number of workers, >= 1.
+        stop: Event the loops watch.
+
+    Raises:
+        BaseException: The first exception a worker raised (KeyboardInterrupt in the calling
+            thread sets ``stop`` too and is re-raised without waiting for jobs in flight).
+    """
+    if workers == 1:
+        work(0)
+        return
+    errors: list[BaseException] = []
+
+    def guarded(index: int) -> None:
+        try:
+            work(index)
+        except BaseException as err:  # noqa: BLE001 - handed to the calling thread
+            errors.append(err)
+            stop.set()
+
+    threads = [
+        threading.Thread(target=guarded, args=(i,), name=f"sweep-worker-{i}", daemon=True)
+        for i in range(workers)
+    ]
+    for thread in threads:
+        thread.start()
+    try:
+        for thread in threads:
+            while thread.is_alive():
+                thread.join(timeout=0.5)  # wakes for Ctrl-C
+    except BaseException:
+        stop.set()
+        raise
+    if errors:
+        raise errors[0]
