@@ -72,6 +72,12 @@ def compile_fp32(model: SwiftTrack) -> InferenceFn:
     try:
         import torch._inductor.config as inductor_config
 
+        # Dynamo guards on each specialised copy's buffers, and every copy compiled in one
+        # process (the benchmark's and auto's candidates) adds an entry to the one cache of
+        # its forward: past ``recompile_limit`` it would silently run eager. A fresh cache
+        # per build keeps each build compiled (earlier compiled functions recompile if
+        # called again).
+        torch._dynamo.reset()
         compiled = torch.compile(m, backend="inductor")
     except Exception as err:
         raise RuntimeError(f"torch.compile (inductor) is unavailable: {err}") from err
