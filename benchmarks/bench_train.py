@@ -72,6 +72,8 @@ def _module(cfg, variant: str):
         balancer,
         [],
         lr=float(cfg.trainer.lr),
+        weight_decay=float(cfg.trainer.weight_decay),
+        head_lr_scale=float(cfg.trainer.head_lr_scale),
         channels_last=bf16,
         grad_clip_norm=cfg.trainer.get("grad_clip_norm"),
         compile=variant.endswith("compile"),

@@ -93,7 +93,7 @@ def test_compiled_training_keeps_the_networks_state_dict():
         loss = create_loss("essential", theta=0.5)
         return SwiftTrackModule(
             model, loss, create_balancer("rlw", len(loss.weights), loss.weights), [],
-            compile=compiled,
+            lr=1e-3, weight_decay=0.0, head_lr_scale=0.01, compile=compiled,
         )  # fmt: skip
 
     assert module(True).state_dict().keys() == module(False).state_dict().keys()
@@ -107,7 +107,9 @@ def test_the_heads_learn_at_head_lr_scale_times_lr():
     model = SwiftTrack("lightflow", 64, width=0.125, fc_dim=16)
     loss = create_loss("essential", theta=0.5)
     balancer = create_balancer("rlw", len(loss.weights), loss.weights)
-    module = SwiftTrackModule(model, loss, balancer, [], lr=1e-3, head_lr_scale=0.01)
+    module = SwiftTrackModule(
+        model, loss, balancer, [], lr=1e-3, weight_decay=0.0, head_lr_scale=0.01
+    )
     trunk, heads = module.configure_optimizers().param_groups
     assert trunk["lr"] == 1e-3 and heads["lr"] == pytest.approx(1e-5)
     assert {id(p) for p in heads["params"]} == {id(p) for p in model.heads.parameters()}

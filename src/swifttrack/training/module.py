@@ -34,7 +34,8 @@ class SwiftTrackModule(pl.LightningModule):
         balancer: a :class:`swifttrack.losses.Balancer` (a module: its learnable
             parameters, e.g. uncertainty's log-variances, join the optimizer).
         val_names: names of the validation dataloaders, in order (``ssf``, ...).
-        lr: Adam learning rate; weight_decay: Adam weight decay.
+        lr: Adam learning rate; weight_decay: Adam weight decay (both from ``trainer``:
+            the config holds the one default of every number, so none here).
         head_lr_scale: the heads' last layers learn at ``lr * head_lr_scale``. Adam moves
             every weight by about ``lr`` a step whatever its gradient, so a head reading
             512 features moves its output by ~512 lr a step, far more than its targets
@@ -54,9 +55,10 @@ class SwiftTrackModule(pl.LightningModule):
         loss: torch.nn.Module,
         balancer: torch.nn.Module,
         val_names: Sequence[str],
-        lr: float = 1e-4,
-        weight_decay: float = 0.0,
-        head_lr_scale: float = 1.0,
+        *,
+        lr: float,
+        weight_decay: float,
+        head_lr_scale: float,
         channels_last: bool = False,
         grad_clip_norm: float | None = None,
         compile: bool = False,
