@@ -19,7 +19,7 @@ from swifttrack.training import pretrain
 from swifttrack.training.pretrain import PretrainSettings, ensure_pretrained, load_trunk
 from swifttrack.training.run import init_trunk
 
-TINY = PretrainSettings("flownets", 0.125, 32, 64, steps=2, batch_size=4)
+TINY = PretrainSettings("flownets", 0.125, 32, 64, steps=2, batch_size=4, lr=1e-3, seed=0, grid=8)
 
 
 def _warp_error(batch: dict, S: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -76,7 +76,7 @@ def test_same_seed_same_batches():
 
 
 def test_cache_key_changes_with_every_setting(monkeypatch):
-    base = PretrainSettings("flownets", 0.25, 512, 64)
+    base = PretrainSettings("flownets", 0.25, 512, 64, 3000, 64, 1e-3, 0, 8)
     other = {"backbone": "vgg16", "width": 0.5, "fc_dim": 256, "input_size": 128, "steps": 7,
              "batch_size": 32, "lr": 2e-3, "seed": 1, "grid": 4}  # fmt: skip
     assert set(other) == {f.name for f in dataclasses.fields(PretrainSettings)}

@@ -25,7 +25,7 @@ import json
 import logging
 import os
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -51,7 +51,9 @@ _ANGLE_GAIN = 10.0
 
 @dataclass(frozen=True)
 class PretrainSettings:
-    """Everything a pretrained trunk depends on (all in its cache key).
+    """Everything a pretrained trunk depends on (all in its cache key). No defaults: they
+    are the config's (``conf/pretrain/default.yaml``, ``conf/model``), read by
+    :func:`settings_from_config`.
 
     Args:
         backbone: registry key.
@@ -69,11 +71,11 @@ class PretrainSettings:
     width: float
     fc_dim: int
     input_size: int
-    steps: int = 3000
-    batch_size: int = 64
-    lr: float = 1e-3
-    seed: int = 0
-    grid: int = 8
+    steps: int
+    batch_size: int
+    lr: float
+    seed: int
+    grid: int
 
     def key(self) -> dict[str, Any]:
         """The settings, the generator's and the objective's versions, JSON-able."""
@@ -391,26 +393,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m swifttrack.training.pretrain", description=__doc__.split("\n")[0]
     )
-    d = PretrainSettings("flownets", 0.25, 512, 64)
-    ap.add_argument("--backbone", default=d.backbone)
-    ap.add_argument("--width", type=float, default=d.width)
-    ap.add_argument("--fc-dim", type=int, default=d.fc_dim)
-    ap.add_argument("--input-size", type=int, default=d.input_size)
-    ap.add_argument("--steps", type=int, default=None, help="default: conf/pretrain/default.yaml")
+    given = {"--backbone": "backbone", "--width": "model.width", "--fc-dim": "model.fc_dim",
+             "--input-size": "input_size", "--steps": "pretrain.steps"}  # fmt: skip
+    for flag, key in given.items():
+        ap.add_argument(flag, default=None, help=f"default: the training config's {key}")
     ap.add_argument("--data-dir", type=Path, default=None, help="default: paths.data_dir")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    cfg = _compose(
-        [
-            f"backbone={args.backbone}",
-            f"model.width={args.width}",
-            f"model.fc_dim={args.fc_dim}",
-            f"input_size={args.input_size}",
-        ]
-    )
+    values = {key: getattr(args, flag[2:].replace("-", "_")) for flag, key in given.items()}
+    cfg = _compose([f"{key}={v}" for key, v in values.items() if v is not None])
     s = settings_from_config(cfg)
-    if args.steps is not None:
-        s = replace(s, steps=args.steps)
     root = args.data_dir if args.data_dir is not None else Path(cfg.paths.data_dir)
     path = ensure_pretrained(root / "pretrain", s)
     payload = torch.load(path, map_location="cpu", weights_only=True)
