@@ -10,7 +10,7 @@ import _figures
 import pandas as pd
 import thesis_values as TV
 from _report import Report, write_simple
-from _tables import fmt
+from _writers import fmt
 
 #: The crop tables: (name, caption, (gap in frames, enlargement in %) per column, column
 #: label).

@@ -10,9 +10,9 @@ from __future__ import annotations
 import html
 from pathlib import Path
 
-import _tables
+import _writers
 import pandas as pd
-from _tables import markdown_table
+from _writers import markdown_table
 
 #: The HTML report's stylesheet: bordered tables, figures at their own width at most.
 REPORT_CSS = """
@@ -74,4 +74,4 @@ def write_simple(out: Path, name: str, header, body, caption: str, csv: pd.DataF
     """Markdown, CSV and LaTeX files of a non-metric table."""
     (out / f"{name}.md").write_text(f"{caption}\n\n{markdown_table(header, body)}\n")
     csv.to_csv(out / f"{name}.csv", index=False)
-    (out / f"{name}.tex").write_text(_tables.simple_latex(header, body, caption))
+    (out / f"{name}.tex").write_text(_writers.simple_latex(header, body, caption))

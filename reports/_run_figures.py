@@ -11,7 +11,8 @@ import _figures
 import _tables
 import pandas as pd
 from _report import Report
-from _tables import SPECS, fmt
+from _tables import SPECS
+from _writers import fmt
 
 LOSS_FIGS = (
     ("4.7", "a", "mul_1_1_1_1"),

@@ -9,10 +9,12 @@ import math
 from pathlib import Path
 
 import _tables
+import _writers
 import pandas as pd
 import thesis_values as TV
 from _report import Report, write_simple
-from _tables import SPECS, fmt, markdown_table
+from _tables import SPECS
+from _writers import fmt, markdown_table
 
 
 def metric_table(rep: Report, out: Path, runs: pd.DataFrame, table: str, n_seeds: int) -> dict:
@@ -22,7 +24,7 @@ def metric_table(rep: Report, out: Path, runs: pd.DataFrame, table: str, n_seeds
     thesis = TV.TABLES[table]
     ours, ident = _tables.aggregate(runs, spec, n_seeds)
     name = "table_" + table.replace(".", "_")
-    header, body = _tables.table_body(spec, ours, ident, thesis)
+    header, body = _writers.table_body(spec, ours, ident, thesis)
     caption = (
         f"Table {table}: {spec.title} (runs tagged table={spec.source}; IoU in %, ADD in mm; "
         f"{n_seeds} seed(s) required per row"
@@ -31,8 +33,8 @@ def metric_table(rep: Report, out: Path, runs: pd.DataFrame, table: str, n_seeds
         caption += f"; {_tables.propagation_text(spec, ours)}"
     caption += ")"
     (out / f"{name}.md").write_text(f"{caption}\n\n{markdown_table(header, body)}\n")
-    _tables.long_frame(spec, ours, ident, thesis).to_csv(out / f"{name}.csv", index=False)
-    (out / f"{name}.tex").write_text(_tables.latex_table(spec, ours, ident, thesis))
+    _writers.long_frame(spec, ours, ident, thesis).to_csv(out / f"{name}.csv", index=False)
+    (out / f"{name}.tex").write_text(_writers.latex_table(spec, ours, ident, thesis))
     rep.heading(caption, 3)
     rep.table(header, body)
     rep.para(noise_text(spec, ours, thesis))

@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 import thesis_values as TV
 from _report import Report, write_simple
-from _tables import fmt
+from _writers import fmt
 
 #: Table 4.12 / 4.13 rows: (key, label, decimals). ``sd_s`` is a standard deviation in s:
 #: ours from the benchmark, the thesis's the square root of its printed variance (s²).

@@ -19,6 +19,7 @@ from swifttrack.config import validate
 sys.path.insert(0, str(ROOT / "reports"))
 
 import _tables  # noqa: E402
+import _writers  # noqa: E402
 import make_tables  # noqa: E402
 import thesis_values as TV  # noqa: E402
 
@@ -220,11 +221,11 @@ def test_source_label_says_n_and_shows_sd_only_from_two_seeds():
     one = _tables.RowResult("aug_no", "No", n=1, mean={"ssf/iou": 90.0}, sd={"ssf/iou": math.nan})
     three = _tables.RowResult("aug_no", "No", n=3, mean={"ssf/iou": 90.0}, sd={"ssf/iou": 1.5})
     gone = _tables.RowResult("aug_no", "No", missing="no runs")
-    assert _tables.source_label("ours", one) == "ours (n=1)"
-    assert _tables.cell(one, "ssf/iou") == "90.00"
-    assert _tables.source_label("ours", three) == "ours (mean ± sd, n=3)"
-    assert _tables.cell(three, "ssf/iou") == "90.00 ± 1.50"
-    assert _tables.source_label("ours", gone) == "ours (missing: no runs)"
+    assert _writers.source_label("ours", one) == "ours (n=1)"
+    assert _writers.cell(one, "ssf/iou") == "90.00"
+    assert _writers.source_label("ours", three) == "ours (mean ± sd, n=3)"
+    assert _writers.cell(three, "ssf/iou") == "90.00 ± 1.50"
+    assert _writers.source_label("ours", gone) == "ours (missing: no runs)"
 
 
 def test_report_html_is_rendered_markdown(tmp_path):
@@ -332,7 +333,7 @@ def test_crop_outcomes_found_partial_missed():
 
 
 def test_markdown_table_escapes_pipes():
-    md = _tables.markdown_table(["a", "b"], [["x|y", "1"]])
+    md = _writers.markdown_table(["a", "b"], [["x|y", "1"]])
     assert md.splitlines() == ["| a | b |", "|---|---|", "| x\\|y | 1 |"]
 
 
