@@ -288,3 +288,18 @@ def tell(
         log.info("Trial %d PRUNED: %s", trial.number, exc)
         return
     fail(study, trial, f"{type(exc).__name__}: {exc}", end_run)
+
+
+def tell_return(
+    study: optuna.Study, trial: optuna.trial.Trial, ret: Any, n: int, end_run: EndRun
+) -> None:
+    """Tell ``trial`` what its launch returned: a ``JobReturn`` (:func:`tell`) or the
+    launcher's own exception (FAIL). An outcome for a trial another process already judged
+    stale and re-enqueued is dropped with a warning."""
+    try:
+        if isinstance(ret, BaseException):
+            fail(study, trial, f"launcher error {type(ret).__name__}: {ret}", end_run)
+        else:
+            tell(study, trial, ret, n, end_run)
+    except (UpdateFinishedTrialError, ValueError) as exc:
+        log.warning("Trial %d already finished elsewhere: %s", trial.number, exc)

@@ -13,7 +13,7 @@ import logging
 import threading
 import time
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +35,6 @@ from hydra_plugins.swifttrack_sweeper.lifecycle import (  # noqa: F401 - re-expo
 from hydra_plugins.swifttrack_sweeper.mlflow_link import MlflowLink
 from hydra_plugins.swifttrack_sweeper.search_space import SearchSpace, parse_search_space
 from omegaconf import DictConfig, OmegaConf
-from optuna.exceptions import UpdateFinishedTrialError
 
 from swifttrack.sweeps_api import PRUNER_ATTR, instantiate_pruner
 
@@ -307,20 +306,8 @@ class SwiftTrackOptunaSweeper(Sweeper):
             log.exception("The launcher failed on a batch of %d trial(s).", len(batch))
             returns = [exc] * len(batch)  # type: ignore[list-item]
         with self._lock:
-            self._tell(sw, batch, returns)
-
-    def _tell(self, sw: _Sweep, batch: Batch, returns: Sequence[Any]) -> None:
-        """Tell each trial of ``batch`` its launcher return (under the sweep's lock)."""
-        end_run = self.mlflow.end_trial_run
-        for (trial, _), ret in zip(batch, returns, strict=True):
-            sw.heartbeat.remove(trial._trial_id)
-            try:
-                if isinstance(ret, BaseException):
-                    reason = f"launcher error {type(ret).__name__}: {ret}"
-                    lifecycle.fail(sw.study, trial, reason, end_run)
-                else:
-                    lifecycle.tell(sw.study, trial, ret, len(self.directions), end_run)
-            except (UpdateFinishedTrialError, ValueError) as exc:
-                # Another process judged the trial stale (missed heartbeats) and
-                # re-enqueued it; its outcome here is dropped.
-                log.warning("Trial %d already finished elsewhere: %s", trial.number, exc)
+            for (trial, _), ret in zip(batch, returns, strict=True):
+                sw.heartbeat.remove(trial._trial_id)
+                lifecycle.tell_return(
+                    sw.study, trial, ret, len(self.directions), self.mlflow.end_trial_run
+                )
