@@ -24,7 +24,7 @@ from swifttrack.inference import (
     predict_from_config,
 )
 from swifttrack.inference.auto import cache_key, candidates, select
-from swifttrack.inference.cpu import _parse, cpu_info
+from swifttrack.inference.cpu import CpuInfo, _parse, cpu_info
 from swifttrack.inference.settings import from_alias, requested
 from swifttrack.models import SwiftTrack, model_preset
 
@@ -104,7 +104,9 @@ def test_candidates_are_pruned_by_the_cpu_flags_and_the_calibration():
     )  # fmt: skip
 
 
-def test_auto_dispatches_each_batch_to_the_pair_of_the_next_measured_size(tmp_path):
+def test_auto_dispatches_each_batch_to_the_pair_of_the_next_measured_size(tmp_path, monkeypatch):
+    # A CPU with native bf16 and int8 kernels, whatever this one has.
+    monkeypatch.setattr("swifttrack.inference.auto.cpu_info", lambda: CpuInfo("Test CPU", X86))
     build = _FakeBuild()
     table = {EAGER: {1: 1.0, 8: 1.0}, AOTI_BF16: {1: 0.5, 8: 2.0}, AOTI_W8A8: {1: 2, 8: 2}}
     model = SwiftTrack("flownets", 64, **model_preset("compact"))
@@ -140,12 +142,14 @@ def test_auto_cache_is_reused_and_keyed_by_the_checkpoint(tmp_path, caplog):
         again = run(model)
     assert len(calls) == 1 and "auto: cached choice" in caplog.text  # not measured again
     assert again.choice.pairs == first.choice.pairs
-    # Another checkpoint (one weight changed), another key: measured again, a second file.
+    # Another checkpoint (one weight changed), another key and a second file; the same
+    # architecture, so its timings are reused: nothing is timed again.
     with torch.no_grad():
         next(model.parameters()).view(-1)[0] += 1.0
     assert cache_key(model, [1, 3], ("aoti", "auto"), cpu_info())["checkpoint"] != key["checkpoint"]
     run(model)
-    assert len(calls) == 2 and len(list(tmp_path.glob("auto_*.json"))) == 2
+    assert len(calls) == 1 and len(list(tmp_path.glob("auto_*.json"))) == 2
+    assert len(list(tmp_path.glob("timings_*.json"))) == 1
     # Other batch sizes, another key.
     assert cache_key(model, [1, 8], ("aoti", "auto"), cpu_info()) != cache_key(
         model, [1, 3], ("aoti", "auto"), cpu_info()
@@ -245,3 +249,33 @@ def test_compile_stays_compiled_past_dynamo_recompile_limit(caplog):
                 ref = model(x)
             assert torch.allclose(fn(x)["trans"], ref["trans"], atol=1e-4, rtol=1e-3)
     assert not [r for r in caplog.records if "recompile_limit" in r.getMessage()]
+
+
+def test_another_checkpoint_of_a_timed_architecture_builds_only_what_the_timings_rank_first(
+    tmp_path, caplog, monkeypatch
+):
+    """Speed is the architecture's, correctness the checkpoint's: the second checkpoint times
+    nothing, builds eager and the pair ranked first, and goes down the ranking when its own
+    outputs reject that pair."""
+    monkeypatch.setattr("swifttrack.inference.auto.cpu_info", lambda: CpuInfo("Test CPU", X86))
+    model = SwiftTrack("flownets", 64, **model_preset("compact"))
+    table = {EAGER: {1: 1.0}, AOTI_BF16: {1: 0.2}, AOTI_W8A8: {1: 0.5}, COMPILE: {1: 0.8}}
+    calls: list = []
+    crops = torch.rand(4, 6, 64, 64)
+
+    def run(build):
+        return auto_inference(model, "auto", "auto", [1], build, lambda: crops, tmp_path,
+                              timer=_timer(table, calls))  # fmt: skip
+
+    first = run(_FakeBuild())
+    assert first.choice.pairs == {1: AOTI_BF16} and len(calls) == 1
+    with torch.no_grad():
+        next(model.parameters()).view(-1)[0] += 1.0
+    build = _FakeBuild({AOTI_BF16: 0.5})  # this checkpoint's bf16 outputs are off
+    with caplog.at_level(logging.INFO, logger="swifttrack.inference.auto"):
+        second = run(build)
+    assert len(calls) == 1 and "cached timings of this architecture" in caplog.text
+    assert second.choice.pairs == {1: AOTI_W8A8}
+    assert "aoti_bf16" in second.choice.rejected
+    assert {p for p, _ in build.built} == {EAGER, AOTI_BF16, AOTI_W8A8}  # not compile_fp32
+    assert second(torch.rand(1, 6, 64, 64))["pair"] == AOTI_W8A8

@@ -17,7 +17,12 @@ int8 helps the full model more than the compact one. So ``auto``
 
 The choice is cached as JSON in ``auto_dir``, keyed by the CPU model and flags, the torch
 version and threads, the checkpoint's content hash, the batch sizes, the request and the
-compiled code's hash: a second run reuses it without measuring.
+compiled code's hash: a second run reuses it without measuring. The timings are cached
+apart, keyed by the architecture instead of the checkpoint (speed does not depend on the
+weights' values, correctness does): another checkpoint of a measured architecture (the
+next run of a sweep, the next table row) times nothing and builds only the pairs the cached
+timings rank fastest, checking each against eager on its own crops and going down the
+ranking past one that fails.
 """
 
 from __future__ import annotations
@@ -190,6 +195,22 @@ def checkpoint_hash(model: torch.nn.Module) -> str:
     return _weights_hash(model)
 
 
+def architecture_hash(model: torch.nn.Module) -> str:
+    """sha256 over the network's config and its parameters' and buffers' names, shapes and
+    dtypes, not their values (16 hex digits): what its speed depends on."""
+    parts = [json.dumps(getattr(model, "config", type(model).__name__), sort_keys=True)]
+    for name, t in [*model.named_parameters(), *model.named_buffers()]:
+        parts.append(f"{name}:{tuple(t.shape)}:{t.dtype}")
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
+
+
+def timing_key(key: dict, model: torch.nn.Module) -> dict:
+    """A choice's ``cache_key`` with the architecture in place of the checkpoint: what the
+    cached timings depend on."""
+    return {**{k: v for k, v in key.items() if k != "checkpoint"},
+            "architecture": architecture_hash(model)}  # fmt: skip
+
+
 def cache_key(
     model: torch.nn.Module, batch_sizes: Sequence[int], request: tuple[str, str],
     cpu: CpuInfo,
@@ -209,9 +230,40 @@ def cache_key(
     }
 
 
-def _cache_path(auto_dir: Path, key: dict) -> Path:
+def _cache_path(auto_dir: Path, key: dict, prefix: str = "auto") -> Path:
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
-    return Path(auto_dir) / f"auto_{digest}.json"
+    return Path(auto_dir) / f"{prefix}_{digest}.json"
+
+
+def load_timings(auto_dir: Path | None, key: dict) -> dict[str, dict[int, float]] | None:
+    """The cached ``{pair label: {batch size: median ms}}`` for a :func:`timing_key`, or
+    None (absent, unreadable or of another key)."""
+    if auto_dir is None:
+        return None
+    path = _cache_path(auto_dir, key, "timings")
+    try:
+        d = json.loads(path.read_text())
+        if d.get("key") == key:
+            return {k: {int(b): float(v) for b, v in t.items()} for k, t in d["ms"].items()}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+        if path.exists():
+            log.warning("auto: ignoring the unreadable timings %s (%s)", path, err)
+    return None
+
+
+def save_timings(auto_dir: Path | None, key: dict, ms: dict[str, dict[int, float]]) -> None:
+    """Write measured timings atomically under their :func:`timing_key`."""
+    if auto_dir is not None and ms:
+        _write_json(_cache_path(auto_dir, key, "timings"), {"key": key, "ms": ms})
+
+
+def _write_json(path: Path, payload: dict) -> Path:
+    """Write ``payload`` to ``path`` atomically (a concurrent process reads all or nothing)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(payload, indent=1))
+    os.replace(tmp, path)
+    return path
 
 
 def load_choice(auto_dir: Path | None, key: dict) -> AutoChoice | None:
@@ -233,12 +285,7 @@ def save_choice(auto_dir: Path | None, key: dict, choice: AutoChoice) -> Path | 
     """Write the choice atomically (a concurrent process reads all or nothing)."""
     if auto_dir is None:
         return None
-    path = _cache_path(auto_dir, key)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps({"key": key, "choice": choice.to_json()}, indent=1))
-    os.replace(tmp, path)
-    return path
+    return _write_json(_cache_path(auto_dir, key), {"key": key, "choice": choice.to_json()})
 
 
 def _checked(
@@ -250,21 +297,27 @@ def _checked(
     fns = {EAGER: build(EAGER, batch)}
     ref = _heads(fns[EAGER], crops, batch)
     for pair in pairs:
-        if pair == EAGER:
-            continue
-        try:
-            fn = build(pair, batch)
-        except (RuntimeError, ValueError) as err:
-            choice.rejected[pair.label] = f"failed to build: {err}"
-            continue
-        d = choice.rel_diff[pair.label] = rel_diff(fn, ref, crops, batch)
-        if d <= TOLERANCE[pair.weights]:
+        if pair != EAGER and (fn := _check_one(pair, build, ref, crops, batch, choice)):
             fns[pair] = fn
-        else:
-            choice.rejected[pair.label] = (
-                f"outputs {d:.1e} from eager > {TOLERANCE[pair.weights]:g}"
-            )
     return fns
+
+
+def _check_one(
+    pair: Combination, build: Callable[[Combination, int], PredictFn],
+    ref: dict[str, torch.Tensor], crops: torch.Tensor, batch: int, choice: AutoChoice,
+) -> PredictFn | None:  # fmt: skip
+    """Build ``pair`` and return it if its outputs on ``crops`` are within its tolerance of
+    eager's ``ref``; else record why in ``choice.rejected`` and return None."""
+    try:
+        fn = build(pair, batch)
+    except (RuntimeError, ValueError) as err:
+        choice.rejected[pair.label] = f"failed to build: {err}"
+        return None
+    d = choice.rel_diff[pair.label] = rel_diff(fn, ref, crops, batch)
+    if d <= TOLERANCE[pair.weights]:
+        return fn
+    choice.rejected[pair.label] = f"outputs {d:.1e} from eager > {TOLERANCE[pair.weights]:g}"
+    return None
 
 
 def select(
@@ -287,13 +340,10 @@ def select(
         timer: ``timer(fns, inputs, budget_s) -> {pair: {batch: median s}}`` (tests inject
             timings here).
     """
-    C, S = shape
     pairs, pruned = candidates(backend, weights, flags, crops is not None and len(crops) > 0)
     choice = AutoChoice({}, rejected=dict(pruned))
-    if crops is None or not len(crops):
-        crops = torch.rand(CHECK_CROPS, C, S, S, generator=torch.Generator().manual_seed(0))
     top = max(batch_sizes)
-    check = crops[torch.arange(-(-CHECK_CROPS // top) * top) % len(crops)]  # whole chunks
+    crops, check = _crops(crops, shape, top)
     fns = _checked(pairs, build, check, top, choice)
     g = torch.Generator().manual_seed(1)
     inputs = {
@@ -305,6 +355,55 @@ def select(
     choice.median_ms = {p.label: {b: 1e3 * t for b, t in d.items()} for p, d in median_s.items()}
     choice.pairs = choose(median_s, sorted(inputs))
     choice.built = {p: fn for p, fn in fns.items() if p in choice.pairs.values()}
+    return choice
+
+
+def _crops(
+    crops: torch.Tensor | None, shape: tuple[int, int], top: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The crops to time on (uniform random ones without calibration crops) and the check's
+    ``(K, C, S, S)`` crops, K >= ``CHECK_CROPS`` a multiple of ``top``."""
+    C, S = shape
+    if crops is None or not len(crops):
+        crops = torch.rand(CHECK_CROPS, C, S, S, generator=torch.Generator().manual_seed(0))
+    return crops, crops[torch.arange(-(-CHECK_CROPS // top) * top) % len(crops)]
+
+
+def select_cached(
+    backend: str, weights: str, batch_sizes: Sequence[int],
+    build: Callable[[Combination, int], PredictFn], crops: torch.Tensor | None,
+    shape: tuple[int, int], flags: frozenset[str], timings_ms: dict[str, dict[int, float]],
+) -> AutoChoice:  # fmt: skip
+    """Choose from timings measured on another checkpoint of this architecture: rank the
+    timed candidates per batch size as :func:`choose` does, build and check only the pairs
+    ranked first, and go down the ranking past a pair this checkpoint's outputs reject.
+    A pair never timed (the measured checkpoint rejected it) is not considered.
+
+    Args:
+        timings_ms: ``{pair label: {batch size: median ms}}`` (:func:`load_timings`).
+        Others: as :func:`select`.
+    """
+    pairs, pruned = candidates(backend, weights, flags, crops is not None and len(crops) > 0)
+    choice = AutoChoice({}, rejected=dict(pruned))
+    top, sizes = max(batch_sizes), sorted(set(int(b) for b in batch_sizes))
+    _, check = _crops(crops, shape, top)
+    fns = {EAGER: build(EAGER, top)}
+    ref = _heads(fns[EAGER], check, top)
+    left = [p for p in pairs if p.label in timings_ms]
+    while True:
+        median_s = {p: {b: ms / 1e3 for b, ms in timings_ms[p.label].items()} for p in left}
+        pick = choose(median_s, sizes)
+        new = sorted({p for p in pick.values() if p not in fns}, key=lambda p: p.label)
+        if not new:
+            break
+        for pair in new:
+            if fn := _check_one(pair, build, ref, check, top, choice):
+                fns[pair] = fn
+            else:
+                left.remove(pair)
+    choice.median_ms = {p.label: dict(timings_ms[p.label]) for p in left}
+    choice.pairs = pick
+    choice.built = {p: fns[p] for p in set(pick.values())}
     return choice
 
 
@@ -355,13 +454,23 @@ def auto_inference(
     else:
         t0 = time.perf_counter()
         shape = (model.in_chs, model.input_size)
-        choice = select(
-            backend, weights, batch_sizes, build, calibration(), shape, cpu.flags, budget_s, timer
-        )
+        tkey = timing_key(key, model)
+        timings = load_timings(auto_dir, tkey)
+        if timings is not None:
+            how = "from the cached timings of this architecture"
+            choice = select_cached(
+                backend, weights, batch_sizes, build, calibration(), shape, cpu.flags, timings
+            )
+        else:
+            how = "measured"
+            choice = select(backend, weights, batch_sizes, build, calibration(), shape,
+                            cpu.flags, budget_s, timer)  # fmt: skip
+            save_timings(auto_dir, tkey, choice.median_ms)
         path = save_choice(auto_dir, key, choice)
         log.info(
-            "auto: chose in %.1f s on %s (CPU flags %s): %s; rejected: %s; cached in %s",
-            time.perf_counter() - t0, cpu.model or "an unknown CPU", flags, choice.summary(),
-            "; ".join(f"{k} ({v})" for k, v in choice.rejected.items()) or "none", path,
+            "auto: chose in %.1f s (%s) on %s (CPU flags %s): %s; rejected: %s; cached in %s",
+            time.perf_counter() - t0, how, cpu.model or "an unknown CPU", flags,
+            choice.summary(), "; ".join(f"{k} ({v})" for k, v in choice.rejected.items())
+            or "none", path,
         )  # fmt: skip
     return AutoInference(choice, build)
