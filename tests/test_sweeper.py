@@ -386,8 +386,11 @@ def test_raise_counts_as_fail_and_failure_rate_stops_sweep(tmp_path: Path) -> No
 
 
 @pytest.mark.slow
-def test_resume_after_sigkill_requeues_stale_trial(tmp_path: Path) -> None:
-    overrides = ("hydra.sweeper.n_trials=4", "slow_on=1")
+@pytest.mark.parametrize(
+    "launch", [(), ("hydra/launcher=joblib", "hydra.sweeper.n_jobs=2")], ids=["basic", "2_workers"]
+)
+def test_resume_after_sigkill_requeues_stale_trial(tmp_path: Path, launch: tuple) -> None:
+    overrides = ("hydra.sweeper.n_trials=4", "slow_on=1", *launch)
     proc = subprocess.Popen(
         _sweep_cmd(tmp_path, *overrides),
         stdout=subprocess.DEVNULL,
