@@ -97,6 +97,8 @@ def test_registries_match_config_files():
         ("evaluation.tracker.anchor_every=0", "evaluation.tracker.anchor_every"),
         ("data.train_gap=0", "data.train_gap"),
         ("trainer.head_lr_scale=0", "trainer.head_lr_scale"),
+        ("trainer.lr_schedule=linear", "trainer.lr_schedule"),
+        ("trainer.lr_min_scale=2", "trainer.lr_min_scale"),
         ("data.train_gap=[1,0]", "data.train_gap"),
         ("data.train_gap=[]", "data.train_gap"),
     ],
@@ -441,3 +443,32 @@ def test_training_generates_a_multi_worker_dataset_before_its_run(out_dir, monke
     root = Path(runs[0].data.tags["dataset_root"])
     assert root.parent == out_dir.parent / "data" and (root / "dataset_info.json").is_file()
     assert not list(root.parent.glob(".*tmp*"))
+
+
+def test_cosine_schedule_falls_from_each_groups_lr_to_its_floor_over_the_budget():
+    """``trainer.lr_schedule=cosine``: trunk and heads start at their own learning rates
+    and end, at ``max_steps``, at ``lr_min_scale`` times them; ``constant`` keeps them."""
+    from swifttrack.losses import create_balancer, create_loss
+    from swifttrack.models import SwiftTrack
+    from swifttrack.training.module import SwiftTrackModule
+
+    def module(schedule: str):
+        loss = create_loss("essential", theta=0.5)
+        return SwiftTrackModule(
+            SwiftTrack("lightflow", 64, width=0.125, fc_dim=16), loss,
+            create_balancer("rlw", len(loss.weights), loss.weights), [], lr=1e-3,
+            weight_decay=0.0, head_lr_scale=0.01, lr_schedule=schedule, max_steps=10,
+            lr_min_scale=0.05,
+        )  # fmt: skip
+
+    (opt,), (sched,) = module("cosine").configure_optimizers()
+    lrs = []
+    for _ in range(10):
+        lrs.append([g["lr"] for g in opt.param_groups])
+        opt.step()
+        sched.step()
+    assert lrs[0] == pytest.approx([1e-3, 1e-5])
+    assert all(a[0] > b[0] for a, b in zip(lrs, lrs[1:], strict=False))
+    assert [g["lr"] for g in opt.param_groups] == pytest.approx([5e-5, 5e-7])
+    constant = module("constant").configure_optimizers()
+    assert isinstance(constant, torch.optim.Adam)

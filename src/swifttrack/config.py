@@ -20,6 +20,8 @@ METRICS = ("iou", "add", "adds")
 PRECISIONS = ("auto", "fp32", "bf16")
 # trainer.compile: torch.compile of the training step; auto resolves in training.speed.
 COMPILES = ("auto", True, False)
+#: ``trainer.lr_schedule`` values (SwiftTrackModule).
+LR_SCHEDULES = ("constant", "cosine")
 # tracker.propagation / evaluation.tracker.propagation: what a propagated frame's motion is
 # relative to (swifttrack.tracking.Tracker): the previous frame's output (chained, t-1 -> t)
 # or the last estimator frame's pose (anchored, k -> t).
@@ -263,6 +265,10 @@ def _validate_trainer(tr: Any) -> None:
     _check(_number(tr.lr) and tr.lr > 0, "trainer.lr", "a number > 0", tr.lr)
     scale = tr.head_lr_scale
     _check(_number(scale) and 0 < scale <= 1, "trainer.head_lr_scale", "a number in (0, 1]", scale)
+    _check(tr.get("lr_schedule") in LR_SCHEDULES, "trainer.lr_schedule",
+           f"one of {LR_SCHEDULES}", tr.get("lr_schedule"))  # fmt: skip
+    floor = tr.get("lr_min_scale")
+    _check(_number(floor) and 0 <= floor <= 1, "trainer.lr_min_scale", "a number in [0, 1]", floor)
     _check(
         isinstance(tr.patience, int) and tr.patience >= 0,
         "trainer.patience",

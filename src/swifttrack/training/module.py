@@ -47,6 +47,11 @@ class SwiftTrackModule(pl.LightningModule):
         grad_clip_norm: clip the network's gradient norm to this value (None: no clipping).
         compile: train through ``torch.compile`` of the network (validation, evaluation
             and the saved weights stay the eager network's; the parameters are shared).
+        lr_schedule: ``constant``, or ``cosine``: every group's learning rate falls from its
+            own to ``lr_min_scale`` times it over ``max_steps`` optimizer steps (a half
+            cosine), so the last steps of a fixed budget average out Adam's noise.
+        max_steps: the step budget the cosine spans (needed for ``cosine``).
+        lr_min_scale: the cosine's final learning rate as a fraction of the first.
     """
 
     def __init__(
@@ -62,6 +67,9 @@ class SwiftTrackModule(pl.LightningModule):
         channels_last: bool = False,
         grad_clip_norm: float | None = None,
         compile: bool = False,
+        lr_schedule: str = "constant",
+        max_steps: int | None = None,
+        lr_min_scale: float | None = None,
     ):
         super().__init__()
         self.automatic_optimization = False
@@ -72,6 +80,7 @@ class SwiftTrackModule(pl.LightningModule):
         self.lr = lr
         self.weight_decay = weight_decay
         self.head_lr_scale = head_lr_scale
+        self.lr_schedule, self.max_steps, self.lr_min_scale = lr_schedule, max_steps, lr_min_scale
         self.channels_last = channels_last
         self.grad_clip_norm = grad_clip_norm
         if channels_last:
@@ -96,7 +105,18 @@ class SwiftTrackModule(pl.LightningModule):
             {"params": trunk + list(self.balancer.parameters())},
             {"params": list(self.model.heads.parameters()), "lr": self.lr * self.head_lr_scale},
         ]
-        return torch.optim.Adam(groups, lr=self.lr, weight_decay=self.weight_decay)
+        opt = torch.optim.Adam(groups, lr=self.lr, weight_decay=self.weight_decay)
+        if self.lr_schedule == "constant":
+            return opt
+        if not self.max_steps or self.lr_min_scale is None:
+            raise ValueError("lr_schedule='cosine' needs max_steps and lr_min_scale")
+        total, floor = int(self.max_steps), float(self.lr_min_scale)
+
+        def factor(step: int) -> float:
+            t = min(step, total) / total
+            return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * t))
+
+        return [opt], [torch.optim.lr_scheduler.LambdaLR(opt, factor)]
 
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
         if self.channels_last:
@@ -106,6 +126,9 @@ class SwiftTrackModule(pl.LightningModule):
     def training_step(self, batch, batch_idx):
         opt = self.optimizers()
         total, values, weights = self.train_step(batch, opt)
+        sched = self.lr_schedulers()
+        if sched is not None:  # manual optimization: the schedule steps with the optimizer
+            sched.step()
         B = batch["image"].shape[0]
         for k, v in values.items():
             self._train_sums[f"train/{k}"] = self._train_sums.get(f"train/{k}", 0.0) + v * B
