@@ -1,56 +1,15 @@
-"""Timing helpers of ``bench_inference.py``: per-call wall times (alone and in alternating
-rounds) and this machine's roofline with FlowNetS@64's batch-1 bounds. Figures only; no
-time is ever asserted."""
+"""Timing helpers of ``bench_inference.py``: this machine's roofline with FlowNetS@64's
+batch-1 bounds. The per-call timers (alone and in alternating rounds) live in
+:mod:`swifttrack.inference.timing`, shared with the training run's ``latency/batch1_ms``.
+Figures only; no time is ever asserted."""
 
 from __future__ import annotations
-
-import time
 
 import torch
 
 from swifttrack.inference import specialise
+from swifttrack.inference.timing import time_calls
 from swifttrack.models import SwiftTrack, count_macs, model_preset, model_summary
-
-
-def _sync(device: str) -> None:
-    if device == "cuda":
-        torch.cuda.synchronize()
-
-
-def time_calls(fn, warmup: int, iters: int, device: str = "cpu", budget_s: float = 5.0, setup=None):
-    """Per-call wall times, s (stops early after ``budget_s``, at least 3 calls);
-    ``setup()``, if given, runs untimed before every call, warm-up ones included."""
-    for _ in range(warmup):
-        if setup is not None:
-            setup()
-        fn()
-    _sync(device)
-    times = []
-    start = time.perf_counter()
-    for _ in range(iters):
-        if setup is not None:
-            setup()
-        t0 = time.perf_counter()
-        fn()
-        _sync(device)
-        times.append(time.perf_counter() - t0)
-        if len(times) >= 3 and time.perf_counter() - start > budget_s:
-            break
-    return times
-
-
-def interleaved(fns: dict, iters: int, device: str = "cpu", rounds: int = 5) -> dict:
-    """Per-call wall times, s, of several callables timed in alternating rounds.
-
-    Each round times every callable for ``iters / rounds`` calls (at least 10) after 3
-    warm-up calls, so machine drift between rounds reaches all of them alike.
-    """
-    times: dict = {k: [] for k in fns}
-    per_round = max(iters // rounds, 10)
-    for _ in range(rounds):
-        for k, fn in fns.items():
-            times[k] += time_calls(fn, 3, per_round, device, budget_s=2.0)
-    return times
 
 
 def roofline(device: str, quick: bool) -> dict[str, float]:

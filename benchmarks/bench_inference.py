@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _inference_timing import bounds, interleaved, time_calls
+from _inference_timing import bounds
 
 from swifttrack.inference import (
     ALIASES,
@@ -57,6 +57,7 @@ from swifttrack.inference import (
     cpu_info,
     make_predict,
 )
+from swifttrack.inference.timing import interleaved, time_calls
 from swifttrack.models import SwiftTrack, model_preset, model_summary
 from swifttrack.tracking.estimators import Estimate
 from swifttrack.tracking.tracker import Tracker, no_motion

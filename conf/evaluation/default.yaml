@@ -11,4 +11,6 @@ tracker:                 # as track.yaml's tracker block (README "Propagation st
 videos: null             # null = every test video; an int n = the first n; or a list of scene ids
 objects: null            # null = the object each video follows (videos.json)
 max_frames: null         # null = whole video
+latency: true            # time the videos' predict function at batch 1 first, as bench_inference
+                         # does: latency/batch1_ms (median, ms); the study objective of accuracy_speed
 inference_mode: null     # deprecated alias (fast, fast_w8a8, ...): the inference group's backend / weights

@@ -3,6 +3,8 @@
 # calibration crops, for batch 1 and the tracked object count; the choice is cached.
 backend: auto            # auto | eager | compile | aoti
 weights: auto            # auto | fp32 | bf16 | int8 | w8a8
+pair: null               # a <backend>_<weights> label of an offered pair (eager_fp32, compile_fp32,
+                         # aoti_fp32, aoti_bf16, aoti_int8, aoti_w8a8): sets both keys; studies sweep it
 mode: null               # deprecated: the old one-string setting (fast, fast_w8a8, ...), mapped to the two keys
 device: cpu
 cache_dir: ${paths.aoti_dir}         # compiled aoti packages, reused

@@ -16,6 +16,14 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 VAL_SETS = ("ssf", "dsf", "s10f", "d10f")
 METRICS = ("iou", "add", "adds")
+#: Objectives the video protocol logs (``swifttrack.tracking.propagation``): SwiftTrack's
+#: means over videos and the two against holding the estimate (IoU minus hold's, points;
+#: ADD over hold's, ratio).
+VIDEO_OBJECTIVES = (
+    *(f"video/{m}" for m in METRICS), "video/iou_over_hold", "video/add_over_hold",
+)  # fmt: skip
+#: ... and its batch-1 timing (``evaluation.latency``): median and mean ms per call.
+LATENCY_OBJECTIVES = ("latency/batch1_ms", "latency/batch1_mean_ms")
 # trainer.precision: auto resolves per device and backbone (swifttrack.training.speed).
 PRECISIONS = ("auto", "fp32", "bf16")
 # trainer.compile: torch.compile of the training step; auto resolves in training.speed.
@@ -198,14 +206,29 @@ def validate(cfg: DictConfig) -> None:
         for k in ("steps", "batch_size", "grid"):
             _check(isinstance(p[k], int) and p[k] >= 1, f"pretrain.{k}", "an int >= 1", p[k])
         _check(_number(p.lr) and p.lr > 0, "pretrain.lr", "a number > 0", p.lr)
+    _validate_objective(cfg)
+
+
+def _validate_objective(cfg: DictConfig) -> None:
+    """Every objective name is a metric the run logs: a validation set's, ``val_loss``, or,
+    with ``evaluation.propagation``, a video one (``evaluation.latency`` for the latency)."""
+    ev = cfg.evaluation
     valid = {f"{s}/{k}" for s in VAL_SETS for k in METRICS} | {"val_loss"}
+    video, latency = set(VIDEO_OBJECTIVES), set(LATENCY_OBJECTIVES)
     for name in objective_names(cfg):
         _check(
-            name in valid,
+            name in valid | video | latency,
             "objective",
-            f"a metric name such as d10f/add (one of {sorted(valid)})",
+            f"a metric name such as d10f/add (one of {sorted(valid | video | latency)})",
             name,
         )
+        if name in video | latency:
+            _check(bool(ev.propagation), "evaluation.propagation",
+                   f"true for the objective {name!r} (the video protocol logs it)",
+                   ev.propagation)  # fmt: skip
+        if name in latency:
+            _check(bool(ev.get("latency", False)), "evaluation.latency",
+                   f"true for the objective {name!r}", ev.get("latency"))  # fmt: skip
 
 
 def _validate_augmentation(aug: Any) -> None:
@@ -291,10 +314,9 @@ def validate_inference(node: Any, mode: str | None = None) -> None:
     against the one list of each, :mod:`swifttrack.inference.settings` (imported here, not
     at the top: the inference package sits above this module). Raises ValueError naming
     the key."""
-    from swifttrack.inference.settings import requested
+    from swifttrack.inference.settings import node_request, requested
 
-    get = (node or {}).get
     if mode:
         requested(mode=str(mode), mode_key="evaluation.inference_mode")
     else:
-        requested(get("backend", "eager"), get("weights", "fp32"), get("mode", None))
+        node_request((node or {}).get)

@@ -19,6 +19,7 @@ from swifttrack.inference.settings import (
     BACKENDS,
     EAGER,
     Combination,
+    node_request,
     requested,
 )
 
@@ -158,14 +159,16 @@ def predict_from_config(
     mode: str | None = None, mode_key: str | None = None,
 ) -> PredictFn:  # fmt: skip
     """:func:`make_predict` with the keys of a ``conf/inference`` node (``backend``,
-    ``weights``, ``mode``, ``device``, ``cache_dir``, ``auto_dir``; absent keys: eager fp32
-    on the CPU, nothing cached). ``mode`` (an old alias from elsewhere, named by
+    ``weights``, ``pair``, ``mode``, ``device``, ``cache_dir``, ``auto_dir``; absent keys:
+    eager fp32 on the CPU, nothing cached; ``pair``, a ``<backend>_<weights>`` label, sets
+    both keys). ``mode`` (an old alias from elsewhere, named by
     ``mode_key``, e.g. ``evaluation.inference_mode``) overrides the node's keys."""
     get: Callable[[str, Any], Any] = (node or {}).get
-    alias = mode or get("mode", None)
+    if mode:
+        backend, weights = requested(mode=str(mode), mode_key=mode_key)
+    else:
+        backend, weights = node_request(get)
     return make_predict(
-        model, str(get("backend", "eager")), str(get("weights", "fp32")),
-        str(get("device", "cpu")), get("cache_dir", None), warmup_batch, calibration,
-        mode=str(alias) if alias else None, batch_sizes=batch_sizes,
-        auto_dir=get("auto_dir", None), mode_key=mode_key if mode else None,
+        model, backend, weights, str(get("device", "cpu")), get("cache_dir", None),
+        warmup_batch, calibration, batch_sizes=batch_sizes, auto_dir=get("auto_dir", None),
     )  # fmt: skip

@@ -15,7 +15,8 @@ times to show why. ``auto`` for either key leaves that key to
 from __future__ import annotations
 
 import logging
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 log = logging.getLogger(__name__)
 
@@ -154,6 +155,40 @@ def matching(backend: str, weights: str) -> list[Combination]:
         c for c in COMBINATIONS
         if backend in (AUTO, c.backend) and weights in (AUTO, c.weights)
     ]  # fmt: skip
+
+
+def from_pair(pair: str, key: str = "inference") -> Combination:
+    """The offered pair of a ``<backend>_<weights>`` label, the ``<key>.pair`` key (one
+    categorical over :data:`COMBINATIONS`: what a study sweeps, so that it never draws a
+    pair that is not offered).
+
+    Raises:
+        ValueError: ``pair`` is not the label of an offered pair (the message names the key
+            and lists the labels).
+    """
+    for c in COMBINATIONS:
+        if c.label == str(pair):
+            return c
+    raise ValueError(
+        f"config key '{key}.pair' must be null or one of "
+        f"{', '.join(c.label for c in COMBINATIONS)} (the offered <backend>_<weights> pairs; "
+        f"auto is the two keys {key}.backend / {key}.weights), but got {pair!r}."
+    )
+
+
+def node_request(get: Callable[[str, Any], Any], key: str = "inference") -> tuple[str, str]:
+    """The (backend, weights) of a ``conf/inference`` node, checked: ``pair`` if set, else
+    the deprecated ``mode`` if set, else ``backend`` and ``weights`` (absent: eager fp32).
+
+    Args:
+        get: the node's ``get`` (``{}.get`` for an absent node).
+        key: the node's config path, for messages.
+    """
+    pair = get("pair", None)
+    if pair:
+        return tuple(from_pair(str(pair), key))  # type: ignore[return-value]
+    mode = get("mode", None)
+    return requested(get("backend", "eager"), get("weights", "fp32"), mode, key)
 
 
 def parse_label(label: str) -> Combination:

@@ -25,6 +25,12 @@ The per-frame errors of every video, pooled, against the frames since the last u
 (:mod:`swifttrack.tracking.curve`) are the artifacts ``propagation/error_vs_frames.csv``
 and ``.png`` (SwiftTrack against hold), and ``video/{,estimator_}{iou,add}_at_<k>`` a few
 of their points.
+
+Against holding (:func:`over_hold`): ``video/iou_over_hold`` (IoU minus hold's, points)
+and ``video/add_over_hold`` (ADD over hold's, ratio). With ``evaluation.latency`` the
+video's predict function is timed at batch 1 first
+(:func:`swifttrack.inference.timing.batch1_latency`, the inference benchmark's routine):
+``latency/batch1_ms`` (median), ``latency/batch1_{mean,sd}_ms``, ``latency/batch1_calls``.
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ import torch
 
 from swifttrack.data.bop import BopDataset, BopScene
 from swifttrack.inference import predict_from_config
+from swifttrack.inference.timing import batch1_latency
 from swifttrack.tracking.calibration import split_calibration
 from swifttrack.tracking.curve import at_frames, write_error_curve
 from swifttrack.tracking.estimators import OracleEstimator
@@ -108,6 +115,12 @@ def _video_predict(cfg: Any, model: torch.nn.Module, root: Path, objects: Any):
     )  # fmt: skip
 
 
+def _setting(cfg: Any) -> str:
+    """The inference setting, as the config asks it (``pair`` or ``backend_weights``)."""
+    node = cfg.get("inference") or {}
+    return str(node.get("pair") or f"{node.get('backend', 'eager')}_{node.get('weights', 'fp32')}")
+
+
 def _pooled(
     res: dict[str, float], n_videos: int, rows: list[dict], period: int, folder: Path,
     run: Any, n_frames: int,
@@ -119,6 +132,8 @@ def _pooled(
         finite = [v for v in vals if not math.isnan(v)]
         if vals:
             res[f"video/{name}"] = float(np.mean(finite)) if finite else math.nan
+    if n_videos:
+        res.update(over_hold(res))
     if rows:
         title = f"{n_videos} video(s), {n_frames} frames, estimator every {period} frames"
         curve, curve_csv, curve_png = write_error_curve(rows, period, folder, title)
@@ -126,6 +141,21 @@ def _pooled(
         if run is not None:
             run.log_artifact(curve_csv, "propagation")
             run.log_artifact(curve_png, "propagation")
+
+
+def over_hold(res: dict[str, float]) -> dict[str, float]:
+    """SwiftTrack against holding the estimate, from the means over videos.
+
+    Returns:
+        ``video/iou_over_hold``: ``video/iou - video/estimator_iou``, percentage points
+        (> 0: tracking beats holding); ``video/add_over_hold``: ``video/add /
+        video/estimator_add``, a ratio (< 1: tracking beats holding; NaN where hold's ADD
+        is 0 or either is missing).
+    """
+    iou, hold_iou = res.get("video/iou", math.nan), res.get("video/estimator_iou", math.nan)
+    add, hold_add = res.get("video/add", math.nan), res.get("video/estimator_add", math.nan)
+    ratio = add / hold_add if hold_add and not math.isnan(hold_add) else math.nan
+    return {"video/iou_over_hold": iou - hold_iou, "video/add_over_hold": ratio}
 
 
 def _video_errors(
@@ -171,8 +201,12 @@ def evaluate_videos(
     ``evaluation.tracker.propagation`` / ``anchor_every`` (default ``chained``; SwiftTrack
     and the identity tracker both run it), tagged on the run as ``propagation``.
 
+    ``evaluation.latency`` (absent: false) times the predict function at batch 1 first.
+
     Logs ``video<k>/{iou,add,adds,lost}``, ``video<k>/estimator_{iou,add,adds}``,
-    ``video<k>/identity_{iou,add,adds}``, the means over videos ``video/...`` and
+    ``video<k>/identity_{iou,add,adds}``, the means over videos ``video/...``,
+    ``video/iou_over_hold`` and ``video/add_over_hold`` (:func:`over_hold`),
+    ``latency/batch1_*`` (with ``evaluation.latency``) and
     ``video/{,estimator_}{iou,add}_at_<k>`` (the curve's points); artifacts:
     ``strips/video<k>_strip.png`` (SwiftTrack, the first estimator frame and the next 7
     propagated), ``propagation/video<k>_errors.csv`` (per frame, all three trackers) and
@@ -205,8 +239,13 @@ def evaluate_videos(
     followed = followed_objects(Path(dataset_root), str(cfg.data.test_split), scenes)
     S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
     predict = _video_predict(cfg, model, Path(dataset_root), objects)
-    folder = Path(out_dir) / "propagation"
     res: dict[str, float] = {}
+    if ev.get("latency", False):
+        res.update(batch1_latency(predict, S))
+        log.info("batch-1 latency (%s): median %.3f ms, mean %.3f ms over %d calls",
+                 _setting(cfg), res["latency/batch1_ms"], res["latency/batch1_mean_ms"],
+                 res["latency/batch1_calls"])  # fmt: skip
+    folder = Path(out_dir) / "propagation"
     all_rows: list[dict] = []
     n_frames = 0
     for k, scene in enumerate(scenes, start=1):
