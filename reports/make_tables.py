@@ -3,20 +3,24 @@
     python reports/make_tables.py [--out DIR] [--tracking-uri URI] [--experiment NAME]
                                   [--seeds N] [--data-root DIR] [--split train]
                                   [--bench-csv outputs/bench_inference.csv]
+                                  [--optuna-storage URL] [--front-study accuracy_speed]
 
 Reads the runs of the table sweeps (``python src/train.py -m sweeps=table_4_3`` ...,
 tagged ``table`` / ``row``) with ``mlflow.search_runs`` and writes, under ``--out``
 (default ``outputs/reports``): ``table_4_<n>.{md,csv,tex}`` for Tables 4.1-4.13,
 ``figures/*.png`` (Figs. 4.2-4.4, 4.7-4.11, 4.14; ``curve_table_4_<n>.png``, the error
-against frames since the estimator update, with its ``curve_table_4_<n>.csv``) and
+against frames since the estimator update, with its ``curve_table_4_<n>.csv``;
+``accuracy_speed_front.png``, the front of the study ``accuracy_speed`` read from the
+Optuna storage, with ``accuracy_speed_{front,deploy}.{md,csv,tex}``) and
 ``REPORT.md`` / ``REPORT.html`` holding everything. Every number comes from a run, from
 the dataset's ground truth, from the benchmark CSV, from the model code (labelled) or from
 :mod:`thesis_values` (labelled "thesis").
 
 This module is the command line: it finds the store, the dataset and the seeds each table
 needs, then calls one section module per concern, in the report's order: ``_dataset``
-(Tables 4.1, 4.2), ``_run_tables`` (4.3-4.11), ``_speed`` (4.12, 4.13), ``_run_figures``
-(figures from the runs); ``_report`` writes the files. Its names stay importable from here.
+(Tables 4.1, 4.2), ``_run_tables`` (4.3-4.11), ``_speed`` (4.12, 4.13), ``_front`` (the
+accuracy-speed study), ``_run_figures`` (figures from the runs); ``_report`` writes the
+files. Its names stay importable from here.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ sys.path.insert(0, str(HERE))
 
 import _tables  # noqa: E402
 from _dataset import dataset_section  # noqa: E402
+from _front import STUDY, front_section  # noqa: E402
 from _report import REPORT_CSS, Report, markdown_to_html, write_simple  # noqa: E402
 from _run_figures import CURVE_TABLES, LOSS_FIGS, STRIP_FIGS, curve_figures, run_figures  # noqa: E402
 from _run_tables import metric_table, noise_text, table_4_9  # noqa: E402
@@ -51,7 +56,9 @@ __all__ = [
     "bench_sd_s",
     "curve_figures",
     "dataset_section",
+    "default_optuna_storage",
     "default_tracking_uri",
+    "front_section",
     "main",
     "markdown_to_html",
     "metric_table",
@@ -74,6 +81,11 @@ def _outputs() -> Path:
 def default_tracking_uri() -> str:
     """``MLFLOW_TRACKING_URI``, else the project's ``sqlite:///outputs/mlflow.db``."""
     return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{_outputs() / 'mlflow.db'}"
+
+
+def default_optuna_storage() -> str:
+    """The sweeper's default study storage, ``sqlite:///outputs/optuna.db``."""
+    return f"sqlite:///{_outputs() / 'optuna.db'}"
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -103,6 +115,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--bench-csv", type=Path, default=None, help="default: outputs/bench_inference.csv"
+    )
+    p.add_argument(
+        "--optuna-storage", default=None, help="the studies' storage (default: outputs/optuna.db)"
+    )
+    p.add_argument(
+        "--front-study", default=STUDY, help=f"the accuracy-speed study (default: {STUDY})"
     )
     return p
 
@@ -158,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     accuracy_section(rep, out, runs, args.seeds)
     rep.heading("Speed (Tables 4.12, 4.13)")
     speed_tables(rep, out, args.bench_csv or _outputs() / "bench_inference.csv")
+    front_section(rep, out, args.optuna_storage or default_optuna_storage(), args.front_study)
     run_figures(rep, out, client, runs)
     curve_figures(rep, out, client, runs)
     path = rep.write()
