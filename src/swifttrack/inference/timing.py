@@ -76,7 +76,8 @@ def batch1_latency(
         predict: the network's inference function, ``(1, C, S, S)`` crops -> head outputs
             (the pairs' functions run under ``torch.no_grad`` themselves).
         input_size: S, pixels.
-        iters: calls in all (fewer where a round's 2 s run out).
+        iters: calls in all, at least 10 in each of the 5 rounds (fewer where a round's 2 s
+            run out).
         channels: C (6: two RGB crops).
         seed: of the random crop pair.
 
