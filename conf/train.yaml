@@ -28,7 +28,12 @@ seed: 0
 input_size: 64
 # Metrics train.py returns to a sweeper: one name, or a list for multi-objective studies.
 # Names as logged in MLflow: <set>/<metric>, set in ssf, dsf, s10f, d10f; metric in iou, add,
-# adds; or val_loss (the S-10F validation loss, the early-stopping monitor).
+# adds; or val_loss (the S-10F validation loss, the early-stopping monitor). With
+# evaluation.propagation also the videos' video/{iou,add,adds} and, against holding the
+# estimate, video/iou_over_hold (IoU minus hold's, points) and video/add_over_hold (ADD over
+# hold's, ratio); with evaluation.latency too, latency/batch1_ms (median batch-1 ms of the
+# network under the inference setting, timed as benchmarks/bench_inference.py does) and
+# latency/batch1_mean_ms (sweeps/accuracy_speed.yaml).
 objective: d10f/add
 # Free-form tags added to the MLflow run (the table sweeps set table and row).
 tags: {}
