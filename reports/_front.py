@@ -133,33 +133,48 @@ def deploy_table(trials: pd.DataFrame, budgets: list[float]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _log_ms_axis(ax) -> None:
+    """A log x axis with ticks at 1, 2, 5 x 10^k ms written as plain numbers."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    ax.set_xscale("log")
+    ax.xaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
+
+
 def front_figure(trials: pd.DataFrame, path: Path, title: str) -> Path:
     """All trials (grey) and the non-dominated ones (a step line, each labelled with its
     setting and trial number): latency (ms, log scale) against IoU over hold (points)."""
     plt = _plt()
     front = trials[trials["front"]].sort_values("latency_ms")
     rest = trials[~trials["front"]]
-    fig, ax = plt.subplots(figsize=(9, 5.6), dpi=120)
+    fig, ax = plt.subplots(figsize=(12, 5.6), dpi=120)
     ax.scatter(rest["latency_ms"], rest["accuracy"], s=22, c="#aaaaaa", label="dominated trial")
     ax.step(front["latency_ms"], front["accuracy"], where="post", c="#1f77b4", lw=1, alpha=0.6)
     ax.scatter(front["latency_ms"], front["accuracy"], s=46, c="#d62728", zorder=3,
                label="non-dominated (the front)")  # fmt: skip
-    box = {"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8}
-    for i, (_, r) in enumerate(front.iterrows()):
-        dy = 10 if i % 2 == 0 else -16  # alternate above / below: neighbours do not overlap
-        ax.annotate(f"#{r['number']} {r['label']}", (r["latency_ms"], r["accuracy"]),
-                    xytext=(6, dy), textcoords="offset points", fontsize=7.5, bbox=box)  # fmt: skip
+    # Labels in a column right of the axes, in the points' accuracy order, each joined to its
+    # point by a thin line: they never overlap, however close the points lie.
+    by_acc = front.sort_values(["accuracy", "latency_ms"]).reset_index(drop=True)
+    for k, r in by_acc.iterrows():
+        ax.annotate(f"#{r['number']} {r['label']}  ({r['accuracy']:.2f} pt, "
+                    f"{r['latency_ms']:.2f} ms)", (r["latency_ms"], r["accuracy"]),
+                    xytext=(1.03, (k + 0.5) / len(by_acc)), textcoords="axes fraction",
+                    va="center", fontsize=8, annotation_clip=False,
+                    arrowprops={"arrowstyle": "-", "color": "#d62728", "lw": 0.6,
+                                "alpha": 0.6})  # fmt: skip
     ax.axhline(0.0, c="k", lw=0.8, ls="--", label="hold the estimate (0)")
-    ax.set_xscale("log")
+    _log_ms_axis(ax)
     ax.set_xlabel("batch-1 latency, median (ms, log scale)  [latency/batch1_ms]")
     ax.set_ylabel("video IoU minus hold's (points)  [video/iou_over_hold]")
     ax.set_title(title, fontsize=10)
     ax.grid(True, which="both", alpha=0.25)
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="upper left")
     lo, hi = trials["accuracy"].min(), trials["accuracy"].max()
     pad = max(hi - lo, 0.5) * 0.15
     ax.set_ylim(min(lo, 0) - pad, max(hi, 0) + pad)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.07, right=0.6, top=0.93, bottom=0.1)
     fig.savefig(path)
     plt.close(fig)
     return path
