@@ -59,8 +59,8 @@ def load_study_trials(storage: str, study_name: str = STUDY) -> pd.DataFrame:
     Returns:
         One row per trial: ``number``, ``accuracy``, ``latency_ms``, the params of
         :data:`SETTING_KEYS`, ``label``, ``minutes`` (trial wall time), ``mlflow_run_id``,
-        ``front`` (non-dominated); sorted by latency. Empty (with a log line) where the
-        storage has no such study.
+        ``start`` / ``end`` (datetimes), ``front`` (non-dominated); sorted by latency.
+        Empty (with a log line) where the storage has no such study.
 
     Raises:
         ValueError: the study does not have the two objectives in the expected directions.
@@ -87,6 +87,7 @@ def load_study_trials(storage: str, study_name: str = STUDY) -> pd.DataFrame:
             "minutes": (t.datetime_complete - t.datetime_start).total_seconds() / 60
             if done else math.nan,
             "mlflow_run_id": t.user_attrs.get("mlflow_run_id", ""),
+            "start": t.datetime_start, "end": t.datetime_complete,
         })  # fmt: skip
     df = pd.DataFrame(rows)
     if df.empty:
@@ -183,10 +184,13 @@ def front_figure(trials: pd.DataFrame, path: Path, title: str) -> Path:
 def _summary(trials: pd.DataFrame, storage: str, study: str) -> str:
     n_front = int(trials["front"].sum())
     minutes = trials["minutes"].sum()
+    span = (trials["end"].max() - trials["start"].min()).total_seconds() / 60
     return (
         f"Study `{study}` in `{storage}` (`sweeps/{STUDY}.yaml`): {len(trials)} complete "
-        f"trial(s), {n_front} non-dominated, {minutes:.1f} min of trial time in all "
-        "(pretraining of the trunks included). Accuracy = `video/iou_over_hold`, the video "
+        f"trial(s), {n_front} non-dominated; {minutes:.1f} min of complete trials' time, "
+        f"{span:.1f} min from the first one's start to the last one's end (a trunk's "
+        "pretraining, and the dataset's generation on first use, count in the trial that "
+        "needed it). Accuracy = `video/iou_over_hold`, the video "
         "protocol's IoU minus holding the estimate's, in points (> 0 beats hold); latency = "
         "`latency/batch1_ms`, the median batch-1 time of the trial's network under its "
         "inference pair, timed by the inference benchmark's routine on the machine and "
