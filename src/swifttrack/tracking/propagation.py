@@ -83,7 +83,7 @@ def followed_objects(root: Path, split: str, scenes: list[BopScene]) -> dict[int
 
 
 def _select_scenes(ds: BopDataset, videos: Any) -> list[BopScene]:
-    """``videos``: None = all; an int n = the first n; a list = those scene ids."""
+    """``videos``: None = all; an int n = the first n; a list (or ListConfig) = those ids."""
     if videos is None:
         return list(ds.scenes)
     if isinstance(videos, int):
@@ -115,10 +115,17 @@ def _video_predict(cfg: Any, model: torch.nn.Module, root: Path, objects: Any):
     )  # fmt: skip
 
 
-def _setting(cfg: Any) -> str:
-    """The inference setting, as the config asks it (``pair`` or ``backend_weights``)."""
+def _latency(cfg: Any, predict: Any, S: int) -> dict[str, float]:
+    """``latency/batch1_*`` of ``predict`` where ``evaluation.latency`` is true, else {}."""
+    if not cfg.evaluation.get("latency", False):
+        return {}
     node = cfg.get("inference") or {}
-    return str(node.get("pair") or f"{node.get('backend', 'eager')}_{node.get('weights', 'fp32')}")
+    setting = node.get("pair") or f"{node.get('backend', 'eager')}_{node.get('weights', 'fp32')}"
+    res = batch1_latency(predict, S)
+    log.info("batch-1 latency (%s): median %.3f ms, mean %.3f ms over %d calls", setting,
+             res["latency/batch1_ms"], res["latency/batch1_mean_ms"],
+             res["latency/batch1_calls"])  # fmt: skip
+    return res
 
 
 def _pooled(
@@ -201,12 +208,9 @@ def evaluate_videos(
     ``evaluation.tracker.propagation`` / ``anchor_every`` (default ``chained``; SwiftTrack
     and the identity tracker both run it), tagged on the run as ``propagation``.
 
-    ``evaluation.latency`` (absent: false) times the predict function at batch 1 first.
-
-    Logs ``video<k>/{iou,add,adds,lost}``, ``video<k>/estimator_{iou,add,adds}``,
-    ``video<k>/identity_{iou,add,adds}``, the means over videos ``video/...``,
-    ``video/iou_over_hold`` and ``video/add_over_hold`` (:func:`over_hold`),
-    ``latency/batch1_*`` (with ``evaluation.latency``) and
+    Logs ``video<k>/{iou,add,adds,lost}``, ``video<k>/{estimator,identity}_{iou,add,adds}``,
+    the means over videos ``video/...``, ``video/{iou,add}_over_hold`` (:func:`over_hold`),
+    ``latency/batch1_*`` (if ``evaluation.latency``: the predict function timed first) and
     ``video/{,estimator_}{iou,add}_at_<k>`` (the curve's points); artifacts:
     ``strips/video<k>_strip.png`` (SwiftTrack, the first estimator frame and the next 7
     propagated), ``propagation/video<k>_errors.csv`` (per frame, all three trackers) and
@@ -230,21 +234,13 @@ def evaluate_videos(
     strategy = propagation_label(propagation, anchor_every)
     how = {"propagation": propagation, "anchor_every": anchor_every}
     max_frames = None if ev.get("max_frames") is None else int(ev.max_frames)
-    videos = ev.get("videos")
-    if videos is not None and not isinstance(videos, int):
-        videos = list(videos)
     objects = ev.get("objects")
     ds = BopDataset.open(Path(dataset_root), str(cfg.data.test_split), load_points=False)
-    scenes = _select_scenes(ds, videos)
+    scenes = _select_scenes(ds, ev.get("videos"))
     followed = followed_objects(Path(dataset_root), str(cfg.data.test_split), scenes)
     S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
     predict = _video_predict(cfg, model, Path(dataset_root), objects)
-    res: dict[str, float] = {}
-    if ev.get("latency", False):
-        res.update(batch1_latency(predict, S))
-        log.info("batch-1 latency (%s): median %.3f ms, mean %.3f ms over %d calls",
-                 _setting(cfg), res["latency/batch1_ms"], res["latency/batch1_mean_ms"],
-                 res["latency/batch1_calls"])  # fmt: skip
+    res: dict[str, float] = _latency(cfg, predict, S)
     folder = Path(out_dir) / "propagation"
     all_rows: list[dict] = []
     n_frames = 0
