@@ -159,7 +159,7 @@ def front_figure(trials: pd.DataFrame, path: Path, title: str) -> Path:
     # point by a thin line: they never overlap, however close the points lie.
     by_acc = front.sort_values(["accuracy", "latency_ms"]).reset_index(drop=True)
     for k, r in by_acc.iterrows():
-        ax.annotate(f"#{r['number']} {r['label']}  ({r['accuracy']:.2f} pt, "
+        ax.annotate(f"#{r['number']} {r['label']}  ({r['accuracy']:.3f} pt, "
                     f"{r['latency_ms']:.2f} ms)", (r["latency_ms"], r["accuracy"]),
                     xytext=(1.03, (k + 0.5) / len(by_acc)), textcoords="axes fraction",
                     va="center", fontsize=8, annotation_clip=False,
@@ -171,7 +171,7 @@ def front_figure(trials: pd.DataFrame, path: Path, title: str) -> Path:
     ax.set_ylabel("video IoU minus hold's (points)  [video/iou_over_hold]")
     ax.set_title(title, fontsize=10)
     ax.grid(True, which="both", alpha=0.25)
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=8, loc="lower right")  # slow and inaccurate: no front point there
     lo, hi = trials["accuracy"].min(), trials["accuracy"].max()
     pad = max(hi - lo, 0.5) * 0.15
     ax.set_ylim(min(lo, 0) - pad, max(hi, 0) + pad)
@@ -197,6 +197,13 @@ def _summary(trials: pd.DataFrame, storage: str, study: str) -> str:
         "threads that ran the study (other load on it shows in these figures). The "
         "accuracies come from the study's short budget (see the sweep file)."
         + (" Fewer than 5 settings are non-dominated." if n_front < 5 else "")
+        + (
+            " Some neighbours on the front differ by less than 0.01 points: the same network "
+            "under pairs of other numerics (fp32, bf16, int8), a rounding difference, not a "
+            "tracking one."
+            if (np.diff(np.sort(trials.loc[trials["front"], "accuracy"].to_numpy())) < 0.01).any()
+            else ""
+        )
     )
 
 
@@ -223,7 +230,7 @@ def front_section(rep: Report, out: Path, storage: str, study: str = STUDY) -> p
     front = trials[trials["front"]]
     header = ["trial", "setting", "IoU over hold (points)", "batch-1 latency (ms)",
               "MLflow run"]  # fmt: skip
-    body = [[str(r["number"]), r["label"], fmt(r["accuracy"]), fmt(r["latency_ms"], 3),
+    body = [[str(r["number"]), r["label"], fmt(r["accuracy"], 3), fmt(r["latency_ms"], 3),
              str(r["mlflow_run_id"])[:8]] for _, r in front.iterrows()]  # fmt: skip
     caption = "The non-dominated settings, fastest first."
     rep.para(caption)
@@ -234,7 +241,7 @@ def front_section(rep: Report, out: Path, storage: str, study: str = STUDY) -> p
     body = [
         [f"{r['budget_ms']:g}", r["label"] or "none within N",
          "" if r["number"] is None or pd.isna(r["number"]) else str(int(r["number"])),
-         fmt(r["accuracy"]), fmt(r["latency_ms"], 3)]
+         fmt(r["accuracy"], 3), fmt(r["latency_ms"], 3)]
         for _, r in deploy.iterrows()
     ]  # fmt: skip
     caption = "Which tracker to deploy at N ms: the most accurate trial within each budget."
