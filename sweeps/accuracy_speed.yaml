@@ -19,8 +19,10 @@
 # w0.25 @64 on one thread, ~15 min for flownets), built in the first trial that draws it and
 # cached under data/pretrain. 2 x 2 x 2 = 8 trunks at the default 3000 steps would take
 # hours, so this study pretrains 200 steps (pretrain.steps; its own cached trunks) and
-# trains 150 (trainer.max_steps). Aimed at about 35 minutes here, pretrainings included,
-# for 14 trials; the measured time is in the README section "The accuracy-speed front".
+# trains 150 (trainer.max_steps). Aimed at about 35 minutes for 14 trials, pretrainings
+# included; measured (2026-12-16, docs/RESULTS.md) 51.4 min on the 2-core machine at load ~7
+# with two other jobs beside it, the default dataset's first generation (~8.5 min) and six
+# trunks (14.5 min) included: ~43 min once the dataset exists.
 # The accuracies are those of short runs: compare the settings with each other, not with
 # the 4000-step runs of the tables.
 # vgg16 is left out: its compact trunk costs ~10x lightflow's per step (pretraining and
