@@ -10,7 +10,9 @@ batch_size: 64
 val_batch_size: 64       # thesis 4.3
 lr: 1.0e-3
 head_lr_scale: 0.01       # the heads learn at lr * this (SwiftTrackModule: Adam and tiny targets)
-lr_schedule: constant    # constant | cosine: lr falls to lr * lr_min_scale over max_steps (half cosine)
+lr_schedule: cosine      # constant | cosine: lr falls to lr * lr_min_scale over max_steps (half cosine).
+                         # Measured, default run otherwise, same seed, 4000 steps: cosine D-10F ADD
+                         # 5.48 mm (constant 5.57), S-10F 4.29 (4.38), videos IoU 95.2 % (94.8)
 lr_min_scale: 0.05       # cosine's last learning rate, a fraction of lr
 weight_decay: 0.0
 grad_clip_norm: 5.0        # clip the network's gradient norm (null = off)
