@@ -1,0 +1,259 @@
+"""What ``bench_study.py`` reads back from a finished study and how it summarises it.
+
+A study's figures come from its Optuna storage (trial states, values, intermediate values
+keyed by optimizer step, ``datetime_start`` / ``datetime_complete``) and from each trial's
+MLflow run (the ``train_steps`` tag, through the trial's ``mlflow_run_id`` user attr). The
+grid reference is a JSON file keyed by a hash of the settings that define it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import statistics
+import subprocess
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import optuna
+
+#: The columns of one study's row, in the printed table and the CSV.
+STUDY_COLUMNS = (
+    "variant", "seed", "trials", "complete", "pruned", "failed", "steps", "wall_s",
+    "busy_s", "span_s", "util", "util_span", "best", "regret",
+)  # fmt: skip
+#: The columns of one variant's summary over its seeds.
+VARIANT_COLUMNS = (
+    "variant", "seeds", "steps_mean", "steps_ratio", "wall_mean_s", "wall_ratio", "best_mean",
+    "best_sd", "regret_mean", "util_mean", "util_span_mean", "verdict",
+)  # fmt: skip
+
+
+@dataclass
+class StudyFigures:
+    """One study's figures.
+
+    Attributes:
+        variant: pruner variant (``none``, ``median``, ``hyperband``, ``sha``, ``grid``).
+        seed: the TPE sampler's seed.
+        trials, complete, pruned, failed: trial counts by final state.
+        steps: optimizer steps its trials ran, summed (a pruned trial's last report).
+        wall_s: wall time of the sweep command, s (Python start to exit).
+        busy_s: the trials' durations (ask to tell), summed, s.
+        span_s: first trial's start to last trial's end, s.
+        util: busy_s / (workers x wall_s). util_span: busy_s / (workers x span_s).
+        best: the best objective found (the study's direction), or nan when none completed.
+        regret: best minus the grid reference's best (nan without a reference).
+    """
+
+    variant: str
+    seed: int
+    trials: int
+    complete: int
+    pruned: int
+    failed: int
+    steps: int
+    wall_s: float
+    busy_s: float
+    span_s: float
+    util: float
+    util_span: float
+    best: float
+    regret: float = math.nan
+
+
+class ReferenceGridSampler(optuna.samplers.GridSampler):
+    """``GridSampler`` without its ``study.stop()`` after the last grid point.
+
+    Optuna's ``GridSampler.after_trial`` calls ``study.stop()``, which raises outside
+    ``study.optimize`` (the sweeper asks and tells), so the sweep would exit 1 after its last
+    trial; the sweeper stops by itself at ``n_trials`` = the grid's size. The sweep names it
+    ``_target_: _study_results.ReferenceGridSampler`` (``benchmarks/`` on ``PYTHONPATH``); the
+    name ends in ``GridSampler``, so the sweeper fills ``search_space`` from ``params``.
+    """
+
+    def after_trial(self, study, trial, state, values) -> None:
+        """Nothing: no ``study.stop()``."""
+
+
+def trial_steps(trial: Any, run_steps: dict[str, int]) -> int:
+    """Optimizer steps one trial ran: its MLflow run's ``train_steps`` tag where the run has
+    one (finished runs), else the step of its last report (a pruned trial stops there)."""
+    run_id = trial.user_attrs.get("mlflow_run_id")
+    if run_id in run_steps:
+        return run_steps[run_id]
+    return max(trial.intermediate_values, default=0)
+
+
+def mlflow_train_steps(tracking_uri: str, run_ids: list[str]) -> dict[str, int]:
+    """``train_steps`` tag of each run that has one (run id -> steps)."""
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=tracking_uri)
+    steps = {}
+    for run_id in run_ids:
+        try:
+            tag = client.get_run(run_id).data.tags.get("train_steps")
+        except MlflowException:
+            continue
+        if tag is not None:
+            steps[run_id] = int(tag)
+    return steps
+
+
+def study_figures(
+    storage: str,
+    study_name: str,
+    tracking_uri: str,
+    variant: str,
+    seed: int,
+    wall_s: float,
+    workers: int,
+) -> StudyFigures:
+    """Read one finished study back from ``storage`` (and its runs from MLflow)."""  # fmt: skip
+    study = optuna.load_study(study_name=study_name, storage=storage)
+    # Stale-requeued and discarded trials never trained on the study's behalf.
+    trials = [
+        t
+        for t in study.trials
+        if t.state.is_finished()
+        and not t.user_attrs.get("stale_requeued")
+        and not t.user_attrs.get("discarded")
+    ]
+    states = optuna.trial.TrialState
+    run_ids = [t.user_attrs["mlflow_run_id"] for t in trials if "mlflow_run_id" in t.user_attrs]
+    run_steps = mlflow_train_steps(tracking_uri, run_ids)
+    starts = [t.datetime_start for t in trials if t.datetime_start and t.datetime_complete]
+    ends = [t.datetime_complete for t in trials if t.datetime_start and t.datetime_complete]
+    busy = sum((e - s).total_seconds() for s, e in zip(starts, ends))
+    span = (max(ends) - min(starts)).total_seconds() if starts else math.nan
+    values = [t.value for t in trials if t.state == states.COMPLETE and t.value is not None]
+    if values:
+        best = (
+            min(values) if study.direction == optuna.study.StudyDirection.MINIMIZE else max(values)
+        )
+    else:
+        best = math.nan
+    return StudyFigures(
+        variant=variant,
+        seed=seed,
+        trials=len(trials),
+        complete=sum(t.state == states.COMPLETE for t in trials),
+        pruned=sum(t.state == states.PRUNED for t in trials),
+        failed=sum(t.state == states.FAIL for t in trials),
+        steps=sum(trial_steps(t, run_steps) for t in trials),
+        wall_s=wall_s,
+        busy_s=busy,
+        span_s=span,
+        util=busy / (workers * wall_s) if wall_s > 0 else math.nan,
+        util_span=busy / (workers * span) if span and span > 0 else math.nan,
+        best=best,
+    )
+
+
+def _mean(xs: list[float]) -> float:
+    xs = [x for x in xs if not math.isnan(x)]
+    return statistics.fmean(xs) if xs else math.nan
+
+
+def _sd(xs: list[float]) -> float:
+    xs = [x for x in xs if not math.isnan(x)]
+    return statistics.stdev(xs) if len(xs) >= 2 else math.nan
+
+
+def summarise(rows: list[StudyFigures], baseline: str = "none") -> list[dict[str, Any]]:
+    """One summary per variant over its seeds, compared with the ``baseline`` variant.
+
+    The seed noise is the sample standard deviation of the baseline's best over its seeds; a
+    variant is ``within noise`` when its mean best is no more than that worse than the
+    baseline's mean best (lower is better: the objective is minimized).
+    """
+    variants = list(dict.fromkeys(r.variant for r in rows))
+    by = {v: [r for r in rows if r.variant == v] for v in variants}
+    base = by.get(baseline, [])
+    base_steps = _mean([r.steps for r in base])
+    base_wall = _mean([r.wall_s for r in base])
+    base_best = _mean([r.best for r in base])
+    noise = _sd([r.best for r in base])
+    out = []
+    for v in variants:
+        rs = by[v]
+        best = _mean([r.best for r in rs])
+        delta = best - base_best
+        if v == baseline:
+            verdict = f"baseline (seed noise sd {noise:.3f})"
+        elif math.isnan(noise) or math.isnan(delta):
+            verdict = "no noise estimate (needs 2 baseline seeds)"
+        elif delta <= noise:
+            verdict = f"within noise ({delta:+.3f} <= sd {noise:.3f})"
+        else:
+            verdict = f"outside noise ({delta:+.3f} > sd {noise:.3f})"
+        out.append({
+            "variant": v, "seeds": len(rs), "steps_mean": _mean([r.steps for r in rs]),
+            "steps_ratio": _mean([r.steps for r in rs]) / base_steps if base_steps else math.nan,
+            "wall_mean_s": _mean([r.wall_s for r in rs]),
+            "wall_ratio": _mean([r.wall_s for r in rs]) / base_wall if base_wall else math.nan,
+            "best_mean": best, "best_sd": _sd([r.best for r in rs]),
+            "regret_mean": _mean([r.regret for r in rs]),
+            "util_mean": _mean([r.util for r in rs]),
+            "util_span_mean": _mean([r.util_span for r in rs]), "verdict": verdict,
+        })  # fmt: skip
+    return out
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, float):
+        return (
+            "nan" if math.isnan(value) else f"{value:.3f}" if abs(value) < 100 else f"{value:.0f}"
+        )
+    return str(value)
+
+
+def markdown(rows: list[dict[str, Any]], columns: tuple[str, ...]) -> str:
+    """A markdown table of ``rows`` (dicts) in ``columns`` order."""
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(_cell(r[c]) for c in columns) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def study_row(figures: StudyFigures) -> dict[str, Any]:
+    """``figures`` as a dict in :data:`STUDY_COLUMNS` order."""
+    d = asdict(figures)
+    return {c: d[c] for c in STUDY_COLUMNS}
+
+
+def git_commit(root: Path) -> str:
+    """HEAD's commit of ``root`` (``unknown`` outside a git checkout)."""
+    proc = subprocess.run(
+        ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True
+    )
+    return proc.stdout.strip() or "unknown"
+
+
+def reference_key(settings: dict[str, Any]) -> str:
+    """A short hash of the settings that define a grid reference (JSON, sorted keys)."""
+    blob = json.dumps(settings, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def load_reference(path: Path, settings: dict[str, Any]) -> dict[str, Any] | None:
+    """The cached reference at ``path`` if its stored settings are ``settings``, else None.
+
+    Raises:
+        ValueError: the file exists but is not a reference this benchmark wrote.
+    """
+    if not path.exists():
+        return None
+    try:
+        ref = json.loads(path.read_text())
+        stored = ref["settings"]
+        float(ref["best"])
+    except (ValueError, KeyError, TypeError) as err:
+        raise ValueError(
+            f"{path}: expected a grid reference JSON with 'settings' and 'best' ({err}); "
+            "delete it or pass --refresh-grid"
+        ) from err
+    return ref if stored == settings else None
