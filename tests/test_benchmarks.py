@@ -117,3 +117,61 @@ def test_bench_time_to_accuracy_and_bench_strategies_print_their_tables(tiny_dat
     assert proc.returncode == 0, proc.stderr[-3000:]
     names = [line.split()[0] for line in proc.stdout.splitlines() if line.split()[:1]]
     assert "chained" in names and "anchored/2" in names
+
+
+def test_bench_study_rejects_bad_flags_before_any_study(tmp_path):
+    script = str(ROOT / "benchmarks" / "bench_study.py")
+    bad = (
+        (["--variants", "median"], "--variants"),  # the baseline 'none' is required
+        (["--variants", "none,asha"], "--variants"),
+        (["--seeds", "0,x"], "--seeds"),
+        (["--steps", "10", "--every", "20"], "--every"),
+        (["--grid", "1"], "--grid"),
+    )
+    for args, flag in bad:
+        proc = subprocess.run(
+            [sys.executable, script, *args, "--out", str(tmp_path)],
+            capture_output=True, text=True, timeout=120, cwd=ROOT,
+        )  # fmt: skip
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        assert flag in proc.stderr and "grid reference" not in proc.stdout
+    assert not list(tmp_path.iterdir())  # no study folder, no storage
+
+
+@pytest.mark.slow
+def test_bench_study_fills_its_table_from_real_studies(tiny_dataset, tmp_path):
+    env = isolated_env(tmp_path, outputs="out")
+    out = tmp_path / "bench.csv"
+    cmd = [
+        sys.executable, str(ROOT / "benchmarks" / "bench_study.py"), "--quick", "--variants",
+        "none,sha", "--trials", "2", "--csv", str(out), "--", f"data.root={tiny_dataset}",
+    ]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
+    rows = list(csv.DictReader(out.open()))
+    studies = [r for r in rows if r["kind"] == "study"]
+    assert [(r["variant"], r["seed"]) for r in studies] == [
+        ("none", "0"), ("none", "1"), ("sha", "0"), ("sha", "1"),
+    ]  # fmt: skip
+    for r in studies:
+        assert int(r["trials"]) == 2 and int(r["failed"]) == 0, r
+        assert int(r["complete"]) + int(r["pruned"]) == 2, r
+        # Steps from the trials' runs: 6 per complete trial, a pruned one's last report.
+        assert 2 * 2 <= int(r["steps"]) <= 2 * 6, r
+        assert float(r["wall_s"]) > 0 and 0 < float(r["util"]) <= 1, r
+        assert math.isfinite(float(r["best"])) and math.isfinite(float(r["regret"])), r
+    unpruned = [r for r in studies if r["variant"] == "none"]
+    assert all(int(r["steps"]) == 12 and int(r["pruned"]) == 0 for r in unpruned)
+    variants = {r["variant"]: r for r in rows if r["kind"] == "variant"}
+    assert float(variants["none"]["steps_ratio"]) == 1.0
+    assert "noise" in variants["sha"]["verdict"]
+    assert "| variant | seed | trials |" in proc.stdout
+    # The grid reference is cached: a second run with the same settings reuses it.
+    refs = list((tmp_path / "out" / "bench_study").glob("grid_*.json"))
+    assert len(refs) == 1
+    again = subprocess.run(
+        [*cmd[:3], "--variants", "none", "--seeds", "0", "--trials", "1", "--", cmd[-1]],
+        capture_output=True, text=True, timeout=600, cwd=ROOT, env=env,
+    )  # fmt: skip
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert f"grid reference: cached {refs[0]}" in again.stdout
