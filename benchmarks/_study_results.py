@@ -14,6 +14,7 @@ import math
 import statistics
 import subprocess
 from dataclasses import asdict, dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -41,8 +42,8 @@ class StudyFigures:
         trials, complete, pruned, failed: trial counts by final state.
         steps: optimizer steps its trials ran, summed (a pruned trial's last report).
         wall_s: wall time of the sweep command, s (Python start to exit).
-        busy_s: the trials' durations (ask to tell), summed, s.
-        span_s: first trial's start to last trial's end, s.
+        busy_s: the trials' durations (ask to their MLflow run's end), summed, s.
+        span_s: first trial's ask to last trial's tell (Optuna's datetimes), s.
         util: busy_s / (workers x wall_s). util_span: busy_s / (workers x span_s).
         best: the best objective found (the study's direction), or nan when none completed.
         regret: best minus the grid reference's best (nan without a reference).
@@ -78,30 +79,55 @@ class ReferenceGridSampler(optuna.samplers.GridSampler):
         """Nothing: no ``study.stop()``."""
 
 
-def trial_steps(trial: Any, run_steps: dict[str, int]) -> int:
+@dataclass
+class RunRecord:
+    """What a trial's MLflow run says: ``train_steps`` (None where the run has no such tag:
+    a pruned run) and when it ended (local time, as Optuna's datetimes; None while running)."""
+
+    steps: int | None
+    end: datetime | None
+
+
+def trial_steps(trial: Any, runs: dict[str, RunRecord]) -> int:
     """Optimizer steps one trial ran: its MLflow run's ``train_steps`` tag where the run has
     one (finished runs), else the step of its last report (a pruned trial stops there)."""
-    run_id = trial.user_attrs.get("mlflow_run_id")
-    if run_id in run_steps:
-        return run_steps[run_id]
+    run = runs.get(trial.user_attrs.get("mlflow_run_id"))
+    if run is not None and run.steps is not None:
+        return run.steps
     return max(trial.intermediate_values, default=0)
 
 
-def mlflow_train_steps(tracking_uri: str, run_ids: list[str]) -> dict[str, int]:
-    """``train_steps`` tag of each run that has one (run id -> steps)."""
+def trial_busy_s(trial: Any, runs: dict[str, RunRecord]) -> float:
+    """Seconds a worker spent on one trial: from the sweeper's ask (just before the launch)
+    to the end of the trial's MLflow run (the job returns right after), or to the sweeper's
+    tell when the run is unknown. The tell alone would count a fast trial's wait for the
+    slowest of a synchronous launcher batch as busy time."""
+    run = runs.get(trial.user_attrs.get("mlflow_run_id"))
+    end = trial.datetime_complete
+    if run is not None and run.end is not None:
+        end = min(end, run.end)
+    return (end - trial.datetime_start).total_seconds()
+
+
+def mlflow_runs(tracking_uri: str, run_ids: list[str]) -> dict[str, RunRecord]:
+    """The :class:`RunRecord` of each run found in the store (run id -> record)."""
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri=tracking_uri)
-    steps = {}
+    runs = {}
     for run_id in run_ids:
         try:
-            tag = client.get_run(run_id).data.tags.get("train_steps")
+            run = client.get_run(run_id)
         except MlflowException:
             continue
-        if tag is not None:
-            steps[run_id] = int(tag)
-    return steps
+        tag = run.data.tags.get("train_steps")
+        end_ms = run.info.end_time  # ms since the epoch; Optuna's datetimes are local, naive
+        runs[run_id] = RunRecord(
+            steps=int(tag) if tag is not None else None,
+            end=datetime.fromtimestamp(end_ms / 1000) if end_ms else None,
+        )
+    return runs
 
 
 def study_figures(
@@ -125,10 +151,10 @@ def study_figures(
     ]
     states = optuna.trial.TrialState
     run_ids = [t.user_attrs["mlflow_run_id"] for t in trials if "mlflow_run_id" in t.user_attrs]
-    run_steps = mlflow_train_steps(tracking_uri, run_ids)
-    starts = [t.datetime_start for t in trials if t.datetime_start and t.datetime_complete]
-    ends = [t.datetime_complete for t in trials if t.datetime_start and t.datetime_complete]
-    busy = sum((e - s).total_seconds() for s, e in zip(starts, ends))
+    runs = mlflow_runs(tracking_uri, run_ids)
+    timed = [t for t in trials if t.datetime_start and t.datetime_complete]
+    starts, ends = [t.datetime_start for t in timed], [t.datetime_complete for t in timed]
+    busy = sum(trial_busy_s(t, runs) for t in timed)
     span = (max(ends) - min(starts)).total_seconds() if starts else math.nan
     values = [t.value for t in trials if t.state == states.COMPLETE and t.value is not None]
     if values:
@@ -144,7 +170,7 @@ def study_figures(
         complete=sum(t.state == states.COMPLETE for t in trials),
         pruned=sum(t.state == states.PRUNED for t in trials),
         failed=sum(t.state == states.FAIL for t in trials),
-        steps=sum(trial_steps(t, run_steps) for t in trials),
+        steps=sum(trial_steps(t, runs) for t in trials),
         wall_s=wall_s,
         busy_s=busy,
         span_s=span,
