@@ -251,12 +251,29 @@ def study_row(figures: StudyFigures) -> dict[str, Any]:
     return {c: d[c] for c in STUDY_COLUMNS}
 
 
+#: The folders whose contents decide a trial's result (a grid reference's code version).
+CODE_DIRS = ("src", "conf", "sweeps", "hydra_plugins")
+
+
 def git_commit(root: Path) -> str:
     """HEAD's commit of ``root`` (``unknown`` outside a git checkout)."""
     proc = subprocess.run(
         ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True
     )
     return proc.stdout.strip() or "unknown"
+
+
+def code_version(root: Path) -> str:
+    """A hash of HEAD's trees of :data:`CODE_DIRS` (uncommitted changes not included):
+    commits that touch only benchmarks or docs keep it."""
+    proc = subprocess.run(
+        ["git", "-C", str(root), "rev-parse", *(f"HEAD:{d}" for d in CODE_DIRS)],
+        capture_output=True,
+        text=True,
+    )
+    if proc.returncode != 0:
+        return "unknown"
+    return hashlib.sha256(proc.stdout.encode()).hexdigest()[:12]
 
 
 def reference_key(settings: dict[str, Any]) -> str:

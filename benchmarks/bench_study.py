@@ -41,9 +41,11 @@ import optuna
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _study_results import (  # noqa: E402
+    CODE_DIRS,
     STUDY_COLUMNS,
     VARIANT_COLUMNS,
     StudyFigures,
+    code_version,
     git_commit,
     load_reference,
     markdown,
@@ -64,7 +66,7 @@ STUDIES = {
         "augmentation.c_px": (0.0, 15.0),
     },
 }
-#: Pruner variants; ``none`` is the baseline every other is compared with.
+#: Pruner variants (``sha``: successive halving); ``none`` is the baseline of the others.
 VARIANTS = ("none", "median", "hyperband", "sha")
 #: What ``--data`` adds to every trial.
 DATA = {"tiny": ["debug=smoke"], "default": []}
@@ -73,10 +75,18 @@ FULL = {"steps": 300, "every": 25, "trials": 10, "seeds": "0,1,2", "grid": 11, "
 QUICK = {"steps": 6, "every": 2, "trials": 3, "seeds": "0,1", "grid": 2, "startup": 2}
 
 
-def pruner_overrides(variant: str, args: argparse.Namespace) -> list[str]:
-    """Replace the study file's MedianPruner by ``variant``'s pruner (field by field: a
-    whole-dict override would be merged into the file's)."""
-    fields: dict[str, dict[str, int]] = {
+#: Each variant's ``optuna.pruners`` class.
+PRUNERS = {
+    "none": "NopPruner",
+    "median": "MedianPruner",
+    "hyperband": "HyperbandPruner",
+    "sha": "SuccessiveHalvingPruner",
+}
+
+
+def pruner_fields(variant: str, args: argparse.Namespace) -> dict[str, int]:
+    """The keyword arguments of ``variant``'s pruner (resources in optimizer steps)."""
+    return {
         "none": {},
         "median": {"n_startup_trials": args.median_startup, "n_warmup_steps": args.warmup},
         "hyperband": {
@@ -85,18 +95,17 @@ def pruner_overrides(variant: str, args: argparse.Namespace) -> list[str]:
             "reduction_factor": args.reduction,
         },
         "sha": {"min_resource": args.min_resource, "reduction_factor": args.reduction},
-    }
-    target = {
-        "none": "NopPruner",
-        "median": "MedianPruner",
-        "hyperband": "HyperbandPruner",
-        "sha": "SuccessiveHalvingPruner",
-    }
+    }[variant]
+
+
+def pruner_overrides(variant: str, args: argparse.Namespace) -> list[str]:
+    """Replace the study file's MedianPruner by ``variant``'s pruner (field by field: a
+    whole-dict override would be merged into the file's)."""
     return [
         "~hydra.sweeper.pruner.n_startup_trials",
         "~hydra.sweeper.pruner.n_warmup_steps",
-        f"hydra.sweeper.pruner._target_=optuna.pruners.{target[variant]}",
-        *(f"+hydra.sweeper.pruner.{k}={v}" for k, v in fields[variant].items()),
+        f"hydra.sweeper.pruner._target_=optuna.pruners.{PRUNERS[variant]}",
+        *(f"+hydra.sweeper.pruner.{k}={v}" for k, v in pruner_fields(variant, args).items()),
     ]
 
 
@@ -156,10 +165,10 @@ def reference(args: argparse.Namespace) -> dict:
     path = args.out / f"grid_{reference_key(settings)}.json"
     ref = None if args.refresh_grid else load_reference(path, settings)
     if ref is not None:
-        head = git_commit(ROOT)
-        note = (
-            "" if ref["commit"] == head else f"; computed at {ref['commit'][:9]}, HEAD {head[:9]}"
-        )
+        # Settings make the key; the code is checked here and said, never silently reused.
+        note = ""
+        if ref.get("code") != code_version(ROOT):
+            note = f"; computed at {ref['commit'][:9]}, other code in {', '.join(CODE_DIRS)}"
         print(f"grid reference: cached {path} ({ref['date']}{note})", flush=True)
         return ref
     n = math.prod(len(v) for v in grid.values())
@@ -174,7 +183,7 @@ def reference(args: argparse.Namespace) -> dict:
     fig = study_figures(args.storage, name, args.tracking_uri, "grid", 0, wall, args.workers)
     ref = {
         "settings": settings, "best": fig.best, "study": name, "storage": args.storage,
-        "steps": fig.steps, "wall_s": wall, "commit": git_commit(ROOT),
+        "steps": fig.steps, "wall_s": wall, "commit": git_commit(ROOT), "code": code_version(ROOT),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "trials": fig.trials,
         "values": _grid_points(args.storage, name),
     }  # fmt: skip
@@ -284,6 +293,9 @@ def main(argv: list[str] | None = None) -> None:
         f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}; logs in {args.run_dir}",
         flush=True,
     )
+    for v in args.variants:
+        fields = ", ".join(f"{k}={x}" for k, x in pruner_fields(v, args).items())
+        print(f"  {v}: {PRUNERS[v]}({fields}), TPE n_startup_trials={args.startup}")
     t0 = time.perf_counter()
     ref = reference(args)
     rows = run_variants(args, float(ref["best"]))
