@@ -300,3 +300,28 @@ def load_reference(path: Path, settings: dict[str, Any]) -> dict[str, Any] | Non
             "delete it or pass --refresh-grid"
         ) from err
     return ref if stored == settings else None
+
+
+def target_lines(summary: list[dict[str, Any]], workers: int) -> list[str]:
+    """Issue 16's targets against the measured summary: a multi-fidelity variant's best
+    within the seed noise of the unpruned study's with at most 50 % of its steps; with 2 or
+    more workers, utilisation at least 90 % (``util`` over the sweep command's wall time,
+    ``util_span`` over the first ask to the last tell)."""
+    lines = []
+    for s in summary:
+        if s["variant"] in ("hyperband", "sha"):
+            ok = s["verdict"].startswith("within noise") and s["steps_ratio"] <= 0.5
+            lines.append(
+                f"target {s['variant']}: best within noise with <= 50 % of the unpruned steps: "
+                f"{'met' if ok else 'not met'} ({s['verdict']}, "
+                f"steps {100 * s['steps_ratio']:.0f} %)"
+            )
+    if workers >= 2:
+        for s in summary:
+            ok = s["util_mean"] >= 0.9
+            lines.append(
+                f"target utilisation >= 90 % with {workers} workers, {s['variant']}: "
+                f"{'met' if ok else 'not met'} (util {100 * s['util_mean']:.0f} %, "
+                f"util_span {100 * s['util_span_mean']:.0f} %)"
+            )
+    return lines

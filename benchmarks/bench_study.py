@@ -53,6 +53,7 @@ from _study_results import (  # noqa: E402
     study_figures,
     study_row,
     summarise,
+    target_lines,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -304,6 +305,7 @@ def main(argv: list[str] | None = None) -> None:
     print(markdown([study_row(r) for r in rows], STUDY_COLUMNS))
     print("\nPer variant (ratios to 'none'; the objective is minimized):")
     print(markdown(summary, VARIANT_COLUMNS))
+    print("", *target_lines(summary, args.workers), sep="\n")
     print(
         f"\nbenchmark wall {time.perf_counter() - t0:.0f} s, load {os.getloadavg()[0]:.1f}",
         flush=True,
