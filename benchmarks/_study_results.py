@@ -23,12 +23,12 @@ import optuna
 #: The columns of one study's row, in the printed table and the CSV.
 STUDY_COLUMNS = (
     "variant", "seed", "trials", "complete", "pruned", "failed", "steps", "wall_s",
-    "busy_s", "span_s", "util", "util_span", "best", "regret",
+    "busy_s", "span_s", "util", "util_span", "util_sweeper", "best", "regret",
 )  # fmt: skip
 #: The columns of one variant's summary over its seeds.
 VARIANT_COLUMNS = (
     "variant", "seeds", "steps_mean", "steps_ratio", "wall_mean_s", "wall_ratio", "best_mean",
-    "best_sd", "regret_mean", "util_mean", "util_span_mean", "verdict",
+    "best_sd", "regret_mean", "util_mean", "util_span_mean", "util_sweeper_mean", "verdict",
 )  # fmt: skip
 
 
@@ -45,6 +45,8 @@ class StudyFigures:
         busy_s: the trials' durations (ask to their MLflow run's end), summed, s.
         span_s: first trial's ask to last trial's tell (Optuna's datetimes), s.
         util: busy_s / (workers x wall_s). util_span: busy_s / (workers x span_s).
+        util_sweeper: the sweeper's own figure, ``sweep/worker_utilisation`` of the study's
+            MLflow parent run (its launches' time / (workers x its worker pool's wall)).
         best: the best objective found (the study's direction), or nan when none completed.
         regret: best minus the grid reference's best (nan without a reference).
     """
@@ -61,6 +63,7 @@ class StudyFigures:
     span_s: float
     util: float
     util_span: float
+    util_sweeper: float
     best: float
     regret: float = math.nan
 
@@ -130,6 +133,20 @@ def mlflow_runs(tracking_uri: str, run_ids: list[str]) -> dict[str, RunRecord]:
     return runs
 
 
+def sweeper_utilisation(tracking_uri: str, parent_run_id: str | None) -> float:
+    """``sweep/worker_utilisation`` of the study's parent run (nan where it has none)."""
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    if not parent_run_id:
+        return math.nan
+    try:
+        run = MlflowClient(tracking_uri=tracking_uri).get_run(parent_run_id)
+    except MlflowException:
+        return math.nan
+    return float(run.data.metrics.get("sweep/worker_utilisation", math.nan))
+
+
 def study_figures(
     storage: str,
     study_name: str,
@@ -176,6 +193,9 @@ def study_figures(
         span_s=span,
         util=busy / (workers * wall_s) if wall_s > 0 else math.nan,
         util_span=busy / (workers * span) if span and span > 0 else math.nan,
+        util_sweeper=sweeper_utilisation(
+            tracking_uri, study.user_attrs.get("mlflow_parent_run_id")
+        ),
         best=best,
     )
 
@@ -225,7 +245,8 @@ def summarise(rows: list[StudyFigures], baseline: str = "none") -> list[dict[str
             "best_mean": best, "best_sd": _sd([r.best for r in rs]),
             "regret_mean": _mean([r.regret for r in rs]),
             "util_mean": _mean([r.util for r in rs]),
-            "util_span_mean": _mean([r.util_span for r in rs]), "verdict": verdict,
+            "util_span_mean": _mean([r.util_span for r in rs]),
+            "util_sweeper_mean": _mean([r.util_sweeper for r in rs]), "verdict": verdict,
         })  # fmt: skip
     return out
 
@@ -322,6 +343,7 @@ def target_lines(summary: list[dict[str, Any]], workers: int) -> list[str]:
             lines.append(
                 f"target utilisation >= 90 % with {workers} workers, {s['variant']}: "
                 f"{'met' if ok else 'not met'} (util {100 * s['util_mean']:.0f} %, "
-                f"util_span {100 * s['util_span_mean']:.0f} %)"
+                f"util_span {100 * s['util_span_mean']:.0f} %, "
+                f"util_sweeper {100 * s['util_sweeper_mean']:.0f} %)"
             )
     return lines

@@ -6,8 +6,9 @@ Each (variant, seed) is one ``python src/train.py -m sweeps=<study>`` command wi
 study name in the benchmark's storage (``<out>/optuna.db``), its trials validating every
 ``--every`` steps (the pruners' rungs) up to ``--steps``. Per study it prints the optimizer
 steps its trials ran (summed; a pruned trial stops at its last report), the sweep's wall
-time, worker utilisation (the trials' durations summed / (workers x wall time); ``util_span``
-divides by the first-start-to-last-end span instead, leaving out the sweep's own start),
+time, worker utilisation (the trials' durations, ask to their MLflow run's end, summed /
+(workers x wall time); ``util_span`` divides by the first ask to the last tell instead, leaving
+out the sweep process's start; ``util_sweeper`` is the sweeper's own figure from the parent run),
 the best objective and its regret against a dense grid over the searched parameters
 (``GridSampler``, same per-trial budget, unpruned), computed once and cached in
 ``<out>/grid_<hash>.json`` keyed by the settings that define it. Per variant: mean steps
