@@ -363,6 +363,26 @@ def test_a_free_worker_starts_the_next_trial_while_a_slow_one_runs(tmp_path: Pat
 
 
 @pytest.mark.slow
+def test_grid_sampler_study_ends_cleanly_after_its_last_point(tmp_path: Path) -> None:
+    """GridSampler calls study.stop() after the last grid point, which raises outside
+    study.optimize: the sweep still exits 0 with every point COMPLETE."""
+    proc = _run_sweep(
+        tmp_path,
+        "hydra.sweeper.sampler._target_=optuna.samplers.GridSampler",
+        "hydra.sweeper.n_trials=4",
+        "x=0.0,1.0",
+        "y=-1,0",
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    trials = _load(tmp_path).get_trials()
+    assert [t.state for t in trials] == [TrialState.COMPLETE] * 4
+    assert {(t.params["x"], t.params["y"]) for t in trials} == {
+        (0.0, -1), (0.0, 0), (1.0, -1), (1.0, 0),
+    }  # fmt: skip
+
+
+@pytest.mark.slow
 def test_raise_counts_as_fail_and_failure_rate_stops_sweep(tmp_path: Path) -> None:
     proc = _run_sweep(
         tmp_path,

@@ -232,7 +232,7 @@ def discard(study: optuna.Study, trial: optuna.trial.Trial, why: str) -> None:
     """FAIL a trial that is never launched as ``discarded``: it does not count."""
     trial.set_user_attr(DISCARDED_ATTR, True)
     trial.set_user_attr(FAIL_REASON_ATTR, f"discarded: {why}")
-    study.tell(trial, state=TrialState.FAIL)
+    _tell(study, trial, state=TrialState.FAIL)
 
 
 def check_values(value: Any, n: int) -> tuple[list[float] | None, str | None]:
@@ -265,7 +265,7 @@ def fail(study: optuna.Study, trial: optuna.trial.Trial, reason: str, end_run: E
     reason = mask_secrets(reason)
     log.warning("Trial %d FAILED: %s", trial.number, reason)
     trial.set_user_attr(FAIL_REASON_ATTR, reason)
-    study.tell(trial, state=TrialState.FAIL)
+    _tell(study, trial, state=TrialState.FAIL)
     # A job that lost its tracking server could not end its run: end it FAILED here.
     end_run(study._storage.get_trial(trial._trial_id), "FAILED", f"trial FAILED: {reason}")
 
@@ -279,12 +279,12 @@ def tell(
         if reason is not None:
             fail(study, trial, reason, end_run)
             return
-        study.tell(trial, values if len(values) > 1 else values[0])
+        _tell(study, trial, values if len(values) > 1 else values[0])
         log.info("Trial %d COMPLETE: %s %s", trial.number, values, trial.params)
         return
     exc = ret._return_value
     if isinstance(exc, optuna.TrialPruned):
-        study.tell(trial, state=TrialState.PRUNED)
+        _tell(study, trial, state=TrialState.PRUNED)
         log.info("Trial %d PRUNED: %s", trial.number, exc)
         return
     fail(study, trial, f"{type(exc).__name__}: {exc}", end_run)
@@ -303,3 +303,15 @@ def tell_return(
             tell(study, trial, ret, n, end_run)
     except (UpdateFinishedTrialError, ValueError) as exc:
         log.warning("Trial %d already finished elsewhere: %s", trial.number, exc)
+
+
+def _tell(study: optuna.Study, trial: optuna.trial.Trial, *args: Any, **kwargs: Any) -> None:
+    """``study.tell``, where a sampler's ``study.stop()`` (``GridSampler`` after its last
+    point) ends nothing: it raises outside ``study.optimize``, after the trial's state is
+    stored, and the sweep stops by itself at ``n_trials``."""
+    try:
+        study.tell(trial, *args, **kwargs)
+    except RuntimeError as err:
+        if "Study.stop" not in str(err):
+            raise
+        log.info("Trial %d: the sampler asked the study to stop (%s)", trial.number, err)
