@@ -472,3 +472,21 @@ def test_cosine_schedule_falls_from_each_groups_lr_to_its_floor_over_the_budget(
     assert [g["lr"] for g in opt.param_groups] == pytest.approx([5e-5, 5e-7])
     constant = module("constant").configure_optimizers()
     assert isinstance(constant, torch.optim.Adam)
+
+
+def test_the_pruner_sees_the_objective_of_the_checkpoint_the_run_would_keep():
+    """Reports follow the lowest-val_loss checkpoint (the one the run reloads and returns),
+    not the current step's objective."""
+    from types import SimpleNamespace
+
+    from swifttrack.training.callbacks import MlflowEpochLogger
+
+    reported: list[tuple[float, int]] = []
+    reporter = SimpleNamespace(report=lambda v, step: reported.append((v, step)))
+    run = SimpleNamespace(log_metrics=lambda metrics, step: None)
+    cb = MlflowEpochLogger(run, reporter, "d10f/add")
+    for step, (loss, add) in enumerate([(1.0, 5.0), (0.8, 6.0), (0.9, 4.0), (0.7, 4.5)]):
+        trainer = SimpleNamespace(sanity_checking=False, global_step=100 * (step + 1))
+        module = SimpleNamespace(epoch_metrics={"val_loss": loss, "epoch/d10f/add": add})
+        cb.on_validation_end(trainer, module)
+    assert reported == [(5.0, 100), (6.0, 200), (6.0, 300), (4.5, 400)]

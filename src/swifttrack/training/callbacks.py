@@ -16,6 +16,12 @@ class MlflowEpochLogger(pl.Callback):
     every ``trainer.val_every_steps`` steps, so a pruner's ``n_warmup_steps`` and the
     metrics' history are in optimizer steps, the same on a fast or a loaded machine.
 
+    The value reported to the pruner is the objective of the checkpoint the run would
+    return if it stopped now: the one with the lowest ``val_loss`` so far (the checkpoint
+    that training reloads before its final evaluation). A pruner then ranks trials on the
+    curve their result comes from, not on the current step's value, which can rise while
+    the kept checkpoint stays.
+
     Args:
         run: a :class:`swifttrack.training.tracking_store.RunLogger`.
         reporter: the Optuna trial reporter, or None outside a sweep.
@@ -26,6 +32,8 @@ class MlflowEpochLogger(pl.Callback):
         self.run = run
         self.reporter = reporter
         self.objective = objective
+        self._best_loss = math.inf
+        self._kept: float | None = None  # the objective at the lowest val_loss so far
 
     def on_validation_end(self, trainer: pl.Trainer, pl_module) -> None:
         # After the module's on_validation_epoch_end, which fills epoch_metrics.
@@ -37,6 +45,9 @@ class MlflowEpochLogger(pl.Callback):
         if self.reporter is None or self.objective is None:
             return
         key = "val_loss" if self.objective == "val_loss" else f"epoch/{self.objective}"
-        value = metrics.get(key)
-        if value is not None and math.isfinite(value):
-            self.reporter.report(value, step)  # raises optuna.TrialPruned when told to stop
+        value, loss = metrics.get(key), metrics.get("val_loss", math.nan)
+        if value is None or not math.isfinite(value):
+            return
+        if self._kept is None or (math.isfinite(loss) and loss < self._best_loss):
+            self._best_loss, self._kept = loss, value
+        self.reporter.report(self._kept, step)  # raises optuna.TrialPruned when told to stop
