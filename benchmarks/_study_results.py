@@ -68,20 +68,6 @@ class StudyFigures:
     regret: float = math.nan
 
 
-class ReferenceGridSampler(optuna.samplers.GridSampler):
-    """``GridSampler`` without its ``study.stop()`` after the last grid point.
-
-    Optuna's ``GridSampler.after_trial`` calls ``study.stop()``, which raises outside
-    ``study.optimize`` (the sweeper asks and tells), so the sweep would exit 1 after its last
-    trial; the sweeper stops by itself at ``n_trials`` = the grid's size. The sweep names it
-    ``_target_: _study_results.ReferenceGridSampler`` (``benchmarks/`` on ``PYTHONPATH``); the
-    name ends in ``GridSampler``, so the sweeper fills ``search_space`` from ``params``.
-    """
-
-    def after_trial(self, study, trial, state, values) -> None:
-        """Nothing: no ``study.stop()``."""
-
-
 @dataclass
 class RunRecord:
     """What a trial's MLflow run says: ``train_steps`` (None where the run has no such tag:

@@ -138,9 +138,7 @@ def sweep(args: argparse.Namespace, name: str, n_trials: int, extra: list[str]) 
         f"hydra.sweeper.sweep_dir={args.run_dir / name}", *workers, *extra,
     ]  # fmt: skip
     log_path = args.run_dir / f"{name}.log"
-    # benchmarks/ on the path: the grid's sampler is _study_results.ReferenceGridSampler.
-    path = os.pathsep.join(filter(None, [str(ROOT / "benchmarks"), os.environ.get("PYTHONPATH")]))
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": path}
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
     t0 = time.perf_counter()
     with log_path.open("w") as log:
         proc = subprocess.run(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
@@ -177,7 +175,7 @@ def reference(args: argparse.Namespace) -> dict:
     name = f"{args.tag}-grid"
     print(f"grid reference: {n} points, study {name} ...", flush=True)
     extra = [
-        "hydra.sweeper.sampler._target_=_study_results.ReferenceGridSampler",
+        "hydra.sweeper.sampler._target_=optuna.samplers.GridSampler",
         *pruner_overrides("none", args),
         *(f"{p}=choice({','.join(map(str, v))})" for p, v in grid.items()),
     ]
