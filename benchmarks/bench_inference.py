@@ -354,6 +354,47 @@ def print_tables(rows: list[dict]) -> None:
             )
 
 
+#: What ``auto`` is held to: within this fraction of the best pair at batch 1 and at 8
+#: objects, and no slower than eager at any batch size printed (batch 1, ``--batch``, frames).
+AUTO_WITHIN = 0.10
+
+
+def print_auto_verdict(rows: list[dict]) -> None:
+    """auto against its target, per network: its batch-1 median and 8-object frame against
+    the best pair's, and each printed batch size against eager's (medians)."""
+    nets = [r for r in rows if r["kind"] == "model" and r["mode"] != "identity"]
+    for r in [r for r in nets if r["mode"] == "auto"]:
+        same = [o for o in nets if all(o[k] == r[k] for k in ("device", "backbone", "input_size",
+                                                              "preset"))]  # fmt: skip
+        eager = next((o for o in same if o["mode"] == "eager_fp32"), None)
+        others = [o for o in same if o["mode"] != "auto"]
+        if not others or eager is None:
+            continue
+        checks = [("batch 1", "median_s", min), ("8 objects", "e2e_8obj_s", min)]
+        parts = []
+        for label, key, pick in checks:
+            best = pick((o for o in others if math.isfinite(o[key])), key=lambda o: o[key],
+                        default=None)  # fmt: skip
+            if best is None or not math.isfinite(r[key]):
+                continue
+            ok = r[key] <= (1 + AUTO_WITHIN) * best[key]
+            parts.append(f"{label} {r[key] * 1e3:.3f} ms vs best {best[key] * 1e3:.3f} ms "
+                         f"({best['mode']}): {'met' if ok else 'MISSED'}")  # fmt: skip
+        slower = [
+            label
+            for label, key, worse in (
+                ("batch 1", "median_s", r["median_s"] > eager["median_s"]),
+                (f"batch {r['batch']}", "batch_fps", r["batch_fps"] < eager["batch_fps"]),
+                ("1 object", "e2e_1obj_s", r["e2e_1obj_s"] > eager["e2e_1obj_s"]),
+                ("8 objects", "e2e_8obj_s", r["e2e_8obj_s"] > eager["e2e_8obj_s"]),
+            )
+            if worse
+        ]
+        never = "met" if not slower else f"MISSED at {', '.join(slower)}"
+        print(f"  auto, {r['backbone']}@{r['input_size']} {r['preset']}: " + "; ".join(parts)
+              + f"; never slower than eager: {never}")  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="few iterations; compile only FlowNetS@64")
@@ -397,6 +438,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     rows = bench(args)
     print_tables(rows)
+    if any(r["mode"] == "auto" for r in rows):
+        print(f"\nauto against its target (within {AUTO_WITHIN:.0%} of the best pair, medians):")
+        print_auto_verdict(rows)
     args.csv.parent.mkdir(parents=True, exist_ok=True)
     fields = sorted({k for r in rows for k in r}, key=lambda k: (k not in rows[0], k))
     with args.csv.open("w", newline="") as f:
