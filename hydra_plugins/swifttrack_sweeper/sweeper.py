@@ -120,6 +120,8 @@ class SwiftTrackOptunaSweeper(Sweeper):
         self.job_idx = 0
         # Guards the study, the job counter and MLflow between the worker threads.
         self._lock = threading.Lock()
+        self._compose_lock = threading.Lock()  # Hydra's config loader, one worker at a time
+        self._progress_lock = threading.Lock()  # the parent run's progress
 
     def setup(
         self,
@@ -265,7 +267,7 @@ class SwiftTrackOptunaSweeper(Sweeper):
             started = time.monotonic()
             self._launch_and_tell(sw, batch)
             sw.utilisation.add(worker, time.monotonic() - started)
-            with self._lock:
+            with self._progress_lock:  # MLflow I/O, off the study's lock
                 self.mlflow.log_progress(sw.study, sw.sweep_dir)
 
     def _ask_batch(self, sw: _Sweep, slots: int) -> Batch:
@@ -290,7 +292,7 @@ class SwiftTrackOptunaSweeper(Sweeper):
     def _launch_and_tell(self, sw: _Sweep, batch: Batch) -> None:
         """Launch one batch of jobs and tell each trial its outcome."""
         assert self.launcher is not None
-        with self._lock:
+        with self._compose_lock:  # not the study's lock: the other workers ask and tell
             try:
                 self.validate_batch_is_legal([o for _, o in batch])
             except Exception:
@@ -298,6 +300,7 @@ class SwiftTrackOptunaSweeper(Sweeper):
                     sw.heartbeat.remove(trial._trial_id)
                     lifecycle.discard(sw.study, trial, "overrides do not compose")
                 raise
+        with self._lock:
             job_idx = self.job_idx
             self.job_idx += len(batch)
         try:
