@@ -325,11 +325,14 @@ def target_lines(summary: list[dict[str, Any]], workers: int) -> list[str]:
             )
     if workers >= 2:
         for s in summary:
-            ok = s["util_mean"] >= 0.9
+            # Judged on the workers' own span (the sweeper's figure); the whole command's
+            # also counts the sweep process's start, printed beside it.
+            ok = s["util_sweeper_mean"] >= 0.9
             lines.append(
                 f"target utilisation >= 90 % with {workers} workers, {s['variant']}: "
-                f"{'met' if ok else 'not met'} (util {100 * s['util_mean']:.0f} %, "
-                f"util_span {100 * s['util_span_mean']:.0f} %, "
-                f"util_sweeper {100 * s['util_sweeper_mean']:.0f} %)"
+                f"{'met' if ok else 'not met'} (util_sweeper {100 * s['util_sweeper_mean']:.0f}"
+                f" %: busy / (workers x the worker pool's wall); util_span "
+                f"{100 * s['util_span_mean']:.0f} %; util {100 * s['util_mean']:.0f} % over the "
+                "whole command, the sweep process's start included)"
             )
     return lines
