@@ -101,11 +101,14 @@ def pruner_fields(variant: str, args: argparse.Namespace) -> dict[str, int]:
 
 
 def pruner_overrides(variant: str, args: argparse.Namespace) -> list[str]:
-    """Replace the study file's MedianPruner by ``variant``'s pruner (field by field: a
-    whole-dict override would be merged into the file's)."""
+    """Replace the study file's pruner by ``variant``'s (field by field: a whole-dict
+    override would be merged into the file's), whatever pruner the file names."""
+    from omegaconf import OmegaConf
+
+    node = OmegaConf.load(ROOT / "sweeps" / f"{args.study}.yaml").hydra.sweeper.get("pruner")
+    fields = [k for k in (node or {}) if k != "_target_"]
     return [
-        "~hydra.sweeper.pruner.n_startup_trials",
-        "~hydra.sweeper.pruner.n_warmup_steps",
+        *(f"~hydra.sweeper.pruner.{k}" for k in fields),
         f"hydra.sweeper.pruner._target_=optuna.pruners.{PRUNERS[variant]}",
         *(f"+hydra.sweeper.pruner.{k}={v}" for k, v in pruner_fields(variant, args).items()),
     ]
