@@ -67,6 +67,10 @@ def load_study_trials(storage: str, study_name: str = STUDY) -> pd.DataFrame:
     """
     import optuna
 
+    if storage.startswith("sqlite:///") and not Path(storage[len("sqlite:///") :]).is_file():
+        # Reading a report never creates a database (nor fails where outputs/ is absent).
+        log.info("no study storage at %s", storage)
+        return pd.DataFrame()
     try:
         study = optuna.load_study(study_name=study_name, storage=storage)
     except KeyError:

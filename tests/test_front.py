@@ -226,3 +226,12 @@ def test_a_study_with_other_directions_is_named(tmp_path):
                         directions=["minimize", "minimize"])  # fmt: skip
     with pytest.raises(ValueError, match=r"expected directions \[maximize, minimize\]"):
         _front.load_study_trials(storage)
+
+
+def test_the_report_reads_no_study_where_the_storage_file_is_absent(tmp_path):
+    """A fresh clone has no outputs/ folder: the front section says the study was not run
+    and creates no database."""
+    missing = tmp_path / "no_outputs" / "optuna.db"
+    trials = _front.load_study_trials(f"sqlite:///{missing}")
+    assert trials.empty
+    assert not missing.parent.exists()
