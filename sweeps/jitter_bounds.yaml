@@ -22,12 +22,15 @@ hydra:
     sampler:
       _target_: optuna.samplers.TPESampler
       seed: 0
-    # Pruned on epoch/d10f/add once 5 trials finished, never before step 400 (the 4th
-    # validation at trainer.val_every_steps=100): reports are at optimizer steps.
+    # Multi-fidelity on optimizer steps (benchmarks/bench_study.py: within the seed noise of
+    # the unpruned study's best with 30 % of its steps; the median rule needed 69 %). The
+    # resource runs from min_resource (the first rung, the 4th validation at
+    # trainer.val_every_steps=100) to trainer.max_steps (a trial never pruned); a rung keeps
+    # the best third. Reports carry the objective of the checkpoint the trial would return.
     pruner:
-      _target_: optuna.pruners.MedianPruner
-      n_startup_trials: 5
-      n_warmup_steps: 400
+      _target_: optuna.pruners.SuccessiveHalvingPruner
+      min_resource: 400
+      reduction_factor: 3
     params:
       # The objective travels as a fixed override, so every trial and the study's metric
       # names (optuna-dashboard) come from this one line.

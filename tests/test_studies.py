@@ -98,7 +98,9 @@ def test_sweep_file_composes_with_the_real_config(name, env, tiny_dataset):
     assert isinstance(sampler, want)
     pruner = instantiate(sw.pruner)
     if len(directions) == 1:
-        assert isinstance(pruner, optuna.pruners.MedianPruner) and sw.pruner.n_warmup_steps >= 1
+        # Multi-fidelity on steps: a first rung after a few validations.
+        assert isinstance(pruner, optuna.pruners.SuccessiveHalvingPruner)
+        assert sw.pruner.min_resource >= cfg.trainer.val_every_steps
     else:
         assert isinstance(pruner, optuna.pruners.NopPruner)  # Optuna cannot prune these
 
@@ -221,8 +223,8 @@ def test_pruned_trial_kills_its_mlflow_run(tiny_dataset, tmp_path, env):
         tmp_path,
         "hydra.sweeper.n_trials=1",
         "trainer.max_steps=9",
-        "~hydra.sweeper.pruner.n_startup_trials",
-        "~hydra.sweeper.pruner.n_warmup_steps",
+        "~hydra.sweeper.pruner.min_resource",
+        "~hydra.sweeper.pruner.reduction_factor",
         "hydra.sweeper.pruner._target_=optuna.pruners.ThresholdPruner",
         "+hydra.sweeper.pruner.upper=0.0",
     )
