@@ -54,6 +54,8 @@ COMBINATIONS: tuple[Combination, ...] = (
 #: ``bf16``) loses to ``aoti_bf16`` everywhere; ``compile_bf16`` (the old ``fast_compile``)
 #: is ``aoti_bf16`` plus Dynamo's guards and a Python wrapper per call.
 DROPPED: tuple[Combination, ...] = (Combination("eager", "bf16"), Combination("compile", "bf16"))
+#: Every pair, offered or dropped, by its label.
+_BY_LABEL = {c.label: c for c in (*COMBINATIONS, *DROPPED)}
 
 #: The old one-string ``inference.mode`` / ``evaluation.inference_mode`` values.
 ALIASES: dict[str, Combination] = {
@@ -166,9 +168,9 @@ def from_pair(pair: str, key: str = "inference") -> Combination:
         ValueError: ``pair`` is not the label of an offered pair (the message names the key
             and lists the labels).
     """
-    for c in COMBINATIONS:
-        if c.label == str(pair):
-            return c
+    c = _BY_LABEL.get(str(pair))
+    if c in COMBINATIONS:
+        return c
     raise ValueError(
         f"config key '{key}.pair' must be null or one of "
         f"{', '.join(c.label for c in COMBINATIONS)} (the offered <backend>_<weights> pairs; "
@@ -197,9 +199,8 @@ def parse_label(label: str) -> Combination:
     Raises:
         ValueError: not the label of an offered or dropped pair.
     """
-    for c in (*COMBINATIONS, *DROPPED):
-        if c.label == label:
-            return c
+    if label in _BY_LABEL:
+        return _BY_LABEL[label]
     raise ValueError(
         f"{label!r} is no inference pair; pairs: "
         + ", ".join(c.label for c in (*COMBINATIONS, *DROPPED))

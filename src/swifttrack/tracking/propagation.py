@@ -46,6 +46,7 @@ import torch
 
 from swifttrack.data.bop import BopDataset, BopScene
 from swifttrack.inference import predict_from_config
+from swifttrack.inference.settings import node_request
 from swifttrack.inference.timing import batch1_latency
 from swifttrack.tracking.calibration import split_calibration
 from swifttrack.tracking.curve import at_frames, write_error_curve
@@ -119,8 +120,7 @@ def _latency(cfg: Any, predict: Any, S: int) -> dict[str, float]:
     """``latency/batch1_*`` of ``predict`` where ``evaluation.latency`` is true, else {}."""
     if not cfg.evaluation.get("latency", False):
         return {}
-    node = cfg.get("inference") or {}
-    setting = node.get("pair") or f"{node.get('backend', 'eager')}_{node.get('weights', 'fp32')}"
+    setting = "_".join(node_request((cfg.get("inference") or {}).get))
     res = batch1_latency(predict, S)
     log.info("batch-1 latency (%s): median %.3f ms, mean %.3f ms over %d calls", setting,
              res["latency/batch1_ms"], res["latency/batch1_mean_ms"],
