@@ -74,6 +74,9 @@ def _module(cfg, variant: str):
         lr=float(cfg.trainer.lr),
         weight_decay=float(cfg.trainer.weight_decay),
         head_lr_scale=float(cfg.trainer.head_lr_scale),
+        lr_schedule="constant",  # the step alone is timed (the schedule is one scalar a step)
+        max_steps=int(cfg.trainer.max_steps),
+        lr_min_scale=float(cfg.trainer.lr_min_scale),
         channels_last=bf16,
         grad_clip_norm=cfg.trainer.get("grad_clip_norm"),
         compile=variant.endswith("compile"),

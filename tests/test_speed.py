@@ -94,6 +94,7 @@ def test_compiled_training_keeps_the_networks_state_dict():
         return SwiftTrackModule(
             model, loss, create_balancer("rlw", len(loss.weights), loss.weights), [],
             lr=1e-3, weight_decay=0.0, head_lr_scale=0.01, compile=compiled,
+            lr_schedule="constant", max_steps=10, lr_min_scale=1.0,
         )  # fmt: skip
 
     assert module(True).state_dict().keys() == module(False).state_dict().keys()
@@ -108,7 +109,16 @@ def test_the_heads_learn_at_head_lr_scale_times_lr():
     loss = create_loss("essential", theta=0.5)
     balancer = create_balancer("rlw", len(loss.weights), loss.weights)
     module = SwiftTrackModule(
-        model, loss, balancer, [], lr=1e-3, weight_decay=0.0, head_lr_scale=0.01
+        model,
+        loss,
+        balancer,
+        [],
+        lr=1e-3,
+        weight_decay=0.0,
+        head_lr_scale=0.01,
+        lr_schedule="constant",
+        max_steps=10,
+        lr_min_scale=1.0,
     )
     trunk, heads = module.configure_optimizers().param_groups
     assert trunk["lr"] == 1e-3 and heads["lr"] == pytest.approx(1e-5)

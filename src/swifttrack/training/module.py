@@ -67,9 +67,9 @@ class SwiftTrackModule(pl.LightningModule):
         channels_last: bool = False,
         grad_clip_norm: float | None = None,
         compile: bool = False,
-        lr_schedule: str = "constant",
-        max_steps: int | None = None,
-        lr_min_scale: float | None = None,
+        lr_schedule: str,
+        max_steps: int,
+        lr_min_scale: float,
     ):
         super().__init__()
         self.automatic_optimization = False
