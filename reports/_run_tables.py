@@ -17,9 +17,20 @@ from _tables import SPECS
 from _writers import fmt, markdown_table
 
 
-def metric_table(rep: Report, out: Path, runs: pd.DataFrame, table: str, n_seeds: int) -> dict:
+def metric_table(
+    rep: Report,
+    out: Path,
+    runs: pd.DataFrame,
+    table: str,
+    n_seeds: int,
+    reference: dict[str, tuple[float, str]] | None = None,
+) -> dict:
     """Accuracy table ``table`` (IoU in %, ADD in mm) over ``n_seeds`` seeds per row: its
-    files, its section and the seed-noise sentence; returns the row results by row id."""
+    files, its section and the seed-noise sentence; returns the row results by row id.
+
+    ``reference`` (column -> (seed sd, table)) fills in the seed sd of columns where this
+    table has no row with two or more seeds; :func:`seed_sds` gives one, and gains this
+    table's own sds."""
     spec = SPECS[table]
     thesis = TV.TABLES[table]
     ours, ident = _tables.aggregate(runs, spec, n_seeds)
@@ -37,19 +48,72 @@ def metric_table(rep: Report, out: Path, runs: pd.DataFrame, table: str, n_seeds
     (out / f"{name}.tex").write_text(_writers.latex_table(spec, ours, ident, thesis))
     rep.heading(caption, 3)
     rep.table(header, body)
-    rep.para(noise_text(spec, ours, thesis))
+    rep.para(noise_text(spec, ours, thesis, ident, reference))
+    if reference is not None:
+        for col, (sd, source) in seed_sds(spec, ours, thesis).items():
+            reference.setdefault(col, (sd, source))
     return {r.row: r for r in ours}
 
 
-def noise_text(spec, ours, thesis) -> str:
-    """Are the row differences larger than the seed spread?"""
+def seed_sds(spec, ours, thesis) -> dict[str, tuple[float, str]]:
+    """Column -> (pooled seed sd, ``Table <id>``) where a row of this table has >= 2 seeds."""
+    return {
+        s["column"]: (s["pooled_sd"], f"Table {spec.table}")
+        for s in _tables.noise_summary(spec, ours, thesis)
+        if math.isfinite(s["pooled_sd"])
+    }
+
+
+def lead_text(spec, ours, ident, sds: dict[str, float]) -> str:
+    """The smallest lead of a row over the identity tracker per column, in seed sd."""
+    parts = []
+    for col in spec.columns:
+        better = 1.0 if col.endswith("iou") else -1.0  # IoU: higher is better; ADD: lower
+        leads = [
+            better * (r.mean[col] - i.mean[col])
+            for r, i in zip(ours, ident)
+            if not r.missing and math.isfinite(r.mean.get(col, math.nan))
+            and math.isfinite(i.mean.get(col, math.nan))
+        ]  # fmt: skip
+        if not leads:
+            continue
+        sd = sds.get(col, math.nan)
+        in_sd = f" ({min(leads) / sd:.1f} sd)" if math.isfinite(sd) and sd > 0 else ""
+        parts.append(f"{col} {min(leads):+.2f}{in_sd}")
+    if not parts:
+        return ""
+    return (
+        " Smallest lead of a row over the identity tracker (positive: every row is better): "
+        + "; ".join(parts)
+        + "."
+    )
+
+
+def noise_text(spec, ours, thesis, ident=(), reference=None) -> str:
+    """Are the row differences, and each row's lead over the identity tracker, larger than
+    the seed spread? Where no row of this table has two seeds, the seed sd of ``reference``
+    (column -> (sd, table)) stands in, and the sentence names its table."""
     done = [r for r in ours if not r.missing]
     if len(done) < 2:
         return "Seed noise vs row differences: fewer than two complete rows, not assessed."
     summ = _tables.noise_summary(spec, ours, thesis)
     have = [s for s in summ if math.isfinite(s["ratio"])]
+    if not have and reference:
+        borrowed = [s for s in summ if s["column"] in reference and math.isfinite(s["ours_range"])]
+        for s in borrowed:
+            s["pooled_sd"], s["source"] = reference[s["column"]]
+            s["ratio"] = s["ours_range"] / s["pooled_sd"] if s["pooled_sd"] else math.nan
+        have = [s for s in borrowed if math.isfinite(s["ratio"])]
+    sds = {s["column"]: s["pooled_sd"] for s in have}
+    lead = lead_text(spec, ours, ident, sds) if ident else ""
     if not have:
-        return "Seed noise vs row differences: one seed per row, no spread to compare with."
+        return "Seed noise vs row differences: one seed per row, no spread to compare with." + lead
+    sources = sorted({s["source"] for s in have if "source" in s})
+    borrowed_from = (
+        f" One seed per row here: the seed sd is that of the repeated row of {', '.join(sources)}."
+        if sources
+        else ""
+    )
     within = [s["column"] for s in have if s["ratio"] < 2]
     th_small = [
         s["column"]
@@ -67,6 +131,7 @@ def noise_text(spec, ours, thesis) -> str:
         f"run-to-run noise ({', '.join(within) or 'none'}). {len(th_small)} of {len(have)} of "
         f"the thesis's between-row ranges (one run per row) are smaller than 2 of our seed sd "
         f"({', '.join(th_small) or 'none'}; different data, so indicative only). {detail}."
+        f"{borrowed_from}{lead}"
     )
 
 

@@ -153,8 +153,10 @@ def _intro(rep: Report, uri: str, experiment: str, runs: pd.DataFrame) -> None:
 def accuracy_section(rep: Report, out: Path, runs: pd.DataFrame, seeds: int | None) -> None:
     """Tables 4.3-4.11, each with the seeds its sweep file requires (or ``seeds``)."""
     rep.heading("Accuracy tables (Tables 4.3-4.11)")
+    reference: dict = {}  # column -> (seed sd, table): for tables run with one seed per row
     for table in ACCURACY_TABLES:
-        metric_table(rep, out, runs, table, required_seeds(SWEEP_FILES[SPECS[table].source], seeds))
+        n = required_seeds(SWEEP_FILES[SPECS[table].source], seeds)
+        metric_table(rep, out, runs, table, n, reference)
         if table == "4.8":
             table_4_9(rep, out, runs, required_seeds("table_4_10", seeds))
 

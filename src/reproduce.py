@@ -2,7 +2,8 @@
 
 ``python src/reproduce.py`` runs, on the embedded synthetic dataset (generated on first
 use): the table sweeps 4.3, 4.5, 4.7 and 4.10 (one seed, a short training budget of
-optimizer steps per run, each with the video propagation evaluation), a short Optuna study,
+optimizer steps per run, each with the video propagation evaluation; one row of Table 4.3
+with two more seeds, for the report's seed-noise sentences), a short Optuna study,
 the inference-speed benchmark, and finally ``reports/make_tables.py``. It prints where
 ``REPORT.md`` is and how to open optuna-dashboard and the MLflow UI on the same stores.
 
@@ -25,6 +26,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLES = ("table_4_3", "table_4_5", "table_4_7", "table_4_10")
+#: The quick reproduction runs one seed a row; this row of this table also runs these
+#: extra seeds, so that the report can say how row differences compare with seed noise.
+NOISE_ROW = ("table_4_3", "ess_0.17", "1,2")
 
 
 def _run(name: str, cmd: list[str], log: list[tuple[str, float, int]]) -> int:
@@ -77,15 +81,20 @@ def main(argv: list[str] | None = None) -> int:
         # The tables compare accuracy: their video evaluations run the reference eager fp32
         # network rather than measuring inference.backend/weights=auto for every checkpoint.
         common += [
-            "seed=0",
             f"trainer.max_steps={args.steps_per_run}",
             "inference.backend=eager",
             "inference.weights=fp32",
         ]
     log: list[tuple[str, float, int]] = []
     t0 = time.perf_counter()
+    seed = [] if args.full else ["seed=0"]
     for table in [t for t in args.tables.split(",") if t]:
-        _run(table, [py, "src/train.py", "-m", f"sweeps={table}", *common], log)
+        _run(table, [py, "src/train.py", "-m", f"sweeps={table}", *common, *seed], log)
+        if not args.full and table == NOISE_ROW[0]:
+            _, row, seeds = NOISE_ROW
+            extra = [f"+sweeps/rows={row}", f"seed={seeds}"]
+            _run(f"{table} row {row}, seeds {seeds} (seed noise)",
+                 [py, "src/train.py", "-m", f"sweeps={table}", *common, *extra], log)  # fmt: skip
     study = (
         [
             "hydra.sweeper.study_name=essential_theta_quick",
@@ -96,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     _run(
         "optuna study essential_theta",
-        [py, "src/train.py", "-m", "sweeps=essential_theta", *common, *study],
+        [py, "src/train.py", "-m", "sweeps=essential_theta", *common, *seed, *study],
         log,
     )
     if not args.skip_bench:

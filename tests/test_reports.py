@@ -181,6 +181,34 @@ def test_aggregation_excludes_failed_runs_and_flags_missing_seeds(tmp_path):
     assert "ours (mean ± sd, n=3); 1 failed run(s) excluded" in md
 
 
+def test_one_seed_tables_borrow_the_repeated_rows_seed_sd_and_state_the_lead_over_identity(
+    tmp_path,
+):
+    """make run repeats one row of Table 4.3 (seeds 0-2); Table 4.5, one seed a row, compares
+    its row range with that seed sd and says each row's smallest lead over identity."""
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.create_experiment("swifttrack", artifact_location=str(tmp_path / "art"))
+    ident = {"s10f/identity_iou": 89.0}
+    for seed, v in enumerate([95.0, 95.5, 96.0]):  # sd 0.5
+        _log_fake(client, exp, "ess_0.17", seed, "FINISHED", {"s10f/iou": v, **ident}, "4.3")
+    _log_fake(client, exp, "ess_0.5", 0, "FINISHED", {"s10f/iou": 94.0, **ident}, "4.3")
+    _log_fake(client, exp, "aug_no", 0, "FINISHED", {"s10f/iou": 92.0, **ident})
+    _log_fake(client, exp, "aug_yes", 0, "FINISHED", {"s10f/iou": 94.0, **ident})
+    out = tmp_path / "report"
+    make_tables.main(["--out", str(out), "--tracking-uri", uri, "--seeds", "1",
+                      "--bench-csv", str(tmp_path / "none.csv")])  # fmt: skip
+    text = (out / "REPORT.md").read_text()
+    t45 = text[text.index("Table 4.5:") : text.index("Table 4.6:")]
+    assert "s10f/iou: range 2.00 vs sd 0.50" in t45
+    assert "the seed sd is that of the repeated row of Table 4.3" in t45
+    assert "s10f/iou +3.00 (6.0 sd)" in t45  # aug_no: 92 - 89
+    t43 = text[text.index("Table 4.3:") : text.index("Table 4.4:")]
+    assert "repeated row" not in t43 and "s10f/iou +5.00 (10.0 sd)" in t43
+
+
 def test_video_tables_say_which_propagation_strategy_ran(tmp_path):
     from mlflow.tracking import MlflowClient
 

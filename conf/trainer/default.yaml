@@ -14,6 +14,8 @@ lr_schedule: cosine      # constant | cosine: lr falls to lr * lr_min_scale over
                          # Measured, default run otherwise, same seed, 4000 steps: cosine D-10F ADD
                          # 5.48 mm (constant 5.57), S-10F 4.29 (4.38), videos IoU 95.2 % (94.8)
 lr_min_scale: 0.05       # cosine's last learning rate, a fraction of lr
+ema_decay: null          # null | a decay in (0, 1): validate, checkpoint and evaluate an exponential
+                         # moving average of the weights (Lightning's EMAWeightAveraging)
 weight_decay: 0.0
 grad_clip_norm: 5.0        # clip the network's gradient norm (null = off)
 patience: 20             # early stopping on the S-10F validation loss (thesis 4.3), in validations

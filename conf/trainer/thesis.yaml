@@ -9,6 +9,7 @@ lr: 1.0e-4
 head_lr_scale: 1.0
 lr_schedule: constant    # the thesis's Adam at a fixed lr
 lr_min_scale: 0.05
+ema_decay: null          # the thesis averages no weights
 weight_decay: 0.0
 grad_clip_norm: null
 patience: 20             # validations

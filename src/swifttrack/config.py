@@ -292,6 +292,9 @@ def _validate_trainer(tr: Any) -> None:
            f"one of {LR_SCHEDULES}", tr.get("lr_schedule"))  # fmt: skip
     floor = tr.get("lr_min_scale")
     _check(_number(floor) and 0 <= floor <= 1, "trainer.lr_min_scale", "a number in [0, 1]", floor)
+    ema = tr.get("ema_decay")
+    _check(ema is None or (_number(ema) and 0 < ema < 1), "trainer.ema_decay",
+           "null (off) or a number in (0, 1)", ema)  # fmt: skip
     _check(
         isinstance(tr.patience, int) and tr.patience >= 0,
         "trainer.patience",

@@ -294,6 +294,7 @@ def fit(
     )
     timer = _time_cap(cfg)
     callbacks = [
+        *_weight_average(cfg),
         EarlyStopping(monitor="val_loss", mode="min", patience=int(cfg.trainer.patience)),
         ckpt,
         MlflowEpochLogger(run, reporter, objectives[0] if len(objectives) == 1 else None),
@@ -372,6 +373,20 @@ def _budget(cfg: DictConfig) -> dict[str, Any]:
         limit_train_batches=tr.get("limit_train_batches") or 1.0,
         deterministic="warn",  # CPU ops are deterministic; on CUDA a few only warn
     )
+
+
+def _weight_average(cfg: DictConfig) -> list[Any]:
+    """An exponential moving average of the weights, or nothing (``trainer.ema_decay: null``).
+
+    Validation, the checkpoints and the returned model use the average; training updates
+    the raw weights.
+    """
+    decay = cfg.trainer.get("ema_decay")
+    if decay is None:
+        return []
+    from lightning.pytorch.callbacks import EMAWeightAveraging
+
+    return [EMAWeightAveraging(decay=float(decay))]
 
 
 def _time_cap(cfg: DictConfig) -> Any:
