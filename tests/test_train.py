@@ -99,6 +99,7 @@ def test_registries_match_config_files():
         ("trainer.head_lr_scale=0", "trainer.head_lr_scale"),
         ("trainer.lr_schedule=linear", "trainer.lr_schedule"),
         ("trainer.lr_min_scale=2", "trainer.lr_min_scale"),
+        ("trainer.ema_decay=1", "trainer.ema_decay"),
         ("data.train_gap=[1,0]", "data.train_gap"),
         ("data.train_gap=[]", "data.train_gap"),
     ],
@@ -322,6 +323,22 @@ def test_same_seed_same_step_budget_same_metrics(tiny_dataset, out_dir):
     assert values[0] == values[1]
     first, second = (_final_metrics(out_dir, n) for n in names)
     assert first == second and "d10f/add" in first
+
+
+def test_ema_decay_checkpoints_and_evaluates_the_averaged_weights(tiny_dataset, out_dir):
+    """trainer.ema_decay: the checkpoint holds the moving average, not the raw weights, and
+    the run's metrics come from it (they differ from a run without it)."""
+    from swifttrack.training.run import train
+
+    base = ("trainer.max_steps=4", "trainer.val_every_steps=2")
+    train(_cfg(tiny_dataset, *base, "logger.run_name=raw"))
+    train(_cfg(tiny_dataset, *base, "trainer.ema_decay=0.5", "logger.run_name=ema"))
+    ckpts = sorted(out_dir.rglob("best.ckpt"), key=lambda p: p.stat().st_mtime)
+    state = torch.load(ckpts[-1], map_location="cpu", weights_only=False)
+    assert "current_model_state" in state  # Lightning's EMAWeightAveraging wrote it
+    averaged, raw = state["state_dict"], state["current_model_state"]
+    assert any(not torch.equal(averaged[k], raw[k]) for k in raw if raw[k].is_floating_point())
+    assert _final_metrics(out_dir, "ema")["d10f/add"] != _final_metrics(out_dir, "raw")["d10f/add"]
 
 
 def test_time_cap_before_the_steps_is_tagged(tiny_dataset, out_dir, caplog):
