@@ -15,7 +15,9 @@ lr_schedule: cosine      # constant | cosine: lr falls to lr * lr_min_scale over
                          # 5.48 mm (constant 5.57), S-10F 4.29 (4.38), videos IoU 95.2 % (94.8)
 lr_min_scale: 0.05       # cosine's last learning rate, a fraction of lr
 ema_decay: null          # null | a decay in (0, 1): validate, checkpoint and evaluate an exponential
-                         # moving average of the weights (Lightning's EMAWeightAveraging)
+                         # moving average of the weights (Lightning's EMAWeightAveraging). Off:
+                         # measured on the default run, 0.998 gave D-10F ADD 5.50 mm (off: 5.48)
+                         # and videos 95.30 % / 5.27 mm (95.23 / 5.27), no gain beside cosine
 weight_decay: 0.0
 grad_clip_norm: 5.0        # clip the network's gradient norm (null = off)
 patience: 20             # early stopping on the S-10F validation loss (thesis 4.3), in validations
