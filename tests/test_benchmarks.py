@@ -175,3 +175,33 @@ def test_bench_study_fills_its_table_from_real_studies(tiny_dataset, tmp_path):
     )  # fmt: skip
     assert again.returncode == 0, again.stderr[-3000:]
     assert f"grid reference: cached {refs[0]}" in again.stdout
+
+
+def test_jitter_floor_splits_the_identity_error_into_what_the_crops_show_and_what_they_hide():
+    """Rotation-only jitter is all invisible; translation-only jitter is invisible only in
+    depth; no jitter leaves the motion alone."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_jitter_floor import split_errors
+
+    from swifttrack.data.pairs._sampler import JitterConfig
+
+    B = 16
+    eye = np.repeat(np.eye(3)[None], B, 0)
+    t_prev = np.tile([0.0, 0.0, 800.0], (B, 1))
+    corners = np.array([[x, y, z] for x in (-50, 50) for y in (-40, 40) for z in (-30, 30)])
+    pairs = SimpleNamespace(
+        obj_id=np.zeros(B, int), R_prev=eye, t_prev=t_prev, R_cur=eye.copy(),
+        t_cur=t_prev + [5.0, 0.0, 0.0], box_prev=np.tile([320.0, 240.0, 100.0, 80.0], (B, 1)),
+        K=np.repeat(np.array([[[1066.8, 0, 313.0], [0, 1067.5, 241.3], [0, 0, 1]]]), B, 0),
+        corners=np.repeat(corners[None].astype(np.float32), B, 0),
+    )  # fmt: skip
+    none = split_errors(pairs, JitterConfig())
+    assert none["jitter"] == 0 and none["identity"] == pytest.approx(5.0)
+    rot = split_errors(pairs, JitterConfig(b_deg=2.0))
+    assert rot["invisible"] == pytest.approx(rot["jitter"]) and rot["jitter"] > 0
+    shift = split_errors(pairs, JitterConfig(a_m=0.003))
+    assert 0 < shift["invisible"] < shift["jitter"]

@@ -30,6 +30,9 @@ log = logging.getLogger(__name__)
 
 #: Memory each validation set's batches may keep between validations (PairBatches).
 VAL_KEEP_BYTES = 256 * 2**20
+#: The jitter of the DSF and D-10F estimates: the thesis's bounds (the sets are defined
+#: with them), whatever the training augmentation; fixed seeds per set.
+VAL_JITTER = JitterConfig(0.003, 2.0, 5.0, 0.001)
 
 
 @dataclass
@@ -129,8 +132,6 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
     if len(mix) > 1:
         mix = [(PairSet.concat([p for p, _ in mix]), ContextCache.concat([c for _, c in mix]))]
     train = PairSampler(*mix[0], S, d.enlarge, jitter)
-    # Validation jitter: the thesis bounds (DSF, D-10F are defined with them), fixed seeds.
-    val_jitter = JitterConfig(0.003, 2.0, 5.0, 0.001)
     val_gaps = sorted({gap for gap, _ in VALIDATION_SETS.values()})
     by_gap = pair_sets(d.val_split, val_gaps, d.val_max_pairs_per_scene, 1)
     val: dict[str, PairSampler] = {}
@@ -141,7 +142,7 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
             vc,
             S,
             d.enlarge,
-            val_jitter if jit else None,
+            VAL_JITTER if jit else None,
             fixed_seed=int(cfg.evaluation.val_seed) + i,
         )
     return TrainData(root=root, train=train, val=val, models=opened[d.train_split].models)
