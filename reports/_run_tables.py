@@ -82,8 +82,9 @@ def lead_text(spec, ours, ident, sds: dict[str, float]) -> str:
         parts.append(f"{col} {min(leads):+.2f}{in_sd}")
     if not parts:
         return ""
+    base = "holding the estimate" if _tables.is_video_table(spec) else "the identity tracker"
     return (
-        " Smallest lead of a row over the identity tracker (positive: every row is better): "
+        f" Smallest lead of a row over {base} (positive: every row is better): "
         + "; ".join(parts)
         + "."
     )
