@@ -89,6 +89,21 @@ def test_cache_key_changes_with_every_setting(monkeypatch):
     names.add(base.file_name())
     monkeypatch.setattr(pretrain, "OBJECTIVE_VERSION", pretrain.OBJECTIVE_VERSION + 1)
     assert base.file_name() not in names
+    names.add(base.file_name())
+    # A backbone whose initialisation changed (its factory's init_version) gets new trunks.
+    from swifttrack.models._registry import BACKBONES
+
+    monkeypatch.setattr(BACKBONES["flownets"], "init_version", 7, raising=False)
+    assert base.file_name() not in names
+
+
+@pytest.mark.slow
+def test_vgg16_trunk_leaves_the_zero_prediction():
+    """The compact VGG16 with PyTorch's default init stayed at the zero prediction for 3000
+    pretraining steps; with torchvision's VGG init it learns within a few hundred."""
+    s = PretrainSettings("vgg16", 0.25, 512, 64, 300, 64, 1e-3, 0, 8)
+    out = pretrain.pretrain_trunk(s, progress=False)
+    assert out["loss"] < 0.95 * out["zero_loss"], (out["loss"], out["zero_loss"])
 
 
 def _count_builds(monkeypatch) -> list[PretrainSettings]:

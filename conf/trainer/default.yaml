@@ -1,5 +1,5 @@
 # The CPU recipe: what makes the compact model beat the identity tracker on the 10-frame
-# sets within the step budget of `python src/train.py` (6.4 min on 2 cores). The thesis's own recipe (batch 512,
+# sets within the step budget of `python src/train.py` (4.6 min with its evaluation on 2 idle AMX cores, 2026-12-16). The thesis's own recipe (batch 512,
 # lr 1e-4) is `trainer=thesis`: with the synthetic dataset's ~6,500 training pairs it takes
 # only ~13 steps an epoch, and on CPU the network stays a copy of its input (thesis 4.1.1)
 # for the whole budget, so the default trades it for more, smaller steps.

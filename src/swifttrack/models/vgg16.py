@@ -49,6 +49,15 @@ class VGG16Features(FeatureContractMixin, nn.Module):
         self.features = nn.Sequential(*layers)
         self.num_chs = chs
         self.reduction = 32
+        # torchvision's VGG initialisation. PyTorch's default (kaiming_uniform, a = sqrt(5))
+        # shrinks the activations through 13 plain ReLU convs: the compact trunk's motion
+        # pretraining stayed at the zero prediction for 3000 steps (motion L1 0.727
+        # against 0.726); with this it leaves it by step 200 (0.42 against 0.74 at 900).
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, in_chs, S, S) -> (B, num_chs, S / 32, S / 32)."""
@@ -59,3 +68,8 @@ class VGG16Features(FeatureContractMixin, nn.Module):
 def vgg16(in_chs: int = 6, width: float = 1.0, batchnorm: bool = False) -> VGG16Features:
     """VGG16 conv features; see :class:`VGG16Features`."""
     return VGG16Features(in_chs=in_chs, width=width, batchnorm=batchnorm)
+
+
+#: Bumped when the initialisation changes: a pretrained trunk's cache key holds it
+#: (swifttrack.training.pretrain), so a trunk trained from the old one is never reused.
+vgg16.init_version = 2

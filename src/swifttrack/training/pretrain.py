@@ -78,8 +78,17 @@ class PretrainSettings:
     grid: int
 
     def key(self) -> dict[str, Any]:
-        """The settings, the generator's and the objective's versions, JSON-able."""
-        return {**asdict(self), "motion": MotionConfig().key(), "objective": OBJECTIVE_VERSION}
+        """The settings, the generator's and the objective's versions and, where the
+        backbone's factory has one, its ``init_version``; JSON-able."""
+        from swifttrack.models._registry import BACKBONES
+
+        init = getattr(BACKBONES[self.backbone], "init_version", None)
+        return {
+            **asdict(self),
+            "motion": MotionConfig().key(),
+            "objective": OBJECTIVE_VERSION,
+            **({"init": init} if init is not None else {}),
+        }
 
     def hash(self) -> str:
         """12 hex digits of :meth:`key`."""
