@@ -34,14 +34,10 @@ JITTERED = ("dsf", "d10f")
 
 
 def corner_add(R, t, R_ref, t_ref, corners) -> float:
-    """Mean corner distance, mm, between two poses of each pair's box.
+    """Mean over pairs of the ADD over each pair's 8 box corners, mm (``metrics.add``)."""
+    from swifttrack.metrics.pose_error import add
 
-    Args:
-        R, R_ref: (B, 3, 3) rotations; t, t_ref: (B, 3) mm; corners: (B, 8, 3) mm.
-    """
-    a = torch.einsum("bij,bkj->bki", R, corners) + t[:, None]
-    b = torch.einsum("bij,bkj->bki", R_ref, corners) + t_ref[:, None]
-    return float((a - b).norm(dim=-1).mean())
+    return float(add(R, t, R_ref, t_ref, corners).mean())
 
 
 def split_errors(pairs, jitter, seed: int = 0) -> dict[str, float]:
