@@ -48,18 +48,20 @@ def metric_table(
     (out / f"{name}.tex").write_text(_writers.latex_table(spec, ours, ident, thesis))
     rep.heading(caption, 3)
     rep.table(header, body)
-    rep.para(noise_text(spec, ours, thesis, ident, reference))
+    summ = _tables.noise_summary(spec, ours, thesis)
+    rep.para(noise_text(spec, ours, thesis, ident, reference, summ))
     if reference is not None:
-        for col, (sd, source) in seed_sds(spec, ours, thesis).items():
+        for col, (sd, source) in seed_sds(spec, summ).items():
             reference.setdefault(col, (sd, source))
     return {r.row: r for r in ours}
 
 
-def seed_sds(spec, ours, thesis) -> dict[str, tuple[float, str]]:
-    """Column -> (pooled seed sd, ``Table <id>``) where a row of this table has >= 2 seeds."""
+def seed_sds(spec, summ: list[dict]) -> dict[str, tuple[float, str]]:
+    """Column -> (pooled seed sd, ``Table <id>``) of the columns of a table's noise summary
+    (:func:`_tables.noise_summary`) where a row has >= 2 seeds."""
     return {
         s["column"]: (s["pooled_sd"], f"Table {spec.table}")
-        for s in _tables.noise_summary(spec, ours, thesis)
+        for s in summ
         if math.isfinite(s["pooled_sd"])
     }
 
@@ -90,17 +92,21 @@ def lead_text(spec, ours, ident, sds: dict[str, float]) -> str:
     )
 
 
-def noise_text(spec, ours, thesis, ident=(), reference=None) -> str:
+def noise_text(spec, ours, thesis, ident=(), reference=None, summ=None) -> str:
     """Are the row differences, and each row's lead over the identity tracker, larger than
     the seed spread? Where no row of this table has two seeds, the seed sd of ``reference``
     (column -> (sd, table)) stands in, and the sentence names its table."""
     done = [r for r in ours if not r.missing]
     if len(done) < 2:
         return "Seed noise vs row differences: fewer than two complete rows, not assessed."
-    summ = _tables.noise_summary(spec, ours, thesis)
+    if summ is None:
+        summ = _tables.noise_summary(spec, ours, thesis)
     have = [s for s in summ if math.isfinite(s["ratio"])]
     if not have and reference:
-        borrowed = [s for s in summ if s["column"] in reference and math.isfinite(s["ours_range"])]
+        # Copies: the caller's summary keeps this table's own (missing) sds.
+        borrowed = [
+            dict(s) for s in summ if s["column"] in reference and math.isfinite(s["ours_range"])
+        ]
         for s in borrowed:
             s["pooled_sd"], s["source"] = reference[s["column"]]
             s["ratio"] = s["ours_range"] / s["pooled_sd"] if s["pooled_sd"] else math.nan

@@ -201,7 +201,4 @@ def parse_label(label: str) -> Combination:
     """
     if label in _BY_LABEL:
         return _BY_LABEL[label]
-    raise ValueError(
-        f"{label!r} is no inference pair; pairs: "
-        + ", ".join(c.label for c in (*COMBINATIONS, *DROPPED))
-    )
+    raise ValueError(f"{label!r} is no inference pair; pairs: " + ", ".join(_BY_LABEL))
