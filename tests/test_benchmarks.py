@@ -205,3 +205,33 @@ def test_jitter_floor_splits_the_identity_error_into_what_the_crops_show_and_wha
     assert rot["invisible"] == pytest.approx(rot["jitter"]) and rot["jitter"] > 0
     shift = split_errors(pairs, JitterConfig(a_m=0.003))
     assert 0 < shift["invisible"] < shift["jitter"]
+
+
+def test_error_parts_attribute_an_error_to_the_part_that_made_it():
+    """A depth-only error is all ``z``; a rotation-only error is all ``rot``; the parts of a
+    perfect estimate are zero."""
+    import torch
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_error_parts import error_parts
+
+    from swifttrack.geometry import random_rotation_small
+
+    B = 8
+    corners = torch.tensor(
+        [[x, y, z] for x in (-50, 50) for y in (-40, 40) for z in (-30, 30)], dtype=torch.float64
+    ).expand(B, 8, 3)
+    R_gt = torch.eye(3, dtype=torch.float64).expand(B, 3, 3)
+    t_gt = torch.tensor([10.0, -5.0, 900.0], dtype=torch.float64).expand(B, 3)
+    perfect = error_parts(R_gt, t_gt, R_gt, t_gt, corners)
+    assert all(float(v.abs().max()) == 0 for v in perfect.values())
+    depth = error_parts(
+        R_gt, t_gt + torch.tensor([0.0, 0.0, 4.0], dtype=torch.float64), R_gt, t_gt, corners
+    )
+    assert torch.allclose(depth["z"], torch.full((B,), 4.0, dtype=torch.float64))
+    assert torch.allclose(depth["full"], depth["z"])
+    assert float(depth["rot"].abs().max()) == 0 and float(depth["xy"].abs().max()) == 0
+    R = random_rotation_small(B, 0.05, generator=torch.Generator().manual_seed(0)).double() @ R_gt
+    rot = error_parts(R, t_gt, R_gt, t_gt, corners)
+    assert torch.allclose(rot["full"], rot["rot"]) and float(rot["rot"].min()) > 0
+    assert float(rot["z"].abs().max()) == 0 and float(rot["xy"].abs().max()) == 0

@@ -1,0 +1,120 @@
+"""Where a trained tracker's error comes from: rotation, x/y translation or depth.
+
+``python benchmarks/bench_error_parts.py CHECKPOINT [hydra overrides]`` evaluates a
+``model.pt`` (a path or an MLflow run id, as ``track.py`` takes it) on the four validation
+sets and prints, for the network and for the identity tracker, the ADD (mm, over the 8 box
+corners) of the full estimate and of each part of it alone, the other parts set to the
+truth at t:
+
+- ``rot``: the estimated rotation with the true translation;
+- ``xy``: the estimated x and y of the translation (camera frame), true rotation and depth;
+- ``z``: the estimated depth, true rotation, x and y.
+
+A part whose network ADD is close to the identity tracker's is one the network does not
+correct. The overrides select the dataset (the checkpoint's own run config is not read, so
+pass the same ``data.*`` overrides the run had; the input size and the crop enlargement
+come from the checkpoint). Measured figures only; nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+#: The validation sets, in the order the tables print them.
+SETS = ("ssf", "dsf", "s10f", "d10f")
+#: The parts of an estimate, in print order.
+PARTS = ("full", "rot", "xy", "z")
+
+
+def error_parts(
+    R: torch.Tensor, t: torch.Tensor, R_gt: torch.Tensor, t_gt: torch.Tensor, corners: torch.Tensor
+) -> dict[str, torch.Tensor]:
+    """ADD of an estimate and of each of its parts alone.
+
+    Args:
+        R, R_gt: (B, 3, 3) estimated and true rotations, model to camera.
+        t, t_gt: (B, 3) estimated and true translations, mm.
+        corners: (B, 8, 3) box corners, mm.
+
+    Returns:
+        per :data:`PARTS` name, (B,) ADD in mm: ``full``; ``rot`` (R with t_gt); ``xy``
+        (R_gt, t's x and y with t_gt's depth); ``z`` (R_gt, t_gt's x and y with t's depth).
+    """
+    from swifttrack.metrics.pose_error import add
+
+    xy = torch.cat([t[:, :2], t_gt[:, 2:]], dim=1)
+    z = torch.cat([t_gt[:, :2], t[:, 2:]], dim=1)
+    return {
+        "full": add(R, t, R_gt, t_gt, corners),
+        "rot": add(R, t_gt, R_gt, t_gt, corners),
+        "xy": add(R_gt, xy, R_gt, t_gt, corners),
+        "z": add(R_gt, z, R_gt, t_gt, corners),
+    }
+
+
+@torch.no_grad()
+def set_error_parts(model: torch.nn.Module, sampler, batch_size: int = 256) -> dict[str, dict]:
+    """Mean :func:`error_parts` of the network and of the identity tracker on one set.
+
+    Returns:
+        ``{"model": {part: mm}, "identity": {part: mm}}``.
+    """
+    from swifttrack.losses import decode_prediction
+
+    sums: dict[str, dict[str, list[np.ndarray]]] = {"model": {}, "identity": {}}
+    n = len(sampler)
+    for start in range(0, n, batch_size):
+        b = sampler.batch(np.arange(start, min(n, start + batch_size)))
+        out = {k: v.float() for k, v in model(b["image"]).items()}
+        dec = decode_prediction(out, b["box_prev"], b["R_prev"], b["t_prev"], b["K"], b["crop"])
+        truth = (b["R_cur"].double(), b["t_cur"].double(), b["corners"].double())
+        for who, (R, t) in (
+            ("model", (dec["R"], dec["t"])),
+            ("identity", (b["R_prev"], b["t_prev"])),
+        ):
+            parts = error_parts(R.double(), t.double(), truth[0], truth[1], truth[2])
+            for k, v in parts.items():
+                sums[who].setdefault(k, []).append(v.numpy())
+    return {
+        who: {k: float(np.concatenate(v).mean()) for k, v in parts.items()}
+        for who, parts in sums.items()
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint", help="a model.pt path or an MLflow run id")
+    p.add_argument("overrides", nargs="*", help="hydra overrides of conf/train.yaml (data.*)")
+    args = p.parse_args(argv)
+    from hydra import compose, initialize_config_dir
+
+    import swifttrack.config  # noqa: F401  (resolvers)
+    from swifttrack.tracking.io import load_checkpoint
+    from swifttrack.training.data import build_data
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+        cfg = compose("train", overrides=args.overrides)
+    model, meta = load_checkpoint(args.checkpoint, str(cfg.logger.tracking_uri))
+    # The crops as the network was trained on them: its input size and crop enlargement.
+    cfg.input_size = int(meta["input_size"])
+    cfg.data.enlarge = float(meta["enlarge"])
+    data = build_data(cfg, progress=True)
+    print(f"{meta['path']}: ADD over the 8 box corners, mm (network / identity)")
+    print("set    " + "  ".join(f"{k:>13}" for k in PARTS))
+    for name in SETS:
+        e = set_error_parts(model, data.val[name])
+        cells = [f"{e['model'][k]:6.2f}/{e['identity'][k]:<6.2f}" for k in PARTS]
+        print(f"{name:<6} " + "  ".join(cells))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
