@@ -13,8 +13,12 @@ bounds), and the jitter into the parts the crops show and the parts they do not:
   left out of the invisible part here).
 
 It prints, per set, the identity ADD, the motion alone, the jitter alone and its invisible
-part, each a mean over the set's pairs with one draw of the jitter. Measured figures only;
-nothing is asserted.
+part, each a mean over the set's pairs with one draw of the jitter; and two oracle trackers
+that keep the t-1 estimate's rotation and depth: ``xy motion`` moves the estimate by the
+true x/y motion (what a tracker that reads the motion between the crops perfectly, and
+nothing else, would score), ``xy`` puts it at the true x/y at t (the jitter's x/y part
+corrected too). The sets without jitter (SSF, S-10F) have no jitter columns. Measured
+figures only; nothing is asserted.
 """
 
 from __future__ import annotations
@@ -31,6 +35,8 @@ sys.path.insert(0, str(ROOT / "src"))
 
 #: The jittered validation sets (the others have no estimate jitter).
 JITTERED = ("dsf", "d10f")
+#: Every validation set, in the order the tables print them.
+SETS = ("ssf", "dsf", "s10f", "d10f")
 
 
 def corner_add(R, t, R_ref, t_ref, corners) -> float:
@@ -58,11 +64,16 @@ def split_errors(pairs, jitter, seed: int = 0) -> dict[str, float]:
     # The rotation and the depth part of the translation jitter (the box centre moved with
     # the x/y part; the extra x/y shift, at most 1 mm, is left out).
     t_hidden = t + (est["t_prev"] - t) * torch.tensor([0.0, 0.0, 1.0], dtype=t.dtype)
+    t_est = est["t_prev"]
+    xy_motion = torch.cat([t_est[:, :2] + (tc - t)[:, :2], t_est[:, 2:]], dim=1)
+    xy = torch.cat([tc[:, :2], t_est[:, 2:]], dim=1)
     return {
         "identity": corner_add(est["R_prev"], est["t_prev"], Rc, tc, C),
         "motion": corner_add(R, t, Rc, tc, C),
         "jitter": corner_add(est["R_prev"], est["t_prev"], R, t, C),
         "invisible": corner_add(est["R_prev"], t_hidden, R, t, C),
+        "xy_motion": corner_add(est["R_prev"], xy_motion, Rc, tc, C),
+        "xy": corner_add(est["R_prev"], xy, Rc, tc, C),
     }
 
 
@@ -78,12 +89,17 @@ def main(argv: list[str] | None = None) -> int:
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
         cfg = compose("train", overrides=args.overrides)
     data = build_data(cfg, progress=True)
-    print("set    identity  motion  jitter  invisible   (ADD over the 8 box corners, mm)")
-    for name in JITTERED:
-        e = split_errors(data.val[name].pairs, VAL_JITTER)
+    from swifttrack.data.pairs._sampler import JitterConfig
+
+    print("ADD over the 8 box corners, mm; oracle trackers keep the estimate's rotation and depth")
+    print("set    identity  motion  jitter  invisible   oracle: xy motion      xy")
+    for name in SETS:
+        jittered = name in JITTERED
+        e = split_errors(data.val[name].pairs, VAL_JITTER if jittered else JitterConfig())
+        jit = f"{e['jitter']:7.2f} {e['invisible']:10.2f}" if jittered else f"{'-':>7} {'-':>10}"
         print(
-            f"{name:<6} {e['identity']:8.2f} {e['motion']:7.2f} {e['jitter']:7.2f} "
-            f"{e['invisible']:10.2f}"
+            f"{name:<6} {e['identity']:8.2f} {e['motion']:7.2f} {jit} "
+            f"{e['xy_motion']:17.2f} {e['xy']:7.2f}"
         )
     return 0
 

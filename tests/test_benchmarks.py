@@ -201,10 +201,15 @@ def test_jitter_floor_splits_the_identity_error_into_what_the_crops_show_and_wha
     )  # fmt: skip
     none = split_errors(pairs, JitterConfig())
     assert none["jitter"] == 0 and none["identity"] == pytest.approx(5.0)
+    # The motion is an x shift: both x/y oracles remove it all.
+    assert none["xy_motion"] == pytest.approx(0.0) and none["xy"] == pytest.approx(0.0)
     rot = split_errors(pairs, JitterConfig(b_deg=2.0))
     assert rot["invisible"] == pytest.approx(rot["jitter"]) and rot["jitter"] > 0
     shift = split_errors(pairs, JitterConfig(a_m=0.003))
     assert 0 < shift["invisible"] < shift["jitter"]
+    # Reading the motion alone leaves the jitter; the x/y oracle leaves only its depth part.
+    assert shift["xy_motion"] == pytest.approx(shift["jitter"])
+    assert shift["xy"] == pytest.approx(shift["invisible"]) and shift["xy"] < shift["xy_motion"]
 
 
 def test_error_parts_attribute_an_error_to_the_part_that_made_it():
