@@ -21,6 +21,8 @@ ema_decay: null          # null | a decay in (0, 1): validate, checkpoint and ev
 weight_decay: 0.0
 grad_clip_norm: 5.0        # clip the network's gradient norm (null = off)
 patience: 20             # early stopping on the S-10F validation loss (thesis 4.3), in validations
+                         # (the default run's 4000 steps run to the end; past ~8000 steps it stops a
+                         # cosine run before the lr anneals: raise it with max_steps, docs/RESULTS.md)
 precision: auto          # auto | fp32 | bf16 (autocast + channels-last); auto: bf16 where the
                          # device has native bf16 and it measured faster for the backbone
                          # (swifttrack.training.speed.BF16_FASTER), else fp32
