@@ -60,27 +60,22 @@ def error_parts(
     }
 
 
-@torch.no_grad()
 def set_error_parts(model: torch.nn.Module, sampler, batch_size: int = 256) -> dict[str, dict]:
     """Mean :func:`error_parts` of the network and of the identity tracker on one set.
 
     Returns:
         ``{"model": {part: mm}, "identity": {part: mm}}``.
     """
-    from swifttrack.losses import decode_prediction
+    from swifttrack.training.evaluate import decoded_batches
 
     sums: dict[str, dict[str, list[np.ndarray]]] = {"model": {}, "identity": {}}
-    n = len(sampler)
-    for start in range(0, n, batch_size):
-        b = sampler.batch(np.arange(start, min(n, start + batch_size)))
-        out = {k: v.float() for k, v in model(b["image"]).items()}
-        dec = decode_prediction(out, b["box_prev"], b["R_prev"], b["t_prev"], b["K"], b["crop"])
-        truth = (b["R_cur"].double(), b["t_cur"].double(), b["corners"].double())
+    for b, dec in decoded_batches(model, sampler, batch_size):
+        R_gt, t_gt, corners = b["R_cur"].double(), b["t_cur"].double(), b["corners"].double()
         for who, (R, t) in (
             ("model", (dec["R"], dec["t"])),
             ("identity", (b["R_prev"], b["t_prev"])),
         ):
-            parts = error_parts(R.double(), t.double(), truth[0], truth[1], truth[2])
+            parts = error_parts(R.double(), t.double(), R_gt, t_gt, corners)
             for k, v in parts.items():
                 sums[who].setdefault(k, []).append(v.numpy())
     return {

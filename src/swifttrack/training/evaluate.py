@@ -4,7 +4,7 @@ tracker (predict no motion: return the t-1 box and pose).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 
 import numpy as np
 import torch
@@ -66,6 +66,31 @@ def summarize(errors: Mapping[str, np.ndarray], diameter: np.ndarray, prefix: st
 
 
 @torch.no_grad()
+def decoded_batches(
+    predict: Callable[[torch.Tensor], dict[str, torch.Tensor]],
+    sampler,
+    batch_size: int = 256,
+    device: torch.device | str = "cpu",
+) -> Iterator[tuple[dict, dict[str, torch.Tensor]]]:
+    """A validation set in order, batch by batch, with the network's decoded estimates.
+
+    Args:
+        predict: the network (``image (B, 6, S, S) -> outputs``).
+        sampler: a :class:`swifttrack.data.pairs.PairSampler`.
+
+    Yields:
+        ``(batch, decoded)``: the sampler's batch and :func:`decode_prediction` of the
+        outputs (``box_cxcywh`` (B, 4) px, ``R`` (B, 3, 3), ``t`` (B, 3) mm), on the CPU.
+    """
+    n = len(sampler)
+    for start in range(0, n, batch_size):
+        b = sampler.batch(np.arange(start, min(n, start + batch_size)))
+        out = predict(b["image"].to(device))
+        out = {k: v.float().cpu() for k, v in out.items()}
+        yield b, decode_prediction(out, b["box_prev"], b["R_prev"], b["t_prev"], b["K"], b["crop"])
+
+
+@torch.no_grad()
 def evaluate_sampler(
     predict: Callable[[torch.Tensor], dict[str, torch.Tensor]],
     sampler,
@@ -86,13 +111,7 @@ def evaluate_sampler(
     model_err: dict[str, list[np.ndarray]] = {}
     ident_err: dict[str, list[np.ndarray]] = {}
     diam: list[np.ndarray] = []
-    n = len(sampler)
-    for start in range(0, n, batch_size):
-        idx = np.arange(start, min(n, start + batch_size))
-        b = sampler.batch(idx)
-        out = predict(b["image"].to(device))
-        out = {k: v.float().cpu() for k, v in out.items()}
-        dec = decode_prediction(out, b["box_prev"], b["R_prev"], b["t_prev"], b["K"], b["crop"])
+    for b, dec in decoded_batches(predict, sampler, batch_size, device):
         pts = None
         if points:
             pts = torch.stack([points[int(o)] for o in b["obj_id"]])
