@@ -13,6 +13,7 @@ import torch
 
 from swifttrack.losses import decode_prediction
 from swifttrack.training.evaluate import pose_box_errors
+from swifttrack.training.flip import flip_images, random_flips, unflip_outputs
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -52,6 +53,9 @@ class SwiftTrackModule(pl.LightningModule):
             cosine), so the last steps of a fixed budget average out Adam's noise.
         max_steps: the step budget the cosine spans (needed for ``cosine``).
         lr_min_scale: the cosine's final learning rate as a fraction of the first.
+        flip: mirror each training pair left-right and top-bottom at random (probability
+            1/2 each) and mirror the outputs back before the loss
+            (:mod:`swifttrack.training.flip`); validation never mirrors.
     """
 
     def __init__(
@@ -70,6 +74,7 @@ class SwiftTrackModule(pl.LightningModule):
         lr_schedule: str,
         max_steps: int,
         lr_min_scale: float,
+        flip: bool = False,
     ):
         super().__init__()
         self.automatic_optimization = False
@@ -83,6 +88,7 @@ class SwiftTrackModule(pl.LightningModule):
         self.lr_schedule, self.max_steps, self.lr_min_scale = lr_schedule, max_steps, lr_min_scale
         self.channels_last = channels_last
         self.grad_clip_norm = grad_clip_norm
+        self.flip = bool(flip)
         if channels_last:
             model.to(memory_format=torch.channels_last)
         # Kept off the module's attributes: a registered submodule would add its own copy
@@ -152,9 +158,15 @@ class SwiftTrackModule(pl.LightningModule):
         """
         opt.zero_grad(set_to_none=True)
         image = batch["image"]
+        signs = None
+        if self.flip:
+            signs = random_flips(image.shape[0]).to(image.device)
+            image = flip_images(image, signs)
         if self.channels_last:
             image = image.contiguous(memory_format=torch.channels_last)
         out = self._train_net[0](image)
+        if signs is not None:
+            out = unflip_outputs(out, signs)
         with _fp32(image):  # under bf16 autocast only the network runs in bf16
             losses = self.loss({k: v.float() for k, v in out.items()}, batch)
         values = {k: float(v.detach()) for k, v in losses.items()}

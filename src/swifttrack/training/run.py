@@ -283,6 +283,7 @@ def fit(
         channels_last=setup.precision == "bf16",
         grad_clip_norm=cfg.trainer.grad_clip_norm,
         compile=setup.compiled,
+        flip=bool(cfg.augmentation.flip),
     )
     ckpt = ModelCheckpoint(
         dirpath=out_dir / "checkpoints",

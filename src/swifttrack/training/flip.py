@@ -1,0 +1,66 @@
+"""Mirror augmentation of training pairs, applied around the network.
+
+A pair mirrored left-right (or top-bottom) is a pair of a mirrored scene whose motion is
+the mirrored motion. Rather than mirroring every target, the training step mirrors both
+crops of a pair, runs the network, and mirrors its outputs back
+(:func:`unflip_outputs`), so the loss compares them with the pair's own targets, for any
+loss. Mirroring about the crop's vertical centre line negates the crop-relative x of the
+box centre (``centre[:, 0]``) and of the translation (``trans[:, 0]``, ``vx`` in crop
+widths); the box size and ``vz`` are unchanged. The rotation is conjugated by the camera
+mirror ``F = diag(-1, 1, 1)`` (exact for an object on the optical axis, and a close
+approximation at a crop's field of view). Top-bottom works alike on y.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def random_flips(batch_size: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Random mirror signs of a batch: each pair is mirrored in x and in y with probability 1/2.
+
+    Returns:
+        (B, 2) float, ``-1`` where the pair is mirrored along that image axis, else ``1``.
+    """
+    bits = torch.randint(0, 2, (batch_size, 2), generator=generator)
+    return 1.0 - 2.0 * bits.float()
+
+
+def flip_images(image: torch.Tensor, signs: torch.Tensor) -> torch.Tensor:
+    """Mirror each pair's crops where its sign is -1.
+
+    Args:
+        image: (B, C, S, S) the pair's crops (all channels are mirrored alike).
+        signs: (B, 2) from :func:`random_flips`: x (width) then y (height).
+
+    Returns:
+        (B, C, S, S), a new tensor.
+    """
+    fx = (signs[:, 0] < 0).view(-1, 1, 1, 1)
+    fy = (signs[:, 1] < 0).view(-1, 1, 1, 1)
+    image = torch.where(fx, image.flip(-1), image)
+    return torch.where(fy, image.flip(-2), image)
+
+
+def unflip_outputs(out: dict[str, torch.Tensor], signs: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The network's outputs on mirrored pairs, mirrored back to the pairs' own frame.
+
+    Args:
+        out: network outputs: ``centre`` (B, 2) and ``trans`` (B, 3) in crop units,
+            ``size`` (B, 2), ``R_delta`` (B, 3, 3) and, when present, ``rot_raw`` (B, 9).
+        signs: (B, 2) the mirror signs the inputs were flipped with.
+
+    Returns:
+        a new dict; keys other than these pass through unchanged.
+    """
+    s = signs.to(out["centre"].dtype)
+    res = dict(out)
+    res["centre"] = out["centre"] * s
+    res["trans"] = torch.cat([out["trans"][:, :2] * s, out["trans"][:, 2:]], dim=1)
+    f = torch.cat([s, torch.ones_like(s[:, :1])], dim=1)  # (B, 3) diagonal of F
+    F2 = f[:, :, None] * f[:, None, :]  # (B, 3, 3): F A F for diagonal F
+    res["R_delta"] = out["R_delta"] * F2.to(out["R_delta"].dtype)
+    if "rot_raw" in out:
+        B = out["rot_raw"].shape[0]
+        res["rot_raw"] = (out["rot_raw"].view(B, 3, 3) * F2.to(out["rot_raw"].dtype)).view(B, 9)
+    return res

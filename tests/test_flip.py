@@ -1,0 +1,80 @@
+"""Mirror augmentation: mirrored pairs give the pair's own motion back (swifttrack.training.flip)."""
+
+import torch
+
+from swifttrack.geometry import rotation_from_raw
+from swifttrack.training.flip import flip_images, random_flips, unflip_outputs
+
+
+def _centroid_tracker(image: torch.Tensor) -> dict[str, torch.Tensor]:
+    """A motion reader with no learned parts: the intensity centroid of the t crop minus
+    the t-1 crop's, in crop units, as the box centre and the translation's x/y."""
+    B, _, S, _ = image.shape
+    lin = (torch.arange(S, dtype=image.dtype) + 0.5) / S - 0.5  # crop units about the centre
+
+    def centroid(x):  # (B, 3, S, S) -> (B, 2) x, y
+        w = x.sum(1)  # (B, S, S)
+        return torch.stack([(w * lin).sum((1, 2)), (w * lin[:, None]).sum((1, 2))], -1) / w.sum(
+            (1, 2)
+        )[:, None]
+
+    d = centroid(image[:, 3:]) - centroid(image[:, :3])  # (B, 2)
+    raw = torch.zeros(B, 9, dtype=image.dtype)
+    # A rotation driven by the motion, as a mirror changes it: M_02 goes with x and M_12
+    # with y (a turn about the camera's y axis for x motion, about x for y motion).
+    raw[:, 2], raw[:, 5] = d[:, 0], d[:, 1]
+    return {
+        "centre": d,
+        "size": torch.ones(B, 2),
+        "trans": torch.cat([d, torch.full((B, 1), 0.3)], 1),
+        "rot_raw": raw,
+        "R_delta": rotation_from_raw(raw),
+    }
+
+
+def _pairs(B: int = 8, S: int = 32) -> torch.Tensor:
+    """(B, 6, S, S) a blob at t-1 and the same blob moved by a per-pair (dx, dy) at t."""
+    g = torch.Generator().manual_seed(0)
+    yy, xx = torch.meshgrid(torch.arange(S), torch.arange(S), indexing="ij")
+    c0 = torch.randint(10, 22, (B, 2), generator=g).float()
+    dc = torch.randint(-4, 5, (B, 2), generator=g).float()
+
+    def blob(c):
+        r2 = (xx[None] - c[:, 0, None, None]) ** 2 + (yy[None] - c[:, 1, None, None]) ** 2
+        return torch.exp(-r2 / 8.0)[:, None].expand(B, 3, S, S)
+
+    return torch.cat([blob(c0), blob(c0 + dc)], 1)
+
+
+def test_mirrored_pairs_mirrored_back_give_the_pairs_own_outputs():
+    """An equivariant motion reader run on mirrored pairs, its outputs mirrored back, gives
+    what it gives on the pairs themselves: box centre, translation and rotation."""
+    image = _pairs()
+    plain = _centroid_tracker(image)
+    signs = torch.tensor([[1, 1], [-1, 1], [1, -1], [-1, -1]] * 2, dtype=torch.float32)
+    back = unflip_outputs(_centroid_tracker(flip_images(image, signs)), signs)
+    assert plain["trans"][:, :2].abs().max() > 0.05  # the pairs move
+    for k in ("centre", "size", "trans", "R_delta", "rot_raw"):
+        torch.testing.assert_close(back[k], plain[k], atol=1e-5, rtol=0)
+    # The mirrored-back rotation is still the rotation of the mirrored-back raw output.
+    torch.testing.assert_close(rotation_from_raw(back["rot_raw"]), back["R_delta"], atol=1e-6, rtol=0)
+
+
+def test_unmirrored_outputs_would_have_the_wrong_sign():
+    """Without mirroring back, a pair mirrored left-right reads the opposite x motion."""
+    image = _pairs()
+    signs = torch.tensor([[-1.0, 1.0]]).expand(8, 2)
+    plain = _centroid_tracker(image)["trans"]
+    raw = _centroid_tracker(flip_images(image, signs))["trans"]
+    torch.testing.assert_close(raw[:, 0], -plain[:, 0], atol=1e-5, rtol=0)
+    torch.testing.assert_close(raw[:, 1], plain[:, 1], atol=1e-5, rtol=0)
+
+
+def test_random_flips_draw_every_mirror_from_the_generator():
+    signs = random_flips(4000, torch.Generator().manual_seed(0))
+    assert signs.shape == (4000, 2) and set(signs.unique().tolist()) == {-1.0, 1.0}
+    combos = {tuple(r) for r in signs.tolist()}
+    assert len(combos) == 4
+    assert abs(float((signs < 0).float().mean()) - 0.5) < 0.03
+    again = random_flips(4000, torch.Generator().manual_seed(0))
+    assert torch.equal(signs, again)
