@@ -211,3 +211,33 @@ def test_matches_beyond_the_gate_are_dropped_and_counted(repeated, monkeypatch, 
         a, b = instance_pairs(scene, 1, ds.models)
     assert (_copies(scene, label, a) == COPIES).all() and len(a) == FRAMES - 1
     assert f"{COPIES * (FRAMES - 1)} instances have a copy of their object" in caplog.text
+
+
+def test_clean_fraction_keeps_some_estimates_exact_and_jitters_the_rest_as_before():
+    """augmentation.clean: about that fraction of pairs keep the exact t-k estimate; the
+    others get the very jitter a run without it draws (the clean draw comes last)."""
+    from types import SimpleNamespace
+
+    from swifttrack.data.pairs._sampler import JitterConfig, jitter_estimate
+
+    B = 2000
+    pairs = SimpleNamespace(
+        R_prev=np.repeat(np.eye(3)[None], B, 0),
+        t_prev=np.tile([10.0, -20.0, 900.0], (B, 1)),
+        box_prev=np.tile([320.0, 240.0, 100.0, 80.0], (B, 1)),
+        K=np.repeat(np.array([[[1066.8, 0, 313.0], [0, 1067.5, 241.3], [0, 0, 1]]]), B, 0),
+    )
+    index = np.arange(B)
+    base = dict(a_m=0.003, b_deg=2.0, c_px=5.0, extra_m=0.001)
+    plain = jitter_estimate(pairs, index, JitterConfig(**base), torch.Generator().manual_seed(3))
+    mixed = jitter_estimate(
+        pairs, index, JitterConfig(**base, clean=0.25), torch.Generator().manual_seed(3)
+    )
+    exact = (mixed["t_prev"] == torch.from_numpy(pairs.t_prev)).all(1)
+    assert abs(float(exact.double().mean()) - 0.25) < 0.04
+    assert torch.equal(mixed["box_prev"][exact], torch.from_numpy(pairs.box_prev[index])[exact])
+    assert torch.equal(mixed["R_prev"][exact], torch.from_numpy(pairs.R_prev)[exact])
+    for k in ("R_prev", "t_prev", "box_prev"):
+        assert torch.equal(mixed[k][~exact], plain[k][~exact])
+    with pytest.raises(ValueError, match="augmentation.clean"):
+        JitterConfig(clean=1.0)

@@ -5,6 +5,7 @@ c_px: 0.0
 extra_m: 0.0
 brightness: 0.0
 saturation: 0.0
+clean: 0.0               # fraction of training pairs whose estimate stays exact (no jitter)
 flip: false              # mirror training pairs left-right / top-bottom at random, outputs mirrored
                          # back before the loss (swifttrack.training.flip). Measured on the default
                          # run, seeds 0 / 1: D-10F ADD 5.48 / 5.51 mm (off: 5.50 / 5.51), SSF 0.55 /

@@ -239,6 +239,7 @@ def _validate_augmentation(aug: Any) -> None:
     _check(aug.b_deg < 180, "augmentation.b_deg", "below 180 (degrees)", aug.b_deg)
     _check(aug.a_m < 1, "augmentation.a_m", "in metres, below 1", aug.a_m)
     _check(isinstance(aug.flip, bool), "augmentation.flip", "true or false", aug.flip)
+    _check(_number(aug.clean) and 0 <= aug.clean < 1, "augmentation.clean", "in [0, 1)", aug.clean)
 
 
 def _validate_data(d: Any) -> None:

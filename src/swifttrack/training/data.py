@@ -125,7 +125,9 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
         return {g: (pairs, c) for g, (pairs, _), c in zip(gaps, selected, caches, strict=True)}
 
     aug = cfg.augmentation
-    jitter = JitterConfig(aug.a_m, aug.b_deg, aug.c_px, aug.extra_m, aug.brightness, aug.saturation)
+    jitter = JitterConfig(
+        aug.a_m, aug.b_deg, aug.c_px, aug.extra_m, aug.brightness, aug.saturation, aug.clean
+    )
     gaps = sorted(set(train_gaps(d.train_gap)))
     per_gap = pair_sets(d.train_split, gaps, d.max_pairs_per_scene, 0)
     mix = [per_gap[g] for g in train_gaps(d.train_gap)]  # a gap listed twice: twice as often

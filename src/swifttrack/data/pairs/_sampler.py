@@ -27,6 +27,8 @@ class JitterConfig:
         extra_m: final translation jitter bound, metres (thesis 0.001), pose only.
         brightness: colour jitter: brightness factor bound (0 = off).
         saturation: colour jitter: saturation factor bound (0 = off).
+        clean: fraction of pairs whose estimate is left exact (no pose or box jitter), in
+            [0, 1): the static validation sets' regime, drawn per pair.
     """
 
     a_m: float = 0.0
@@ -35,12 +37,15 @@ class JitterConfig:
     extra_m: float = 0.0
     brightness: float = 0.0
     saturation: float = 0.0
+    clean: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("a_m", "b_deg", "c_px", "extra_m", "brightness", "saturation"):
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)):
                 raise ValueError(f"augmentation.{name} must be a finite number >= 0, got {value!r}")
+        if not 0 <= self.clean < 1:
+            raise ValueError(f"augmentation.clean must be in [0, 1), got {self.clean!r}")
         if self.b_deg >= 180:
             raise ValueError(f"augmentation.b_deg must be below 180 degrees, got {self.b_deg!r}")
         if self.brightness >= 1 or self.saturation >= 1:
@@ -69,7 +74,8 @@ def jitter_estimate(
     Translation ``t + U(-a, a)`` per axis; the box centre follows the projection of the
     shifted translation (eq. 4.10-4.11); rotation ``R_j R`` with ``R_j`` a rotation about a
     random axis by ``U(0, b)``; box size ``s + U(-c, c)`` per side; finally an extra
-    translation ``U(-extra, extra)`` applied to the pose only.
+    translation ``U(-extra, extra)`` applied to the pose only. With ``jitter.clean`` a
+    fraction of the pairs (each with that probability) keeps its exact estimate.
 
     Returns:
         dict with ``R_prev`` (B, 3, 3), ``t_prev`` (B, 3) mm and ``box_prev`` (B, 4) cxcywh px.
@@ -91,6 +97,11 @@ def jitter_estimate(
     box[:, 2:] = (box[:, 2:] + ds).clamp_min(2.0)
     extra = (torch.rand(B, 3, generator=generator, dtype=torch.float64) * 2 - 1) * jitter.extra_m
     t_bar = t_bar + extra * 1000.0
+    if jitter.clean:  # drawn only when asked, so clean=0 draws the same numbers as before
+        keep = torch.rand(B, generator=generator, dtype=torch.float64) < jitter.clean  # (B,)
+        R_bar = torch.where(keep[:, None, None], R, R_bar)
+        t_bar = torch.where(keep[:, None], t, t_bar)
+        box = torch.where(keep[:, None], torch.from_numpy(pairs.box_prev[index]), box)
     return {"R_prev": R_bar, "t_prev": t_bar, "box_prev": box}
 
 
