@@ -66,10 +66,11 @@ def set_error_parts(model: torch.nn.Module, sampler, batch_size: int = 256) -> d
     Returns:
         ``{"model": {part: mm}, "identity": {part: mm}}``.
     """
+    from swifttrack.models.mirror import predictor
     from swifttrack.training.evaluate import decoded_batches
 
     sums: dict[str, dict[str, list[np.ndarray]]] = {"model": {}, "identity": {}}
-    for b, dec in decoded_batches(model, sampler, batch_size):
+    for b, dec in decoded_batches(predictor(model), sampler, batch_size):
         R_gt, t_gt, corners = b["R_cur"].double(), b["t_cur"].double(), b["corners"].double()
         for who, (R, t) in (
             ("model", (dec["R"], dec["t"])),

@@ -86,6 +86,8 @@ def test_registries_match_config_files():
     [
         ("loss.theta=1.5", "loss.theta"),
         ("augmentation.c_px=-1", "augmentation.c_px"),
+        ("augmentation.clean=1", "augmentation.clean"),
+        ("augmentation.flip=2", "augmentation.flip"),
         ("trainer.batch_size=0", "trainer.batch_size"),
         ("trainer.max_steps=0", "trainer.max_steps"),
         ("trainer.max_steps=null", "trainer.max_steps"),

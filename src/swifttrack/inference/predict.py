@@ -113,6 +113,10 @@ def make_predict(
     else:
         crops = _crops(calibration, f"{key}.weights=w8a8") if weights == "w8a8" else None
         fn = build(model, Combination(backend, weights), cache_dir, warmup_batch, crops)
+    if getattr(model, "mirror", False):  # model.mirror: two passes of the chosen path
+        from swifttrack.models.mirror import mirror_averaged
+
+        fn = mirror_averaged(fn)
     return fn if device == "cpu" else _on_device(fn, device)
 
 

@@ -72,6 +72,10 @@ class SwiftTrack(nn.Module):
         fc_dim: width of the two fully connected layers (512 in the thesis).
         in_chs: input channels (6: two RGB crops).
         dropout: dropout probability after each fully connected layer (0 = none).
+        mirror: predict as the mean over each pair and its left-right mirror image
+            (:func:`swifttrack.models.mirror.mirror_averaged`, two passes) wherever the
+            trained network is evaluated: validation, the video evaluation, tracking.
+            ``forward`` itself is always the single pass that training runs.
         **backbone_kw: extra backbone options (e.g. ``batchnorm=True``).
 
     Raises:
@@ -87,9 +91,11 @@ class SwiftTrack(nn.Module):
         fc_dim: int = 512,
         in_chs: int = 6,
         dropout: float = 0.0,
+        mirror: bool = False,
         **backbone_kw: Any,
     ) -> None:
         super().__init__()
+        self.mirror = bool(mirror)
         self.config = {
             "backbone": backbone,
             "input_size": input_size,
@@ -97,6 +103,7 @@ class SwiftTrack(nn.Module):
             "fc_dim": fc_dim,
             "in_chs": in_chs,
             "dropout": dropout,
+            "mirror": bool(mirror),
             **backbone_kw,
         }
         self.backbone_name = backbone

@@ -12,8 +12,8 @@ import numpy as np
 import torch
 
 from swifttrack.losses import decode_prediction
+from swifttrack.models.mirror import flip_images, mirror_averaged, random_flips, unflip_outputs
 from swifttrack.training.evaluate import pose_box_errors
-from swifttrack.training.flip import flip_images, random_flips, unflip_outputs
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -55,7 +55,7 @@ class SwiftTrackModule(pl.LightningModule):
         lr_min_scale: the cosine's final learning rate as a fraction of the first.
         flip: mirror each training pair left-right and top-bottom at random (probability
             1/2 each) and mirror the outputs back before the loss
-            (:mod:`swifttrack.training.flip`); validation never mirrors.
+            (:mod:`swifttrack.models.mirror`); validation never mirrors.
     """
 
     def __init__(
@@ -125,9 +125,17 @@ class SwiftTrackModule(pl.LightningModule):
         return [opt], [torch.optim.lr_scheduler.LambdaLR(opt, factor)]
 
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
-        if self.channels_last:
-            image = image.contiguous(memory_format=torch.channels_last)
-        return self.model(image)
+        """The network on ``image`` (B, 6, S, S); in eval mode as it is evaluated
+        (mirror-averaged where ``model.mirror``)."""
+
+        def net(x: torch.Tensor) -> dict[str, torch.Tensor]:
+            if self.channels_last:
+                x = x.contiguous(memory_format=torch.channels_last)
+            return self.model(x)
+
+        if self.model.mirror and not self.training:
+            return mirror_averaged(net)(image)
+        return net(image)
 
     def training_step(self, batch, batch_idx):
         opt = self.optimizers()

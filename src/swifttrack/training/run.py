@@ -431,6 +431,7 @@ def budget_tags(cfg: DictConfig, steps: int, timer: Any) -> dict[str, str]:
 
 def final_evaluation(cfg: DictConfig, model: torch.nn.Module, data: TrainData) -> dict[str, float]:
     """IoU / ADD / ADD-S on the four validation sets, and the identity tracker beside them."""
+    from swifttrack.models.mirror import predictor
     from swifttrack.training.evaluate import evaluate_sampler
 
     points = {}
@@ -444,7 +445,9 @@ def final_evaluation(cfg: DictConfig, model: torch.nn.Module, data: TrainData) -
             points[m.obj_id] = torch.from_numpy(pts[np.sort(pick)])
     res: dict[str, float] = {}
     for name in cfg.evaluation.val_sets:
-        ours, ident = evaluate_sampler(model, data.val[name], batch_size=256, points=points or None)
+        ours, ident = evaluate_sampler(
+            predictor(model), data.val[name], batch_size=256, points=points or None
+        )
         res.update({f"{name}/{k}": v for k, v in ours.items()})
         res.update({f"{name}/identity_{k}": v for k, v in ident.items()})
     return res

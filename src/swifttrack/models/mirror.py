@@ -1,4 +1,5 @@
-"""Mirror augmentation of training pairs, applied around the network.
+"""Mirrored pairs: the training augmentation (``augmentation.flip``) and the
+mirror-averaged prediction (``model.mirror``), both applied around the network.
 
 A pair mirrored left-right (or top-bottom) is a pair of a mirrored scene whose motion is
 the mirrored motion. Rather than mirroring every target, the training step mirrors both
@@ -9,11 +10,20 @@ box centre (``centre[:, 0]``) and of the translation (``trans[:, 0]``, ``vx`` in
 widths); the box size and ``vz`` are unchanged. The rotation is conjugated by the camera
 mirror ``F = diag(-1, 1, 1)`` (exact for an object on the optical axis, and a close
 approximation at a crop's field of view). Top-bottom works alike on y.
+
+:func:`mirror_averaged` predicts a pair as the mean of the network's outputs on the pair
+and, mirrored back, on its left-right mirror image: two passes whose errors partly cancel.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
+
+from swifttrack.geometry import rotation_from_raw
+
+PredictFn = Callable[[torch.Tensor], dict[str, torch.Tensor]]
 
 
 def random_flips(batch_size: int, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -64,3 +74,34 @@ def unflip_outputs(out: dict[str, torch.Tensor], signs: torch.Tensor) -> dict[st
         B = out["rot_raw"].shape[0]
         res["rot_raw"] = (out["rot_raw"].view(B, 3, 3) * F2.to(out["rot_raw"].dtype)).view(B, 9)
     return res
+
+
+def mirror_averaged(predict: PredictFn) -> PredictFn:
+    """``predict`` averaged over each pair and its left-right mirror image.
+
+    Args:
+        predict: ``image (B, 6, S, S) -> outputs`` (``centre``, ``size``, ``trans``,
+            ``rot_raw``, ``R_delta``), any backend.
+
+    Returns:
+        a predict function of the same contract: ``centre``, ``size``, ``trans`` and
+        ``rot_raw`` are the means of the two passes (the mirrored one mirrored back) and
+        ``R_delta`` the rotation of the mean ``rot_raw``. Two calls of ``predict`` at the
+        caller's batch, so a compiled backend sees the batch it was built for.
+    """
+
+    def averaged(image: torch.Tensor) -> dict[str, torch.Tensor]:
+        out = predict(image)
+        signs = torch.tensor([[-1.0, 1.0]], device=image.device).expand(image.shape[0], 2)
+        back = unflip_outputs(predict(image.flip(-1)), signs)
+        res = {k: 0.5 * (out[k] + back[k]) for k in ("centre", "size", "trans", "rot_raw")}
+        res["R_delta"] = rotation_from_raw(res["rot_raw"].float()).to(out["R_delta"].dtype)
+        return res
+
+    return averaged
+
+
+def predictor(model: torch.nn.Module) -> PredictFn:
+    """How ``model`` predicts: :func:`mirror_averaged` where its ``mirror`` is set
+    (``model.mirror``), else the network itself."""
+    return mirror_averaged(model) if getattr(model, "mirror", False) else model

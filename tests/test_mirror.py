@@ -1,9 +1,9 @@
-"""Mirror augmentation: mirrored pairs give the pair's own motion back (swifttrack.training.flip)."""
+"""Mirrored pairs: flip augmentation, mirror-averaged prediction (swifttrack.models.mirror)."""
 
 import torch
 
 from swifttrack.geometry import rotation_from_raw
-from swifttrack.training.flip import flip_images, random_flips, unflip_outputs
+from swifttrack.models.mirror import flip_images, mirror_averaged, random_flips, unflip_outputs
 
 
 def _centroid_tracker(image: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -14,9 +14,10 @@ def _centroid_tracker(image: torch.Tensor) -> dict[str, torch.Tensor]:
 
     def centroid(x):  # (B, 3, S, S) -> (B, 2) x, y
         w = x.sum(1)  # (B, S, S)
-        return torch.stack([(w * lin).sum((1, 2)), (w * lin[:, None]).sum((1, 2))], -1) / w.sum(
-            (1, 2)
-        )[:, None]
+        return (
+            torch.stack([(w * lin).sum((1, 2)), (w * lin[:, None]).sum((1, 2))], -1)
+            / w.sum((1, 2))[:, None]
+        )
 
     d = centroid(image[:, 3:]) - centroid(image[:, :3])  # (B, 2)
     raw = torch.zeros(B, 9, dtype=image.dtype)
@@ -57,7 +58,9 @@ def test_mirrored_pairs_mirrored_back_give_the_pairs_own_outputs():
     for k in ("centre", "size", "trans", "R_delta", "rot_raw"):
         torch.testing.assert_close(back[k], plain[k], atol=1e-5, rtol=0)
     # The mirrored-back rotation is still the rotation of the mirrored-back raw output.
-    torch.testing.assert_close(rotation_from_raw(back["rot_raw"]), back["R_delta"], atol=1e-6, rtol=0)
+    torch.testing.assert_close(
+        rotation_from_raw(back["rot_raw"]), back["R_delta"], atol=1e-6, rtol=0
+    )
 
 
 def test_unmirrored_outputs_would_have_the_wrong_sign():
@@ -78,3 +81,47 @@ def test_random_flips_draw_every_mirror_from_the_generator():
     assert abs(float((signs < 0).float().mean()) - 0.5) < 0.03
     again = random_flips(4000, torch.Generator().manual_seed(0))
     assert torch.equal(signs, again)
+
+
+def test_mirror_averaged_keeps_an_equivariant_reader_and_averages_a_biased_one():
+    """An exactly mirror-equivariant reader predicts the same averaged; a reader with a
+    bias in x (the same on a pair and its mirror) loses it, the y bias stays."""
+    image = _pairs()
+    plain = _centroid_tracker(image)
+    avg = mirror_averaged(_centroid_tracker)(image)
+    for k in ("centre", "size", "trans", "R_delta"):
+        torch.testing.assert_close(avg[k], plain[k], atol=1e-5, rtol=0)
+
+    def biased(x):
+        out = _centroid_tracker(x)
+        return {**out, "trans": out["trans"] + torch.tensor([0.1, 0.05, 0.0])}
+
+    got = mirror_averaged(biased)(image)["trans"]
+    torch.testing.assert_close(got[:, 0], plain["trans"][:, 0], atol=1e-5, rtol=0)
+    torch.testing.assert_close(got[:, 1], plain["trans"][:, 1] + 0.05, atol=1e-5, rtol=0)
+
+
+def test_model_mirror_is_how_the_checkpoint_predicts_everywhere(tmp_path):
+    """model.mirror travels with the weights: a reloaded network predicts mirror-averaged
+    through the tracker's predict function and through the training module in eval mode."""
+    from swifttrack.inference.predict import make_predict
+    from swifttrack.models import SwiftTrack
+    from swifttrack.models.mirror import predictor
+    from swifttrack.tracking.io import load_checkpoint
+
+    torch.manual_seed(0)
+    net = SwiftTrack("lightflow", 64, width=0.125, fc_dim=32, mirror=True).eval()
+    for head in net.heads.values():  # visible outputs, so the two passes differ
+        torch.nn.init.normal_(head.weight, std=0.5)
+    path = tmp_path / "model.pt"
+    torch.save({"config": net.config, "state_dict": net.state_dict()}, path)
+    model, _ = load_checkpoint(path)
+    assert model.mirror
+    x = torch.rand(3, 6, 64, 64)
+    single = model(x)
+    expected = mirror_averaged(model)(x)
+    assert (expected["trans"] - single["trans"]).abs().max() > 1e-4
+    for fn in (make_predict(model, "eager", "fp32"), predictor(model)):
+        torch.testing.assert_close(fn(x)["trans"], expected["trans"])
+    model.mirror = False
+    torch.testing.assert_close(make_predict(model, "eager", "fp32")(x)["trans"], single["trans"])
