@@ -1,17 +1,19 @@
-# SwiftTrack training. Defaults follow the thesis's best setting (essential, rlw, jitter,
-# 64x64, training pairs at a 10-frame gap; thesis 4.1.1, 4.3, 4.4) except the backbone: the
-# compact lightflow learns within the CPU budget where the compact flownets (from scratch,
-# no pretrained FlowNetS here) still copies its input; `backbone=flownets` for the thesis's.
+# SwiftTrack training. Defaults follow the thesis's best setting (FlowNetS, essential, rlw,
+# jitter, 64x64; thesis 4.3, 4.4) with what the CPU budget and the tracker's regime need,
+# each measured (docs/RESULTS.md): the compact FlowNetS starts from its motion-pretrained
+# trunk (conf/pretrain), trains on gaps 1-10 (conf/data), keeps half the estimates exact
+# (augmentation=jitter_clean; `augmentation=jitter` is the thesis's) and is evaluated
+# mirror-averaged (model.mirror). `backbone=lightflow` scored D-10F ADD 5.50 mm there.
 defaults:
   - _self_
   - paths: default
   - data: synthetic
-  - backbone: lightflow
+  - backbone: flownets
   - pretrain: default
   - model: compact
   - loss: essential
   - balancer: rlw
-  - augmentation: jitter
+  - augmentation: jitter_clean
   - trainer: default
   - logger: mlflow
   - evaluation: default

@@ -3,4 +3,6 @@ name: compact
 width: 0.25
 fc_dim: 512
 dropout: 0.0
-mirror: false            # evaluate as the mean over each pair and its left-right mirror (two passes)
+mirror: true             # evaluate as the mean over each pair and its left-right mirror image (two
+                         # passes of the network). Measured on the default run, seeds 0 / 1: D-10F
+                         # ADD 5.32 / 5.36 mm (false: 5.42 / 5.43), S-10F 4.06 / 4.11 (4.16 / 4.19)

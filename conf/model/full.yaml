@@ -3,4 +3,4 @@ name: full
 width: 1.0
 fc_dim: 512
 dropout: 0.0
-mirror: false            # evaluate as the mean over each pair and its left-right mirror (two passes)
+mirror: false            # see compact.yaml (measured there, not at the thesis's widths)
