@@ -4,6 +4,7 @@
 #   python src/train.py -m sweeps=essential_theta
 defaults:
   - override /loss: essential
+  - override /augmentation: jitter   # the thesis's jitter on every pair, as in its studies
   - override /hydra/sweeper: swifttrack_optuna
 
 

@@ -8,6 +8,7 @@
 defaults:
   - override /loss: multifaceted
   - override /balancer: fixed
+  - override /augmentation: jitter   # the thesis's jitter on every pair, as in its studies
   - override /hydra/sweeper: swifttrack_optuna
 
 loss:
