@@ -267,7 +267,7 @@ def test_smoke_training_logs_everything(tiny_dataset, out_dir, tmp_path, monkeyp
         "git_commit",
     ):
         assert tag in run.data.tags
-    assert run.data.tags["backbone"] == "lightflow" and run.data.tags["loss"] == "essential"
+    assert run.data.tags["backbone"] == "flownets" and run.data.tags["loss"] == "essential"
     assert run.data.params["loss.theta"] == str(cfg.loss.theta)
     m = run.data.metrics
     for s in ("ssf", "dsf", "s10f", "d10f"):
@@ -297,7 +297,7 @@ def test_smoke_training_logs_everything(tiny_dataset, out_dir, tmp_path, monkeyp
     assert list((out_dir / "mlartifacts" / "swifttrack").rglob("config_resolved.yaml"))
     # Opens as a model-training experiment (runs table), not MLflow 3's GenAI view.
     assert exp.tags[EXPERIMENT_KIND_TAG] == EXPERIMENT_KIND
-    assert run.info.run_name == f"lightflow-essential-{cfg.balancer.name}-s{cfg.seed}"
+    assert run.info.run_name == f"flownets-essential-{cfg.balancer.name}-s{cfg.seed}"
 
 
 def _final_metrics(out_dir: Path, run_name: str) -> dict[str, float]:

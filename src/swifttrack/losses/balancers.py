@@ -316,7 +316,10 @@ class _AggregatorBalancer(Balancer):
                     torch.stack(tasks).sum(), inputs=list(task_params), retain_graph=True
                 )
             jd_backward(tasks, inputs=shared)
-        agg_w = jac_to_grad(shared, self.aggregator)
+        # Aggregate in the parameters' precision: under bf16 autocast (the training step's)
+        # the Gramian's matmul would run in bf16, which the solvers and pinv refuse.
+        with torch.autocast(shared[0].device.type, enabled=False):
+            agg_w = jac_to_grad(shared, self.aggregator)
         # an aggregator without a weighting has no per-task weights to report: NaN
         eff = torch.full_like(own, math.nan) if agg_w is None else agg_w.detach().to(own) * own
         return self._record(losses, eff)
