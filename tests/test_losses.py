@@ -193,6 +193,21 @@ def test_every_balancer_backward(name: str, n_tasks: int, use_features: bool) ->
         assert all(math.isfinite(w) for w in used.values())
 
 
+@pytest.mark.parametrize("name", [n for n in _NAMES if n in ("upgrad", "dualproj", "imtlg")])
+def test_gradient_balancers_step_under_bf16_autocast(name: str) -> None:
+    """The training step runs the network under bf16 autocast; the balancer's backward is
+    called inside it and must still aggregate (the Gramian in the parameters' fp32)."""
+    torch.manual_seed(0)
+    model = _Tiny(2)
+    bal = create_balancer(name, 2, **_conf("balancer", name))
+    shared = list(model.shared.parameters())
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        losses, feat = model(torch.randn(16, 3))
+        bal.backward(losses, shared, list(model.heads.parameters()))
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in shared)
+    assert all(p.grad.dtype == torch.float32 for p in shared)
+
+
 def test_fixed_weights_are_the_loss_weights() -> None:
     losses = {"bbox": torch.tensor(2.0, requires_grad=True), "pose": torch.tensor(3.0)}
     bal = create_balancer("fixed", 2, weights={"bbox": 0.3, "pose": 0.7})
