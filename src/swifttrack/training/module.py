@@ -55,7 +55,8 @@ class SwiftTrackModule(pl.LightningModule):
         lr_min_scale: the cosine's final learning rate as a fraction of the first.
         flip: mirror each training pair left-right and top-bottom at random (probability
             1/2 each) and mirror the outputs back before the loss
-            (:mod:`swifttrack.models.mirror`); validation never mirrors.
+            (:mod:`swifttrack.models.mirror`). Validation draws no flips; how the
+            network is evaluated is ``model.mirror`` (:meth:`forward`).
     """
 
     def __init__(
