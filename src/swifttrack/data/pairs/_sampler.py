@@ -82,7 +82,8 @@ def jitter_estimate(
     """
     R = torch.from_numpy(pairs.R_prev[index])
     t = torch.from_numpy(pairs.t_prev[index])
-    box = torch.from_numpy(pairs.box_prev[index]).clone()
+    box_exact = torch.from_numpy(pairs.box_prev[index])
+    box = box_exact.clone()
     K = torch.from_numpy(pairs.K[index])
     if not jitter.active:
         return {"R_prev": R, "t_prev": t, "box_prev": box}
@@ -101,7 +102,7 @@ def jitter_estimate(
         keep = torch.rand(B, generator=generator, dtype=torch.float64) < jitter.clean  # (B,)
         R_bar = torch.where(keep[:, None, None], R, R_bar)
         t_bar = torch.where(keep[:, None], t, t_bar)
-        box = torch.where(keep[:, None], torch.from_numpy(pairs.box_prev[index]), box)
+        box = torch.where(keep[:, None], box_exact, box)
     return {"R_prev": R_bar, "t_prev": t_bar, "box_prev": box}
 
 
