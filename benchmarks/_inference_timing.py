@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import torch
 
-from swifttrack.inference import specialise
+from swifttrack.inference import cpu_info, specialise
+from swifttrack.inference.cpu import BF16_FLAGS
 from swifttrack.inference.timing import time_calls
 from swifttrack.models import SwiftTrack, count_macs, model_preset, model_summary
 
@@ -18,6 +19,10 @@ def roofline(device: str, quick: bool) -> dict[str, float]:
     n = 2048
     res = {}
     for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+        if name == "bf16" and not native_bf16(device):
+            # Emulated (fp32 instructions plus conversions, ~0.3 GFLOP/s on an AVX2 EPYC): a
+            # 2048 x 2048 call alone took a minute there; 512 x 512 measures the same rate.
+            n = 512
         a = torch.randn(n, n, device=device, dtype=dtype)
         b = torch.randn(n, n, device=device, dtype=dtype)
         ts = time_calls(lambda a=a, b=b: a @ b, 2, 5 if quick else 20, device, 3.0)
@@ -41,13 +46,21 @@ def roofline(device: str, quick: bool) -> dict[str, float]:
     return res
 
 
+def native_bf16(device: str) -> bool:
+    """Whether bf16 matmuls run natively on ``device`` (a GPU, or a CPU with one of
+    :data:`~swifttrack.inference.cpu.BF16_FLAGS`)."""
+    return device != "cpu" or any(f in cpu_info().flags for f in BF16_FLAGS)
+
+
 def bounds(device: str, quick: bool) -> list[dict]:
     """Print this machine's roofline and FlowNetS@64's batch-1 bounds; their rows."""
     roof = roofline(device, quick)
     int8 = roof.get("peak_int8_flops")
     print(
         f"[{device}] roofline: fp32 {roof['peak_fp32_flops'] / 1e9:.1f} GFLOP/s, "
-        f"bf16 {roof['peak_bf16_flops'] / 1e9:.1f} GFLOP/s, "
+        f"bf16 {roof['peak_bf16_flops'] / 1e9:.1f} GFLOP/s"
+        + ("" if native_bf16(device) else " (emulated)")
+        + ", "
         + (f"int8 {int8 / 1e9:.1f} GOP/s, " if int8 else "")
         + f"read {roof['bandwidth_Bps'] / 1e9:.1f} GB/s"
     )

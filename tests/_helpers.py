@@ -23,6 +23,10 @@ ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "conf")
 #: The training entry.
 TRAIN = ROOT / "src" / "train.py"
+#: Seconds a subprocess of the toy sweeps may take: sized for the slowest CPU seen (2 cores
+#: of an AVX2-only EPYC, where two joblib workers take over a minute to import the stack),
+#: not the clock of the machine a test was written on. A clock is only a safety cap here.
+SUBPROCESS_TIMEOUT_S = 600
 
 
 def compose_train(*overrides: str, hydra: bool = False):

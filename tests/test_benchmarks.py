@@ -9,24 +9,30 @@ import sys
 
 import pytest
 
-from _helpers import ROOT, isolated_env
+from _helpers import ROOT, SUBPROCESS_TIMEOUT_S, isolated_env
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from _inference_timing import native_bf16  # noqa: E402
 
 
 def test_bench_inference_writes_rows_for_every_mode_with_end_to_end_figures(tmp_path):
     out = tmp_path / "bench.csv"
+    # bf16 is timed where this CPU runs it natively; emulated (an AVX2-only CPU) it is slow
+    # and says nothing, so there the benchmark's rows are eager's and identity's.
+    modes = ["eager", "identity"] + (["bf16"] if native_bf16("cpu") else [])
     proc = subprocess.run(
         [
             sys.executable, str(ROOT / "benchmarks" / "bench_inference.py"), "--quick",
             "--backbones", "flownets", "--sizes", "64", "--presets", "compact",
-            "--modes", "eager,bf16,identity", "--objects", "3", "--iters", "10", "--batch", "4",
+            "--modes", ",".join(modes), "--objects", "3", "--iters", "10", "--batch", "4",
             "--csv", str(out),
         ],
-        capture_output=True, text=True, timeout=300, cwd=ROOT,
+        capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT_S, cwd=ROOT,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = list(csv.DictReader(out.open()))
     models = {r["mode"]: r for r in rows if r["kind"] == "model"}
-    assert set(models) == {"eager", "bf16", "identity"}
+    assert set(models) == set(modes)
     # identity: the framework alone (no network), the floor under every mode's frame cost.
     assert float(models["identity"]["e2e_1obj_s"]) > 0
     assert "(no network)" in proc.stdout

@@ -118,7 +118,11 @@ def test_auto_dispatches_each_batch_to_the_pair_of_the_next_measured_size(tmp_pa
     ]  # fmt: skip
 
 
-def test_auto_cache_is_reused_and_keyed_by_the_checkpoint(tmp_path, caplog):
+def test_auto_cache_is_reused_and_keyed_by_the_checkpoint(tmp_path, caplog, monkeypatch):
+    # A CPU with native bf16 and int8 kernels, whatever this one has: on an AVX2-only CPU
+    # auto rightly prunes aoti_bf16 by its flags before any (here faked) timing.
+    fake = CpuInfo("Test CPU", X86)
+    monkeypatch.setattr("swifttrack.inference.auto.cpu_info", lambda: fake)
     model = SwiftTrack("flownets", 64, **model_preset("compact"))
     table = {EAGER: {1: 1.0, 3: 1.0}, AOTI_BF16: {1: 0.5, 3: 0.5}, AOTI_W8A8: {1: 2, 3: 2}}
     calls: list = []
@@ -134,7 +138,7 @@ def test_auto_cache_is_reused_and_keyed_by_the_checkpoint(tmp_path, caplog):
     files = list(tmp_path.glob("auto_*.json"))
     assert len(files) == 1
     saved = json.loads(files[0].read_text())
-    key = cache_key(model, [1, 3], ("aoti", "auto"), cpu_info())
+    key = cache_key(model, [1, 3], ("aoti", "auto"), fake)
     assert saved["key"] == key and saved["choice"]["pairs"] == {"1": "aoti_bf16", "3": "aoti_bf16"}
     assert {"cpu", "flags", "torch", "checkpoint", "batch_sizes"} <= set(key)
     caplog.clear()
@@ -146,13 +150,13 @@ def test_auto_cache_is_reused_and_keyed_by_the_checkpoint(tmp_path, caplog):
     # architecture, so its timings are reused: nothing is timed again.
     with torch.no_grad():
         next(model.parameters()).view(-1)[0] += 1.0
-    assert cache_key(model, [1, 3], ("aoti", "auto"), cpu_info())["checkpoint"] != key["checkpoint"]
+    assert cache_key(model, [1, 3], ("aoti", "auto"), fake)["checkpoint"] != key["checkpoint"]
     run(model)
     assert len(calls) == 1 and len(list(tmp_path.glob("auto_*.json"))) == 2
     assert len(list(tmp_path.glob("timings_*.json"))) == 1
     # Other batch sizes, another key.
-    assert cache_key(model, [1, 8], ("aoti", "auto"), cpu_info()) != cache_key(
-        model, [1, 3], ("aoti", "auto"), cpu_info()
+    assert cache_key(model, [1, 8], ("aoti", "auto"), fake) != cache_key(
+        model, [1, 3], ("aoti", "auto"), fake
     )
 
 
