@@ -28,6 +28,7 @@ from omegaconf import OmegaConf
 from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
 from optuna.trial import TrialState
 
+from _helpers import SUBPROCESS_TIMEOUT_S
 from _helpers import clean_env as _env
 from swifttrack.testing.services import free_port as _free_port
 from swifttrack.training.trial import TrialReporter, schema_race
@@ -51,7 +52,8 @@ def _sweep_cmd(tmp_path: Path, *overrides: str) -> list[str]:
 
 def _run_sweep(tmp_path: Path, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
     proc = subprocess.run(
-        _sweep_cmd(tmp_path, *overrides), capture_output=True, text=True, timeout=120, env=_env()
+        _sweep_cmd(tmp_path, *overrides), capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT_S,
+        env=_env(),
     )
     if check and proc.returncode != 0:
         raise AssertionError(f"sweep failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
@@ -326,6 +328,11 @@ def test_sweep_complete_pruned_fail_with_joblib(tmp_path: Path) -> None:
     assert "non-finite" in trials[2].user_attrs[FAIL_REASON_ATTR]
     # Jobs ran in other processes and reported through the storage.
     assert trials[0].user_attrs["job_pid"] != os.getpid()
+    # Two at once on this machine: each took half the cores' threads (at least one).
+    cores = os.cpu_count() or 1
+    assert {t.user_attrs["train_threads"] for t in trials if "train_threads" in t.user_attrs} == {
+        max(1, cores // 2)
+    }
     assert trials[1].intermediate_values == {0: 1e6}
     sweep_dir = tmp_path / "multirun" / "toy"
     assert {p.name for p in sweep_dir.glob("trial_*")} == {f"trial_{i}" for i in range(5)}
@@ -360,6 +367,31 @@ def test_a_free_worker_starts_the_next_trial_while_a_slow_one_runs(tmp_path: Pat
     assert "worker utilisation" in proc.stderr + proc.stdout
     _, parent = _parent_run(tmp_path)
     assert 0.0 < parent.data.metrics["sweep/worker_utilisation"] <= 1.0
+
+
+def test_cores_are_shared_among_the_workers_of_a_local_launcher(monkeypatch) -> None:
+    from hydra_plugins.swifttrack_sweeper.workers import share_cores
+
+    from swifttrack.sweeps_api import CONCURRENT_JOBS_ENV
+    from swifttrack.training.speed import train_threads
+
+    class JoblibLauncher: ...
+
+    class SlurmLauncher: ...
+
+    env: dict[str, str] = {}
+    share_cores(SlurmLauncher(), 2, env)  # a cluster's jobs have machines of their own
+    share_cores(JoblibLauncher(), 1, env)
+    assert env == {}
+    share_cores(JoblibLauncher(), 2, env)
+    assert env == {CONCURRENT_JOBS_ENV: "2"}
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setenv(CONCURRENT_JOBS_ENV, "2")
+    assert train_threads(None) == 1 and train_threads(3) == 3  # set: as set
+    monkeypatch.setenv(CONCURRENT_JOBS_ENV, "4")
+    assert train_threads(None) == 1  # never below one
+    monkeypatch.delenv(CONCURRENT_JOBS_ENV)
+    assert train_threads(None) == 2  # alone (outside a Hydra job): every core
 
 
 @pytest.mark.slow
@@ -417,7 +449,7 @@ def test_resume_after_sigkill_requeues_stale_trial(tmp_path: Path, launch: tuple
         stderr=subprocess.DEVNULL,
         env=_env(),
     )
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + SUBPROCESS_TIMEOUT_S
     try:
         while time.monotonic() < deadline:
             time.sleep(0.3)
@@ -462,7 +494,7 @@ def test_two_concurrent_sweeps_share_one_study(tmp_path: Path) -> None:
         for _ in range(2)
     ]
     for proc in procs:
-        _, err = proc.communicate(timeout=120)
+        _, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
         assert proc.returncode == 0, err
     trials = _load(tmp_path).get_trials()
     numbers = [t.number for t in trials]

@@ -236,6 +236,7 @@ class SwiftTrackOptunaSweeper(Sweeper):
         """Run the workers until the study total is reached (:mod:`.workers`)."""
         assert self.launcher is not None
         n = workers.worker_count(self.launcher, self.n_jobs)
+        workers.share_cores(self.launcher, n)
         sw.utilisation = workers.Utilisation(n)
         stop = threading.Event()
         try:

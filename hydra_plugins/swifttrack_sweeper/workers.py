@@ -15,10 +15,13 @@ busy / (workers x wall), the figure the study benchmark prints.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
 from typing import Any
+
+from swifttrack.sweeps_api import CONCURRENT_JOBS_ENV
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +46,25 @@ def worker_count(launcher: Any, n_jobs: int) -> int:
         )
         return 1
     return n_jobs
+
+
+#: Launchers whose jobs run as processes on this machine, sharing its cores.
+LOCAL_LAUNCHERS = frozenset({"JoblibLauncher", "LocalLauncher"})
+
+
+def share_cores(launcher: Any, workers: int, environ: dict | None = None) -> None:
+    """Tell the jobs of a local launcher (:data:`LOCAL_LAUNCHERS`) that ``workers`` of them
+    run at once, through :data:`~swifttrack.sweeps_api.CONCURRENT_JOBS_ENV` (inherited by
+    the job processes), so that each takes cores / workers threads; a cluster launcher's
+    jobs have machines of their own and are told nothing."""
+    environ = os.environ if environ is None else environ
+    if type(launcher).__name__ in LOCAL_LAUNCHERS and workers > 1:
+        environ[CONCURRENT_JOBS_ENV] = str(workers)
+        log.info(
+            "%d trials at once on this machine: each takes %d of its %d cores' threads "
+            "(unless trainer.num_threads is set).",
+            workers, max(1, (os.cpu_count() or 1) // workers), os.cpu_count() or 1,
+        )  # fmt: skip
 
 
 class Utilisation:

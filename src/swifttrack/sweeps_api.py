@@ -12,6 +12,8 @@ What crosses the door:
 - **The Optuna storage shared with the jobs**: :func:`open_storage` opens a URL the way every
   job opens it (``journal://`` prefix :data:`JOURNAL_URL_PREFIX`, SQLite busy timeout, the
   masked password put back from :data:`STORAGE_ENV`, which the sweeper exports).
+- **Cores**: with N trials at once on this machine the sweeper exports N as
+  :data:`CONCURRENT_JOBS_ENV`, and each job takes cores / N torch threads.
 - **The pruner**: :func:`instantiate_pruner` builds it from its ``_target_`` config; the
   sweeper stores that config in the study user attr :data:`PRUNER_ATTR` so that every job
   builds the same pruner.
@@ -28,6 +30,7 @@ user attr :data:`MLFLOW_RUN_ATTR` to its MLflow run id, tagging that run ``optun
 from __future__ import annotations
 
 from swifttrack.config import mask_secrets
+from swifttrack.training.speed import CONCURRENT_JOBS_ENV
 from swifttrack.training.tracking_store import init_store, unique_run_name
 from swifttrack.training.trial import (
     JOURNAL_URL_PREFIX,
@@ -41,6 +44,7 @@ from swifttrack.training.trial import (
 MLFLOW_RUN_ATTR = "mlflow_run_id"
 
 __all__ = [
+    "CONCURRENT_JOBS_ENV",
     "JOURNAL_URL_PREFIX",
     "MLFLOW_RUN_ATTR",
     "PRUNER_ATTR",

@@ -19,6 +19,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
 from swifttrack.config import flatten
+from swifttrack.training.speed import train_threads
 from swifttrack.training.trial import TrialReporter
 
 log = logging.getLogger(__name__)
@@ -72,6 +73,7 @@ def _objective(cfg: DictConfig, reporter: TrialReporter | None, run) -> float | 
             reporter.report(value, step=epoch)
     if reporter is not None:
         reporter.set_user_attr("job_pid", os.getpid())
+        reporter.set_user_attr("train_threads", train_threads(None))
         reporter.set_user_attr("output_dir", HydraConfig.get().runtime.output_dir)
         if reporter.mlflow_parent_run_id:
             reporter.set_user_attr("seen_parent", reporter.mlflow_parent_run_id)

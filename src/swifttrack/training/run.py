@@ -31,6 +31,7 @@ from swifttrack.training.data import (  # noqa: F401
     train_gaps,
 )
 from swifttrack.training.record import RunKilled, _on_sigterm, recorded_run  # noqa: F401
+from swifttrack.training.speed import train_threads
 
 log = logging.getLogger(__name__)
 
@@ -189,7 +190,7 @@ def train(cfg: DictConfig) -> float | list[float]:
 
     validate(cfg)
     objectives = objective_names(cfg)
-    torch.set_num_threads(int(cfg.trainer.num_threads or os.cpu_count() or 1))
+    torch.set_num_threads(train_threads(cfg.trainer.num_threads))
     pl.seed_everything(int(cfg.seed), workers=True, verbose=False)
     setup = prepare(cfg)
     out_dir = _output_dir(cfg)

@@ -75,6 +75,41 @@ def native_bf16(device_type: str) -> bool:
     return any(f in cpu_flags() for f in BF16_CPU_FLAGS)
 
 
+#: Set by the sweeper when it runs N trials at once on this machine (joblib's processes,
+#: submitit's local jobs): each job then takes cores / N torch threads unless
+#: ``trainer.num_threads`` is set (two workers of two threads each on 2 cores ran 4-7x slower).
+CONCURRENT_JOBS_ENV = "SWIFTTRACK_CONCURRENT_JOBS"
+
+
+def concurrent_jobs() -> int:
+    """How many jobs run at once on this machine: :data:`CONCURRENT_JOBS_ENV`, else, in a
+    job of Hydra's joblib launcher, its ``n_jobs`` (-1: one per core), else 1."""
+    import os
+
+    if (n := os.environ.get(CONCURRENT_JOBS_ENV, "")).strip():
+        return max(1, int(n))
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        launcher = HydraConfig.get().launcher
+    except (ImportError, ValueError):  # not in a Hydra job
+        return 1
+    if "joblib" not in str(launcher.get("_target_", "")).lower():
+        return 1
+    n_jobs = int(launcher.get("n_jobs") or 1)
+    return (os.cpu_count() or 1) if n_jobs < 0 else max(1, n_jobs)
+
+
+def train_threads(num_threads: int | None) -> int:
+    """Torch intra-op threads of a run: ``num_threads`` (``trainer.num_threads``) when set,
+    else the cores shared evenly among :func:`concurrent_jobs` (at least 1)."""
+    import os
+
+    if num_threads:
+        return int(num_threads)
+    return max(1, (os.cpu_count() or 1) // concurrent_jobs())
+
+
 def device_type(accelerator: str) -> str:
     """The torch device type a ``trainer.accelerator`` value trains on (``cpu``/``cuda``)."""
     if accelerator == "gpu" or (accelerator == "auto" and torch.cuda.is_available()):
