@@ -8,11 +8,13 @@ starts (the traceback with ``HYDRA_FULL_ERROR=1``): ``hydra.callbacks.validate``
 """
 
 import logging
+import sys
 
 import hydra
 from omegaconf import DictConfig
 
 import swifttrack.config  # noqa: F401  (registers the ${swifttrack_*:} resolvers)
+from swifttrack.training.record import RunKilled, StopRequested
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
@@ -20,8 +22,19 @@ def main(cfg: DictConfig) -> float | list[float]:
     from swifttrack.training.run import train
 
     logging.getLogger("swifttrack").setLevel(logging.INFO)
-    return train(cfg)
+    try:
+        return train(cfg)
+    except RunKilled as err:  # the run is KILLED; a multirun or study starts no other job
+        raise StopRequested(str(err)) from err
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except (StopRequested, KeyboardInterrupt) as err:
+        ctrl_c = isinstance(err, KeyboardInterrupt)
+        sys.stderr.write(
+            f"Stopped ({'Ctrl-C' if ctrl_c else err}): the current run is marked KILLED and "
+            "no further job starts; the same command resumes a study.\n"
+        )
+        sys.exit(130 if ctrl_c else StopRequested.EXIT_STATUS)

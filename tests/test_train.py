@@ -411,6 +411,48 @@ def test_multirun_over_backbones_leaves_three_runs(tiny_dataset, tmp_path):
 
 
 @pytest.mark.slow
+def test_sigterm_stops_the_whole_multirun(tiny_dataset, tmp_path):
+    # What a scheduler sends on pre-emption: the run in flight ends KILLED, no other job of
+    # the basic multirun starts, and the exit status says it was stopped.
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, str(TRAIN), "-m", "seed=0,1,2", "debug=smoke",
+         f"data.root={tiny_dataset}", "evaluation.propagation=false",
+         "trainer.max_steps=100000", "trainer.val_every_steps=50"],
+        cwd=tmp_path, env=isolated_env(tmp_path, outputs="out"),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 600
+        while time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(1.0)
+            try:
+                if any(r.info.status == "RUNNING" for r in _runs(out)[1]):
+                    break
+            except Exception:  # the store is being created
+                continue
+        else:
+            raise AssertionError("job 1's run never started")
+        time.sleep(2.0)  # inside the training loop
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err[-3000:]
+    assert "no further job starts" in err
+    _, runs = _runs(out)
+    assert [r.info.status for r in runs] == ["KILLED"], [r.info.status for r in runs]
+    assert "signal 15" in runs[0].data.tags["end_reason"]
+    jobs = [p for p in (out / "multirun").rglob(".hydra") if p.is_dir()]
+    assert len(jobs) == 1, jobs  # job 2 never started
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "balancer", sorted(p.stem for p in (ROOT / "conf" / "balancer").glob("*.yaml"))
 )

@@ -228,6 +228,17 @@ def is_surplus(study: optuna.Study, trial: optuna.trial.Trial, n_trials: int) ->
     return ahead >= n_trials
 
 
+def stopped(study: optuna.Study, trial: optuna.trial.Trial, why: str) -> None:
+    """A trial whose job a stop request ended: FAILed as discarded (it does not count, nor
+    toward the failure rate) and its params re-enqueued, so the rerun resumes it."""
+    discard(study, trial, f"stopped ({why})")
+    study.enqueue_trial(
+        trial.params, user_attrs={REQUEUED_FROM_ATTR: trial.number}, skip_if_exists=False
+    )
+    log.warning("Trial %d stopped (%s): re-enqueued %s for the rerun.", trial.number, why,
+                trial.params)  # fmt: skip
+
+
 def discard(study: optuna.Study, trial: optuna.trial.Trial, why: str) -> None:
     """FAIL a trial that is never launched as ``discarded``: it does not count."""
     trial.set_user_attr(DISCARDED_ATTR, True)

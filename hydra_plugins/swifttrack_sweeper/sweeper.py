@@ -309,6 +309,12 @@ class SwiftTrackOptunaSweeper(Sweeper):
         except Exception as exc:
             log.exception("The launcher failed on a batch of %d trial(s).", len(batch))
             returns = [exc] * len(batch)  # type: ignore[list-item]
+        except BaseException as exc:  # a stop request (SIGTERM, Ctrl-C): the study ends here
+            with self._lock:
+                for trial, _ in batch:
+                    sw.heartbeat.remove(trial._trial_id)
+                    lifecycle.stopped(sw.study, trial, f"{type(exc).__name__}: {exc}")
+            raise
         with self._lock:
             for (trial, _), ret in zip(batch, returns, strict=True):
                 sw.heartbeat.remove(trial._trial_id)

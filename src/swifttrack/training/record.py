@@ -28,6 +28,16 @@ class RunKilled(RuntimeError):
     """The run received SIGTERM."""
 
 
+class StopRequested(BaseException):
+    """A stop request (SIGTERM, or Ctrl-C inside Lightning) that ends the whole command, not
+    only its current job. A ``BaseException``, like ``KeyboardInterrupt``: Hydra's job
+    runner records an ``Exception`` as that job's failure and launches the next job, so a
+    multirun would go on; this one passes through it, and the sweeper's workers."""
+
+    #: The exit status of a command stopped so (128 + SIGTERM, as the shell reports it).
+    EXIT_STATUS = 128 + signal.SIGTERM
+
+
 def _on_sigterm(signum, frame):  # pragma: no cover - exercised by the soak benchmark
     raise RunKilled(f"received signal {signum}")
 
