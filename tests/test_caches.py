@@ -47,7 +47,8 @@ def test_corrupt_image_fails_naming_it_and_leaves_no_partial_cache(
     cache_dir = tmp_path / "cache"
     with pytest.raises(BopFormatError, match="000001.png: unreadable image"):
         _context(ds_root, cache_dir / "context.npy")
-    assert sorted(p.name for p in cache_dir.iterdir()) == []
+    # Only the images' digest memo (complete by construction), no part of a cache.
+    assert sorted(p.name for p in cache_dir.iterdir()) == [".digests.json"]
 
 
 def test_truncated_jpeg_is_rejected(tmp_path: Path):
@@ -60,6 +61,38 @@ def test_truncated_jpeg_is_rejected(tmp_path: Path):
     assert s.load_rgb(1).shape == (480, 640, 3)
 
 
+def test_a_jpeg_corrupt_mid_file_is_rejected_naming_it(tmp_path: Path):
+    root = _make_dataset(tmp_path / "ds", ext=".jpg")
+    image = root / "test" / "000001" / "rgb" / "000000.jpg"
+    data = bytearray(image.read_bytes())
+    mid = len(data) // 2
+    data[mid : mid + 200] = np.random.default_rng(0).integers(0, 255, 200, np.uint8).tobytes()
+    image.write_bytes(bytes(data))  # cv2 decodes it, libjpeg only warns on stderr
+    s = BopDataset.open(root, "test", load_points=False).scenes[0]
+    with pytest.raises(BopFormatError, match="000000.jpg: corrupt image.*Corrupt JPEG data"):
+        s.load_rgb(0)
+    assert s.load_rgb(1).shape == (480, 640, 3)  # the clean one decodes, stderr restored
+
+
+def test_an_image_replaced_with_the_same_size_and_mtime_rebuilds_the_cache(
+    ds_root: Path, tmp_path: Path
+):
+    path = tmp_path / "cache" / "context.npy"
+    before = _context(ds_root, path).data
+    image = ds_root / "test" / "000001" / "rgb" / "000001.png"
+    st, old = image.stat(), image.read_bytes()
+    img = np.zeros((480, 640, 3), np.uint8)
+    img[..., 1] = 90  # BGR: green
+    ok, enc = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    new = enc.tobytes()
+    assert ok and len(new) <= len(old)
+    image.write_bytes(new + b"\0" * (len(old) - len(new)))  # decoders stop at IEND
+    os.utime(image, ns=(st.st_atime_ns, st.st_mtime_ns))  # mtime set back
+    assert (image.stat().st_size, image.stat().st_mtime_ns) == (st.st_size, st.st_mtime_ns)
+    after = _context(ds_root, path).data
+    assert before[0, 3].max() == 200 and after[0, 3].max() == 0 and after[0, 4].max() == 90
+
+
 def test_replaced_image_rebuilds_the_context_cache(ds_root: Path, tmp_path: Path):
     path = tmp_path / "cache" / "context.npy"
     before = _context(ds_root, path).data
@@ -68,6 +101,7 @@ def test_replaced_image_rebuilds_the_context_cache(ds_root: Path, tmp_path: Path
     after = _context(ds_root, path).data
     assert after[0, 0].max() == 200 and after[0, 3].max() == 0 and after[0, 4].max() == 90
     assert sorted(p.name for p in path.parent.iterdir()) == [
+        ".digests.json",
         "context.npy",
         "context.npy.sources.json",
     ]
@@ -75,16 +109,22 @@ def test_replaced_image_rebuilds_the_context_cache(ds_root: Path, tmp_path: Path
     np.testing.assert_array_equal(again.data, after)
 
 
-def test_dataset_fingerprint_covers_images_and_models(ds_root: Path):
-    first = dataset_fingerprint(ds_root)
-    assert dataset_fingerprint(ds_root) == first
+def test_dataset_fingerprint_covers_the_content_of_images_and_models(ds_root: Path, tmp_path):
+    memo = tmp_path / "digests.json"
+    first = dataset_fingerprint(ds_root, memo)
+    assert dataset_fingerprint(ds_root, memo) == first == dataset_fingerprint(ds_root)
     _replace_image(ds_root / "test" / "000001" / "rgb" / "000000.png", (10, 20, 30))
-    second = dataset_fingerprint(ds_root)
+    second = dataset_fingerprint(ds_root, memo)
     assert second != first
     ply = ds_root / "models" / "obj_000001.ply"
     st = ply.stat()
     os.utime(ply, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
-    assert dataset_fingerprint(ds_root) != second
+    assert dataset_fingerprint(ds_root, memo) == second  # a touch is not a change of content
+    data = bytearray(ply.read_bytes())
+    data[-5] ^= 1  # one bit of the last face: the same size
+    ply.write_bytes(bytes(data))
+    os.utime(ply, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert dataset_fingerprint(ds_root, memo) != second
 
 
 def test_caches_of_several_gaps_decode_each_frame_once(

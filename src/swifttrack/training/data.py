@@ -13,6 +13,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
+from swifttrack.data._digest import file_digests
 from swifttrack.data.bop import BopDataset
 from swifttrack.data.pairs import (
     VALIDATION_SETS,
@@ -45,22 +46,23 @@ class TrainData:
     models: dict
 
 
+#: The content-digest memo of every dataset's files, in ``paths.cache_dir``.
+DIGEST_MEMO = "digests.json"
+
 _DATASET_FILES = ("camera.json", "models/*", "*/*/scene_*.json", "*/*/rgb/*")
 """Globs of every file a dataset's caches are built from (annotations, models, images)."""
 
 
-def dataset_fingerprint(root: Path) -> str:
-    """Short hash of a dataset's identity: its path and the size and mtime (ns) of every
-    file the caches are built from (:data:`_DATASET_FILES`: annotations, models and
-    images), so caches of a regenerated, edited or re-imaged dataset are never reused.
-    One ``stat`` per file, no file is read."""
+def dataset_fingerprint(root: Path, memo: Path | None = None) -> str:
+    """Short hash of a dataset's identity: its path and the content digest of every file
+    the caches are built from (:data:`_DATASET_FILES`: annotations, models and images), so
+    caches of a regenerated, edited or re-imaged dataset are never reused. A file is read
+    only when its ``stat`` identity is not in ``memo`` (:func:`~swifttrack.data._digest.
+    file_digests`)."""
     root = Path(root).resolve()
-    parts: list = [str(root)]
-    for pattern in _DATASET_FILES:
-        for f in sorted(root.glob(pattern)):
-            st = f.stat()
-            parts.append((str(f.relative_to(root)), st.st_size, st.st_mtime_ns))
-    return cache_key(parts)
+    files = [f for pattern in _DATASET_FILES for f in sorted(root.glob(pattern))]
+    digests = file_digests(files, memo)
+    return cache_key([str(root), *((str(f.relative_to(root)), d) for f, d in zip(files, digests))])
 
 
 def train_gaps(value) -> list[int]:
@@ -79,7 +81,8 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
     root = dataset_root(cfg, progress) if root is None else Path(root)
     S = int(cfg.input_size)
     resolution = int(round(S * d.context_scale / (1 + d.enlarge)))
-    cache_dir = Path(cfg.paths.cache_dir) / f"{root.name}_{dataset_fingerprint(root)}"
+    memo = Path(cfg.paths.cache_dir) / DIGEST_MEMO
+    cache_dir = Path(cfg.paths.cache_dir) / f"{root.name}_{dataset_fingerprint(root, memo)}"
 
     opened: dict[str, BopDataset] = {}
 

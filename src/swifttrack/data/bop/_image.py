@@ -1,11 +1,16 @@
-"""Image header sniffing: a PNG's or JPEG's size without decoding it, and truncated JPEGs."""
+"""Image header sniffing: a PNG's or JPEG's size without decoding it, truncated JPEGs, and
+decoding that fails on a JPEG libjpeg only warns about."""
 
 from __future__ import annotations
 
+import os
 import struct
+import tempfile
+import threading
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from swifttrack.data.bop._json import BopFormatError
 
@@ -71,3 +76,34 @@ def _image_size(path: Path) -> tuple[int, int]:
     if img is None:
         raise BopFormatError(f"{path}: unreadable image; expected a PNG/JPEG.")
     return (img.shape[1], img.shape[0])
+
+
+_STDERR_LOCK = threading.Lock()
+
+
+def decode_strict(data: bytes) -> tuple[np.ndarray | None, str]:
+    """Decode an encoded image to (H, W, 3) uint8 BGR (None if undecodable), and what
+    libjpeg warned while decoding it ("" for none).
+
+    libjpeg reports corrupt entropy-coded data ("Corrupt JPEG data: premature end of data
+    segment", bytes overwritten mid-file) as a warning on the process's stderr and OpenCV
+    returns the image, partly garbage. For a JPEG, stderr (fd 2) is sent to a temporary
+    file for the decode, under a lock, so the warning becomes the caller's to act on.
+    """
+    buf = np.frombuffer(data, np.uint8)
+    if data[:2] != _JPEG_SOI:
+        return cv2.imdecode(buf, cv2.IMREAD_COLOR), ""
+    with _STDERR_LOCK, tempfile.TemporaryFile() as sink:
+        try:
+            saved = os.dup(2)
+        except OSError:  # no stderr to catch
+            return cv2.imdecode(buf, cv2.IMREAD_COLOR), ""
+        try:
+            os.dup2(sink.fileno(), 2)
+            bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        sink.seek(0)
+        said = sink.read(4096).decode(errors="replace").strip()
+    return bgr, said

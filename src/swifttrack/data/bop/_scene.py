@@ -15,7 +15,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from swifttrack.data.bop._image import _encoded_image_complete, _image_size
+from swifttrack.data.bop._image import _encoded_image_complete, _image_size, decode_strict
 from swifttrack.data.bop._json import (
     _ORTHO_TOL,
     BopFormatError,
@@ -108,11 +108,16 @@ class BopScene:
         """
         path = self.rgb_paths[i]
         data = _read_bytes(path, f"image missing (im_id {int(self.im_ids[i])})", "image")
-        bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        bgr, warned = decode_strict(data)
         if bgr is None or not _encoded_image_complete(data):
             raise BopFormatError(
                 f"{path}: unreadable image (im_id {int(self.im_ids[i])}): corrupt or "
                 "truncated; expected a complete PNG/JPEG."
+            )
+        if warned:
+            raise BopFormatError(
+                f"{path}: corrupt image (im_id {int(self.im_ids[i])}): the decoder says "
+                f"{warned!r}; expected a clean PNG/JPEG (re-encode or replace the file)."
             )
         if bgr.shape[:2] != (self.height, self.width):
             raise BopFormatError(

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 from tqdm.auto import tqdm
 
+from swifttrack.data._digest import file_digests
 from swifttrack.data.bop import save_json
 from swifttrack.data.pairs._select import PairSet, cache_key
 
@@ -101,7 +102,11 @@ class ContextCache:
             region[:, 2:] *= context_scale
             shape = (len(pairs), 6, resolution, resolution)
             needs = _frames_needed(pairs)
-            sources = _sources_key(dataset, needs) if path is not None else ""
+            sources = (
+                _sources_key(dataset, needs, Path(path).parent / ".digests.json")
+                if path is not None
+                else ""
+            )
             data = _reuse(path, shape, sources) if path is not None else None
             if data is not None:
                 out.append(cls(data, region))
@@ -204,14 +209,11 @@ def _frames_needed(pairs: PairSet) -> dict[tuple[int, int], list[tuple[int, int]
     return dict(sorted(needs.items()))
 
 
-def _sources_key(dataset, needs: dict[tuple[int, int], list]) -> str:
-    """Hash of the path, size and mtime (ns) of every image a context cache is cut from."""
-    stats = []
-    for si, fi in needs:
-        p = dataset.scenes[si].rgb_paths[fi]
-        st = os.stat(p)
-        stats.append((str(p), st.st_size, st.st_mtime_ns))
-    return cache_key("context-sources", stats)
+def _sources_key(dataset, needs: dict[tuple[int, int], list], memo: Path) -> str:
+    """Hash of the path and content digest of every image a context cache is cut from
+    (digests memoised in ``memo``: :func:`~swifttrack.data._digest.file_digests`)."""
+    paths = [dataset.scenes[si].rgb_paths[fi] for si, fi in needs]
+    return cache_key("context-sources", list(zip(map(str, paths), file_digests(paths, memo))))
 
 
 def _sources_path(path: Path) -> Path:
