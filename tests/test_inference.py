@@ -24,7 +24,7 @@ from swifttrack.inference import (
     predict_from_config,
 )
 from swifttrack.inference.auto import cache_key, candidates, select
-from swifttrack.inference.cpu import CpuInfo, _parse, cpu_info
+from swifttrack.inference.cpu import CpuInfo, _parse
 from swifttrack.inference.settings import from_alias, requested
 from swifttrack.models import SwiftTrack, model_preset
 

@@ -52,7 +52,10 @@ def _sweep_cmd(tmp_path: Path, *overrides: str) -> list[str]:
 
 def _run_sweep(tmp_path: Path, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
     proc = subprocess.run(
-        _sweep_cmd(tmp_path, *overrides), capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT_S,
+        _sweep_cmd(tmp_path, *overrides),
+        capture_output=True,
+        text=True,
+        timeout=SUBPROCESS_TIMEOUT_S,
         env=_env(),
     )
     if check and proc.returncode != 0:
