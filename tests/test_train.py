@@ -71,6 +71,41 @@ def test_a_gap_mix_trains_on_every_listed_gap(tiny_dataset, out_dir):
     torch.testing.assert_close(mixed["image"][0], mixed["image"][5])
 
 
+def test_a_missing_model_ply_fails_naming_it_or_if_unused_every_metric_still_comes(
+    tiny_dataset, out_dir, tmp_path, caplog
+):
+    import json
+    import logging
+    import shutil
+
+    from swifttrack.data.bop import BopFormatError
+    from swifttrack.models import SwiftTrack
+    from swifttrack.training.run import build_data, final_evaluation
+
+    root = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, root)
+    val = BopDataset.open(root, "val", load_points=False)
+    used = sorted({int(o) for sc in val.scenes for o in sc.obj_id})
+    (root / "models" / f"obj_{used[0]:06d}.ply").unlink()
+    cfg = _cfg(root, "augmentation=none")
+    with pytest.raises(BopFormatError, match=f"obj_{used[0]:06d}.ply: missing.*validation"):
+        build_data(cfg, progress=False)
+    # An object nobody tracks, listed in models_info without a PLY: every metric comes.
+    shutil.rmtree(root)
+    shutil.copytree(tiny_dataset, root)
+    info_path = root / "models" / "models_info.json"
+    info = json.loads(info_path.read_text())
+    info["99"] = info[str(used[0])]
+    info_path.write_text(json.dumps(info))
+    with caplog.at_level(logging.INFO, logger="swifttrack.training.data"):
+        data = build_data(cfg, progress=False)
+    assert "object(s) [99] missing: none of them is in the validation sets" in caplog.text
+    model = SwiftTrack("flownets", 64, width=0.125, fc_dim=64).eval()
+    res = final_evaluation(cfg, model, data)
+    pts = {k for k in res if k.endswith("_pts")}  # ADD / ADD-S over the model points
+    assert len(pts) == 16 and all(np.isfinite(res[k]) for k in pts), sorted(res)
+
+
 def test_registries_match_config_files():
     from swifttrack.losses import list_balancers, list_losses
     from swifttrack.models import list_backbones

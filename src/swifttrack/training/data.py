@@ -14,7 +14,7 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from swifttrack.data._digest import file_digests
-from swifttrack.data.bop import BopDataset
+from swifttrack.data.bop import BopDataset, BopFormatError
 from swifttrack.data.pairs import (
     VALIDATION_SETS,
     ContextCache,
@@ -150,7 +150,30 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
             VAL_JITTER if jit else None,
             fixed_seed=int(cfg.evaluation.val_seed) + i,
         )
-    return TrainData(root=root, train=train, val=val, models=opened[d.train_split].models)
+    models = opened[d.train_split].models
+    _check_model_points(root, models, {int(o) for vp, _ in by_gap.values() for o in vp.obj_id})
+    return TrainData(root=root, train=train, val=val, models=models)
+
+
+def _check_model_points(root: Path, models: dict, used: set[int]) -> None:
+    """Fail, naming the file, where an object of the validation sets (``used``) has no model
+    points (its ADD / ADD-S need them); say in the log where an unused object has none.
+
+    Raises:
+        BopFormatError: a PLY of a validation object is missing or empty.
+    """
+    none = sorted(o for o, m in models.items() if m.points_mm is None or not len(m.points_mm))
+    if missing := [o for o in none if o in used]:
+        ply = Path(root) / "models" / f"obj_{missing[0]:06d}.ply"
+        raise BopFormatError(
+            f"{ply}: missing or empty; the validation sets track object(s) {missing}, whose "
+            "ADD / ADD-S need the model's points (models_info.json lists it)."
+        )
+    if none:
+        log.info(
+            "Model PLY(s) of object(s) %s missing: none of them is in the validation sets, "
+            "so every metric is computed.", none,
+        )  # fmt: skip
 
 
 def loaders(cfg: DictConfig, data: TrainData) -> dict:

@@ -436,8 +436,9 @@ def final_evaluation(cfg: DictConfig, model: torch.nn.Module, data: TrainData) -
     from swifttrack.training.evaluate import evaluate_sampler
 
     points = {}
+    # Every object of the validation sets has points (build_data checked); others may not.
     have = [m for m in data.models.values() if m.points_mm is not None and len(m.points_mm)]
-    if len(have) == len(data.models):
+    if have:
         # A fixed subsample of P points per model (the same P for all) keeps ADD cheap.
         P = min(500, *(len(m.points_mm) for m in have))
         for m in have:
