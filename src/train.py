@@ -4,7 +4,8 @@ A thin Hydra entry: compose the config, call :func:`swifttrack.training.run.trai
 the configured objective (what the swifttrack_optuna sweeper optimises). An impossible
 config value prints one line, ``Error: <message naming the key>``, and exits 1 before a job
 starts (the traceback with ``HYDRA_FULL_ERROR=1``): ``hydra.callbacks.validate``,
-:mod:`swifttrack.cli`.
+:mod:`swifttrack.cli`; so does a malformed dataset (``BopFormatError``, naming the file and
+field), before its run starts. SIGTERM ends the whole command with status 143.
 """
 
 import logging
@@ -19,11 +20,14 @@ from swifttrack.training.record import RunKilled, StopRequested
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
 def main(cfg: DictConfig) -> float | list[float]:
+    from swifttrack.cli import one_line_errors
+    from swifttrack.data.bop import BopFormatError
     from swifttrack.training.run import train
 
     logging.getLogger("swifttrack").setLevel(logging.INFO)
     try:
-        return train(cfg)
+        with one_line_errors(BopFormatError):  # a data error: one line naming the file
+            return train(cfg)
     except RunKilled as err:  # the run is KILLED; a multirun or study starts no other job
         raise StopRequested(str(err)) from err
 

@@ -50,6 +50,26 @@ def test_full_hydra_error_keeps_the_traceback(tmp_path):
     assert _lines(proc.stderr)[-1].startswith("ValueError: config key 'loss.theta'")
 
 
+def test_a_data_error_is_one_line_naming_the_file_and_the_trace_under_full_error(
+    tiny_dataset, tmp_path
+):
+    import shutil
+
+    root = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, root)
+    camera = sorted((root / "train").glob("*/scene_camera.json"))[0]
+    camera.write_text('{"0": {"cam_K": "wide"}}')
+    args = ["debug=smoke", f"data.root={root}", "evaluation.propagation=false"]
+    proc = _run(tmp_path, "train.py", *args)
+    assert proc.returncode == 1
+    errors = [line for line in _lines(proc.stderr) if line.startswith("Error: ")]
+    assert len(errors) == 1, proc.stderr[-3000:]
+    assert str(camera.parent) in errors[0] and "scene_camera.json" in errors[0], errors
+    assert "Traceback" not in proc.stdout + proc.stderr
+    full = _run(tmp_path, "train.py", *args, full_error=True)
+    assert full.returncode == 1 and "Traceback" in full.stderr
+
+
 def test_track_bad_checkpoint_is_one_line(tmp_path):
     proc = _run(tmp_path, "track.py", f"checkpoint={tmp_path / 'none.pt'}")
     assert proc.returncode == 1
