@@ -6,7 +6,6 @@ A thin Hydra entry: compose ``conf/track.yaml``, call
 <message>``, and exits 1 (the traceback with ``HYDRA_FULL_ERROR=1``): :mod:`swifttrack.cli`.
 """
 
-import logging
 from pathlib import Path
 
 import hydra
@@ -19,10 +18,10 @@ import swifttrack.config  # noqa: F401  (registers the ${swifttrack_*:} resolver
 def main(cfg: DictConfig) -> float:
     from hydra.core.hydra_config import HydraConfig
 
-    from swifttrack.cli import one_line_errors
+    from swifttrack.cli import one_line_errors, quiet_logs
     from swifttrack.tracking.pipeline import run_tracking
 
-    logging.getLogger("swifttrack").setLevel(logging.INFO)
+    quiet_logs()
     out_dir = Path(cfg.output_dir or HydraConfig.get().runtime.output_dir)
     with one_line_errors(ValueError, FileNotFoundError):
         return run_tracking(cfg, out_dir)["iou"]

@@ -8,7 +8,6 @@ starts (the traceback with ``HYDRA_FULL_ERROR=1``): ``hydra.callbacks.validate``
 field), before its run starts. SIGTERM ends the whole command with status 143.
 """
 
-import logging
 import sys
 
 import hydra
@@ -20,11 +19,11 @@ from swifttrack.training.record import RunKilled, StopRequested
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
 def main(cfg: DictConfig) -> float | list[float]:
-    from swifttrack.cli import one_line_errors
+    from swifttrack.cli import one_line_errors, quiet_logs
     from swifttrack.data.bop import BopFormatError
     from swifttrack.training.run import train
 
-    logging.getLogger("swifttrack").setLevel(logging.INFO)
+    quiet_logs()
     try:
         with one_line_errors(BopFormatError):  # a data error: one line naming the file
             return train(cfg)

@@ -445,6 +445,33 @@ def test_multirun_over_backbones_leaves_three_runs(tiny_dataset, tmp_path):
     assert OmegaConf.load(cfgs[0]).trainer.max_steps == 6
 
 
+def test_a_smoke_run_ends_with_its_closing_block_and_prints_little_else(tiny_dataset, tmp_path):
+    out = tmp_path / "out"
+    res = run_python(
+        TRAIN, "debug=smoke", f"data.root={tiny_dataset}", "evaluation.max_frames=12",
+        cwd=tmp_path, env=isolated_env(tmp_path, outputs="out"), timeout=600,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    lines = [line for line in (res.stdout + res.stderr).splitlines() if line.strip()]
+    start = next(i for i, line in enumerate(lines) if "finished: 6 steps." in line)
+    block = lines[start:]
+    _, runs = _runs(out)
+    run = runs[0]
+    assert f"Run {run.info.run_name} finished" in block[0]
+    assert f"folder   {run.data.tags['output_dir']}" in block[1]
+    assert "mlflow ui --backend-store-uri sqlite:///" in block[2]
+    assert block[3].strip() == (
+        f"then open http://127.0.0.1:5000/#/experiments/{run.info.experiment_id}/runs/"
+        f"{run.info.run_id}?workflowType=machine_learning"
+    )
+    assert [b.split()[0] for b in block[4:]] == ["SSF", "DSF", "S-10F", "D-10F", "videos"]
+    # Besides the block, the results (video, latency) and progress: at most 5 lines.
+    results = ("video1 (", "batch-1 latency", "pretrain flownets: step")  # and progress
+    other = [line for line in lines[:start] if not any(r in line for r in results)]
+    assert len(other) <= 5, other
+    assert not [line for line in lines if "Warning" in line or "INFO: " in line], lines
+
+
 @pytest.mark.slow
 def test_sigterm_stops_the_whole_multirun(tiny_dataset, tmp_path):
     # What a scheduler sends on pre-emption: the run in flight ends KILLED, no other job of

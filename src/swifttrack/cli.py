@@ -19,8 +19,10 @@ here and the command ends with ``SystemExit(1)``, before any job or output folde
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -100,3 +102,28 @@ def _validate(config: DictConfig) -> None:
     from swifttrack.training.build import validate
 
     validate(config)
+
+
+#: Loggers whose INFO lines say nothing a run's reader needs (Lightning's banner lines and
+#: advert, each also printed twice through Hydra's handler; MLflow's schema set-up).
+QUIET_LOGGERS = (
+    "lightning.pytorch.utilities.rank_zero",
+    "lightning.fabric.utilities.rank_zero",
+    "mlflow.store.db.utils",
+    "alembic.runtime.migration",
+)
+#: Warnings raised inside the libraries by calls of theirs, not ours.
+QUIET_WARNINGS = (
+    r".*isinstance\(treespec, LeafSpec\)",  # Lightning's own pytree call, torch >= 2.10
+    r"Your `IterableDataset` has `__len__` defined",  # our sampler has a length by design
+)
+
+
+def quiet_logs() -> None:
+    """The project's logs at INFO, and the library lines of :data:`QUIET_LOGGERS` and
+    :data:`QUIET_WARNINGS` off (the project's own warnings and every error stay)."""
+    logging.getLogger("swifttrack").setLevel(logging.INFO)
+    for name in QUIET_LOGGERS:
+        logging.getLogger(name).setLevel(logging.WARNING)
+    for message in QUIET_WARNINGS:
+        warnings.filterwarnings("ignore", message=message)

@@ -1,10 +1,57 @@
-"""Lightning callbacks: per-validation MLflow logging in one batch, and Optuna pruning."""
+"""Lightning callbacks: per-validation MLflow logging in one batch, Optuna pruning, and a
+progress bar that counts optimizer steps to the budget."""
 
 from __future__ import annotations
 
 import math
+import sys
 
 import lightning.pytorch as pl
+from tqdm.auto import tqdm
+
+
+class StepProgress(pl.Callback):
+    """One bar for the run: optimizer steps against ``trainer.max_steps`` with its ETA, the
+    latest training loss and ``val_loss`` (Lightning's own bar counts the batches of an
+    epoch, and a run here is one long epoch of a sampler, so its total says nothing).
+
+    Args:
+        desc: the bar's label (the run's name).
+        enabled: False draws nothing (``trainer.progress=false``: sweeps, ``make run``).
+    """
+
+    def __init__(self, desc: str, enabled: bool = True) -> None:
+        self.desc, self.enabled = desc, enabled
+        self.bar: tqdm | None = None
+        self._post: dict[str, str] = {}
+
+    def on_train_start(self, trainer: pl.Trainer, pl_module) -> None:
+        if self.enabled:
+            total = trainer.max_steps if trainer.max_steps and trainer.max_steps > 0 else None
+            self.bar = tqdm(total=total, desc=self.desc, unit="step", file=sys.stderr,
+                            dynamic_ncols=True, initial=trainer.global_step)  # fmt: skip
+
+    def on_train_batch_end(self, trainer: pl.Trainer, pl_module, outputs, batch, idx) -> None:
+        if self.bar is None:
+            return
+        loss = trainer.callback_metrics.get("loss")
+        if loss is not None:
+            self._post["loss"] = f"{float(loss):.4g}"
+        self.bar.set_postfix(self._post, refresh=False)
+        self.bar.update(trainer.global_step - self.bar.n)
+
+    def on_validation_end(self, trainer: pl.Trainer, pl_module) -> None:
+        val = trainer.callback_metrics.get("val_loss")
+        if self.bar is not None and val is not None and not trainer.sanity_checking:
+            self._post["val_loss"] = f"{float(val):.4g}"
+
+    def on_train_end(self, trainer: pl.Trainer, pl_module) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+    def on_exception(self, trainer: pl.Trainer, pl_module, exception: BaseException) -> None:
+        self.on_train_end(trainer, pl_module)
 
 
 class MlflowEpochLogger(pl.Callback):

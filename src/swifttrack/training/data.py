@@ -110,13 +110,15 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
             seed=seed,
             manifest=cache_dir / "manifests" / f"{split}_gap{gap}_{key}.json",
         )
-        log.info("%s gap %d: %d pairs", split, gap, len(pairs))
+        log.debug("%s gap %d: %d pairs", split, gap, len(pairs))
         name = f"context_{split}_gap{gap}_{key}_{resolution}_{d.context_scale}.npy"
         return pairs, cache_dir / name
 
     def pair_sets(split: str, gaps: list[int], max_pairs: int | None, seed: int) -> dict:
         """``{gap: (pairs, context cache)}`` of a split, each frame decoded once for all."""
         selected = [select(split, g, max_pairs, seed) for g in gaps]
+        counts = ", ".join(f"{g}: {len(p)}" for g, (p, _) in zip(gaps, selected, strict=True))
+        log.info("%s pairs by gap (%s): %s", split, root.name, counts)
         caches = ContextCache.build_many(
             opened[split],
             [pairs for pairs, _ in selected],

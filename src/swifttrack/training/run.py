@@ -201,9 +201,60 @@ def train(cfg: DictConfig) -> float | list[float]:
         module, steps, best = fit(cfg, setup, run, reporter, objectives, out_dir)
         final = finish(cfg, module.model, setup.data, run, out_dir, steps, best)
         values = [final.get(n, module.epoch_metrics.get(n, float("nan"))) for n in objectives]
-        shown = ", ".join(f"{k}={final[k]:.3f}" for k in sorted(final) if k.count("/") == 1)
-        log.info("run %s finished: %s", run.run_id, shown)
+        log.info("%s", closing_block(cfg, run.run_id, out_dir, steps, final))
         return values[0] if len(values) == 1 else values
+
+
+#: The validation sets of the closing block, in the thesis's order, with their names.
+_SHOWN_SETS = {"ssf": "SSF", "dsf": "DSF", "s10f": "S-10F", "d10f": "D-10F"}
+
+
+def closing_block(
+    cfg: DictConfig, run_id: str, out_dir: Path, steps: int, final: dict[str, float]
+) -> str:
+    """The few lines a finished run ends with: its name, folder and MLflow address (the
+    run's page in the model-training view, and the command that serves it), and the
+    headline metrics against the identity tracker and, on the videos, holding the estimate.
+    Every metric is in ``metrics.json`` and MLflow."""
+    from mlflow.tracking import MlflowClient
+
+    from swifttrack.training.tracking_store import UI_TRAINING_VIEW, mlflow_ui_command, ui_base
+
+    uri = str(cfg.logger.tracking_uri)
+    try:
+        info = MlflowClient(tracking_uri=uri).get_run(run_id).info
+        name, exp = info.run_name, info.experiment_id
+    except Exception:  # noqa: BLE001 - an address to print, never a reason to fail
+        name, exp = run_id, None
+    base = ui_base(uri)
+    page = f"{base}/#/experiments/{exp}/runs/{run_id}?{UI_TRAINING_VIEW}" if exp else base
+    lines = [
+        f"Run {name} finished: {steps} steps.",
+        f"  folder   {out_dir}  (model.pt, metrics.json)",
+        f"  MLflow   {mlflow_ui_command(uri)}",
+        f"           then open {page}",
+    ]
+    for key, label in _SHOWN_SETS.items():
+        if f"{key}/iou" not in final:
+            continue
+        iou, id_iou = final[f"{key}/iou"], final.get(f"{key}/identity_iou", float("nan"))
+        add, id_add = final.get(f"{key}/add", float("nan")), final.get(
+            f"{key}/identity_add", float("nan")
+        )
+        lines.append(
+            f"  {label:<7s}  IoU {iou:6.2f} % (identity {id_iou:6.2f})   ADD {add:6.2f} mm "
+            f"(identity {id_add:6.2f}, x{add / id_add if id_add else float('nan'):.2f})"
+        )
+    if "video/iou" in final:
+        nan = float("nan")
+        hold_iou, hold_add = final.get("video/estimator_iou", nan), final.get(
+            "video/estimator_add", nan
+        )
+        lines.append(
+            f"  videos   IoU {final['video/iou']:6.2f} % (hold {hold_iou:6.2f})   ADD "
+            f"{final.get('video/add', nan):6.2f} mm (hold {hold_add:6.2f})"
+        )
+    return "\n".join(lines)
 
 
 def run_tags(cfg: DictConfig, setup: Prepared, out_dir: Path, reporter: Any) -> dict[str, str]:
@@ -267,7 +318,7 @@ def fit(
     import lightning.pytorch as pl
     from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
 
-    from swifttrack.training.callbacks import MlflowEpochLogger
+    from swifttrack.training.callbacks import MlflowEpochLogger, StepProgress
     from swifttrack.training.module import SwiftTrackModule
 
     module = SwiftTrackModule(
@@ -300,6 +351,7 @@ def fit(
         EarlyStopping(monitor="val_loss", mode="min", patience=int(cfg.trainer.patience)),
         ckpt,
         MlflowEpochLogger(run, reporter, objectives[0] if len(objectives) == 1 else None),
+        StepProgress(f"train {out_dir.name}", enabled=bool(cfg.trainer.progress)),
         *([timer] if timer is not None else []),
     ]
     trainer = pl.Trainer(
@@ -309,7 +361,7 @@ def fit(
         precision="bf16-mixed" if setup.precision == "bf16" else "32-true",
         logger=False,
         callbacks=callbacks,
-        enable_progress_bar=bool(cfg.trainer.progress),
+        enable_progress_bar=False,  # StepProgress: steps against max_steps
         enable_model_summary=False,
         num_sanity_val_steps=0,
         default_root_dir=str(out_dir),

@@ -161,6 +161,22 @@ def init_store(tracking_uri: str, experiment: str, output_dir: Path | None = Non
     return client, exp_id
 
 
+def ui_base(tracking_uri: str) -> str:
+    """Where the MLflow UI of ``tracking_uri`` is: the server itself for an ``http(s)``
+    store, else the local address ``mlflow ui`` serves on."""
+    return tracking_uri.rstrip("/") if tracking_uri.startswith(("http://", "https://")) else (
+        "http://127.0.0.1:5000"
+    )
+
+
+def mlflow_ui_command(tracking_uri: str) -> str:
+    """The command that serves the MLflow UI of ``tracking_uri`` (an ``http(s)`` store is
+    served already: its address, password masked)."""
+    if tracking_uri.startswith(("http://", "https://")):
+        return f"served at {mask_secrets(tracking_uri)}"
+    return f"mlflow ui --backend-store-uri {tracking_uri} --host 127.0.0.1"
+
+
 def ui_url(tracking_uri: str, experiment: str, base: str = "http://127.0.0.1:5000") -> str:
     """Address of ``experiment``'s runs table in the MLflow UI at ``base`` (Model-training view).
 

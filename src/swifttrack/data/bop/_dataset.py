@@ -73,7 +73,7 @@ class BopDataset:
         if not dirs:
             raise BopFormatError(f"{split_dir}: no scene directories (expected <scene_id:06d>/).")
         scenes = [load_scene(d, models, image_size) for d in dirs]
-        log.info(
+        log.debug(
             "Opened %s/%s: %d scenes, %d images, %d instances.",
             root,
             split,

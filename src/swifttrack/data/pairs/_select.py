@@ -130,7 +130,7 @@ def build_pairs(
             scene_rows = [scene_rows[i] for i in pick]
         rows += scene_rows
     if n_low_visib:
-        log.info(
+        log.debug(
             "gap %d: skipped %d candidate pairs below min_visib=%.2f or min_box_px=%.0f",
             gap,
             n_low_visib,
