@@ -309,7 +309,7 @@ def test_search_path_plugin_adds_project_root() -> None:
 @pytest.mark.slow
 def test_sweep_complete_pruned_fail_with_joblib(tmp_path: Path) -> None:
     """COMPLETE, one PRUNED (huge reports), one FAIL (NaN); jobs in joblib processes."""
-    _run_sweep(
+    proc = _run_sweep(
         tmp_path,
         "hydra/launcher=joblib",
         "hydra.sweeper.n_jobs=2",
@@ -329,6 +329,12 @@ def test_sweep_complete_pruned_fail_with_joblib(tmp_path: Path) -> None:
         4: TrialState.COMPLETE,
     }
     assert "non-finite" in trials[2].user_attrs[FAIL_REASON_ATTR]
+    # The study ends with its tally, best trial, folder and the dashboard's command.
+    said = proc.stdout + proc.stderr
+    best = min((t for t in trials if t.state == TrialState.COMPLETE), key=lambda t: t.value)
+    assert "Study 'toy' done: 5 trial(s) (COMPLETE 3, FAIL 1, PRUNED 1)." in said, said[-3000:]
+    assert f"best     trial {best.number}: " in said
+    assert f"optuna-dashboard sqlite:///{tmp_path}/optuna.db" in said
     # Jobs ran in other processes and reported through the storage.
     assert trials[0].user_attrs["job_pid"] != os.getpid()
     # Two at once on this machine: each took half the cores' threads (at least one).

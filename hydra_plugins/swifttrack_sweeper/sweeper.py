@@ -36,7 +36,7 @@ from hydra_plugins.swifttrack_sweeper.mlflow_link import MlflowLink
 from hydra_plugins.swifttrack_sweeper.search_space import SearchSpace, parse_search_space
 from omegaconf import DictConfig, OmegaConf
 
-from swifttrack.sweeps_api import PRUNER_ATTR, instantiate_pruner
+from swifttrack.sweeps_api import PRUNER_ATTR, instantiate_pruner, mask_secrets, mlflow_ui_command
 
 log = logging.getLogger(__name__)
 
@@ -218,11 +218,13 @@ class SwiftTrackOptunaSweeper(Sweeper):
         )
         heartbeat = HeartbeatThread(study._storage, self.heartbeat_interval)
         heartbeat.start()
+        done = False
         try:
             self._run(_Sweep(study, space, custom_fn, storage_url, sweep_dir, heartbeat))
             self.mlflow.close_orphan_runs(study)
             # The study total is reached: close the parent run (a resume reopens it).
             self.mlflow.end_parent("FINISHED")
+            done = True
         except BaseException as err:
             status = "FAILED" if isinstance(err, Exception) else "KILLED"
             self.mlflow.end_parent(status, f"{type(err).__name__}: {err}")
@@ -230,7 +232,39 @@ class SwiftTrackOptunaSweeper(Sweeper):
         finally:
             heartbeat.stop()
             study_setup.write_results(study, self.directions, sweep_dir)
+        if done:
+            log.info("%s", self._closing_block(study, storage_url, sweep_dir))
         return study.get_trials()
+
+    def _jobs_tracking_uri(self) -> str | None:
+        """The MLflow store the jobs log to (the app's ``logger.tracking_uri``), if any."""
+        try:
+            uri = OmegaConf.select(self.config, "logger.tracking_uri", default=None)
+        except Exception:  # noqa: BLE001 - an interpolation only a job resolves
+            return None
+        return str(uri) if uri else None
+
+    def _closing_block(self, study: optuna.Study, storage_url: str, sweep_dir: Path) -> str:
+        """What a finished study ends with: its tally, the best trial (or the Pareto front's
+        size), where its results are, and the commands that show it and its runs."""
+        tally = Tally(study.get_trials(deepcopy=False))
+        states = ", ".join(
+            f"{name} {n}" for name, n in sorted((s.name, n) for s, n in tally.by_state.items()) if n
+        )
+        lines = [f"Study {self.study_name!r} done: {tally.finished} trial(s) ({states})."]
+        complete = [t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"]
+        if complete and len(self.directions) == 1:
+            best = study.best_trial
+            lines.append(f"  best     trial {best.number}: {best.value:.4g} with {best.params}")
+        elif complete:
+            lines.append(f"  Pareto   {len(study.best_trials)} trial(s) on the front")
+        results = "best.yaml" if len(self.directions) == 1 else "pareto_front.yaml"
+        lines.append(f"  folder   {sweep_dir}  ({results})")
+        lines.append(f"  Optuna   optuna-dashboard {mask_secrets(storage_url)}")
+        uri = self.mlflow.tracking_uri() if self.mlflow.enabled else self._jobs_tracking_uri()
+        if uri:
+            lines.append(f"  MLflow   {mlflow_ui_command(uri)}")
+        return "\n".join(lines)
 
     def _run(self, sw: _Sweep) -> None:
         """Run the workers until the study total is reached (:mod:`.workers`)."""

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 from swifttrack.config import mask_secrets
 from swifttrack.training.speed import CONCURRENT_JOBS_ENV
-from swifttrack.training.tracking_store import init_store, unique_run_name
+from swifttrack.training.tracking_store import init_store, mlflow_ui_command, unique_run_name
 from swifttrack.training.trial import (
     JOURNAL_URL_PREFIX,
     PRUNER_ATTR,
@@ -52,6 +52,7 @@ __all__ = [
     "init_store",
     "instantiate_pruner",
     "mask_secrets",
+    "mlflow_ui_command",
     "open_storage",
     "unique_run_name",
 ]

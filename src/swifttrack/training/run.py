@@ -238,8 +238,9 @@ def closing_block(
         if f"{key}/iou" not in final:
             continue
         iou, id_iou = final[f"{key}/iou"], final.get(f"{key}/identity_iou", float("nan"))
-        add, id_add = final.get(f"{key}/add", float("nan")), final.get(
-            f"{key}/identity_add", float("nan")
+        add, id_add = (
+            final.get(f"{key}/add", float("nan")),
+            final.get(f"{key}/identity_add", float("nan")),
         )
         lines.append(
             f"  {label:<7s}  IoU {iou:6.2f} % (identity {id_iou:6.2f})   ADD {add:6.2f} mm "
@@ -247,8 +248,9 @@ def closing_block(
         )
     if "video/iou" in final:
         nan = float("nan")
-        hold_iou, hold_add = final.get("video/estimator_iou", nan), final.get(
-            "video/estimator_add", nan
+        hold_iou, hold_add = (
+            final.get("video/estimator_iou", nan),
+            final.get("video/estimator_add", nan),
         )
         lines.append(
             f"  videos   IoU {final['video/iou']:6.2f} % (hold {hold_iou:6.2f})   ADD "

@@ -164,8 +164,10 @@ def init_store(tracking_uri: str, experiment: str, output_dir: Path | None = Non
 def ui_base(tracking_uri: str) -> str:
     """Where the MLflow UI of ``tracking_uri`` is: the server itself for an ``http(s)``
     store, else the local address ``mlflow ui`` serves on."""
-    return tracking_uri.rstrip("/") if tracking_uri.startswith(("http://", "https://")) else (
-        "http://127.0.0.1:5000"
+    return (
+        tracking_uri.rstrip("/")
+        if tracking_uri.startswith(("http://", "https://"))
+        else ("http://127.0.0.1:5000")
     )
 
 
