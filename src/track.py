@@ -22,9 +22,16 @@ def main(cfg: DictConfig) -> float:
     from swifttrack.tracking.pipeline import run_tracking
 
     quiet_logs()
-    out_dir = Path(cfg.output_dir or HydraConfig.get().runtime.output_dir)
+    hydra_cfg = HydraConfig.get()
+    out_dir = Path(cfg.output_dir or hydra_cfg.runtime.output_dir)
+    # The checkpoint's dataset unless the command line names one.
+    told = [o for o in hydra_cfg.overrides.task if o.lstrip("+~").startswith(DATA_KEYS)]
     with one_line_errors(ValueError, FileNotFoundError):
-        return run_tracking(cfg, out_dir)["iou"]
+        return run_tracking(cfg, out_dir, follow=not told)["iou"]
+
+
+#: Overrides that choose track's dataset (otherwise the checkpoint's).
+DATA_KEYS = ("dataset_root=", "data=", "data.")
 
 
 if __name__ == "__main__":

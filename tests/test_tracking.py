@@ -3,6 +3,7 @@ on the tiny synthetic dataset with a random-init narrow network."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -182,6 +183,35 @@ def test_track_cli(tiny_dataset, model_pt, tmp_path, propagation):
         assert (out / name).is_file(), name
     rows = read_bop_results(out / "results.csv")
     assert {r.obj_id for r in rows} == {3} and len(rows) == 9
+
+
+def test_track_cli_follows_the_dataset_its_checkpoint_was_trained_on(tiny_dataset, model, tmp_path):
+    # A checkpoint of a run on the tiny preset: track.py, told nothing of the dataset, tracks
+    # on that one (the default preset is never generated).
+    path = tmp_path / "model.pt"
+    trained = {"name": "synthetic", "preset": "tiny", "seed": 0, "root": None}
+    ckpt = {"config": model.config, "state_dict": model.state_dict(), "input_size": S,
+            "enlarge": 0.5, "data": trained, "dataset_root": str(tiny_dataset)}  # fmt: skip
+    torch.save(ckpt, path)
+    data_dir = tmp_path / "data"
+    cmd = [
+        sys.executable, str(ROOT / "src" / "track.py"), f"checkpoint={path}",
+        f"output_dir={tmp_path / 'track'}", "video.max_frames=5", "period=4",
+        f"hydra.run.dir={tmp_path / 'hydra'}", "inference.backend=eager",
+        "inference.weights=fp32", "outputs.video=false", "outputs.strip=false",
+    ]  # fmt: skip
+    env = {**os.environ, "SWIFTTRACK_DATA": str(data_dir)}
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert f"dataset: {tiny_dataset}, the one {path} was trained on" in res.stdout + res.stderr
+    assert not data_dir.exists()  # nothing generated
+    # Its folder gone, the preset it names is generated (tiny, not the default).
+    ckpt = torch.load(path, weights_only=False)
+    torch.save({**ckpt, "dataset_root": str(tmp_path / "moved")}, path)
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "data=synthetic preset=tiny (generated if missing)" in res.stdout + res.stderr
+    assert [p.name.split("_")[1] for p in data_dir.glob("synthetic_*")] == ["tiny"]
 
 
 def test_track_cli_names_a_bad_propagation_strategy(model_pt, tmp_path):

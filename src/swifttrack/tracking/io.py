@@ -208,8 +208,9 @@ def load_checkpoint(
     """Build the trained SwiftTrack network from a ``model.pt`` (path or MLflow run id).
 
     Returns:
-        ``(model in eval mode, meta)``; meta has ``input_size``, ``enlarge``, ``config``
-        and ``path``.
+        ``(model in eval mode, meta)``; meta has ``input_size``, ``enlarge``, ``config``,
+        ``path``, and the ``data`` group and ``dataset_root`` it was trained on (None in a
+        file written before they were stored).
     """
     from swifttrack.models import SwiftTrack
 
@@ -229,6 +230,8 @@ def load_checkpoint(
         "enlarge": float(ckpt.get("enlarge", 0.5)),
         "config": ckpt["config"],
         "path": str(path),
+        "data": ckpt.get("data"),  # the training config's data group (None: older files)
+        "dataset_root": ckpt.get("dataset_root"),
     }
     log.info("loaded %s (%s@%d)", path, backbone, input_size)
     return model, meta

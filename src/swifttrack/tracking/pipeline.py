@@ -171,8 +171,33 @@ def _summary(track: Any, errors: list[dict]) -> dict[str, float]:
     }
 
 
-def run_tracking(cfg: Any, out_dir: Path | None = None) -> dict[str, float]:
-    """Track one video as configured by ``conf/track.yaml``.
+def checkpoint_data(cfg: Any, meta: dict) -> Any:
+    """``cfg`` with the dataset the checkpoint was trained on (``meta``'s ``data`` group and
+    ``dataset_root``): its folder where it still exists, else its ``data`` group (a
+    synthetic preset is generated again, as training did). Unchanged for a checkpoint that
+    does not say (written before it was stored)."""
+    from omegaconf import OmegaConf
+
+    trained, root = meta.get("data"), meta.get("dataset_root")
+    if trained is None:
+        return cfg
+    cfg = OmegaConf.merge(cfg, {"data": trained})
+    if root and Path(root).is_dir():
+        cfg.dataset_root = root
+        how = root
+    else:
+        how = f"data={trained.get('name')} preset={trained.get('preset')} (generated if missing)"
+    log.info(
+        "dataset: %s, the one %s was trained on (dataset_root=... or data.*=... to track "
+        "another)", how, meta["path"],
+    )  # fmt: skip
+    return cfg
+
+
+def run_tracking(cfg: Any, out_dir: Path | None = None, follow: bool = False) -> dict[str, float]:
+    """Track one video as configured by ``conf/track.yaml``; with ``follow``, on the dataset
+    the checkpoint was trained on (:func:`checkpoint_data`: what ``track.py`` does unless a
+    ``dataset_root`` or ``data.*`` override says otherwise).
 
     Returns:
         the summary: mean ``iou`` (%), ``add``, ``adds`` (mm), ``lost`` fraction and
@@ -188,6 +213,8 @@ def run_tracking(cfg: Any, out_dir: Path | None = None) -> dict[str, float]:
     if cfg.inference.get("num_threads"):
         torch.set_num_threads(int(cfg.inference.num_threads))
     model, meta = load_checkpoint(cfg.checkpoint, cfg.get("tracking_uri"))
+    if follow:
+        cfg = checkpoint_data(cfg, meta)
     root = dataset_root(cfg, progress=False)
     v = cfg.video
     ds = BopDataset.open(root, v.split, scene_ids=[int(v.scene_id)])

@@ -400,6 +400,9 @@ def finish(
             "state_dict": model.state_dict(),
             "input_size": int(cfg.input_size),
             "enlarge": float(cfg.data.enlarge),
+            # What it was trained on: track.py follows it unless told otherwise.
+            "data": OmegaConf.to_container(cfg.data, resolve=True),
+            "dataset_root": str(data.root),
         },
         weights_path,
     )
