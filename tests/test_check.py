@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 from swifttrack.data import synthetic
 from swifttrack.data._check import (
     BBOX_OBJ_TOL_PX,
+    CHECKS,
     DatasetCheckError,
     check_dataset,
     projected_boxes,
@@ -88,15 +89,48 @@ def test_check_bbox_visib_and_visib_fract(all_objects_dataset: Path, tmp_path: P
     e["bbox_visib"] = [e["bbox_obj"][0] - 3, *e["bbox_obj"][1:]]  # starts left of bbox_obj
     path.write_text(json.dumps(info))
     report = check_dataset(root, splits=["train"])
-    assert report.counts == {"px_count": 0, "visib_fract": 1, "bbox_obj": 0, "bbox_visib": 1}
+    assert report.counts == {**dict.fromkeys(CHECKS, 0), "visib_fract": 1, "bbox_visib": 1}
     assert list(report.instances) == ["train"]
 
 
-def test_check_skips_scenes_without_gt_info(all_objects_dataset: Path, tmp_path: Path):
+def test_check_checks_every_instance_of_scenes_without_gt_info(
+    all_objects_dataset: Path, tmp_path: Path
+):
+    full = check_dataset(all_objects_dataset, splits=["train"])
     root = shutil.copytree(all_objects_dataset, tmp_path / "no_info")
     (root / "train" / "000002" / "scene_gt_info.json").unlink()
     report = check_dataset(root, splits=["train"])
-    assert report.ok and report.instances == {"train": 2 * 3 * 7}
+    # Every instance is checked (was: none of that scene's); the stored-value checks skip it.
+    assert report.ok and report.instances == full.instances == {"train": 3 * 3 * 7}
+    assert report.projected == 3 * 7 and "only the model, image and depth" in report.summary()
+    # A pose behind the camera in that scene fails, naming its scene_gt.json.
+    gt = root / "train" / "000002" / "scene_gt.json"
+    poses = json.loads(gt.read_text())
+    poses["0"][0]["cam_t_m2c"][2] = -500.0
+    gt.write_text(json.dumps(poses))
+    bad = check_dataset(root, splits=["train"])
+    assert bad.counts["depth"] == 1 and not bad.ok
+    assert f'{gt}["0"][0]' in bad.summary() and "in front of the camera" in bad.summary()
+
+
+def test_check_fails_on_a_missing_ply_and_on_models_info_off_the_mesh(
+    all_objects_dataset: Path, tmp_path: Path, capsys
+):
+    root = shutil.copytree(all_objects_dataset, tmp_path / "models")
+    info_path = root / "models" / "models_info.json"
+    info = json.loads(info_path.read_text())
+    first, second = sorted(info, key=int)[:2]
+    info[first]["diameter"] *= 4  # 4x the mesh's
+    info_path.write_text(json.dumps(info))
+    ply = root / "models" / f"obj_{int(second):06d}.ply"
+    ply.unlink()
+    report = check_dataset(root)
+    assert report.counts["models_info"] == 1 and report.counts["model"] == 1
+    text = report.summary()
+    assert f"{ply} (obj_id {int(second)}): missing" in text
+    assert f"obj_id {first}: diameter" in text
+    assert synthetic.main(["--out", str(root), "--check"]) == 1
+    assert str(ply) in capsys.readouterr().out
 
 
 def test_cli_check_reports_an_existing_root(all_objects_dataset: Path, tmp_path: Path, capsys):

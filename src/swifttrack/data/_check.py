@@ -1,7 +1,17 @@
 """Self-check of a BOP dataset's ground truth against its own model meshes.
 
-Reads what was written (through :mod:`swifttrack.data.bop`) and verifies, per instance:
+Reads what was written (through :mod:`swifttrack.data.bop`, which already rejects malformed
+files, non-rotations and unknown obj_ids) and verifies, per object model:
 
+- ``model``: every object an instance shows has a PLY with points (ADD, ADD-S and the box
+  checks need them); the message names the missing file;
+- ``models_info``: models_info's diameter, min and size agree with the PLY (within 3 % of
+  the diameter), since the metrics' thresholds read them;
+
+and per instance:
+
+- ``image``: the frame's RGB file exists;
+- ``depth``: the whole model lies in front of the camera (positive depth);
 - ``px_count``: 0 <= ``px_count_visib`` <= ``px_count_all`` (where both are stored);
 - ``visib_fract``: in [0, 1] and equal to ``px_count_visib / px_count_all`` (0 when
   nothing is counted), within :data:`VISIB_FRACT_TOL`;
@@ -11,6 +21,10 @@ Reads what was written (through :mod:`swifttrack.data.bop`) and verifies, per in
   ``x``, ``y``, ``x + w``, ``y + h``;
 - ``bbox_visib``: ``[-1, -1, -1, -1]`` where no pixel is visible, else inside both
   ``bbox_obj`` and the image.
+
+The ``px_count``, ``visib_fract`` and box checks compare stored values: a scene without
+``scene_gt_info.json`` has none (the reader projects its boxes), so there only the model,
+image and depth checks apply, and the report counts those instances apart.
 
 Boxes follow BOP's ``calc_2d_bbox`` over pixel indices (``w = x_max - x_min``), and
 pixel centres sit at integer coordinates, so a raster box is within about one pixel of
@@ -29,10 +43,12 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from swifttrack.data.bop import BopDataset, BopScene, ObjectModel, list_splits, load_models
+from swifttrack.data.bop._models import info_mesh_mismatches
 
 __all__ = [
     "BBOX_OBJ_TOL_PX",
     "CHECKS",
+    "STORED_CHECKS",
     "VISIB_FRACT_TOL",
     "CheckReport",
     "DatasetCheckError",
@@ -44,7 +60,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: The checks, in report order (one list: the report, the errors and the tests use it).
-CHECKS = ("px_count", "visib_fract", "bbox_obj", "bbox_visib")
+CHECKS = ("model", "models_info", "image", "depth", "px_count", "visib_fract", "bbox_obj",
+          "bbox_visib")  # fmt: skip
+#: The checks that compare the values of ``scene_gt_info.json``.
+STORED_CHECKS = ("px_count", "visib_fract", "bbox_obj", "bbox_visib")
 #: Default tolerance between bbox_obj and the projected PLY box, px per side: a raster
 #: box lies within half a pixel (plus the 1/16 px fixed-point rounding) of the projection.
 BBOX_OBJ_TOL_PX = 1.0
@@ -63,7 +82,9 @@ class Violation:
 
     Attributes:
         check: One of :data:`CHECKS`.
-        file: The scene's ``scene_gt_info.json``.
+        file: The file whose value failed: the scene's ``scene_gt_info.json`` (stored
+            counts and boxes) or ``scene_gt.json`` (poses, images), or a model's PLY or
+            ``models_info.json`` (then ``im_id`` and ``gt_idx`` are -1).
         im_id: Image id.
         gt_idx: Position of the instance in the image's scene_gt list.
         obj_id: Object id.
@@ -78,6 +99,8 @@ class Violation:
     message: str
 
     def __str__(self) -> str:
+        if self.im_id < 0:  # a model's
+            return f"{self.file} (obj_id {self.obj_id}): {self.message}"
         return f'{self.file}["{self.im_id}"][{self.gt_idx}] (obj_id {self.obj_id}): {self.message}'
 
 
@@ -91,6 +114,8 @@ class CheckReport:
         counts: Violations per check (keys :data:`CHECKS`).
         examples: The first ``max_examples`` violations of each check.
         bbox_unchecked: Instances whose model has no PLY (bbox_obj not compared).
+        projected: Instances of scenes without ``scene_gt_info.json`` (only the model,
+            image and depth checks apply to them).
         bbox_tol_px: Tolerance used for bbox_obj, px.
         seconds: Wall time of the check, s.
     """
@@ -100,6 +125,7 @@ class CheckReport:
     counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(CHECKS, 0))
     examples: list[Violation] = field(default_factory=list)
     bbox_unchecked: int = 0
+    projected: int = 0
     bbox_tol_px: float = BBOX_OBJ_TOL_PX
     seconds: float = 0.0
 
@@ -120,6 +146,11 @@ class CheckReport:
         lines = [head, "  " + ", ".join(f"{c}: {self.counts[c]}" for c in CHECKS)]
         if self.bbox_unchecked:
             lines.append(f"  bbox_obj not compared for {self.bbox_unchecked} instances (no PLY)")
+        if self.projected:
+            lines.append(
+                f"  {self.projected} instances in scenes without scene_gt_info.json: boxes "
+                "projected from the PLY, only the model, image and depth checks apply"
+            )
         lines += [f"  {v.check}: {v}" for v in self.examples]
         return "\n".join(lines)
 
@@ -271,37 +302,81 @@ def check_dataset(
     t0 = time.perf_counter()
     root = Path(root)
     report = CheckReport(root=root, bbox_tol_px=bbox_tol_px)
-    hulls = {oid: _hull_points(m) for oid, m in load_models(root).items()}
+    models = load_models(root)
+    hulls = {oid: _hull_points(m) for oid, m in models.items()}
     kept = dict.fromkeys(CHECKS, 0)
+    shown: set[int] = set()  # objects of the instances
+
+    def add(check: str, v: Violation) -> None:
+        report.counts[check] += 1
+        if kept[check] < max_examples:
+            report.examples.append(v)
+            kept[check] += 1
+
     for split in list_splits(root) if splits is None else splits:
         ds = BopDataset.open(root, split, load_points=False)
         report.instances[split] = 0
         for s in ds.scenes:
-            if not (s.scene_dir / "scene_gt_info.json").is_file():
-                log.warning("%s: no scene_gt_info.json, nothing to check.", s.scene_dir)
-                continue
             report.instances[split] += s.num_instances
-            found = _count_checks(s)
-            bad, msgs, unchecked = _bbox_obj_checks(s, hulls, bbox_tol_px)
-            found["bbox_obj"] = (bad, msgs)
-            found["bbox_visib"] = _bbox_visib_checks(s)
-            report.bbox_unchecked += unchecked
-            for check in CHECKS:
-                bad, msgs = found[check]
-                report.counts[check] += len(bad)
-                for n, msg in zip(bad[: max_examples - kept[check]], msgs, strict=False):
-                    report.examples.append(_violation(check, s, int(n), msg))
-                    kept[check] += 1
+            shown.update(int(o) for o in np.unique(s.obj_id))
+            found = {"image": _image_checks(s), "depth": _depth_checks(s, hulls)}
+            if (s.scene_dir / "scene_gt_info.json").is_file():
+                found.update(_count_checks(s))
+                bad, msgs, unchecked = _bbox_obj_checks(s, hulls, bbox_tol_px)
+                found["bbox_obj"] = (bad, msgs)
+                found["bbox_visib"] = _bbox_visib_checks(s)
+                report.bbox_unchecked += unchecked
+            else:
+                report.projected += s.num_instances
+            for check, (bad, msgs) in found.items():
+                for n, msg in zip(bad, msgs, strict=True):
+                    add(check, _violation(check, s, int(n), msg))
+    for oid in sorted(shown):
+        m, ply = models[oid], root / "models" / f"obj_{oid:06d}.ply"
+        if hulls.get(oid) is None:
+            add("model", Violation("model", ply, -1, -1, oid, "missing or without vertices: "
+                                   "expected the object's mesh (ADD / ADD-S need it)"))  # fmt: skip
+            continue
+        for msg in info_mesh_mismatches(oid, ply, m.points_mm, m.diameter_mm, m.min_mm, m.size_mm):
+            add("models_info", Violation("models_info", root / "models" / "models_info.json",
+                                         -1, -1, oid, msg))  # fmt: skip
     report.examples.sort(key=lambda v: CHECKS.index(v.check))
     report.seconds = time.perf_counter() - t0
     log.info("%s", report.summary().split("\n", 1)[0])
     return report
 
 
+def _image_checks(s: BopScene) -> tuple[np.ndarray, list[str]]:
+    """Instances whose frame's RGB file is missing."""
+    missing = {i for i, p in enumerate(s.rgb_paths) if not Path(p).is_file()}
+    bad = np.flatnonzero(np.isin(s.inst_im, sorted(missing)))
+    return bad, [f"image {s.rgb_paths[s.inst_im[n]]} missing" for n in bad]
+
+
+def _depth_checks(s: BopScene, hulls: dict[int, np.ndarray | None]) -> tuple[np.ndarray, list]:
+    """Instances whose model reaches zero or negative depth (behind the camera)."""
+    bad: list[int] = []
+    msgs: dict[int, str] = {}
+    for oid in np.unique(s.obj_id).tolist():
+        idx = np.flatnonzero(s.obj_id == oid)
+        hull = hulls.get(oid)
+        pts = hull if hull is not None else np.zeros((1, 3))  # no PLY: the model origin
+        _, zmin = projected_boxes(pts, s.R_m2c[idx], s.t_m2c[idx], s.K[s.inst_im[idx]])
+        for j in np.flatnonzero(~(zmin > 0)):
+            bad.append(int(idx[j]))
+            msgs[int(idx[j])] = (
+                f"cam_t_m2c {np.round(s.t_m2c[idx[j]], 1).tolist()} mm puts the model at "
+                f"{zmin[j]:.1f} mm depth: expected it in front of the camera (depth > 0)"
+            )
+    order = sorted(bad)
+    return np.asarray(order, np.int64), [msgs[n] for n in order]
+
+
 def _violation(check: str, s: BopScene, n: int, msg: str) -> Violation:
+    stored = "scene_gt_info.json" if check in STORED_CHECKS else "scene_gt.json"
     return Violation(
         check=check,
-        file=s.scene_dir / "scene_gt_info.json",
+        file=s.scene_dir / stored,
         im_id=int(s.im_ids[s.inst_im[n]]),
         gt_idx=int(s.inst_gt[n]),
         obj_id=int(s.obj_id[n]),

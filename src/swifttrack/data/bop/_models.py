@@ -223,7 +223,22 @@ def _check_info_against_mesh(
     min_mm: np.ndarray,
     size_mm: np.ndarray,
 ) -> None:
-    """Logs a warning where models_info's diameter, min or size disagree with the PLY.
+    """Logs a warning where models_info's diameter, min or size disagree with the PLY
+    (:func:`info_mesh_mismatches`; the dataset check fails on them)."""
+    for msg in info_mesh_mismatches(obj_id, ply_path, points, diameter_mm, min_mm, size_mm):
+        log.warning("%s; check the model file and its models_info entry.", msg)
+
+
+def info_mesh_mismatches(
+    obj_id: int,
+    ply_path: Path,
+    points: np.ndarray,
+    diameter_mm: float,
+    min_mm: np.ndarray,
+    size_mm: np.ndarray,
+) -> list[str]:
+    """Where models_info's diameter, min or size disagree with the PLY by more than
+    :data:`_INFO_TOL` of the diameter: one message each.
 
     Metrics (ADD < 0.1 d) and boxes read models_info while points come from the PLY; a
     mismatch (a wrong or shared PLY, a rescaled model) silently skews both.
@@ -233,7 +248,7 @@ def _check_info_against_mesh(
         diameter_mm, min_mm, size_mm: the listed values, mm ((3,) for min and size).
     """
     if not len(points):
-        return
+        return []
     lo = points.min(0).astype(np.float64)
     ply = {
         "diameter": np.array([_points_diameter_mm(points)]),
@@ -242,15 +257,10 @@ def _check_info_against_mesh(
     }
     listed = {"diameter": np.array([diameter_mm]), "min_x|y|z": min_mm, "size_x|y|z": size_mm}
     tol = _INFO_TOL * max(diameter_mm, float(ply["diameter"][0]))
-    for name, want in listed.items():
-        if np.abs(ply[name] - want).max() > tol:
-            log.warning(
-                "models_info.json obj_id %d: %s = %s mm, but %s gives %s mm (more than %.0f %% "
-                "of the diameter apart); check the model file and its models_info entry.",
-                obj_id,
-                name,
-                np.round(want, 3).tolist(),
-                ply_path,
-                np.round(ply[name], 3).tolist(),
-                100 * _INFO_TOL,
-            )
+    return [
+        f"models_info.json obj_id {obj_id}: {name} = {np.round(want, 3).tolist()} mm, but "
+        f"{ply_path} gives {np.round(ply[name], 3).tolist()} mm (more than "
+        f"{100 * _INFO_TOL:.0f} % of the diameter apart)"
+        for name, want in listed.items()
+        if np.abs(ply[name] - want).max() > tol
+    ]
