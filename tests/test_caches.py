@@ -152,3 +152,34 @@ def test_caches_of_several_gaps_decode_each_frame_once(
         alone = ContextCache.build(ds, pairs, context_scale=2.0, resolution=16, progress=False)
         np.testing.assert_array_equal(cache.data, alone.data)  # same crops as one at a time
         assert path.is_file() and path.with_name(path.name + ".sources.json").is_file()
+
+
+def test_superseded_caches_are_listed_with_their_sizes_and_removed(tiny_dataset, tmp_path, capsys):
+    import shutil
+
+    import torch
+
+    from _helpers import smoke_cfg
+    from swifttrack.training import caches, pretrain
+    from swifttrack.training.run import build_data
+
+    root = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, root)
+    cfg = smoke_cfg(root, f"paths.cache_dir={tmp_path / 'cache'}")
+    build_data(cfg, progress=False)
+    _replace_image(sorted((root / "val").glob("*/rgb/*"))[0], (10, 20, 30))
+    build_data(cfg, progress=False)  # a new folder; the first one can never be read again
+    trunks = tmp_path / "data" / "pretrain"
+    trunks.mkdir(parents=True)
+    torch.save({"settings": {"backbone": "flownets", "objective": 1}}, trunks / "old.pt")
+    args = ["--cache-dir", str(tmp_path / "cache"), "--data-dir", str(tmp_path / "data")]
+    assert caches.main(args) == 0
+    listed = capsys.readouterr().out
+    assert listed.count("superseded") >= 2 and "changed since" in listed and "current" in listed
+    entries = caches.context_caches(tmp_path / "cache")
+    old = [e.path for e in entries if e.status == "superseded"]
+    new = [e.path for e in entries if e.status == "current"]
+    assert len(old) == len(new) == 1 and all(e.bytes > 0 for e in entries)
+    assert caches.main([*args, "--remove"]) == 0
+    assert not old[0].exists() and new[0].is_dir() and not (trunks / "old.pt").exists()
+    assert pretrain.OBJECTIVE_VERSION != 1

@@ -7,7 +7,9 @@ manifests) and builds or reuses the context caches, keyed by the dataset's finge
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -65,6 +67,20 @@ def dataset_fingerprint(root: Path, memo: Path | None = None) -> str:
     return cache_key([str(root), *((str(f.relative_to(root)), d) for f, d in zip(files, digests))])
 
 
+#: What a dataset's cache folder was built from (read by ``python -m swifttrack.data.caches``).
+CACHE_SOURCE = "source.json"
+
+
+def _write_source(cache_dir: Path, root: Path, fingerprint: str) -> None:
+    """Record in ``cache_dir`` the dataset root and fingerprint its caches are cut from."""
+    path = cache_dir / CACHE_SOURCE
+    if not path.is_file():
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        tmp.write_text(json.dumps({"root": str(Path(root).resolve()), "fingerprint": fingerprint}))
+        os.replace(tmp, path)
+
+
 def train_gaps(value) -> list[int]:
     """The training gaps of ``data.train_gap``: an int k, or a list of them (a gap listed n
     times is drawn n times as often)."""
@@ -82,7 +98,9 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
     S = int(cfg.input_size)
     resolution = int(round(S * d.context_scale / (1 + d.enlarge)))
     memo = Path(cfg.paths.cache_dir) / DIGEST_MEMO
-    cache_dir = Path(cfg.paths.cache_dir) / f"{root.name}_{dataset_fingerprint(root, memo)}"
+    fingerprint = dataset_fingerprint(root, memo)
+    cache_dir = Path(cfg.paths.cache_dir) / f"{root.name}_{fingerprint}"
+    _write_source(cache_dir, root, fingerprint)
 
     opened: dict[str, BopDataset] = {}
 
