@@ -17,12 +17,16 @@ reported and the others still run, so nothing already computed is lost.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shlex
+import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from swifttrack.training.record import StopRequested
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLES = ("table_4_3", "table_4_5", "table_4_7", "table_4_10")
@@ -31,15 +35,88 @@ TABLES = ("table_4_3", "table_4_5", "table_4_7", "table_4_10")
 NOISE_ROW = ("table_4_3", "ess_0.17", "1,2")
 
 
-def _run(name: str, cmd: list[str], log: list[tuple[str, float, int]]) -> int:
+#: Expected minutes of each stage of the quick reproduction (``make run``, 200 steps a run)
+#: with the dataset cached, measured on the slowest CPU seen (README, "A later run"); the
+#: first run adds the dataset's generation (:data:`FIRST_RUN_MIN`). A stage's last measured
+#: time (``<outputs>/reproduce_stages.json``) replaces its estimate.
+STAGE_MIN = {
+    "table_4_3": 3.5,
+    "table_4_3 row ess_0.17, seeds 1,2 (seed noise)": 1.2,
+    "table_4_5": 1.2,
+    "table_4_7": 2.5,
+    "table_4_10": 1.9,
+    "optuna study essential_theta": 1.6,
+    "inference benchmark": 1.5,
+    "report": 0.3,
+}
+FIRST_RUN_MIN = {"table_4_3": 3.0}  # the default dataset, generated before the first row
+STAGES_FILE = "reproduce_stages.json"
+
+
+class Plan:
+    """The stages to run with their expected minutes; prints each stage's expected time and
+    the whole run's ETA, and records what each took for the next run's estimates."""
+
+    def __init__(self, names: list[str], outputs: Path, first_run: bool) -> None:
+        self.path = outputs / STAGES_FILE
+        try:
+            measured = json.loads(self.path.read_text())
+        except (OSError, ValueError):
+            measured = {}
+        self.expected = {
+            n: measured.get(
+                n, STAGE_MIN.get(n, 2.0) + (FIRST_RUN_MIN.get(n, 0) if first_run else 0)
+            )
+            for n in names
+        }
+        self.measured = measured
+        self.names = names
+        self.t0 = time.perf_counter()
+
+    def summary(self) -> str:
+        total = sum(self.expected.values())
+        return f"{len(self.names)} stages, expected about {total:.0f} min in all:\n" + "\n".join(
+            f"  {m:5.1f} min  {n}" for n, m in self.expected.items()
+        )
+
+    def start(self, name: str) -> str:
+        i = self.names.index(name)
+        left = sum(self.expected[n] for n in self.names[i:])
+        eta = time.strftime("%H:%M", time.localtime(time.time() + 60 * left))
+        return (
+            f"stage {i + 1}/{len(self.names)}, expected {self.expected[name]:.1f} min; "
+            f"{left:.0f} min left in all, ETA {eta}"
+        )
+
+    def done(self, name: str, minutes: float) -> None:
+        self.measured[name] = round(minutes, 2)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.path.write_text(json.dumps(self.measured, indent=1))
+        except OSError:
+            pass
+
+
+def _run(name: str, cmd: list[str], log: list[tuple[str, float, int]], plan: Plan) -> int:
     t0 = time.perf_counter()
-    print(f"\n=== {name}\n$ {shlex.join(cmd)}", flush=True)
-    rc = subprocess.call(cmd, cwd=ROOT)
+    print(f"\n=== {name} ({plan.start(name)})\n$ {shlex.join(cmd)}", flush=True)
+    child = subprocess.Popen(cmd, cwd=ROOT)
+    # A stop request to this process (SIGTERM) goes to the stage, which marks its run KILLED
+    # and exits 143; then no further stage starts.
+    previous = signal.signal(signal.SIGTERM, lambda signum, _f: child.send_signal(signum))
+    try:
+        rc = child.wait()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     dt = time.perf_counter() - t0
     log.append((name, dt, rc))
+    if rc == 0:
+        plan.done(name, dt / 60)
     print(
         f"=== {name}: {'ok' if rc == 0 else f'FAILED (exit {rc})'} in {dt / 60:.1f} min", flush=True
     )
+    if rc == StopRequested.EXIT_STATUS or rc < 0:  # stopped (SIGTERM): the job stops here
+        raise SystemExit(rc if rc > 0 else 128 - rc)
     return rc
 
 
@@ -85,16 +162,15 @@ def main(argv: list[str] | None = None) -> int:
             "inference.backend=eager",
             "inference.weights=fp32",
         ]
-    log: list[tuple[str, float, int]] = []
-    t0 = time.perf_counter()
     seed = [] if args.full else ["seed=0"]
+    stages: list[tuple[str, list[str]]] = []
     for table in [t for t in args.tables.split(",") if t]:
-        _run(table, [py, "src/train.py", "-m", f"sweeps={table}", *common, *seed], log)
+        stages.append((table, [py, "src/train.py", "-m", f"sweeps={table}", *common, *seed]))
         if not args.full and table == NOISE_ROW[0]:
             _, row, seeds = NOISE_ROW
             extra = [f"+sweeps/rows={row}", f"seed={seeds}"]
-            _run(f"{table} row {row}, seeds {seeds} (seed noise)",
-                 [py, "src/train.py", "-m", f"sweeps={table}", *common, *extra], log)  # fmt: skip
+            cmd = [py, "src/train.py", "-m", f"sweeps={table}", *common, *extra]
+            stages.append((f"{table} row {row}, seeds {seeds} (seed noise)", cmd))
     study = (
         [
             "hydra.sweeper.study_name=essential_theta_quick",
@@ -103,10 +179,11 @@ def main(argv: list[str] | None = None) -> int:
         if not args.full
         else []
     )
-    _run(
-        "optuna study essential_theta",
-        [py, "src/train.py", "-m", "sweeps=essential_theta", *common, *seed, *study],
-        log,
+    stages.append(
+        (
+            "optuna study essential_theta",
+            [py, "src/train.py", "-m", "sweeps=essential_theta", *common, *seed, *study],
+        )
     )
     if not args.skip_bench:
         bench = [py, "benchmarks/bench_inference.py", "--csv", str(outputs / "bench_inference.csv")]
@@ -117,12 +194,25 @@ def main(argv: list[str] | None = None) -> int:
                 "flownets,lightflow,vgg16",
                 "--sizes",
                 "64",
+                "--presets",
+                "compact",
+                # The reference and what auto picks on this machine (bf16 only where the CPU
+                # runs it natively): the table runs' own network, not a fixed guess.
                 "--modes",
-                "eager,bf16",
+                "eager,auto",
             ]
-        _run("inference benchmark", bench, log)
+        stages.append(("inference benchmark", bench))
     seeds = [] if args.full else ["--seeds", "1"]
-    _run("report", [py, "reports/make_tables.py", "--out", str(outputs / "reports"), *seeds], log)
+    stages.append(
+        ("report", [py, "reports/make_tables.py", "--out", str(outputs / "reports"), *seeds])
+    )
+    first_run = not any(Path(os.environ.get("SWIFTTRACK_DATA", ROOT / "data")).glob("synthetic_*"))
+    plan = Plan([n for n, _ in stages], outputs, first_run and not args.full)
+    print(plan.summary(), flush=True)
+    log: list[tuple[str, float, int]] = []
+    t0 = time.perf_counter()
+    for name, cmd in stages:
+        _run(name, cmd, log, plan)
 
     print(f"\n=== done in {(time.perf_counter() - t0) / 60:.1f} min")
     for name, dt, rc in log:

@@ -246,3 +246,17 @@ def test_error_parts_attribute_an_error_to_the_part_that_made_it():
     rot = error_parts(R, t_gt, R_gt, t_gt, corners)
     assert torch.allclose(rot["full"], rot["rot"]) and float(rot["rot"].min()) > 0
     assert float(rot["z"].abs().max()) == 0 and float(rot["xy"].abs().max()) == 0
+
+
+def test_bench_pretrain_prints_the_generator_and_step_times(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "bench_pretrain.py"), "--backbones",
+         "lightflow", "--steps", "2"],
+        capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT_S, cwd=ROOT,
+        env=isolated_env(tmp_path),
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    row = next(line for line in proc.stdout.splitlines() if line.startswith("lightflow"))
+    gen_ms, step_s, share, steps, build_s = row.split()[2:]
+    assert float(gen_ms) > 0 and float(step_s) > 0 and share.endswith("%")
+    assert int(steps) > 0 and float(build_s) > 0

@@ -83,3 +83,21 @@ def test_reproduce_minutes_budget_names_the_steps_flag(tmp_path):
     assert proc.returncode == 2
     assert "--steps-per-run" in _lines(proc.stderr)[-1], proc.stderr
     assert not (tmp_path / "outputs").exists()  # nothing ran
+
+
+def test_reproduce_plan_gives_each_stage_its_expected_time_and_learns_the_measured_one(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("reproduce", ROOT / "src" / "reproduce.py")
+    rep = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rep)
+    names = ["table_4_3", "report"]
+    first = rep.Plan(names, tmp_path, first_run=True)
+    want = rep.STAGE_MIN["table_4_3"] + rep.FIRST_RUN_MIN["table_4_3"]
+    assert first.expected == {"table_4_3": want, "report": rep.STAGE_MIN["report"]}
+    assert "2 stages, expected about" in first.summary()
+    line = first.start("table_4_3")
+    assert line.startswith(f"stage 1/2, expected {want:.1f} min; ") and "ETA " in line
+    first.done("table_4_3", 1.25)
+    later = rep.Plan(names, tmp_path, first_run=False)  # the last measured time
+    assert later.expected["table_4_3"] == 1.25
