@@ -296,9 +296,15 @@ def _checked(
     chunks of ``batch``, the largest size measured)."""
     fns = {EAGER: build(EAGER, batch)}
     ref = _heads(fns[EAGER], crops, batch)
-    for pair in pairs:
-        if pair != EAGER and (fn := _check_one(pair, build, ref, crops, batch, choice)):
+    todo = [p for p in pairs if p != EAGER]
+    for i, pair in enumerate(todo):
+        # Each build (an AOTInductor package) can take tens of seconds: say which is running.
+        log.info("auto: building and checking %s (%d/%d)", pair.label, i + 1, len(todo))
+        t0 = time.perf_counter()
+        if fn := _check_one(pair, build, ref, crops, batch, choice):
             fns[pair] = fn
+        log.info("auto: %s %s in %.1f s", pair.label, "ready" if fn else "rejected",
+                 time.perf_counter() - t0)  # fmt: skip
     return fns
 
 
