@@ -149,7 +149,9 @@ def _read_model(
     ply_path = info_path.parent / f"obj_{obj_id:06d}.ply"
     if load_points and ply_path.is_file():
         points = read_ply(ply_path).vertices_mm
-        _check_info_against_mesh(obj_id, ply_path, points, diameter, min_mm, size_mm)
+        # A mismatch is a warning here; the dataset check (--check) fails on it.
+        for msg in info_mesh_mismatches(obj_id, ply_path, points, diameter, min_mm, size_mm):
+            log.warning("%s; check the model file and its models_info entry.", msg)
     return ObjectModel(
         obj_id,
         str(name),
@@ -213,20 +215,6 @@ def _points_diameter_mm(points: np.ndarray) -> float:
     except (QhullError, ValueError):  # flat or tiny point sets: all pairs
         pts = pts[:2000]
     return float(pdist(pts).max()) if len(pts) > 1 else 0.0
-
-
-def _check_info_against_mesh(
-    obj_id: int,
-    ply_path: Path,
-    points: np.ndarray,
-    diameter_mm: float,
-    min_mm: np.ndarray,
-    size_mm: np.ndarray,
-) -> None:
-    """Logs a warning where models_info's diameter, min or size disagree with the PLY
-    (:func:`info_mesh_mismatches`; the dataset check fails on them)."""
-    for msg in info_mesh_mismatches(obj_id, ply_path, points, diameter_mm, min_mm, size_mm):
-        log.warning("%s; check the model file and its models_info entry.", msg)
 
 
 def info_mesh_mismatches(
