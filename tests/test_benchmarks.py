@@ -257,6 +257,6 @@ def test_bench_pretrain_prints_the_generator_and_step_times(tmp_path):
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     row = next(line for line in proc.stdout.splitlines() if line.startswith("lightflow"))
-    gen_ms, step_s, share, steps, build_s = row.split()[2:]
-    assert float(gen_ms) > 0 and float(step_s) > 0 and share.endswith("%")
+    gen_ms, batch_ms, step_s, share, steps, build_s = row.split()[2:]
+    assert float(gen_ms) > 0 and float(batch_ms) > 0 and float(step_s) > 0 and share.endswith("%")
     assert int(steps) > 0 and float(build_s) > 0

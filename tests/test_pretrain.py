@@ -65,6 +65,69 @@ def test_flow_grid_and_central_motion_agree_with_the_dense_flow():
     assert seen.sum() > 16 and near[seen].float().mean() > 0.7
 
 
+def _residual(x: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
+    """(B, S, S) |frame 2 sampled at p + flow(p) - frame 1 at p|, channel mean."""
+    S = x.shape[-1]
+    ys, xs = torch.meshgrid(torch.arange(S) + 0.5, torch.arange(S) + 0.5, indexing="ij")
+    target = torch.stack([xs + flow[:, 0], ys + flow[:, 1]], -1) * 2 / S - 1
+    return (F.grid_sample(x[:, 3:], target, align_corners=False) - x[:, :3]).abs().mean(1)
+
+
+@pytest.mark.parametrize("code", range(8))
+def test_each_symmetry_of_the_square_moves_the_flow_and_the_motion_with_the_pair(code):
+    S = 64
+    batch = MotionPairs(S, seed=2, bank=16)(16, dense=True)
+    moved = motion.dihedral(batch, torch.full((16,), code))
+    # The moved frames warp onto each other by the moved flow exactly as the originals did
+    # (the symmetry permutes the pixels); a wrong sign or swap would leave a large residual.
+    torch.testing.assert_close(
+        _residual(moved["x"], moved["flow"]).mean((1, 2)),
+        _residual(batch["x"], batch["flow"]).mean((1, 2)), atol=1e-5, rtol=0,
+    )  # fmt: skip
+    # the grid flow is the moved dense flow's cell average, the translation its centre's
+    assert torch.allclose(moved["flow_grid"], F.avg_pool2d(moved["flow"], 8), atol=0.05) == (
+        torch.allclose(batch["flow_grid"], F.avg_pool2d(batch["flow"], 8), atol=0.05)
+    )
+    c = S // 2
+    at = moved["flow"][:, :, c - 1 : c + 1, c - 1 : c + 1].mean((2, 3))
+    base = batch["flow"][:, :, c - 1 : c + 1, c - 1 : c + 1].mean((2, 3))
+    torch.testing.assert_close(
+        (at - moved["central"][:, :2]).norm(dim=1), (base - batch["central"][:, :2]).norm(dim=1)
+    )
+    # a mirror or a transpose reverses the rotation's sense; the scale change stays
+    sign = -1.0 if bin(code).count("1") % 2 else 1.0
+    torch.testing.assert_close(moved["central"][:, 2], sign * batch["central"][:, 2])
+    torch.testing.assert_close(moved["central"][:, 3], batch["central"][:, 3])
+    if code == 0:
+        assert all(torch.equal(moved[k], batch[k]) for k in ("x", "flow", "flow_grid"))
+
+
+def test_the_learning_rate_warms_up_holds_and_decays_to_zero():
+    f = [pretrain.lr_factor(i, 1000) for i in range(1001)]
+    warm, start = int(pretrain.WARMUP_SHARE * 1000), int((1 - pretrain.DECAY_SHARE) * 1000)
+    assert f[0] == pytest.approx(1 / warm) and f[warm - 1] == pytest.approx(1.0)
+    assert all(v == 1.0 for v in f[warm : start + 1])
+    tail = f[start:]
+    assert all(a >= b for a, b in zip(tail, tail[1:])) and f[1000] == pytest.approx(0.0)
+
+
+def test_the_replay_pool_renews_a_share_each_batch_and_repeats_with_its_seed():
+    def draws(seed: int) -> list[dict]:
+        replay = motion.MotionReplay(MotionPairs(64, seed=seed, bank=8), pool=32, fresh=4,
+                                     grid=8)  # fmt: skip
+        first = replay.pool["x"].clone()
+        out = [replay(8) for _ in range(3)]
+        assert (replay.pool["x"] != first).flatten(1).any(1).sum() == 12  # 3 batches x 4 new
+        return out
+
+    a, b = draws(5), draws(5)
+    for ba, bb in zip(a, b):
+        assert ba["x"].shape == (8, 6, 64, 64) and ba["flow"].shape == (8, 2, 64, 64)
+        assert ba["x"].min() >= 0 and ba["x"].max() <= 1
+        assert all(torch.equal(ba[k], bb[k]) for k in ba)
+    assert not torch.equal(a[0]["x"], draws(6)[0]["x"])
+
+
 def test_same_seed_same_batches():
     a, b = MotionPairs(64, seed=3, bank=8), MotionPairs(64, seed=3, bank=8)
     for _ in range(2):
@@ -95,6 +158,58 @@ def test_cache_key_changes_with_every_setting(monkeypatch):
 
     monkeypatch.setattr(BACKBONES["flownets"], "init_version", 7, raising=False)
     assert base.file_name() not in names
+
+
+@pytest.mark.parametrize("name", list_backbones())
+def test_the_shipped_trunk_matches_the_config(name):
+    # A change to the pretraining settings, the generator, the objective or a backbone's
+    # init changes the key: the shipped trunk is then stale and would be rebuilt by every
+    # user's first run. Rebuild it with `python -m swifttrack.training.pretrain --ship`.
+    s = pretrain.settings_from_config(compose_train(f"backbone={name}"))
+    assert pretrain.shipped_trunk(s) is not None, (
+        f"no shipped trunk {pretrain.SHIPPED_DIR / s.file_name()} with the config's settings; "
+        "rebuild: python -m swifttrack.training.pretrain --ship"
+    )
+    payload = torch.load(pretrain.SHIPPED_DIR / s.file_name(), weights_only=True)
+    assert payload["loss"] < 0.8 * payload["zero_loss"]  # it learned motion
+    assert {v.dtype for v in payload["backbone"].values() if v.is_floating_point()} == {
+        torch.float16
+    }
+
+
+def test_the_shipped_trunks_stay_small():
+    files = list(pretrain.SHIPPED_DIR.glob("*.pt"))
+    assert len(files) == len(list_backbones())  # one each: no superseded file left
+    assert sum(f.stat().st_size for f in files) < 10.5e6
+
+
+def test_a_shipped_trunk_is_used_without_a_build_and_a_stale_one_never(tmp_path, monkeypatch):
+    built = _count_builds(monkeypatch)
+    shipped = tmp_path / "shipped"
+    monkeypatch.setattr(pretrain, "SHIPPED_DIR", shipped)
+    overrides = ("model.width=0.125", "model.fc_dim=32", "pretrain.steps=2",
+                 "pretrain.batch_size=4")  # fmt: skip
+    (path,) = pretrain.ship(tmp_path / "data", ["flownets"], overrides)
+    assert path.parent == shipped and len(built) == 1
+    s = pretrain.settings_from_config(compose_train("backbone=flownets", *overrides))
+    assert ensure_pretrained(tmp_path / "cache", s, progress=False) == path and len(built) == 1
+    model = SwiftTrack("flownets", 64, width=0.125, fc_dim=32)
+    load_trunk(model, path)  # fp16 weights into the fp32 network
+    built_file = tmp_path / "data" / "pretrain" / s.file_name()
+    full = torch.load(built_file, weights_only=True)["backbone"]
+    for k, v in model.backbone.state_dict().items():
+        assert v.dtype == torch.float32 and torch.equal(v, full[k].half().float()), k
+    # A shipped file whose stored settings are not the config's is never used.
+    payload = torch.load(path, weights_only=True)
+    torch.save({**payload, "settings": {**payload["settings"], "steps": 999}}, path)
+    assert pretrain.shipped_trunk(s) is None
+    assert ensure_pretrained(tmp_path / "cache", s, progress=False).parent == tmp_path / "cache"
+    assert len(built) == 2
+    # --ship again replaces it and removes a superseded file of the same backbone and size.
+    old = shipped / "flownets_w0.125_s64_000000000000.pt"
+    old.write_bytes(b"old")
+    pretrain.ship(tmp_path / "data", ["flownets"], overrides)
+    assert not old.exists() and pretrain.shipped_trunk(s) == path
 
 
 @pytest.mark.slow

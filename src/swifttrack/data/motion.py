@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 
 #: Bumped whenever what :func:`motion_pairs` draws changes (part of the pretrain cache key).
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2  # 2: the grids by multiply-adds (rounding differs from affine_grid)
 
 #: Layers drawn back to front: background, central shape, distractor.
 _N_LAYERS = 3
@@ -99,8 +99,15 @@ def _compose(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
 
 
 def _grid(A: torch.Tensor, S: int) -> torch.Tensor:
-    """(n, S, S, 2) points ``A p`` of every pixel centre p of an S x S crop, (n, 2, 3) maps."""
-    return F.affine_grid(A, [A.shape[0], 1, S, S], align_corners=False)
+    """(n, S, S, 2) points ``A p`` of every pixel centre p of an S x S crop, (n, 2, 3) maps.
+
+    ``F.affine_grid``'s points (``align_corners=False``), as three broadcast multiply-adds:
+    its batched (S S, 3) x (3, 2) matmul was a third of the generator's time.
+    """
+    c = torch.linspace(-1, 1, S, dtype=A.dtype) * ((S - 1) / S)  # pixel centres, normalised
+    x, y = c.view(1, 1, S), c.view(1, S, 1)
+    a = A[:, :, :, None, None]  # (n, 2, 3, 1, 1)
+    return (a[:, :, 0] * x + a[:, :, 1] * y + a[:, :, 2]).permute(0, 2, 3, 1)
 
 
 def _alpha(q: torch.Tensor, shape: torch.Tensor, sharp: float) -> torch.Tensor:
@@ -167,13 +174,17 @@ class MotionPairs:
         self.g = torch.Generator().manual_seed(seed)
         self.bank = texture_bank(bank, S, self.g)  # (bank, 3, S, S)
 
-    def __call__(self, B: int, grid: int = 8, dense: bool = False) -> dict[str, torch.Tensor]:
+    def __call__(
+        self, B: int, grid: int = 8, dense: bool = False, flow: bool = False
+    ) -> dict[str, torch.Tensor]:
         """A batch of B pairs.
 
         Args:
             B: pairs.
             grid: side G of the coarse flow grid (cell centres of a G x G grid).
             dense: also return the per-pixel ``flow`` and ``visible`` (tests, figures).
+            flow: also return the per-pixel ``flow`` (pretraining's dense targets); the
+                same numbers as ``dense``'s, without the cost of ``visible``.
 
         Returns:
             dict with
@@ -202,7 +213,8 @@ class MotionPairs:
         shape = (torch.rand(B * L, 4, generator=g) * 2 - 1) * torch.tensor([0.3, 0.3, 0.15, 0.15])
         layers = _Layers(S, present, shape)
         A2 = _compose(D, A1)
-        frames = [layers.render(tex, A, S) for A in (A1, A2)]  # (B, 3, S, S), (B, L, S, S)
+        # (B, 3, S, S) frames, their (B, L, S, S) alphas
+        frames = [layers.render(tex, A, S) for A in (A1, A2)]
         central = torch.cat(
             [
                 shift.reshape(B, L, 2)[:, _CENTRAL] * (S / 2),
@@ -216,11 +228,12 @@ class MotionPairs:
             "flow_grid": layers.flow(A1, D, grid) * (S / 2),
             "central": central,
         }
+        if dense or flow:
+            # Frame 1's alphas at the pixel centres are the render's: not computed again.
+            out["flow"] = layers.flow(A1, D, S, alpha=frames[0][1]) * (S / 2)  # (B, 2, S, S) px
         if dense:
             eye = torch.eye(2, 3).expand(B, 2, 3)
-            flow = layers.flow(A1, D, S) * (S / 2)  # (B, 2, S, S) px
-            target = _grid(eye, S) + flow.permute(0, 2, 3, 1) * (2 / S)  # (B, S, S, 2)
-            out["flow"] = flow
+            target = _grid(eye, S) + out["flow"].permute(0, 2, 3, 1) * (2 / S)  # (B, S, S, 2)
             out["visible"] = _visible([frames[0][1], frames[1][1]], target, S)
         return out
 
@@ -250,10 +263,13 @@ class _Layers:
         img = F.grid_sample(tex, q, padding_mode="reflection", align_corners=False)
         return _over(img.reshape(self.B, self.L, 3, S, S), a), a
 
-    def flow(self, A1: torch.Tensor, D: torch.Tensor, side: int) -> torch.Tensor:
+    def flow(
+        self, A1: torch.Tensor, D: torch.Tensor, side: int, alpha: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """(B, 2, side, side) frame-1 displacement at the cell centres, normalised units:
-        each layer's ``D p - p`` blended by frame 1's alphas."""
-        a, _ = self.alpha(A1, side)
+        each layer's ``D p - p`` blended by frame 1's alphas (``alpha``, (B, L, side, side),
+        when the caller has them already)."""
+        a = self.alpha(A1, side)[0] if alpha is None else alpha
         disp = _grid(D - torch.eye(2, 3), side)  # (B L, side, side, 2)
         disp = disp.reshape(self.B, self.L, side, side, 2).permute(0, 1, 4, 2, 3)
         return _over(disp, a)
@@ -294,3 +310,98 @@ def _above(alpha: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     L = alpha.shape[1]
     order = torch.arange(L).reshape(1, L, 1, 1)
     return torch.where(order > idx[:, None], alpha, torch.zeros_like(alpha)).amax(1)
+
+
+def dihedral(batch: dict[str, torch.Tensor], code: torch.Tensor | int) -> dict[str, torch.Tensor]:
+    """Each pair moved by one of the 8 symmetries of the square, flow and motion with it.
+
+    ``code`` (B,) int in 0..7 (or one int for the whole batch: no per-pair selection, the
+    cheap path), bit 4: transpose (x <-> y) first, then bit 1: mirror x, bit 2: mirror y.
+    A pixel-grid symmetry maps pixel centres onto pixel centres, so the moved pair's flow
+    is the moved flow exactly: a mirror negates the flow's component across it and the
+    rotation; a transpose swaps the flow's components and the translation's, and negates
+    the rotation. The log-scale change is kept.
+
+    Args:
+        batch: ``x`` (B, 6, S, S), ``flow_grid`` (B, 2, G, G), ``central`` (B, 4) and, if
+            present, ``flow`` (B, 2, S, S), as :class:`MotionPairs` draws them.
+        code: (B,) the symmetry of each pair.
+    """
+    out = dict(batch)
+    spatial = [k for k in ("x", "flow_grid", "flow") if k in out]
+    flows = [k for k in ("flow_grid", "flow") if k in out]
+    c = out["central"].clone()
+
+    def where(bit: int, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        if isinstance(code, int):
+            return a if code & bit else b
+        m = (code & bit).bool().view(-1, *([1] * (a.dim() - 1)))
+        return torch.where(m, a, b)
+
+    for k in spatial:
+        out[k] = where(4, out[k].transpose(-1, -2), out[k])
+    for k in flows:
+        out[k] = where(4, out[k].flip(1), out[k])  # (u, v) -> (v, u)
+    c = where(4, torch.stack([c[:, 1], c[:, 0], -c[:, 2], c[:, 3]], 1), c)
+    for bit, axis, comp in ((1, -1, 0), (2, -2, 1)):
+        for k in spatial:
+            out[k] = where(bit, out[k].flip(axis), out[k])
+        sign = torch.ones(2, 1, 1)
+        sign[comp] = -1
+        for k in flows:
+            out[k] = where(bit, out[k] * sign, out[k])
+        flip = torch.ones(4)
+        flip[comp], flip[2] = -1, -1
+        c = where(bit, c * flip, c)
+    out["central"] = c
+    return out
+
+
+class MotionReplay:
+    """Batches drawn from a replay pool of :class:`MotionPairs` pairs, each batch moved by a
+    random symmetry of the square (:func:`dihedral`); ``fresh`` new pairs replace the oldest ones
+    before every batch. Drawing a pair costs about as much as a compact trunk's step on it,
+    so a batch of B pairs with ``fresh`` = B / 4 costs a quarter of the generator's time,
+    and the symmetries keep the pairs seen distinct.
+
+    The frames are kept as uint8 (what a camera gives), the flows as fp16 (0.01 px).
+
+    Args:
+        gen: the generator (its seed seeds the pool's draws).
+        pool: pairs kept.
+        fresh: new pairs a batch.
+        grid: side G of the flow grid.
+    """
+
+    def __init__(self, gen: MotionPairs, pool: int, fresh: int, grid: int) -> None:
+        self.gen, self.fresh, self.grid, self.g = gen, fresh, grid, gen.g
+        parts = [self._draw(min(64, pool - i)) for i in range(0, pool, 64)]
+        self.pool = {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
+        self.size, self._next = pool, 0
+
+    def _draw(self, n: int) -> dict[str, torch.Tensor]:
+        b = self.gen(n, grid=self.grid, flow=True)
+        return {
+            "x": (b["x"] * 255).round().to(torch.uint8),
+            "flow_grid": b["flow_grid"].half(),
+            "flow": b["flow"].half(),
+            "central": b["central"],
+        }
+
+    def __call__(self, B: int) -> dict[str, torch.Tensor]:
+        """A batch of B pairs, as :class:`MotionPairs` with ``flow=True`` returns it."""
+        new = self._draw(self.fresh)
+        slots = (self._next + torch.arange(self.fresh)) % self.size
+        self._next = int(slots[-1] + 1) % self.size
+        for k, v in new.items():
+            self.pool[k][slots] = v
+        idx = torch.randint(self.size, (B,), generator=self.g)
+        batch = {
+            "x": self.pool["x"][idx].float() / 255,
+            "flow_grid": self.pool["flow_grid"][idx].float(),
+            "flow": self.pool["flow"][idx].float(),
+            "central": self.pool["central"][idx],
+        }
+        # One symmetry a batch (per pair, the selection cost more than a compact step's
+        # share of the generator); over the steps every pair meets all eight.
+        return dihedral(batch, int(torch.randint(8, (1,), generator=self.g)))

@@ -8,11 +8,14 @@ rotation, scale change); 1x1-conv heads on the backbone's stride-8 and stride-16
 predict the cell-averaged flow (deep supervision, as FlowNetS's multi-scale loss). All L1;
 the heads are dropped afterwards. The taps are found by shape, so every backbone fits.
 
-``backbone.init=motion`` (see :func:`swifttrack.training.run.init_trunk`) loads the trunk from
-``<data_dir>/pretrain/<backbone>_w<width>_s<input_size>_<hash>.pt``, the hash over every
-setting (:class:`PretrainSettings`), built on first use under a file lock (a temporary
-file renamed at the end: a killed build leaves no partial file) and shared by every run
-and trial. ``python -m swifttrack.training.pretrain --backbone flownets --width 0.25
+``backbone.init=motion`` (see :func:`swifttrack.training.run.init_trunk`) loads the trunk
+named ``<backbone>_w<width>_s<input_size>_<hash>.pt``, the hash over every setting
+(:class:`PretrainSettings`). The trunks of the default width and input size ship with the
+project (:data:`SHIPPED_DIR`, fp16 weights, built by ``python -m swifttrack.training.pretrain
+--ship``); any other is built on first use into ``<data_dir>/pretrain`` under a file lock
+(a temporary file renamed at the end: a killed build leaves no partial file) and shared
+by every run and trial. Either is used only when the settings stored inside equal the
+config's. ``python -m swifttrack.training.pretrain --backbone flownets --width 0.25
 --input-size 64`` builds one explicitly.
 """
 
@@ -23,6 +26,7 @@ import fcntl
 import hashlib
 import json
 import logging
+import math
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -34,15 +38,26 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
-from swifttrack.data.motion import MotionConfig, MotionPairs
+from swifttrack.data.motion import MotionConfig, MotionPairs, MotionReplay
 from swifttrack.data.synthetic import _lock, _pid_alive
 
 log = logging.getLogger(__name__)
 
 #: Bumped whenever the objective or the training loop changes (part of the cache key).
-OBJECTIVE_VERSION = 2
+#: 3: the learning rate warms up and decays at the end (:func:`lr_factor`; was constant).
+#: 4: batches from a replay pool with the square's symmetries (:data:`REPLAY_POOL`).
+OBJECTIVE_VERSION = 4
+#: Pairs of the replay pool (:class:`~swifttrack.data.motion.MotionReplay`) and the share of
+#: a batch drawn fresh each step: the generator's time a step falls by that share.
+REPLAY_POOL = 2048
+REPLAY_FRESH = 0.25
 #: What a cached file says it is.
 FORMAT = "swifttrack-motion-pretrain"
+#: The trunks that ship with the project: each backbone at the default width and input size
+#: (``python -m swifttrack.training.pretrain --ship`` rebuilds them; the weights in fp16).
+SHIPPED_DIR = Path(__file__).resolve().parent / "trunks"
+#: Seconds between progress lines of a build (besides one every tenth of the steps).
+LOG_EVERY_S = 30.0
 #: Target scales: flow and central translation in units of 4 px of a 64-px crop,
 #: rotation and log-scale x 10, so every target is of order 1.
 _PX_UNIT_AT_64 = 4.0
@@ -102,16 +117,17 @@ class PretrainSettings:
 
 def settings_from_config(cfg: Any) -> PretrainSettings:
     """The pretraining settings of a composed training config (``backbone``, ``model``,
-    ``input_size`` and the ``pretrain`` group)."""
+    ``input_size`` and the ``pretrain`` group; a backbone's ``pretrain_lr`` and
+    ``pretrain_steps`` replace ``pretrain.lr`` and ``pretrain.steps``)."""
     p = cfg.pretrain
     return PretrainSettings(
         backbone=str(cfg.backbone.name),
         width=float(cfg.model.width),
         fc_dim=int(cfg.model.fc_dim),
         input_size=int(cfg.input_size),
-        steps=int(p.steps),
+        steps=int(cfg.backbone.get("pretrain_steps") or p.steps),
         batch_size=int(p.batch_size),
-        lr=float(p.lr),
+        lr=float(cfg.backbone.get("pretrain_lr") or p.lr),
         seed=int(p.seed),
         grid=int(p.grid),
     )
@@ -213,6 +229,25 @@ def aux_targets(flow: torch.Tensor, S: int, strides: Any) -> dict[int, torch.Ten
     return {r: F.avg_pool2d(flow, r) / unit for r in strides}
 
 
+#: The shares of the budget over which the learning rate warms up from 0 and, at the end,
+#: decays to 0 (constant in between).
+WARMUP_SHARE, DECAY_SHARE = 0.05, 0.3
+
+
+def lr_factor(step: int, steps: int) -> float:
+    """The learning rate's factor at ``step`` of ``steps``: a linear warm-up over the first
+    :data:`WARMUP_SHARE`, constant, then a half cosine to 0 over the last
+    :data:`DECAY_SHARE`. The compact trunks leave the zero prediction only after several
+    hundred steps at the full rate (a cosine from the start kept lightflow there); the
+    decay at the end lowers the final motion L1."""
+    warm, start = WARMUP_SHARE * steps, (1 - DECAY_SHARE) * steps
+    if step < warm:
+        return (step + 1) / warm
+    if step <= start:
+        return 1.0
+    return 0.5 * (1 + math.cos(math.pi * min(1.0, (step - start) / (steps - start))))
+
+
 def _bf16(s: PretrainSettings) -> bool:
     """bf16 where training's ``precision: auto`` takes it for this backbone and size (native
     bf16 and measured faster: the compact lightflow at 64 px is 2x slower in bf16)."""
@@ -247,12 +282,16 @@ def _pretrain_trunk(s: PretrainSettings, progress: bool) -> dict[str, Any]:
     if bf16:
         net = net.to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(net.parameters(), lr=s.lr)
-    gen = MotionPairs(s.input_size, seed=s.seed)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: lr_factor(i, s.steps))
+    gen = MotionReplay(
+        MotionPairs(s.input_size, seed=s.seed), REPLAY_POOL,
+        max(1, round(REPLAY_FRESH * s.batch_size)), s.grid,
+    )  # fmt: skip
     tail = max(1, s.steps // 10)
     losses, zeros = [], []
-    t0 = time.perf_counter()
+    t0 = last_log = time.perf_counter()
     for step in tqdm(range(s.steps), desc=f"pretrain {s.backbone}", disable=not progress):
-        batch = gen(s.batch_size, grid=s.grid, dense=True)
+        batch = gen(s.batch_size)
         x, target = batch["x"], motion_targets(batch, s.input_size)
         if bf16:
             x = x.contiguous(memory_format=torch.channels_last)
@@ -266,14 +305,17 @@ def _pretrain_trunk(s: PretrainSettings, progress: bool) -> dict[str, Any]:
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        sched.step()
         if step >= s.steps - tail:
             losses.append(fc_loss.item())
             zeros.append(target.abs().mean().item())
-        if (step + 1) % tail == 0:  # a log line every tenth: the bar is off in sweeps
+        now = time.perf_counter()
+        if (step + 1) % tail == 0 or now - last_log > LOG_EVERY_S:  # the bar is off in sweeps
+            last_log, done = now, step + 1
             log.info(
-                "pretrain %s: step %d/%d in %.0f s, motion L1 %.3f (a zero prediction's %.3f)",
-                s.backbone, step + 1, s.steps, time.perf_counter() - t0, fc_loss.item(),
-                target.abs().mean().item(),
+                "pretrain %s: step %d/%d in %.0f s, ETA %.0f s; motion L1 %.3f (a zero "
+                "prediction's %.3f)", s.backbone, done, s.steps, now - t0,
+                (now - t0) / done * (s.steps - done), fc_loss.item(), target.abs().mean().item(),
             )  # fmt: skip
     return {
         "format": FORMAT,
@@ -297,8 +339,16 @@ def _cached_settings(path: Path) -> dict | None:
     return payload.get("settings") if isinstance(payload, dict) else None
 
 
+def shipped_trunk(s: PretrainSettings) -> Path | None:
+    """The trunk for ``s`` that ships with the project (:data:`SHIPPED_DIR`), or None where
+    none does or its stored settings differ from ``s``."""
+    path = SHIPPED_DIR / s.file_name()
+    return path if path.is_file() and _cached_settings(path) == s.key() else None
+
+
 def ensure_pretrained(cache_root: Path, s: PretrainSettings, progress: bool = True) -> Path:
-    """The cached pretrained trunk for ``s``, built on first use.
+    """The pretrained trunk for ``s``: the shipped one (:func:`shipped_trunk`), else the
+    cached one, built on first use.
 
     A file whose stored settings differ from ``s`` (the name alone does not vouch for
     it) is rebuilt. Concurrent callers serialise on an ``fcntl`` lock; the loser waits and
@@ -314,6 +364,9 @@ def ensure_pretrained(cache_root: Path, s: PretrainSettings, progress: bool = Tr
     Returns:
         The file's path.
     """
+    if (shipped := shipped_trunk(s)) is not None:
+        log.info("Pretrained trunk: %s (shipped with the project).", shipped)
+        return shipped
     cache_root = Path(cache_root)
     cache_root.mkdir(parents=True, exist_ok=True)
     path = cache_root / s.file_name()
@@ -397,8 +450,56 @@ def load_trunk(model: nn.Module, path: str | Path) -> dict[str, Any]:
     return got
 
 
+def _half(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A state dict with its floating tensors in fp16 (others, e.g. counters, as they are)."""
+    return {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
+
+
+def ship(data_dir: Path, backbones: list[str], overrides: tuple[str, ...] = ()) -> list[Path]:
+    """Rebuild the shipped trunks: for each of ``backbones`` at the training config's
+    defaults (with ``overrides``: tests), the trunk of ``data_dir/pretrain`` (built there
+    when missing) copied into :data:`SHIPPED_DIR` with fp16 weights; the backbone's
+    superseded shipped files of the same width and input size are removed. A shipped trunk
+    that is current is kept.
+
+    Returns:
+        The shipped files, one per backbone.
+    """
+    from swifttrack.inference.cpu import cpu_info
+
+    SHIPPED_DIR.mkdir(parents=True, exist_ok=True)
+    out = []
+    for backbone in backbones:
+        s = settings_from_config(_compose([f"backbone={backbone}", *overrides]))
+        dest = SHIPPED_DIR / s.file_name()
+        if shipped_trunk(s) is None:
+            built = _cached_or_built(data_dir / "pretrain", s)
+            payload = torch.load(built, map_location="cpu", weights_only=True)
+            payload.update(backbone=_half(payload["backbone"]), fc=_half(payload["fc"]))
+            payload["built_on"] = cpu_info().model or "unknown CPU"
+            tmp = dest.with_name(f".{dest.name}.tmp-{os.getpid()}")
+            torch.save(payload, tmp)
+            os.replace(tmp, dest)
+        for old in SHIPPED_DIR.glob(f"{s.backbone}_w{s.width:g}_s{s.input_size}_*.pt"):
+            if old != dest:
+                log.info("Removing the superseded shipped trunk %s.", old)
+                old.unlink()
+        out.append(dest)
+    return out
+
+
+def _cached_or_built(cache_root: Path, s: PretrainSettings) -> Path:
+    """The trunk for ``s`` in ``cache_root`` (never the shipped one), built when missing."""
+    path = Path(cache_root) / s.file_name()
+    if not (path.is_file() and _cached_settings(path) == s.key()):
+        Path(cache_root).mkdir(parents=True, exist_ok=True)
+        _build(path, s, progress=True)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Command-line entry: build (or find) one pretrained trunk and print its path."""
+    """Command-line entry: build (or find) one pretrained trunk and print its path; with
+    ``--ship``, rebuild the shipped trunks of every backbone."""
     ap = argparse.ArgumentParser(
         prog="python -m swifttrack.training.pretrain", description=__doc__.split("\n")[0]
     )
@@ -407,8 +508,25 @@ def main(argv: list[str] | None = None) -> int:
     for flag, key in given.items():
         ap.add_argument(flag, default=None, help=f"default: the training config's {key}")
     ap.add_argument("--data-dir", type=Path, default=None, help="default: paths.data_dir")
+    ap.add_argument(
+        "--ship", action="store_true",
+        help=f"rebuild the shipped trunks ({SHIPPED_DIR}) of every backbone at the config's "
+        "defaults (or of --backbone), fp16 weights; --width etc. are not taken",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if args.ship:
+        from swifttrack.models import list_backbones
+
+        data_dir = args.data_dir or Path(_compose([]).paths.data_dir)
+        for path in ship(data_dir, [args.backbone] if args.backbone else list_backbones()):
+            p = torch.load(path, map_location="cpu", weights_only=True)
+            print(
+                f"{path.name}: {p['settings']['steps']} steps, motion L1 {p['loss']:.3f} "
+                f"(zero prediction {p['zero_loss']:.3f}), built in {p['seconds']:.0f} s "
+                f"({p['precision']}) on {p['built_on']}, {path.stat().st_size / 1e6:.1f} MB"
+            )
+        return 0
     values = {key: getattr(args, flag[2:].replace("-", "_")) for flag, key in given.items()}
     cfg = _compose([f"{key}={v}" for key, v in values.items() if v is not None])
     s = settings_from_config(cfg)
