@@ -120,6 +120,12 @@ def settings_from_config(cfg: Any) -> PretrainSettings:
     ``input_size`` and the ``pretrain`` group; a backbone's ``pretrain_lr`` and
     ``pretrain_steps`` replace ``pretrain.lr`` and ``pretrain.steps``)."""
     p = cfg.pretrain
+    for key, kind in (("pretrain_lr", float), ("pretrain_steps", int)):
+        v = cfg.backbone.get(key)
+        if v is not None and not (isinstance(v, kind | int) and not isinstance(v, bool) and v > 0):
+            raise ValueError(
+                f"config key 'backbone.{key}' must be a positive number or null, got {v!r}"
+            )
     return PretrainSettings(
         backbone=str(cfg.backbone.name),
         width=float(cfg.model.width),
