@@ -388,3 +388,10 @@ def test_pretraining_logs_its_progress(caplog):
         pretrain.pretrain_trunk(s, progress=False)
     lines = [r.getMessage() for r in caplog.records if "step" in r.getMessage()]
     assert len(lines) == 2 and "step 2/2" in lines[-1] and "motion L1" in lines[-1]
+
+
+@pytest.mark.parametrize("key, value", [("pretrain_lr", "-1e-3"), ("pretrain_steps", "0")])
+def test_a_backbones_own_pretraining_value_must_be_positive(key, value):
+    cfg = compose_train("backbone=vgg16", f"backbone.{key}={value}")
+    with pytest.raises(ValueError, match=f"'backbone.{key}' must be a positive number"):
+        pretrain.settings_from_config(cfg)
