@@ -28,7 +28,8 @@ The CPU's model and the flags ``auto`` prunes by are printed first.
     python benchmarks/bench_inference.py --quick
     python benchmarks/bench_inference.py --modes eager_fp32,aoti_bf16,aoti_w8a8,auto --csv out.csv
 
-``aoti`` packages are cached under outputs/cache/aoti (a rerun loads them: build_s small).
+``aoti`` packages are cached under data/cache/aoti (``$SWIFTTRACK_DATA``, like the project's
+``paths.aoti_dir``; a rerun loads them: build_s small).
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BACKBONES = ("flownets", "lightflow", "vgg16")
 SIZES = (64, 128)
 PRESETS = ("compact", "full")
-AOTI_CACHE = ROOT / "outputs" / "cache" / "aoti"
+AOTI_CACHE = Path(os.environ.get("SWIFTTRACK_DATA", ROOT / "data")) / "cache" / "aoti"
 CALIBRATION_PAIRS = 64
 MAX_OBJECTS = 36  # end-to-end boxes of 60 x 80 px: 4 rows of 9 fit a 640 x 480 frame
 # Besides the pairs (by label or old mode name): auto, the no-network framework, CUDA graphs.

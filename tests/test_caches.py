@@ -183,3 +183,34 @@ def test_superseded_caches_are_listed_with_their_sizes_and_removed(tiny_dataset,
     assert caches.main([*args, "--remove"]) == 0
     assert not old[0].exists() and new[0].is_dir() and not (trunks / "old.pt").exists()
     assert pretrain.OBJECTIVE_VERSION != 1
+
+
+def test_parsed_splits_and_pair_sets_are_reused_and_a_damaged_one_is_parsed_again(
+    tiny_dataset, tmp_path, monkeypatch, caplog
+):
+    from _helpers import smoke_cfg
+    from swifttrack.training import data as training_data
+    from swifttrack.training.run import build_data
+
+    cfg = smoke_cfg(tiny_dataset, f"paths.cache_dir={tmp_path / 'cache'}")
+    first = build_data(cfg, progress=False)
+    parsed = sorted((tmp_path / "cache").glob("*/parsed/*.pkl"))
+    assert {p.name.split("_")[0] for p in parsed} == {"train", "val"}
+    assert any("_gap" in p.name for p in parsed) and any("_gap" not in p.name for p in parsed)
+
+    opened: list[str] = []
+    real_open = BopDataset.open
+    monkeypatch.setattr(
+        training_data.BopDataset, "open", lambda root, split, **kw: opened.append(split)
+        or real_open(root, split, **kw)
+    )
+    again = build_data(cfg, progress=False)
+    assert opened == []  # every split came from its pickle
+    assert again.train.pairs.keys == first.train.pairs.keys
+    np.testing.assert_array_equal(again.val["s10f"].pairs.t_cur, first.val["s10f"].pairs.t_cur)
+
+    split = next(p for p in parsed if p.name.startswith("train_") and "_gap" not in p.name)
+    split.write_bytes(b"not a pickle")
+    with caplog.at_level("WARNING"):
+        build_data(cfg, progress=False)
+    assert opened == [cfg.data.train_split] and "unreadable" in caplog.text

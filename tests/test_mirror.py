@@ -125,3 +125,21 @@ def test_model_mirror_is_how_the_checkpoint_predicts_everywhere(tmp_path):
         torch.testing.assert_close(fn(x)["trans"], expected["trans"])
     model.mirror = False
     torch.testing.assert_close(make_predict(model, "eager", "fp32")(x)["trans"], single["trans"])
+
+
+def test_stacked_mirror_runs_both_passes_in_one_call_with_the_same_outputs():
+    """stacked=True: one call of batch 2B (eager), the outputs of the two calls of batch B."""
+    calls: list[int] = []
+
+    def counted(x):
+        calls.append(x.shape[0])
+        return _centroid_tracker(x)
+
+    image = _pairs()
+    two = mirror_averaged(counted)(image)
+    assert calls == [image.shape[0]] * 2
+    calls.clear()
+    one = mirror_averaged(counted, stacked=True)(image)
+    assert calls == [2 * image.shape[0]]
+    for k in ("centre", "size", "trans", "rot_raw", "R_delta"):
+        torch.testing.assert_close(one[k], two[k], atol=1e-6, rtol=0)

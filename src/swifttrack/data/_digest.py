@@ -7,7 +7,9 @@ on a real one, so each file's digest is memoised by its full ``stat`` identity (
 mtime, ctime and inode, all in ns): ``ctime`` moves on every write, rename or ``utime``
 and cannot be set back by a user, so a file whose identity is unchanged has the digest it
 had. The memo is a JSON file beside the caches (written atomically; any process may
-rewrite it, and a lost or damaged memo only costs a re-read).
+rewrite it, and a lost or damaged memo only costs a re-read). A process keeps the memo it
+last read or wrote, reread only when the file's own ``stat`` identity changed, so the many
+calls of one run start (the fingerprint, then each context cache's sources) parse it once.
 """
 
 from __future__ import annotations
@@ -26,6 +28,28 @@ def _identity(st: os.stat_result) -> list[int]:
     return [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino]
 
 
+#: memo path -> (the memo file's identity when read or written, its entries).
+_LOADED: dict[str, tuple[list[int], dict[str, list]]] = {}
+
+
+def _load_memo(memo: Path) -> dict[str, list]:
+    """The memo's entries (empty when it is missing or damaged), parsed once per version."""
+    try:
+        ident = _identity(os.stat(memo))
+    except OSError:
+        return {}
+    held = _LOADED.get(str(memo))
+    if held is not None and held[0] == ident:
+        return held[1]
+    try:
+        known = json.loads(memo.read_text())
+    except (OSError, ValueError):  # damaged: rebuilt
+        return {}
+    known = known if isinstance(known, dict) else {}
+    _LOADED[str(memo)] = (ident, known)
+    return known
+
+
 def _hash_file(path: Path) -> str:
     h = hashlib.blake2b(digest_size=16)
     with open(path, "rb") as f:
@@ -42,15 +66,10 @@ def file_digests(paths: Iterable[Path], memo: Path | None = None) -> list[str]:
         memo: JSON memo of earlier digests by path and ``stat`` identity (created or
             updated; None: every file is read).
     """
-    known: dict[str, list] = {}
-    if memo is not None and memo.is_file():
-        try:
-            known = json.loads(memo.read_text())
-        except (OSError, ValueError):  # damaged: rebuilt
-            known = {}
+    known = dict(_load_memo(memo)) if memo is not None else {}
     out, changed = [], False
     for p in paths:
-        key = str(Path(p).resolve())
+        key = os.path.abspath(p)  # no symlink resolution: a stat per file is the cost
         ident = _identity(os.stat(p))
         entry = known.get(key)
         if entry is not None and entry[:-1] == ident:
@@ -65,4 +84,5 @@ def file_digests(paths: Iterable[Path], memo: Path | None = None) -> list[str]:
         tmp = memo.with_name(f".{memo.name}.tmp-{os.getpid()}")
         tmp.write_text(json.dumps(known))
         os.replace(tmp, memo)
+        _LOADED[str(memo)] = (_identity(os.stat(memo)), known)
     return out

@@ -116,7 +116,8 @@ def make_predict(
     if getattr(model, "mirror", False):  # model.mirror: two passes of the chosen path
         from swifttrack.models.mirror import mirror_averaged
 
-        fn = mirror_averaged(fn)
+        # eager takes any batch: both passes in one call; a compiled path keeps its batch
+        fn = mirror_averaged(fn, stacked=backend == "eager")
     return fn if device == "cpu" else _on_device(fn, device)
 
 

@@ -76,24 +76,32 @@ def unflip_outputs(out: dict[str, torch.Tensor], signs: torch.Tensor) -> dict[st
     return res
 
 
-def mirror_averaged(predict: PredictFn) -> PredictFn:
+def mirror_averaged(predict: PredictFn, stacked: bool = False) -> PredictFn:
     """``predict`` averaged over each pair and its left-right mirror image.
 
     Args:
         predict: ``image (B, 6, S, S) -> outputs`` (``centre``, ``size``, ``trans``,
             ``rot_raw``, ``R_delta``), any backend.
+        stacked: run both passes as one call of batch 2B (for a network that takes any
+            batch, eager: a batch-1 pair costs about 0.7 of two calls); False: two calls at
+            the caller's batch, so that a compiled backend sees the batch it was built for.
 
     Returns:
         a predict function of the same contract: ``centre``, ``size``, ``trans`` and
         ``rot_raw`` are the means of the two passes (the mirrored one mirrored back) and
-        ``R_delta`` the rotation of the mean ``rot_raw``. Two calls of ``predict`` at the
-        caller's batch, so a compiled backend sees the batch it was built for.
+        ``R_delta`` the rotation of the mean ``rot_raw``.
     """
 
     def averaged(image: torch.Tensor) -> dict[str, torch.Tensor]:
-        out = predict(image)
-        signs = torch.tensor([[-1.0, 1.0]], device=image.device).expand(image.shape[0], 2)
-        back = unflip_outputs(predict(image.flip(-1)), signs)
+        B = image.shape[0]
+        if stacked:
+            both = predict(torch.cat([image, image.flip(-1)]))
+            out = {k: v[:B] for k, v in both.items()}
+            mirrored = {k: v[B:] for k, v in both.items()}
+        else:
+            out, mirrored = predict(image), predict(image.flip(-1))
+        signs = torch.tensor([[-1.0, 1.0]], device=image.device).expand(B, 2)
+        back = unflip_outputs(mirrored, signs)
         res = {k: 0.5 * (out[k] + back[k]) for k in ("centre", "size", "trans", "rot_raw")}
         res["R_delta"] = rotation_from_raw(res["rot_raw"].float()).to(out["R_delta"].dtype)
         return res
@@ -102,6 +110,6 @@ def mirror_averaged(predict: PredictFn) -> PredictFn:
 
 
 def predictor(model: torch.nn.Module) -> PredictFn:
-    """How ``model`` predicts: :func:`mirror_averaged` where its ``mirror`` is set
-    (``model.mirror``), else the network itself."""
-    return mirror_averaged(model) if getattr(model, "mirror", False) else model
+    """How ``model`` predicts: :func:`mirror_averaged` (both passes in one call) where its
+    ``mirror`` is set (``model.mirror``), else the network itself."""
+    return mirror_averaged(model, stacked=True) if getattr(model, "mirror", False) else model

@@ -2,14 +2,21 @@
 
 :func:`build_data` opens the dataset, selects the pairs of each split and gap (cached
 manifests) and builds or reuses the context caches, keyed by the dataset's fingerprint
-(:func:`dataset_fingerprint`), so a regenerated or edited dataset never reuses them.
+(:func:`dataset_fingerprint`), so a regenerated or edited dataset never reuses them. The
+parsed splits and the selected pair sets are cached in the same folder (:func:`_parsed`),
+keyed also by the source of the code that parses and selects them, so a run start reads
+1,200 scenes' annotations once per dataset, not once per run.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import logging
 import os
+import pickle
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -87,6 +94,46 @@ def train_gaps(value) -> list[int]:
     return [int(value)] if isinstance(value, int) else [int(g) for g in value]
 
 
+@functools.cache
+def _code_key() -> str:
+    """Short hash of the source of the BOP reader and the pair selection: a parsed split or
+    pair set cached by another version of them is not reused."""
+    import swifttrack.data.bop as bop
+    import swifttrack.data.identity as identity
+    import swifttrack.data.pairs._select as select
+
+    files = sorted(Path(bop.__file__).parent.glob("*.py")) + [
+        Path(identity.__file__),
+        Path(select.__file__),
+    ]
+    h = hashlib.blake2b(digest_size=6)
+    for f in files:
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def _parsed(path: Path, make: Callable[[], object]) -> object:
+    """``make()``, pickled at ``path`` (atomically) and read back from there the next time.
+
+    ``path`` lies in a cache folder named by the dataset's content fingerprint and carries
+    :func:`_code_key`, so the pickle is of these bytes parsed by this code; an unreadable
+    one is rebuilt.
+    """
+    if path.is_file():
+        try:
+            with open(path, "rb") as f:
+                return pickle.load(f)
+        except Exception as err:  # noqa: BLE001 - any damage: parse again
+            log.warning("%s: unreadable (%s): parsing the dataset again", path, err)
+    value = make()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as f:
+        pickle.dump(value, f, protocol=pickle.HIGHEST_PROTOCOL)
+    os.replace(tmp, path)
+    return value
+
+
 def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None) -> TrainData:
     """Open the dataset, select pairs (manifests), build or reuse the context caches.
 
@@ -107,7 +154,10 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
     def select(split: str, gap: int, max_pairs: int | None, seed: int):
         """(pairs, their context cache path) of one split and gap."""
         if split not in opened:  # read and validate each split's annotations once
-            opened[split] = BopDataset.open(root, split)
+            opened[split] = _parsed(
+                cache_dir / "parsed" / f"{split}_{_code_key()}.pkl",
+                lambda: BopDataset.open(root, split),
+            )
         sel = dict(
             split=split,
             gap=gap,
@@ -118,15 +168,18 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
             seed=seed,
         )
         key = cache_key(sel)
-        pairs = build_pairs(
-            opened[split],
-            gap,
-            min_visib=d.min_visib,
-            min_box_px=d.min_box_px,
-            box=d.box,
-            max_pairs_per_scene=max_pairs,
-            seed=seed,
-            manifest=cache_dir / "manifests" / f"{split}_gap{gap}_{key}.json",
+        pairs = _parsed(
+            cache_dir / "parsed" / f"{split}_gap{gap}_{key}_{_code_key()}.pkl",
+            lambda: build_pairs(
+                opened[split],
+                gap,
+                min_visib=d.min_visib,
+                min_box_px=d.min_box_px,
+                box=d.box,
+                max_pairs_per_scene=max_pairs,
+                seed=seed,
+                manifest=cache_dir / "manifests" / f"{split}_gap{gap}_{key}.json",
+            ),
         )
         log.debug("%s gap %d: %d pairs", split, gap, len(pairs))
         name = f"context_{split}_gap{gap}_{key}_{resolution}_{d.context_scale}.npy"

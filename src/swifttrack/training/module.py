@@ -135,7 +135,7 @@ class SwiftTrackModule(pl.LightningModule):
             return self.model(x)
 
         if self.model.mirror and not self.training:
-            return mirror_averaged(net)(image)
+            return mirror_averaged(net, stacked=True)(image)
         return net(image)
 
     def training_step(self, batch, batch_idx):
