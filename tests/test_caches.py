@@ -201,8 +201,9 @@ def test_parsed_splits_and_pair_sets_are_reused_and_a_damaged_one_is_parsed_agai
     opened: list[str] = []
     real_open = BopDataset.open
     monkeypatch.setattr(
-        training_data.BopDataset, "open", lambda root, split, **kw: opened.append(split)
-        or real_open(root, split, **kw)
+        training_data.BopDataset,
+        "open",
+        lambda root, split, **kw: opened.append(split) or real_open(root, split, **kw),
     )
     again = build_data(cfg, progress=False)
     assert opened == []  # every split came from its pickle
