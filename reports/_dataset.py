@@ -53,10 +53,40 @@ def dataset_section(rep: Report, out: Path, root: Path | None, split: str) -> No
         "inside the crop made from its box at t-k enlarged by p% (same centre, width and "
         "height times 1+p); *partially found*: the two overlap; *missed*: no overlap."
     )
+    preset = _preset(Path(root))
+    if preset:
+        rep.para(preset)
     st = _figures.crop_stats(root, split)
     for name, caption, keys, colname in CROP_TABLES:
         crop_table(rep, out, st, name, caption, keys, colname)
+    cell, worst = max(
+        (((k, q), abs(st[k][q] - TV.CROP_STATS[k][q])) for k in TV.CROP_STATS for q in CROP_LABELS),
+        key=lambda kv: kv[1],
+    )
+    (gap, pct), q = cell
+    rep.para(
+        f"Largest difference from the thesis over the {len(TV.CROP_STATS) * len(CROP_LABELS)} "
+        f"cells: {worst:.2f} points ({CROP_LABELS[q].split(' (')[0].lower()}, gap {gap}, "
+        f"+{pct} %)."
+    )
     shift_figures(rep, out, root, split)
+
+
+def _preset(root: Path) -> str:
+    """A sentence naming the synthetic preset and its motion (empty for other datasets)."""
+    import json
+
+    try:
+        cfg = json.loads((root / "dataset_info.json").read_text())["config"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return ""
+    motion = cfg.get("motion", "smooth")
+    how = {
+        "smooth": "camera and objects on slow sinusoids (the earlier default)",
+        "handheld": "a hand-held camera's holds, tremor and sweeps fitted to these tables "
+        "(`python -m swifttrack.data.synthetic.fit_motion`)",
+    }.get(motion, motion)
+    return f"Synthetic preset `{cfg.get('name', '?')}`, motion `{motion}`: {how}."
 
 
 def crop_table(rep: Report, out: Path, st: dict, name: str, caption: str, keys, colname) -> None:

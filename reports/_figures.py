@@ -26,62 +26,14 @@ def _plt():
     return plt
 
 
-def instance_pairs(scene, gap: int, models: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Instance indices ``(a, b)`` of the same object ``gap`` image ids apart, both at least
-    partly visible (the pairs :func:`swifttrack.data.synthetic.centre_shifts` measures)."""
-    from swifttrack.data.pairs import instance_pairs as _all_pairs
+def crop_stats(root: Path, split: str) -> dict:
+    """Tables 4.1 / 4.2 from ground truth (:func:`swifttrack.data.synthetic.crop_stats`):
+    ``{(gap, enlarge_pct): {"found", "partial", "missed", "pairs"}}`` (percentages) for the
+    thesis's cells."""
+    from swifttrack.data.synthetic import crop_stats as stats
+    from swifttrack.data.ycbv import YCBV_CROP_STATS
 
-    a, b = _all_pairs(scene, gap, models)
-    keep = (scene.visib_fract[a] > 0) & (scene.visib_fract[b] > 0)
-    return a[keep], b[keep]
-
-
-def crop_outcomes(box_prev: np.ndarray, box_now: np.ndarray, enlarge: float) -> np.ndarray:
-    """Where the object's box at t falls in the crop made from its box at t-k.
-
-    Args:
-        box_prev: (M, 4) xywh px, box at t-k.
-        box_now: (M, 4) xywh px, box at t.
-        enlarge: relative enlargement of the crop (0.1 = 10 %), same centre, w and h times
-            ``1 + enlarge`` (:func:`swifttrack.geometry.crop_box_from_box`).
-
-    Returns:
-        (M,) int: 0 found (box at t fully inside the crop), 1 partially found (overlapping),
-        2 missed (no overlap).
-    """
-    c = box_prev[:, :2] + box_prev[:, 2:] / 2
-    half = box_prev[:, 2:] * (1 + enlarge) / 2
-    lo, hi = c - half, c + half
-    blo, bhi = box_now[:, :2], box_now[:, :2] + box_now[:, 2:]
-    inside = np.all((blo >= lo) & (bhi <= hi), axis=1)
-    overlap = np.all((blo < hi) & (bhi > lo), axis=1)
-    return np.where(inside, 0, np.where(overlap, 1, 2))
-
-
-def crop_stats(root: Path, split: str, gaps=(1, 10, 20), enlarges=(10, 30, 50)) -> dict:
-    """Tables 4.1 / 4.2 from ground truth: % found / partially found / missed.
-
-    Returns:
-        ``{(gap, enlarge_pct): {"found", "partial", "missed", "pairs"}}`` (percentages).
-    """
-    from swifttrack.data.bop import BopDataset
-
-    ds = BopDataset.open(Path(root), split, load_points=False)
-    out = {}
-    for gap in gaps:
-        prev, now = [], []
-        for s in ds.scenes:
-            a, b = instance_pairs(s, gap, ds.models)
-            prev.append(s.bbox_obj[a])
-            now.append(s.bbox_obj[b])
-        P = np.concatenate(prev) if prev else np.zeros((0, 4))
-        N = np.concatenate(now) if now else np.zeros((0, 4))
-        for e in enlarges:
-            o = crop_outcomes(P, N, e / 100)
-            n = len(o)
-            pct = [100.0 * float(np.mean(o == k)) if n else math.nan for k in range(3)]
-            out[(gap, e)] = {"found": pct[0], "partial": pct[1], "missed": pct[2], "pairs": n}
-    return out
+    return stats(Path(root), split, list(YCBV_CROP_STATS))
 
 
 def _shift_bins(sh: np.ndarray) -> np.ndarray:

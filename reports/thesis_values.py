@@ -19,6 +19,8 @@ Transcription notes (what the thesis itself shows):
 
 from __future__ import annotations
 
+from swifttrack.data.ycbv import YCBV_CROP_STATS
+
 SETS = ("ssf", "dsf", "s10f", "d10f")
 VIDEOS = ("video1", "video2", "video3")
 
@@ -44,13 +46,7 @@ def _videos(*values: float) -> dict[str, float]:
 #: Table 4.1: % of objects found / partially found / missed, box enlarged by 10 %, at
 #: frame gaps 1, 10, 20. Keys: (gap, enlarge_pct) -> {found, partial, missed}.
 #: Table 4.2: the same at gap 10 for enlargements 10, 30, 50 %.
-CROP_STATS: dict[tuple[int, int], dict[str, float]] = {
-    (1, 10): {"found": 97.31, "partial": 2.62, "missed": 0.07},
-    (10, 10): {"found": 48.95, "partial": 43.51, "missed": 7.54},
-    (20, 10): {"found": 32.02, "partial": 52.17, "missed": 15.81},
-    (10, 30): {"found": 66.44, "partial": 29.33, "missed": 4.23},
-    (10, 50): {"found": 83.93, "partial": 15.15, "missed": 0.92},
-}
+CROP_STATS = YCBV_CROP_STATS  # one home: the handheld motion's fit reads them there
 
 #: Figs. 4.2-4.4 (centre shifts, px): the thesis states the shape only.
 SHIFT_NOTES = {

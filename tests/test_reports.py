@@ -353,7 +353,7 @@ def test_report_draws_the_error_curve_where_a_run_logged_it(tmp_path):
 
 
 def test_crop_outcomes_found_partial_missed():
-    from _figures import crop_outcomes
+    from swifttrack.data.synthetic import crop_outcomes
 
     prev = np.array([[100, 100, 20, 20]] * 3, dtype=float)  # crop at 10 %: 99..121
     now = np.array([[100, 100, 20, 20], [110, 100, 20, 20], [130, 100, 20, 20]], dtype=float)

@@ -2,7 +2,7 @@
 # BOP format, generated on first use and cached under data_dir (a changed setting makes a
 # new cache).
 name: synthetic
-preset: default          # tiny | default
+preset: default          # tiny | default | handheld (YCB-Video-like hand-held motion, 1000-frame videos)
 seed: 0
 video_frames: null       # test-video length override (up to 1000); null = the preset's
 root: null               # generated; set to reuse a dataset written elsewhere

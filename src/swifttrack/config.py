@@ -274,7 +274,9 @@ def _validate_data(d: Any) -> None:
             d.train_split,
         )
     elif d.name == "synthetic":
-        _check(d.preset in ("tiny", "default"), "data.preset", "'tiny' or 'default'", d.preset)
+        from swifttrack.data.synthetic import PRESETS
+
+        _check(d.preset in PRESETS, "data.preset", f"one of {sorted(PRESETS)}", d.preset)
 
 
 def _validate_trainer(tr: Any) -> None:

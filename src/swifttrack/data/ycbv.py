@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "YCBV_CROP_STATS",
     "YCBV_HEIGHT",
     "YCBV_K",
     "YCBV_K_CAM2",
@@ -113,3 +114,16 @@ def ycbv_object(key: int | str) -> YcbvObject:
         if obj.name.split("_", 1)[1] == key:
             return obj
     raise KeyError(f"Unknown YCB-Video object name; expected e.g. '004_sugar_box', got {key=}.")
+
+
+#: YCB-Video's motion as the thesis measured it (Tables 4.1, 4.2): % of objects whose box at
+#: t is found (fully inside), partially found (overlapping) or missed by the crop made from
+#: its box ``gap`` frames before, enlarged by ``enlarge_pct`` %. Keys: (gap, enlarge_pct).
+#: The target the ``handheld`` synthetic motion is fitted to.
+YCBV_CROP_STATS: dict[tuple[int, int], dict[str, float]] = {
+    (1, 10): {"found": 97.31, "partial": 2.62, "missed": 0.07},
+    (10, 10): {"found": 48.95, "partial": 43.51, "missed": 7.54},
+    (20, 10): {"found": 32.02, "partial": 52.17, "missed": 15.81},
+    (10, 30): {"found": 66.44, "partial": 29.33, "missed": 4.23},
+    (10, 50): {"found": 83.93, "partial": 15.15, "missed": 0.92},
+}

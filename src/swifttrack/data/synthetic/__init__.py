@@ -2,9 +2,12 @@
 
 The 21 YCB-Video objects are stood in for by textured primitives of the real model box
 sizes (see :mod:`~swifttrack.data.synthetic._assets`). Each scene shows 3-9 of them in front of a
-textured background plane, objects and camera moving along smooth trajectories (sums
-of low-frequency sinusoids) at YCB-Video-like image speeds, with time-varying lighting
-and mutual occlusion. Ground truth (poses, boxes, visible fractions) comes from the
+textured background plane, with time-varying lighting and mutual occlusion. How things
+move is the preset's ``motion``: ``smooth`` (presets ``default`` and ``tiny``: objects and
+camera on sums of low-frequency sinusoids, YCB-Video-like median speeds but no tail) or
+``handheld`` (preset ``handheld``: a hand-held camera's holds, tremor, drifts and jerks
+with motion blur, fitted to the thesis's crop statistics of YCB-Video by
+``python -m swifttrack.data.synthetic.fit_motion``; :mod:`._motion`, :mod:`._fit`). Ground truth (poses, boxes, visible fractions) comes from the
 renderer itself. YCB-Video intrinsics, 640 x 480.
 
 Generated layout (a valid BOP dataset)::
@@ -24,7 +27,7 @@ video, kept near the image centre, so it is never occluded (it may touch the bor
 
 Command line::
 
-    python -m swifttrack.data.synthetic --out DIR [--preset tiny|default] [--seed N]
+    python -m swifttrack.data.synthetic --out DIR [--preset tiny|default|handheld] [--seed N]
         [--video-frames N] [--stats] [--check]
 
 Every generation ends with a self-check of the written ground truth against the model
@@ -32,9 +35,10 @@ PLYs (:func:`~swifttrack.data._check.check_dataset`); ``--check`` prints its rep
 on an existing ``--out`` (without ``--overwrite``) checks that dataset instead.
 
 Modules, in the order a scene goes through them: ``_config`` (settings, presets, cache
-hash), ``_plan`` (objects and trajectories), ``_textures`` and ``_assets`` (the textured
+hash), ``_motion`` (the hand-held camera), ``_plan`` (objects and trajectories), ``_textures`` and ``_assets`` (the textured
 primitives and their PLY meshes), ``_render`` (a frame and its ground truth),
-``_generate`` (scenes written as BOP, the dataset, its cache), ``_stats`` and ``_cli``.
+``_generate`` (scenes written as BOP, the dataset, its cache), ``_stats`` (shifts and the
+crop tables), ``_fit`` (the motion's fit) and ``_cli``.
 Import from the package.
 """
 
@@ -55,11 +59,21 @@ from swifttrack.data.synthetic._generate import (
     generate,
     render_scene,
 )
+from swifttrack.data.synthetic._motion import HandheldMotion
 from swifttrack.data.synthetic._plan import ScenePlan, plan_scene
-from swifttrack.data.synthetic._stats import centre_shifts, dataset_stats
+from swifttrack.data.synthetic._stats import (
+    CROP_OUTCOMES,
+    centre_shifts,
+    crop_outcomes,
+    crop_stats,
+    dataset_stats,
+    outcome_table,
+)
 
 __all__ = [
+    "CROP_OUTCOMES",
     "GENERATOR_VERSION",
+    "HandheldMotion",
     "PRESETS",
     "SPLITS",
     "ScenePlan",
@@ -67,9 +81,12 @@ __all__ = [
     "camera_K",
     "centre_shifts",
     "config_hash",
+    "crop_outcomes",
+    "crop_stats",
     "dataset_stats",
     "ensure_dataset",
     "generate",
+    "outcome_table",
     "plan_scene",
     "render_scene",
     "split_sizes",

@@ -10,11 +10,14 @@ from typing import Any
 
 import numpy as np
 
+from swifttrack.data.synthetic._motion import HandheldMotion
 from swifttrack.data.ycbv import YCBV_HEIGHT, YCBV_K, YCBV_WIDTH
 
 #: Bump whenever the generator's output changes for a given config (invalidates caches).
 GENERATOR_VERSION = 6
 SPLITS = ("train", "val", "test")
+#: How a scene's camera and objects move (``SyntheticConfig.motion``).
+MOTIONS = ("smooth", "handheld")
 
 
 @dataclass(frozen=True)
@@ -36,7 +39,12 @@ class SyntheticConfig:
         height: Image height, px.
         image_ext: ``"jpg"`` or ``"png"``.
         jpg_quality: JPEG quality.
-        speed_scale: Multiplies all motion speeds (1 = YCB-Video-like).
+        motion: ``smooth`` (camera and objects on sums of slow sinusoids) or ``handheld``
+            (a hand-held camera's holds, tremor and sweeps, objects almost still:
+            :func:`~swifttrack.data.synthetic._motion.handheld_camera`, fitted to the
+            thesis's crop statistics of YCB-Video).
+        camera: The ``handheld`` camera's parameters (unused by ``smooth``).
+        speed_scale: Multiplies all motion speeds of ``smooth`` and the objects' drift.
         min_depth_mm: Nearest object-centre depth sampled, mm.
         max_depth_mm: Farthest object-centre depth sampled, mm.
         workers: Processes (0 = one per CPU core, at most 8); not part of the hash.
@@ -64,10 +72,16 @@ class SyntheticConfig:
     height: int = YCBV_HEIGHT
     image_ext: str = "jpg"
     jpg_quality: int = 90
+    motion: str = "smooth"
+    camera: HandheldMotion = HandheldMotion()
     speed_scale: float = 1.0
     min_depth_mm: float = 650.0
     max_depth_mm: float = 1500.0
     workers: int = 0
+
+    def __post_init__(self) -> None:
+        if self.motion not in MOTIONS:
+            raise ValueError(f"synthetic motion must be one of {MOTIONS}, got {self.motion!r}")
 
     @classmethod
     def tiny(cls, **overrides: Any) -> SyntheticConfig:
@@ -87,6 +101,14 @@ class SyntheticConfig:
     def default(cls, **overrides: Any) -> SyntheticConfig:
         """Default preset: 1200 train and 160 val keyframe scenes, 3 test videos x 300 frames."""
         return cls(**overrides)
+
+    @classmethod
+    def handheld(cls, **overrides: Any) -> SyntheticConfig:
+        """The default preset's scenes moved by a hand-held camera like YCB-Video's
+        (``motion="handheld"``: holds, tremor and sweeps, objects leaving the view), its
+        test videos of the thesis's length, 1000 frames."""
+        base = {"name": "handheld", "motion": "handheld", "test_frames": 1000}
+        return cls(**{**base, **overrides})
 
     def scenes(self, split: str) -> tuple[int, int]:
         """(number of scenes, frames per scene trajectory) of a split."""
@@ -127,13 +149,20 @@ def split_sizes(
     }
 
 
-PRESETS = {"tiny": SyntheticConfig.tiny, "default": SyntheticConfig.default}
+PRESETS = {
+    "tiny": SyntheticConfig.tiny,
+    "default": SyntheticConfig.default,
+    "handheld": SyntheticConfig.handheld,
+}
 
 
 def config_hash(cfg: SyntheticConfig) -> str:
     """Short (10 hex) hash of the output-relevant config fields and GENERATOR_VERSION."""
     d = dataclasses.asdict(cfg)
     d.pop("workers")
+    if cfg.motion == "smooth":  # the fields smooth motion does not read: its hash unchanged
+        d.pop("motion")
+        d.pop("camera")
     d["generator_version"] = GENERATOR_VERSION
     return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:10]
 

@@ -33,6 +33,7 @@ from swifttrack.data.synthetic._config import (
     camera_K,
     config_hash,
 )
+from swifttrack.data.synthetic._motion import blur_kernel
 from swifttrack.data.synthetic._plan import ScenePlan, _followed_obj_id, plan_scene
 from swifttrack.data.synthetic._textures import background_texture
 from swifttrack.data.ycbv import YCBV_OBJECTS, ycbv_object
@@ -71,7 +72,11 @@ def render_scene(
         out = _render.render_frame(
             bg, assets, plan.R_m2c[f], plan.t_m2c[f], plan.K, plan.light_c[f], plan.gain[f]
         )
-        rgb = cv2.GaussianBlur(out.rgb, (3, 3), 0.6)
+        rgb = out.rgb
+        kernel = None if plan.blur_px is None else blur_kernel(plan.blur_px[f])
+        if kernel is not None:  # the camera's motion during the exposure
+            rgb = cv2.filter2D(rgb, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+        rgb = cv2.GaussianBlur(rgb, (3, 3), 0.6)
         writer.add_frame(
             im_id=f,
             rgb=rgb,

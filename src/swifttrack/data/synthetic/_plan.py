@@ -14,6 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from swifttrack.data.synthetic._config import SPLITS, SyntheticConfig, camera_K
+from swifttrack.data.synthetic._motion import handheld_camera, image_velocity
 from swifttrack.data.synthetic._textures import BG_SIZE
 from swifttrack.data.ycbv import YCBV_OBJECTS, YCBV_VIDEO_OBJECTS, ycbv_object
 
@@ -40,6 +41,8 @@ class ScenePlan:
         bg_du_w: (3,) world step per background px along x, mm.
         bg_dv_w: (3,) world step per background px along y, mm.
         bg_seed: Seed of the background texture.
+        blur_px: (F, 2) motion blur of each frame, px (x, y; the camera's image motion
+            during the exposure), or None for none (``smooth``).
     """
 
     split: str
@@ -57,6 +60,7 @@ class ScenePlan:
     bg_du_w: np.ndarray
     bg_dv_w: np.ndarray
     bg_seed: int
+    blur_px: np.ndarray | None = None
 
 
 def _smooth(rng: np.random.Generator, F: int, dims: int, amp: float, p_lo: float, p_hi: float):
@@ -97,8 +101,14 @@ def plan_scene(cfg: SyntheticConfig, split: str, scene_id: int) -> ScenePlan:
     n_obj = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
     followed = _followed_obj_id(scene_id) if split == "test" else None
     candidates = _candidates(cfg, rng, split, scene_id, n_obj, followed)
-    R_w2c, t_w2c = _camera_motion(rng, F, cfg.speed_scale)
-    placed = _place_objects(cfg, rng, K, F, candidates, n_obj, followed, f"{split}/{scene_id}")
+    if cfg.motion == "handheld":
+        R_w2c, t_w2c = handheld_camera(rng, F, cfg.camera)
+        object_speed = cfg.speed_scale * cfg.camera.object_scale
+    else:
+        R_w2c, t_w2c = _camera_motion(rng, F, cfg.speed_scale)
+        object_speed = cfg.speed_scale
+    where = f"{split}/{scene_id}"
+    placed = _place_objects(cfg, rng, K, F, candidates, n_obj, followed, where, object_speed)
     P = np.stack(placed.centres, axis=1)  # (F, N, 3) world
     Rw = np.stack(placed.rots, axis=1)  # (F, N, 3, 3)
     R_m2c = np.einsum("fij,fnjk->fnik", R_w2c, Rw)
@@ -121,6 +131,9 @@ def plan_scene(cfg: SyntheticConfig, split: str, scene_id: int) -> ScenePlan:
         bg_du_w=du,
         bg_dv_w=dv,
         bg_seed=int(rng.integers(2**31)),
+        blur_px=(
+            cfg.camera.blur * image_velocity(R_w2c, t_w2c, K) if cfg.motion == "handheld" else None
+        ),
     )
 
 
@@ -187,6 +200,7 @@ def _place_objects(
     n_obj: int,
     followed: int | None,
     where: str,
+    speed: float,
 ) -> _Placed:
     """Places up to ``n_obj`` distinct candidates, each on a trajectory clear of those before
     it, with a smooth tumbling rotation; a candidate without room is skipped.
@@ -194,6 +208,7 @@ def _place_objects(
     Args:
         K: (3, 3) intrinsics, px.
         where: ``split/scene_id`` for the log.
+        speed: Multiplies the objects' drift and tumble.
     """
     placed = _Placed([], [], [], [])
     for oid in candidates:
@@ -204,12 +219,12 @@ def _place_objects(
             continue
         r = ycbv_object(oid).diameter_mm / 2
         first_followed = followed is not None and not placed.obj_ids
-        traj = _centre_trajectory(cfg, rng, K, F, r, placed, first_followed, followed)
+        traj = _centre_trajectory(cfg, rng, K, F, r, placed, first_followed, followed, speed)
         if traj is None:
             log.debug("%s: could not place obj %d without overlap; skipped.", where, oid)
             continue
         R0 = Rotation.random(random_state=rng)
-        omega = _smooth(rng, F, 3, 0.1 * cfg.speed_scale, 150, 500)  # rad, axis-angle in world
+        omega = _smooth(rng, F, 3, 0.1 * speed, 150, 500)  # rad, axis-angle in world
         placed.obj_ids.append(oid)
         placed.centres.append(traj)
         placed.rots.append((Rotation.from_rotvec(omega) * R0).as_matrix())
@@ -228,6 +243,7 @@ def _centre_trajectory(
     placed: _Placed,
     first_followed: bool,
     followed: int | None,
+    speed: float,
 ) -> np.ndarray | None:
     """(F, 3) world trajectory, mm, of a new object's centre whose bounding sphere (radius
     ``r`` mm) stays 10 mm clear of every placed one; None after 60 tries.
@@ -247,7 +263,7 @@ def _centre_trajectory(
                 z_lo = max(z_lo, placed.centres[0][:, 2].max() + placed.radii[0] + r + 20)
             z = rng.uniform(z_lo, max(cfg.max_depth_mm, z_lo + 100))
         p0 = z * np.linalg.solve(K, np.array([u, v, 1.0]))
-        traj = p0 + _smooth(rng, F, 3, 12.0 * cfg.speed_scale, 200, 600) * np.array([1.0, 1.0, 1.5])
+        traj = p0 + _smooth(rng, F, 3, 12.0 * speed, 200, 600) * np.array([1.0, 1.0, 1.5])
         if all(
             np.linalg.norm(traj - c, axis=1).min() > r + rc + 10.0
             for c, rc in zip(placed.centres, placed.radii, strict=True)

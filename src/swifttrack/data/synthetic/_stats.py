@@ -31,6 +31,74 @@ def centre_shifts(scene: Any, gap: int, models: dict) -> np.ndarray:
     return np.linalg.norm(c[b] - c[a], axis=1).astype(np.float64)
 
 
+#: Where the object's box at t falls in the crop from its box at t-k (:func:`crop_outcomes`).
+CROP_OUTCOMES = ("found", "partial", "missed")
+
+
+def crop_outcomes(box_prev: np.ndarray, box_now: np.ndarray, enlarge: float) -> np.ndarray:
+    """Where the object's box at t falls in the crop made from its box at t-k (thesis
+    Tables 4.1, 4.2).
+
+    Args:
+        box_prev: (M, 4) xywh px, box at t-k.
+        box_now: (M, 4) xywh px, box at t.
+        enlarge: relative enlargement of the crop (0.1 = 10 %), same centre, w and h times
+            ``1 + enlarge`` (:func:`swifttrack.geometry.crop_box_from_box`).
+
+    Returns:
+        (M,) int: 0 found (box at t fully inside the crop), 1 partially found (overlapping),
+        2 missed (no overlap).
+    """
+    c = box_prev[:, :2] + box_prev[:, 2:] / 2
+    half = box_prev[:, 2:] * (1 + enlarge) / 2
+    lo, hi = c - half, c + half
+    blo, bhi = box_now[:, :2], box_now[:, :2] + box_now[:, 2:]
+    inside = np.all((blo >= lo) & (bhi <= hi), axis=1)
+    overlap = np.all((blo < hi) & (bhi > lo), axis=1)
+    return np.where(inside, 0, np.where(overlap, 1, 2))
+
+
+def outcome_table(
+    boxes: dict[int, tuple[np.ndarray, np.ndarray]], cells
+) -> dict[tuple[int, int], dict[str, float]]:
+    """Tables 4.1 / 4.2 of box pairs: % found / partially found / missed per cell.
+
+    Args:
+        boxes: ``{gap: (box at t-k, box at t)}``, each (M, 4) xywh px.
+        cells: ``(gap, enlarge_pct)`` keys.
+
+    Returns:
+        ``{(gap, enlarge_pct): {"found", "partial", "missed", "pairs"}}`` (percentages).
+    """
+    out = {}
+    for gap, e in cells:
+        prev, now = boxes[gap]
+        o = crop_outcomes(prev, now, e / 100)
+        n = len(o)
+        pct = [100.0 * float(np.mean(o == k)) if n else float("nan") for k in range(3)]
+        out[(gap, e)] = {**dict(zip(CROP_OUTCOMES, pct, strict=True)), "pairs": n}
+    return out
+
+
+def crop_stats(root: Path, split: str, cells) -> dict[tuple[int, int], dict[str, float]]:
+    """Tables 4.1 / 4.2 of a BOP split's ground truth: :func:`outcome_table` over the
+    bbox_obj of every instance pair (:func:`~swifttrack.data.pairs.instance_pairs`) at
+    least partly visible in both frames."""
+    from swifttrack.data.pairs import instance_pairs
+
+    ds = BopDataset.open(Path(root), split, load_points=False)
+    boxes = {}
+    for gap in sorted({g for g, _ in cells}):
+        prev, now = [np.zeros((0, 4))], [np.zeros((0, 4))]
+        for s in ds.scenes:
+            a, b = instance_pairs(s, gap, ds.models)
+            keep = (s.visib_fract[a] > 0) & (s.visib_fract[b] > 0)
+            prev.append(s.bbox_obj[a[keep]].astype(np.float64))
+            now.append(s.bbox_obj[b[keep]].astype(np.float64))
+        boxes[gap] = (np.concatenate(prev), np.concatenate(now))
+    return outcome_table(boxes, cells)
+
+
 def dataset_stats(root: Path) -> dict[str, Any]:
     """Statistics of a BOP dataset (synthetic or real) for reports and the CLI.
 
