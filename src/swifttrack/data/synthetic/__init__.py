@@ -1,14 +1,15 @@
 """Synthetic YCB-like videos: the project's embedded default dataset, written as BOP.
 
 The 21 YCB-Video objects are stood in for by textured primitives of the real model box
-sizes (see :mod:`~swifttrack.data.synthetic._assets`). Each scene shows 3-9 of them in front of a
-textured background plane, with time-varying lighting and mutual occlusion. How things
-move is the preset's ``motion``: ``smooth`` (presets ``default`` and ``tiny``: objects and
-camera on sums of low-frequency sinusoids, YCB-Video-like median speeds but no tail) or
-``handheld`` (preset ``handheld``: a hand-held camera's holds, tremor, drifts and jerks
-with motion blur, fitted to the thesis's crop statistics of YCB-Video by
-``python -m swifttrack.data.synthetic.fit_motion``; :mod:`._motion`, :mod:`._fit`). Ground truth (poses, boxes, visible fractions) comes from the
-renderer itself. YCB-Video intrinsics, 640 x 480.
+sizes (see :mod:`~swifttrack.data.synthetic._assets`). Each scene shows 3-9 of them in
+front of a textured background plane, with time-varying lighting and mutual occlusion.
+How things move is the preset's ``motion``: ``smooth`` (presets ``default`` and
+``tiny``: objects and camera on sums of low-frequency sinusoids, YCB-Video-like median
+speeds but no tail) or ``handheld`` (preset ``handheld``: a hand-held camera's holds,
+tremor, drifts and jerks with motion blur, fitted to the thesis's crop statistics of
+YCB-Video by ``python -m swifttrack.data.synthetic.fit_motion``; :mod:`._motion`,
+:mod:`._fit`). Ground truth (poses, boxes, visible fractions) comes from the renderer
+itself. YCB-Video intrinsics, 640 x 480.
 
 Generated layout (a valid BOP dataset)::
 
@@ -35,10 +36,11 @@ PLYs (:func:`~swifttrack.data._check.check_dataset`); ``--check`` prints its rep
 on an existing ``--out`` (without ``--overwrite``) checks that dataset instead.
 
 Modules, in the order a scene goes through them: ``_config`` (settings, presets, cache
-hash), ``_motion`` (the hand-held camera), ``_plan`` (objects and trajectories), ``_textures`` and ``_assets`` (the textured
-primitives and their PLY meshes), ``_render`` (a frame and its ground truth),
-``_generate`` (scenes written as BOP, the dataset, its cache), ``_stats`` (shifts and the
-crop tables), ``_fit`` (the motion's fit) and ``_cli``.
+hash), ``_motion`` (the hand-held camera), ``_plan`` (objects and trajectories),
+``_textures`` and ``_assets`` (the textured primitives and their PLY meshes),
+``_render`` (a frame and its ground truth), ``_generate`` (scenes written as BOP, the
+dataset, its cache), ``_stats`` (shifts and the crop tables), ``_fit`` (the motion's
+fit) and ``_cli``.
 Import from the package.
 """
 

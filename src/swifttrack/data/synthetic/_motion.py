@@ -1,18 +1,19 @@
 """Hand-held camera motion like YCB-Video's: still stretches, shake and fast sweeps.
 
-YCB-Video's objects stand still on a table while a person moves the camera. Its motion is
-heavy-tailed (thesis Tables 4.1, 4.2): after 10 frames half of the objects are still
+YCB-Video's objects stand still on a table while a person moves the camera. Its motion
+is heavy-tailed (thesis Tables 4.1, 4.2): after 10 frames half of the objects are still
 fully inside their box enlarged by 10 %, and 7.5 % have moved by more than the box. The
 smooth sinusoids of the ``smooth`` preset cannot give both, and neither can any smooth
-motion: a camera fast enough to move an object by its box in 10 frames moves it by a tenth
-of its box in one, where YCB-Video keeps 97 % of its objects inside a box enlarged by 10 %
-after one frame. :func:`handheld_camera` is a segment process instead: the camera holds a
-view (hand tremor only) or drifts to a new one at a speed drawn from a log-normal, its
-angles and depth pulled back towards the table so that objects leave the view and come
-back; now and then the hand jerks, moving the view by a log-normal angle within a frame
-or two (the few pairs that see a jerk at a 1-frame gap are ten times as many at 10). The parameters of
-:class:`HandheldMotion` are fitted to the thesis's crop statistics
-(:mod:`~swifttrack.data.synthetic._fit`); the fit's result is the class's defaults.
+motion: a camera fast enough to move an object by its box in 10 frames moves it by a
+tenth of its box in one, where YCB-Video keeps 97 % of its objects inside a box enlarged
+by 10 % after one frame. :func:`handheld_camera` is a segment process instead: the
+camera holds a view (hand tremor only) or drifts to a new one at a speed drawn from a
+log-normal, its angles and depth pulled back towards the table so that objects leave the
+view and come back; now and then the hand jerks, moving the view by a log-normal angle
+within a frame or two (the few pairs that see a jerk at a 1-frame gap are ten times as
+many at 10). The parameters of :class:`HandheldMotion` are fitted to the thesis's crop
+statistics (:mod:`~swifttrack.data.synthetic._fit`); the fit's result is the class's
+defaults.
 
 Angles in radians, lengths in millimetres, time in frames.
 """
