@@ -131,16 +131,16 @@ def instance_matches(scene, gap: int, models: Mapping) -> tuple[np.ndarray, np.n
     Returns:
         ``(a, b)``: (M,) int64 instance indices at t-k and at t, in scene order. Instances
         whose object is at t but that have no partner within the gate are left out (the
-        count is logged).
+        count is logged at debug level).
     """
     im_ids = np.asarray(scene.im_ids, np.int64)
     pos = np.minimum(np.searchsorted(im_ids, im_ids + gap), len(im_ids) - 1)
     f_next = np.where(im_ids[pos] == im_ids + gap, pos, -1)
     a, b, dropped = _scene_matches(scene, f_next, np.full(len(im_ids), gap), models)
-    if dropped:
-        log.info(
-            "scene %s gap %d: %d instances have a copy of their object at t but no match "
-            "within %.1f diameters per image id (not paired)",
+    if dropped:  # per scene and gap: a detail (a fast camera drops some in most scenes)
+        log.debug(
+            "scene %s gap %d: %d instances whose object is at t found no match within "
+            "%.1f diameters per image id (not paired)",
             scene.scene_id, gap, dropped, GATE_DIAMETERS_PER_GAP,
         )  # fmt: skip
     return a, b
