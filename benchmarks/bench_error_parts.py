@@ -11,9 +11,11 @@ truth at t:
 - ``z``: the estimated depth, true rotation, x and y.
 
 A part whose network ADD is close to the identity tracker's is one the network does not
-correct. The overrides select the dataset (the checkpoint's own run config is not read, so
-pass the same ``data.*`` overrides the run had; the input size and the crop enlargement
-come from the checkpoint). Measured figures only; nothing is asserted.
+correct. Every training run logs the same parts of its final evaluation as metrics
+(``<set>/add_{rot,xy,z}`` and ``<set>/identity_add_{rot,xy,z}``). The overrides select the
+dataset (the checkpoint's own run config is not read, so pass the same ``data.*``
+overrides the run had; the input size and the crop enlargement come from the checkpoint).
+Measured figures only; nothing is asserted.
 """
 
 from __future__ import annotations
@@ -37,27 +39,12 @@ PARTS = ("full", "rot", "xy", "z")
 def error_parts(
     R: torch.Tensor, t: torch.Tensor, R_gt: torch.Tensor, t_gt: torch.Tensor, corners: torch.Tensor
 ) -> dict[str, torch.Tensor]:
-    """ADD of an estimate and of each of its parts alone.
+    """ADD of an estimate (``full``) and of each of its parts alone
+    (:func:`swifttrack.metrics.add_parts`: ``rot``, ``xy``, ``z``), (B,) mm each; R, R_gt
+    (B, 3, 3), t, t_gt (B, 3) mm, corners (B, 8, 3) mm."""
+    from swifttrack.metrics import add, add_parts
 
-    Args:
-        R, R_gt: (B, 3, 3) estimated and true rotations, model to camera.
-        t, t_gt: (B, 3) estimated and true translations, mm.
-        corners: (B, 8, 3) box corners, mm.
-
-    Returns:
-        per :data:`PARTS` name, (B,) ADD in mm: ``full``; ``rot`` (R with t_gt); ``xy``
-        (R_gt, t's x and y with t_gt's depth); ``z`` (R_gt, t_gt's x and y with t's depth).
-    """
-    from swifttrack.metrics.pose_error import add
-
-    xy = torch.cat([t[:, :2], t_gt[:, 2:]], dim=1)
-    z = torch.cat([t_gt[:, :2], t[:, 2:]], dim=1)
-    return {
-        "full": add(R, t, R_gt, t_gt, corners),
-        "rot": add(R, t_gt, R_gt, t_gt, corners),
-        "xy": add(R_gt, xy, R_gt, t_gt, corners),
-        "z": add(R_gt, z, R_gt, t_gt, corners),
-    }
+    return {"full": add(R, t, R_gt, t_gt, corners), **add_parts(R, t, R_gt, t_gt, corners)}
 
 
 def set_error_parts(model: torch.nn.Module, sampler, batch_size: int = 256) -> dict[str, dict]:

@@ -76,6 +76,23 @@ def test_add_adi_match_numpy_bop_reference(batched_pts: bool) -> None:
     assert bool((e_adi <= e_add + 1e-9).all())
 
 
+def test_add_parts_put_an_error_in_the_part_that_made_it() -> None:
+    from swifttrack.metrics import add_parts
+
+    pts = torch.tensor([[x, y, z] for x in (-50.0, 50) for y in (-30.0, 30) for z in (-20.0, 20)])
+    R_gt, t_gt = torch.eye(3)[None], torch.tensor([[10.0, -5.0, 800.0]])
+    deeper = add_parts(R_gt, t_gt + torch.tensor([[0.0, 0.0, 7.0]]), R_gt, t_gt, pts)
+    assert deeper["z"].item() == pytest.approx(7.0) and deeper["xy"].item() == 0.0
+    assert deeper["rot"].item() == 0.0
+    shifted = add_parts(R_gt, t_gt + torch.tensor([[3.0, 4.0, 0.0]]), R_gt, t_gt, pts)
+    assert shifted["xy"].item() == pytest.approx(5.0) and shifted["z"].item() == 0.0
+    turned = torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])[None]
+    rot = add_parts(turned, t_gt, R_gt, t_gt, pts)
+    assert rot["rot"].item() > 0 and rot["xy"].item() == rot["z"].item() == 0.0
+    single = add_parts(turned[0], t_gt[0], R_gt[0], t_gt[0], pts)
+    assert single["rot"].dim() == 0 and single["rot"].item() == pytest.approx(rot["rot"].item())
+
+
 def test_numpy_inputs_and_unbatched_call() -> None:
     R_e, t_e, R_g, t_g = (a[0].numpy() for a in _poses(1, seed=2))
     pts = np.random.default_rng(0).normal(size=(20, 3)) * 30

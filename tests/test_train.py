@@ -104,6 +104,12 @@ def test_a_missing_model_ply_fails_naming_it_or_if_unused_every_metric_still_com
     res = final_evaluation(cfg, model, data)
     pts = {k for k in res if k.endswith("_pts")}  # ADD / ADD-S over the model points
     assert len(pts) == 16 and all(np.isfinite(res[k]) for k in pts), sorted(res)
+    # Where the error comes from (rotation, x/y, depth alone), for the network and identity.
+    for who in ("", "identity_"):
+        for s in ("ssf", "dsf", "s10f", "d10f"):
+            parts = [res[f"{s}/{who}add_{p}"] for p in ("rot", "xy", "z")]
+            assert all(np.isfinite(parts)) and min(parts) >= 0, (s, who, parts)
+    assert res["ssf/identity_add_rot"] > 0  # the identity tracker keeps the t-1 rotation
 
 
 def test_registries_match_config_files():

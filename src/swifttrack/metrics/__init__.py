@@ -1,11 +1,14 @@
 """Evaluation metrics (bop_toolkit names and semantics): ``add``, ``adi`` (= ADD-S),
-``add_sym`` (ADD(-S)), ``add_min_over_symmetries`` and ``mssd`` (over an object's listed
-symmetry transforms), ``iou``, ``accuracy_within`` (10 % of the diameter) and ``auc``."""
+``add_parts`` (the ADD of an estimate's rotation, x/y and depth each alone), ``add_sym``
+(ADD(-S)), ``add_min_over_symmetries`` and ``mssd`` (over an object's listed symmetry
+transforms), ``iou``, ``accuracy_within`` (10 % of the diameter) and ``auc``."""
 
 from swifttrack.metrics.pose_error import (
+    ADD_PARTS,
     accuracy_within,
     add,
     add_min_over_symmetries,
+    add_parts,
     add_sym,
     adi,
     auc,
@@ -14,8 +17,10 @@ from swifttrack.metrics.pose_error import (
 )
 
 __all__ = [
+    "ADD_PARTS",
     "accuracy_within",
     "add",
+    "add_parts",
     "add_min_over_symmetries",
     "add_sym",
     "adi",

@@ -109,6 +109,35 @@ def adi(
     return e[0] if single else e
 
 
+#: The parts of a pose estimate :func:`add_parts` scores alone.
+ADD_PARTS = ("rot", "xy", "z")
+
+
+def add_parts(
+    R_est: ArrayLike, t_est: ArrayLike, R_gt: ArrayLike, t_gt: ArrayLike, pts: ArrayLike
+) -> dict[str, torch.Tensor]:
+    """ADD of each part of an estimate alone, the other parts set to the truth: where an
+    estimate's error comes from.
+
+    Args:
+        as :func:`add`.
+
+    Returns:
+        per :data:`ADD_PARTS` name, (B,) mm: ``rot`` (R_est with t_gt), ``xy`` (R_gt, t_est's
+        x and y with t_gt's depth, camera frame), ``z`` (R_gt, t_gt's x and y with t_est's
+        depth).
+    """
+    R_est, t_est, R_gt, t_gt, pts, single = _batch_pose(R_est, t_est, R_gt, t_gt, pts)
+    xy = torch.cat([t_est[:, :2], t_gt[:, 2:]], dim=1)
+    z = torch.cat([t_gt[:, :2], t_est[:, 2:]], dim=1)
+    out = {
+        "rot": add(R_est, t_gt, R_gt, t_gt, pts),
+        "xy": add(R_gt, xy, R_gt, t_gt, pts),
+        "z": add(R_gt, z, R_gt, t_gt, pts),
+    }
+    return {k: v[0] for k, v in out.items()} if single else out
+
+
 def add_sym(
     R_est: ArrayLike,
     t_est: ArrayLike,

@@ -11,7 +11,7 @@ import torch
 
 from swifttrack import geometry as G
 from swifttrack.losses import decode_prediction
-from swifttrack.metrics import accuracy_within, add, adi, auc, iou
+from swifttrack.metrics import ADD_PARTS, accuracy_within, add, add_parts, adi, auc, iou
 
 
 def pose_box_errors(
@@ -30,7 +30,9 @@ def pose_box_errors(
 
     Returns:
         ``iou`` (B,) in [0, 1], ``add`` and ``adds`` (B,) mm over the 8 box corners
-        (thesis eq. 4.4, 4.5) and, with points, ``add_pts`` / ``adds_pts``.
+        (thesis eq. 4.4, 4.5), ``add_rot`` / ``add_xy`` / ``add_z`` (B,) mm, the ADD of the
+        rotation, the x/y and the depth each alone (:func:`~swifttrack.metrics.add_parts`)
+        and, with points, ``add_pts`` / ``adds_pts``.
     """
     R_gt, t_gt = batch["R_cur"].to(R_est.dtype), batch["t_cur"].to(t_est.dtype)
     corners = batch["corners"].to(R_est.dtype)
@@ -39,6 +41,7 @@ def pose_box_errors(
         "add": add(R_est, t_est, R_gt, t_gt, corners),
         "adds": adi(R_est, t_est, R_gt, t_gt, corners),
     }
+    out.update({f"add_{k}": v for k, v in add_parts(R_est, t_est, R_gt, t_gt, corners).items()})
     if points is not None:
         out["add_pts"] = add(R_est, t_est, R_gt, t_gt, points)
         out["adds_pts"] = adi(R_est, t_est, R_gt, t_gt, points)
@@ -50,7 +53,8 @@ def summarize(errors: Mapping[str, np.ndarray], diameter: np.ndarray, prefix: st
 
     ``<prefix>iou``, ``<prefix>add``, ``<prefix>adds``, ``<prefix>add_acc`` (ADD < 10% of
     the diameter, %), ``<prefix>adds_auc`` (area under the ADD-S accuracy curve up to
-    10 cm, %), and the point-based ``add_pts`` / ``adds_pts`` when present.
+    10 cm, %), the error parts ``<prefix>add_{rot,xy,z}`` (mean mm) and the point-based
+    ``add_pts`` / ``adds_pts`` when present.
     """
     res = {
         f"{prefix}iou": 100.0 * float(np.mean(errors["iou"])),
@@ -59,7 +63,7 @@ def summarize(errors: Mapping[str, np.ndarray], diameter: np.ndarray, prefix: st
         f"{prefix}add_acc": 100.0 * float(accuracy_within(errors["add"], diameter, 0.1)),
         f"{prefix}adds_auc": 100.0 * float(auc(errors["adds"], 100.0)),
     }
-    for k in ("add_pts", "adds_pts"):
+    for k in (*(f"add_{p}" for p in ADD_PARTS), "add_pts", "adds_pts"):
         if k in errors:
             res[f"{prefix}{k}"] = float(np.mean(errors[k]))
     return res
