@@ -145,12 +145,21 @@ def test_registries_match_config_files():
         ("trainer.ema_decay=1", "trainer.ema_decay"),
         ("data.train_gap=[1,0]", "data.train_gap"),
         ("data.train_gap=[]", "data.train_gap"),
+        ("data.preset=jerky", "data.preset"),
     ],
 )
 def test_impossible_values_fail_naming_the_key(tiny_dataset, override, key):
     cfg = _cfg(tiny_dataset, override)
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):
         validate(cfg)
+
+
+def test_every_synthetic_preset_is_a_valid_data_preset(tiny_dataset):
+    from swifttrack.data.synthetic import PRESETS
+
+    assert {"tiny", "default", "handheld"} <= set(PRESETS)
+    for name in PRESETS:
+        validate(_cfg(tiny_dataset, f"data.preset={name}"))
 
 
 @pytest.mark.parametrize(
