@@ -83,7 +83,7 @@ def _preset(root: Path) -> str:
     motion = cfg.get("motion", "smooth")
     how = {
         "smooth": "camera and objects on slow sinusoids (the earlier default)",
-        "handheld": "a hand-held camera's holds, tremor and sweeps fitted to these tables "
+        "handheld": "a hand-held camera's holds, tremor, drifts and jerks, fitted to these tables "
         "(`python -m swifttrack.data.synthetic.fit_motion`)",
     }.get(motion, motion)
     return f"Synthetic preset `{cfg.get('name', '?')}`, motion `{motion}`: {how}."

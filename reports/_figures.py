@@ -63,7 +63,10 @@ def shift_histograms(root: Path, split: str, out_dir: Path, gaps=(1, 10, 20)) ->
         bins = _shift_bins(sh)
         counts = np.histogram(sh, bins=bins)[0]
         if len(sh):
-            ax.hist(sh, bins=bins, color="tab:blue", edgecolor="white")
+            # white bar edges only while bars are wide enough to keep them apart: with a
+            # heavy tail (hundreds of 1-px bins) they would paint over the bars
+            edge = {"edgecolor": "white"} if len(bins) <= 80 else {"linewidth": 0}
+            ax.hist(sh, bins=bins, color="tab:blue", **edge)
         ax.set_xlabel("centre shift (px)")
         ax.set_ylabel("pairs")
         ax.set_title(f"Fig. 4.{fig_no}: frames t and t+{gap} ({split}, {len(sh)} pairs)")
