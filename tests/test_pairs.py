@@ -207,10 +207,10 @@ def test_matches_beyond_the_gate_are_dropped_and_counted(repeated, monkeypatch, 
     # A gate of 0.1 diameter (7.5 mm) per image id: the copies move 12-16 mm per image,
     # the single object stands still.
     monkeypatch.setattr("swifttrack.data.identity.GATE_DIAMETERS_PER_GAP", 0.1)
-    with caplog.at_level("INFO", logger="swifttrack.data.identity"):
+    with caplog.at_level("DEBUG", logger="swifttrack.data.identity"):
         a, b = instance_pairs(scene, 1, ds.models)
     assert (_copies(scene, label, a) == COPIES).all() and len(a) == FRAMES - 1
-    assert f"{COPIES * (FRAMES - 1)} instances have a copy of their object" in caplog.text
+    assert f"{COPIES * (FRAMES - 1)} instances whose object is at t found no match" in caplog.text
 
 
 def test_clean_fraction_keeps_some_estimates_exact_and_jitters_the_rest_as_before():
