@@ -104,9 +104,10 @@ def plan_scene(cfg: SyntheticConfig, split: str, scene_id: int) -> ScenePlan:
     if cfg.motion == "handheld":
         R_w2c, t_w2c = handheld_camera(rng, F, cfg.camera)
         object_speed = cfg.speed_scale * cfg.camera.object_scale
+        blur = cfg.camera.blur * image_velocity(R_w2c, t_w2c, K)
     else:
         R_w2c, t_w2c = _camera_motion(rng, F, cfg.speed_scale)
-        object_speed = cfg.speed_scale
+        object_speed, blur = cfg.speed_scale, None
     where = f"{split}/{scene_id}"
     placed = _place_objects(cfg, rng, K, F, candidates, n_obj, followed, where, object_speed)
     P = np.stack(placed.centres, axis=1)  # (F, N, 3) world
@@ -131,9 +132,7 @@ def plan_scene(cfg: SyntheticConfig, split: str, scene_id: int) -> ScenePlan:
         bg_du_w=du,
         bg_dv_w=dv,
         bg_seed=int(rng.integers(2**31)),
-        blur_px=(
-            cfg.camera.blur * image_velocity(R_w2c, t_w2c, K) if cfg.motion == "handheld" else None
-        ),
+        blur_px=blur,
     )
 
 

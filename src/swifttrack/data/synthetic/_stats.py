@@ -10,6 +10,17 @@ import numpy as np
 from swifttrack.data.bop import BopDataset, list_splits
 
 
+def visible_pairs(scene: Any, gap: int, models: dict) -> tuple[np.ndarray, np.ndarray]:
+    """``(a, b)``: (M,) instance indices of each pair ``gap`` image ids apart
+    (:func:`~swifttrack.data.pairs.instance_pairs`) whose both instances are at least
+    partly visible: the pairs the shift and crop statistics count."""
+    from swifttrack.data.pairs import instance_pairs
+
+    a, b = instance_pairs(scene, gap, models)
+    keep = (scene.visib_fract[a] > 0) & (scene.visib_fract[b] > 0)
+    return a[keep], b[keep]
+
+
 def centre_shifts(scene: Any, gap: int, models: dict) -> np.ndarray:
     """Box-centre shifts between frames ``gap`` apart, per object track.
 
@@ -22,11 +33,7 @@ def centre_shifts(scene: Any, gap: int, models: dict) -> np.ndarray:
         (M,) float64 shifts of the bbox_obj centre, px, over instance pairs whose both
         instances are at least partly visible.
     """
-    from swifttrack.data.pairs import instance_pairs
-
-    a, b = instance_pairs(scene, gap, models)
-    keep = (scene.visib_fract[a] > 0) & (scene.visib_fract[b] > 0)
-    a, b = a[keep], b[keep]
+    a, b = visible_pairs(scene, gap, models)
     c = scene.bbox_obj[:, :2] + scene.bbox_obj[:, 2:] / 2
     return np.linalg.norm(c[b] - c[a], axis=1).astype(np.float64)
 
@@ -82,19 +89,15 @@ def outcome_table(
 
 def crop_stats(root: Path, split: str, cells) -> dict[tuple[int, int], dict[str, float]]:
     """Tables 4.1 / 4.2 of a BOP split's ground truth: :func:`outcome_table` over the
-    bbox_obj of every instance pair (:func:`~swifttrack.data.pairs.instance_pairs`) at
-    least partly visible in both frames."""
-    from swifttrack.data.pairs import instance_pairs
-
+    bbox_obj of every :func:`visible_pairs` pair."""
     ds = BopDataset.open(Path(root), split, load_points=False)
     boxes = {}
     for gap in sorted({g for g, _ in cells}):
         prev, now = [np.zeros((0, 4))], [np.zeros((0, 4))]
         for s in ds.scenes:
-            a, b = instance_pairs(s, gap, ds.models)
-            keep = (s.visib_fract[a] > 0) & (s.visib_fract[b] > 0)
-            prev.append(s.bbox_obj[a[keep]].astype(np.float64))
-            now.append(s.bbox_obj[b[keep]].astype(np.float64))
+            a, b = visible_pairs(s, gap, ds.models)
+            prev.append(s.bbox_obj[a].astype(np.float64))
+            now.append(s.bbox_obj[b].astype(np.float64))
         boxes[gap] = (np.concatenate(prev), np.concatenate(now))
     return outcome_table(boxes, cells)
 
