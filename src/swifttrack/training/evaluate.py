@@ -20,6 +20,7 @@ def pose_box_errors(
     t_est: torch.Tensor,
     batch: Mapping[str, torch.Tensor],
     points: torch.Tensor | None = None,
+    parts: bool = False,
 ) -> dict[str, torch.Tensor]:
     """Per-sample errors of an estimate against the ground truth at t.
 
@@ -27,12 +28,13 @@ def pose_box_errors(
         box_est: (B, 4) cxcywh px; R_est (B, 3, 3); t_est (B, 3) mm.
         batch: the pair batch (``box_cur``, ``R_cur``, ``t_cur``, ``corners``).
         points: optional (B, P, 3) model points, mm.
+        parts: also the error parts (the final evaluation; a validation does not read them).
 
     Returns:
         ``iou`` (B,) in [0, 1], ``add`` and ``adds`` (B,) mm over the 8 box corners
-        (thesis eq. 4.4, 4.5), ``add_rot`` / ``add_xy`` / ``add_z`` (B,) mm, the ADD of the
-        rotation, the x/y and the depth each alone (:func:`~swifttrack.metrics.add_parts`)
-        and, with points, ``add_pts`` / ``adds_pts``.
+        (thesis eq. 4.4, 4.5); with ``parts``, ``add_rot`` / ``add_xy`` / ``add_z`` (B,) mm,
+        the ADD of the rotation, the x/y and the depth each alone
+        (:func:`~swifttrack.metrics.add_parts`); with points, ``add_pts`` / ``adds_pts``.
     """
     R_gt, t_gt = batch["R_cur"].to(R_est.dtype), batch["t_cur"].to(t_est.dtype)
     corners = batch["corners"].to(R_est.dtype)
@@ -41,7 +43,8 @@ def pose_box_errors(
         "add": add(R_est, t_est, R_gt, t_gt, corners),
         "adds": adi(R_est, t_est, R_gt, t_gt, corners),
     }
-    out.update({f"add_{k}": v for k, v in add_parts(R_est, t_est, R_gt, t_gt, corners).items()})
+    if parts:
+        out.update({f"add_{k}": v for k, v in add_parts(R_est, t_est, R_gt, t_gt, corners).items()})
     if points is not None:
         out["add_pts"] = add(R_est, t_est, R_gt, t_gt, points)
         out["adds_pts"] = adi(R_est, t_est, R_gt, t_gt, points)
@@ -123,7 +126,7 @@ def evaluate_sampler(
             (model_err, (dec["box_cxcywh"], dec["R"], dec["t"])),
             (ident_err, (b["box_prev"], b["R_prev"], b["t_prev"])),
         ):
-            for k, v in pose_box_errors(box, R, t, b, pts).items():
+            for k, v in pose_box_errors(box, R, t, b, pts, parts=True).items():
                 store.setdefault(k, []).append(v.numpy())
         diam.append(b["diameter"].numpy())
     d = np.concatenate(diam)
