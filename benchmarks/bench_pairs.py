@@ -20,11 +20,12 @@ import torch
 
 from swifttrack.data.bop import BopDataset
 from swifttrack.data.pairs import ContextCache, JitterConfig, PairSampler, build_pairs
+from swifttrack.data.synthetic import DEFAULT_PRESET, PRESETS
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--preset", default="default", choices=["tiny", "default"])
+    p.add_argument("--preset", default=DEFAULT_PRESET, choices=sorted(PRESETS))
     p.add_argument("--root", type=Path, default=None, help="a BOP dataset instead")
     p.add_argument("--split", default="train")
     p.add_argument("--batch", type=int, default=512)
@@ -34,7 +35,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     root = args.root
     if root is None:
-        from swifttrack.data.synthetic import PRESETS, ensure_dataset
+        from swifttrack.data.synthetic import ensure_dataset
 
         cache = Path(
             os.environ.get("SWIFTTRACK_DATA", Path(__file__).resolve().parents[1] / "data")

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import cv2
 
-from swifttrack.data.synthetic import PRESETS, dataset_stats, generate, plan_scene, render_scene
+from swifttrack.data.synthetic import DEFAULT_PRESET, PRESETS, dataset_stats, generate, plan_scene, render_scene
 
 
 def _cpu_s() -> float:
@@ -36,7 +36,7 @@ def main() -> None:
     cfg = PRESETS[args.preset](workers=args.workers)
     with tempfile.TemporaryDirectory() as tmp:
         # Single scene, one core: render + JPEG write per frame.
-        one = PRESETS["default"](train_frames=args.frames)
+        one = PRESETS[DEFAULT_PRESET](train_frames=args.frames)
         plan = plan_scene(one, "train", 1)
         render_scene(plan_scene(one, "train", 2), Path(tmp) / "warm", one)  # build assets
         c0, t0 = _cpu_s(), time.perf_counter()

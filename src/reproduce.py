@@ -54,6 +54,8 @@ STAGE_MIN = {
 }
 FIRST_RUN_MIN = {"table_4_3": 3.0, "inference benchmark": 1.6}
 STAGES_FILE = "reproduce_stages.json"
+#: Frames of each test video the quick reproduction's runs track (``evaluation.max_frames``).
+QUICK_VIDEO_FRAMES = 300
 
 
 class Plan:
@@ -160,10 +162,13 @@ def main(argv: list[str] | None = None) -> int:
     if not args.full:
         # The tables compare accuracy: their video evaluations run the reference eager fp32
         # network rather than measuring inference.backend/weights=auto for every checkpoint.
+        # And they follow each object over the first QUICK_VIDEO_FRAMES frames of each
+        # (1000-frame) test video: the whole videos would add ~0.5 min a run.
         common += [
             f"trainer.max_steps={args.steps_per_run}",
             "inference.backend=eager",
             "inference.weights=fp32",
+            f"evaluation.max_frames={QUICK_VIDEO_FRAMES}",
         ]
     seed = [] if args.full else ["seed=0"]
     stages: list[tuple[str, list[str]]] = []

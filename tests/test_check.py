@@ -188,7 +188,7 @@ def test_render_matches_mesh_in_any_pose(obj_id: int):
 @pytest.mark.parametrize(("scene_id", "im_id"), [(344, 10), (763, 0)])
 def test_issue_instances_of_the_default_preset(scene_id: int, im_id: int):
     """The two instances the issue names (default preset, seed 0) now pass every check."""
-    plan = plan_scene(SyntheticConfig.default(), "train", scene_id)
+    plan = plan_scene(SyntheticConfig.smooth(), "train", scene_id)
     assets = [_assets.build_asset(int(o)) for o in plan.obj_ids]
     out = _render.render_frame(
         np.zeros((480, 640, 3), np.uint8),

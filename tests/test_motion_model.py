@@ -28,9 +28,10 @@ CELLS = list(YCBV_CROP_STATS)
 
 
 def test_the_smooth_presets_hash_is_unchanged_by_the_handheld_fields():
-    """Today's presets keep their datasets (and caches): the handheld fields do not enter
-    a smooth preset's hash, while they do enter a handheld one's."""
-    assert config_hash(SyntheticConfig.default()) == "b6e11dddc5"
+    """The smooth preset keeps its dataset (and caches): the handheld fields do not enter
+    a smooth preset's hash, while they do enter a handheld one's. (Pinned at its rename
+    from ``default`` to ``smooth``, which changed the name field and so the hash.)"""
+    assert config_hash(SyntheticConfig.smooth()) == "dfa7e88d6e"
     hand = SyntheticConfig.handheld()
     faster = dataclasses.replace(hand, camera=HandheldMotion(speed_rad=0.02))
     assert len({config_hash(hand), config_hash(faster), config_hash(SyntheticConfig())}) == 3
@@ -71,7 +72,7 @@ def test_the_fitted_defaults_are_far_nearer_the_thesis_than_smooth_motion_and_ha
     where smooth motion never does (20 frames at +10 %, 10 frames at +50 %)."""
     hand = simulated_crop_stats(HandheldMotion(), videos=6, frames=1000)
     smooth = simulated_crop_stats(
-        HandheldMotion(), videos=6, frames=1000, base=SyntheticConfig.default()
+        HandheldMotion(), videos=6, frames=1000, base=SyntheticConfig.smooth()
     )
     assert stats_error(hand)[0] < stats_error(smooth)[0] / 3
     assert smooth[(10, 50)]["missed"] == 0.0 < hand[(10, 50)]["missed"]

@@ -157,7 +157,7 @@ def test_impossible_values_fail_naming_the_key(tiny_dataset, override, key):
 def test_every_synthetic_preset_is_a_valid_data_preset(tiny_dataset):
     from swifttrack.data.synthetic import PRESETS
 
-    assert {"tiny", "default", "handheld"} <= set(PRESETS)
+    assert {"tiny", "smooth", "handheld"} <= set(PRESETS)
     for name in PRESETS:
         validate(_cfg(tiny_dataset, f"data.preset={name}"))
 

@@ -2,7 +2,8 @@
 # BOP format, generated on first use and cached under data_dir (a changed setting makes a
 # new cache).
 name: synthetic
-preset: default          # tiny | default | handheld (YCB-Video-like hand-held motion, 1000-frame videos)
+preset: handheld         # handheld (YCB-Video-like hand-held motion, 1000-frame videos) | smooth (slow
+                         # sinusoids, no motion tail; the default until 2026-12-20) | tiny (tests)
 seed: 0
 video_frames: null       # test-video length override (up to 1000); null = the preset's
 root: null               # generated; set to reuse a dataset written elsewhere

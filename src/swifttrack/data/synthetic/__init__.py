@@ -47,6 +47,7 @@ Import from the package.
 from swifttrack.data.synthetic._cli import main  # noqa: F401  (the command line, not in __all__)
 from swifttrack.data.synthetic._config import (
     GENERATOR_VERSION,
+    DEFAULT_PRESET,
     PRESETS,
     SPLITS,
     SyntheticConfig,
@@ -76,6 +77,7 @@ __all__ = [
     "CROP_OUTCOMES",
     "GENERATOR_VERSION",
     "HandheldMotion",
+    "DEFAULT_PRESET",
     "PRESETS",
     "SPLITS",
     "ScenePlan",

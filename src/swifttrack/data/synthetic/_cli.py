@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from swifttrack.data._check import check_dataset
-from swifttrack.data.synthetic._config import PRESETS, SPLITS
+from swifttrack.data.synthetic._config import DEFAULT_PRESET, PRESETS, SPLITS
 from swifttrack.data.synthetic._generate import generate
 from swifttrack.data.synthetic._stats import dataset_stats
 
@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m swifttrack.data.synthetic", description=synthetic.__doc__.split("\n")[0]
     )
     ap.add_argument("--out", type=Path, required=True, help="dataset root to create")
-    ap.add_argument("--preset", choices=sorted(PRESETS), default="default")
+    ap.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET)
     ap.add_argument("--seed", type=int, default=None)
     ap.add_argument("--video-frames", type=int, default=None, help="frames per test video")
     ap.add_argument("--workers", type=int, default=None, help="processes (0 = all cores)")

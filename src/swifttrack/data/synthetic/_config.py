@@ -50,7 +50,7 @@ class SyntheticConfig:
         workers: Processes (0 = one per CPU core, at most 8); not part of the hash.
     """
 
-    name: str = "default"
+    name: str = "smooth"
     seed: int = 0
     # Many independent scenes rather than few long ones: a network trained on 16 (or 64)
     # long scenes memorised each scene's motion and lost to the identity tracker on
@@ -98,15 +98,17 @@ class SyntheticConfig:
         return cls(**{**base, **overrides})
 
     @classmethod
-    def default(cls, **overrides: Any) -> SyntheticConfig:
-        """Default preset: 1200 train and 160 val keyframe scenes, 3 test videos x 300 frames."""
+    def smooth(cls, **overrides: Any) -> SyntheticConfig:
+        """The default until 2026-12-20: 1200 train and 160 val keyframe scenes, 3 test
+        videos x 300 frames, camera and objects on slow sinusoids (no motion tail)."""
         return cls(**overrides)
 
     @classmethod
     def handheld(cls, **overrides: Any) -> SyntheticConfig:
-        """The default preset's scenes moved by a hand-held camera like YCB-Video's
-        (``motion="handheld"``: holds, tremor and sweeps, objects leaving the view), its
-        test videos of the thesis's length, 1000 frames."""
+        """The default preset (:data:`DEFAULT_PRESET`): the ``smooth`` preset's scenes
+        moved by a hand-held camera like YCB-Video's (``motion="handheld"``: holds, tremor
+        and sweeps, objects leaving the view), its test videos of the thesis's length,
+        1000 frames."""
         base = {"name": "handheld", "motion": "handheld", "test_frames": 1000}
         return cls(**{**base, **overrides})
 
@@ -151,9 +153,11 @@ def split_sizes(
 
 PRESETS = {
     "tiny": SyntheticConfig.tiny,
-    "default": SyntheticConfig.default,
+    "smooth": SyntheticConfig.smooth,
     "handheld": SyntheticConfig.handheld,
 }
+#: The preset of ``conf/data/synthetic.yaml`` and of the generator's command line.
+DEFAULT_PRESET = "handheld"
 
 
 def config_hash(cfg: SyntheticConfig) -> str:
