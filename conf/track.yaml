@@ -25,6 +25,8 @@ tracker:
   min_box_px: 4            # a box leaving the image / narrower than this is lost
   propagation: anchored   # anchored (k -> t, k = last anchor; measured best) | chained (t-1 -> t, the thesis)
   anchor_every: 10         # anchored: re-anchor on its own output every N propagated frames; null = at estimator frames only
+  lost_threshold: null     # fall back where the network's lost probability exceeds this; null = never
+  fallback: hold           # hold (keep the previous pose this frame) | estimator (ask it for this frame)
 outputs:
   video: true              # annotated MP4 (mp4v)
   strip: true              # 8-frame strip PNG (estimator frame + 7 propagated)

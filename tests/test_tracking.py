@@ -462,7 +462,7 @@ def test_evaluate_videos_logs_the_protocol(tiny_dataset, model, tmp_path):
             for base in ("", "estimator_", "identity_"):
                 assert np.isfinite(res[prefix + base + m]), prefix + base + m
     assert run.metrics == res
-    assert run.tags == {"propagation": "chained"}  # the default strategy, tagged
+    assert run.tags == {"propagation": "chained", "fallback": "none"}  # the defaults, tagged
     # Identity tracking (no-motion output on the same loop) == holding the estimate.
     for m in ("iou", "add", "adds"):
         assert res[f"video1/identity_{m}"] == res[f"video1/estimator_{m}"]
@@ -682,14 +682,14 @@ def test_evaluate_videos_runs_the_configured_strategy_and_tags_it(tiny_dataset, 
     run = _FakeRun()
     cfg = _eval_cfg(10, 14, propagation="anchored", anchor_every=None)
     res = evaluate_videos(cfg, model, tiny_dataset, run, tmp_path / "a")
-    assert run.tags == {"propagation": "anchored"} and run.metrics == res
+    assert run.tags == {"propagation": "anchored", "fallback": "none"} and run.metrics == res
     for m in ("iou", "add", "adds"):  # zero motion anchored at the estimate == holding it
         assert res[f"video1/identity_{m}"] == res[f"video1/estimator_{m}"]
         assert res[f"video1/estimator_{m}"] == chained[f"video1/estimator_{m}"]
     assert res["video1/add"] != chained["video1/add"]  # another strategy ran
     cfg = _eval_cfg(10, 14, propagation="anchored", anchor_every=3)
     evaluate_videos(cfg, model, tiny_dataset, run, tmp_path / "a3")
-    assert run.tags == {"propagation": "anchored/3"}
+    assert run.tags == {"propagation": "anchored/3", "fallback": "none"}
     with pytest.raises(ValueError, match="'evaluation.tracker.propagation' must be one of"):
         evaluate_videos(_eval_cfg(10, 14, propagation="hold"), model, tiny_dataset, None, tmp_path)
 

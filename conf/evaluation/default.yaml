@@ -8,6 +8,8 @@ period: 30
 tracker:                 # as track.yaml's tracker block (README "Propagation strategies")
   propagation: anchored  # anchored (k -> t, k = last anchor; measured best) | chained (t-1 -> t, the thesis)
   anchor_every: 10       # anchored: re-anchor on its own output every N propagated frames; null = at estimator frames only
+  lost_threshold: null   # fall back where the network's lost probability exceeds this; null = never
+  fallback: hold         # hold (keep the previous pose this frame) | estimator (ask it for this frame)
 videos: null             # null = every test video; an int n = the first n; or a list of scene ids
 objects: null            # null = the object each video follows (videos.json)
 max_frames: null         # null = whole video

@@ -34,6 +34,10 @@ LR_SCHEDULES = ("constant", "cosine")
 # relative to (swifttrack.tracking.Tracker): the previous frame's output (chained, t-1 -> t)
 # or the last estimator frame's pose (anchored, k -> t).
 PROPAGATIONS = ("chained", "anchored")
+# tracker.fallback / evaluation.tracker.fallback: what the tracker does with an object whose
+# lost probability passes tracker.lost_threshold: hold its previous pose, or ask the
+# estimator for this frame.
+FALLBACKS = ("hold", "estimator")
 # backbone.init: how the trunk starts, besides the path of a checkpoint file: random, or the
 # motion-pretrained trunk (swifttrack.training.pretrain).
 BACKBONE_INITS = ("motion", "scratch")
@@ -122,6 +126,30 @@ def propagation_settings(node: Any, key: str) -> tuple[str, int | None]:
     return str(name), every if name == "anchored" else None
 
 
+def fallback_settings(node: Any, key: str) -> tuple[float | None, str]:
+    """When and how a ``tracker`` config block's tracker falls back on a lost object.
+
+    Args:
+        node: the block (or None); reads ``lost_threshold`` (a probability in (0, 1), or
+            null = never fall back) and ``fallback`` (one of
+            :data:`FALLBACKS`; default ``hold``).
+        key: its config path, named in errors.
+
+    Returns:
+        ``(lost_threshold, fallback)``.
+
+    Raises:
+        ValueError: a threshold outside (0, 1), or an unknown fallback.
+    """
+    node = node if node is not None else {}
+    thr = node.get("lost_threshold")
+    ok = thr is None or (isinstance(thr, int | float) and not isinstance(thr, bool) and 0 < thr < 1)
+    _check(ok, f"{key}.lost_threshold", "a probability in (0, 1), or null (never)", thr)
+    fallback = node.get("fallback") or "hold"
+    _check(fallback in FALLBACKS, f"{key}.fallback", f"one of {FALLBACKS}", fallback)
+    return (None if thr is None else float(thr)), str(fallback)
+
+
 def backbone_init(backbone: Any) -> str:
     """The checked ``backbone.init`` of a ``backbone`` config block.
 
@@ -203,6 +231,7 @@ def validate(cfg: DictConfig) -> None:
     )
     validate_inference(cfg.get("inference"), ev.get("inference_mode"))
     propagation_settings(ev.get("tracker"), "evaluation.tracker")
+    fallback_settings(ev.get("tracker"), "evaluation.tracker")
     if backbone_init(cfg.backbone) == "motion":
         p = cfg.pretrain
         for k in ("steps", "batch_size", "grid"):

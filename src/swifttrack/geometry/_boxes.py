@@ -56,6 +56,22 @@ def crop_box_from_box(box_cxcywh: torch.Tensor, enlarge: float) -> torch.Tensor:
     return box_cxcywh * scale.to(box_cxcywh.device)
 
 
+def inside_fraction(box_cxcywh: torch.Tensor, window_cxcywh: torch.Tensor) -> torch.Tensor:
+    """The share of each box's area that lies inside its window (a crop region).
+
+    Args:
+        box_cxcywh: (B, 4) px; window_cxcywh: (B, 4) px.
+
+    Returns:
+        (B,) in [0, 1] (0 for an empty box).
+    """
+    a, w = cxcywh_to_xyxy(box_cxcywh), cxcywh_to_xyxy(window_cxcywh)
+    iw = (torch.minimum(a[:, 2], w[:, 2]) - torch.maximum(a[:, 0], w[:, 0])).clamp_min(0)
+    ih = (torch.minimum(a[:, 3], w[:, 3]) - torch.maximum(a[:, 1], w[:, 1])).clamp_min(0)
+    area = (a[:, 2] - a[:, 0]).clamp_min(0) * (a[:, 3] - a[:, 1]).clamp_min(0)
+    return torch.where(area > 0, iw * ih / area.clamp_min(1e-12), torch.zeros_like(area))
+
+
 def encode_box(
     box_prev_cxcywh: torch.Tensor, box_cur_cxcywh: torch.Tensor, crop_cxcywh: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:

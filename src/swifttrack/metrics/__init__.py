@@ -1,7 +1,10 @@
 """Evaluation metrics (bop_toolkit names and semantics): ``add``, ``adi`` (= ADD-S),
 ``add_parts`` (the ADD of an estimate's rotation, x/y and depth each alone), ``add_sym``
 (ADD(-S)), ``add_min_over_symmetries`` and ``mssd`` (over an object's listed symmetry
-transforms), ``iou``, ``accuracy_within`` (10 % of the diameter) and ``auc``."""
+transforms), ``iou``, ``accuracy_within`` (10 % of the diameter) and ``auc``; ``lost_detection``
+(precision and recall of the tracker's lost-object call)."""
+
+from swifttrack.metrics.lost import lost_detection
 
 from swifttrack.metrics.pose_error import (
     ADD_PARTS,
@@ -26,5 +29,6 @@ __all__ = [
     "adi",
     "auc",
     "iou",
+    "lost_detection",
     "mssd",
 ]

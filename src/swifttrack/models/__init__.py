@@ -22,6 +22,7 @@ from swifttrack.models.flownets import (
 )
 from swifttrack.models.lightflow import LightFlowEncoder
 from swifttrack.models.swifttrack import (
+    HEAD_SLICES,
     HEADS,
     MODELS,
     SwiftTrack,
@@ -33,6 +34,7 @@ from swifttrack.models.vgg16 import VGG16Features
 
 __all__ = [
     "BACKBONES",
+    "HEAD_SLICES",
     "HEADS",
     "MODELS",
     "FlowNetSEncoder",

@@ -43,7 +43,10 @@ from swifttrack.tracking.visualize import (
 log = logging.getLogger(__name__)
 
 STRIP_FRAMES = 8
-ERROR_COLUMNS = ("tracker", "frame", "im_id", "obj_id", "source", "lost", "iou", "add", "adds")
+ERROR_COLUMNS = (
+    "tracker", "frame", "im_id", "obj_id", "source", "lost", "iou", "add", "adds",
+    "p_lost", "inside", "fell_back",
+)  # fmt: skip
 
 
 def write_rows_csv(
@@ -103,6 +106,8 @@ def track_and_write(
     prefix: str = "",
     propagation: str = "chained",
     anchor_every: int | None = None,
+    lost_threshold: float | None = None,
+    fallback: str = "hold",
 ) -> TrackOutputs:
     """Track a scene and write its outputs under ``out_dir``.
 
@@ -115,14 +120,17 @@ def track_and_write(
         strip_start: first strip frame; must be an estimator frame (None = the first).
         draw_obj_ids: objects to draw (None = every tracked one).
         propagation, anchor_every: the propagation strategy (``tracker.propagation``).
+        lost_threshold, fallback: when and how the tracker falls back on an object it
+            thinks lost (``tracker.lost_threshold``, ``tracker.fallback``).
         others: as :class:`~swifttrack.tracking.tracker.Tracker` and
             :func:`~swifttrack.tracking.tracker.track_video`.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     tracker = Tracker(
-        predict, input_size, enlarge, min_box_px, "swifttrack", propagation, anchor_every
-    )
+        predict, input_size, enlarge, min_box_px, "swifttrack", propagation, anchor_every,
+        lost_threshold, fallback,
+    )  # fmt: skip
     s0 = 0 if strip_start is None else int(strip_start)
     if s0 % period:
         raise ValueError(
@@ -205,11 +213,12 @@ def run_tracking(cfg: Any, out_dir: Path | None = None, follow: bool = False) ->
     """
     from omegaconf import OmegaConf
 
-    from swifttrack.config import propagation_label, propagation_settings
+    from swifttrack.config import fallback_settings, propagation_label, propagation_settings
 
     if cfg.get("checkpoint") in (None, "", "???"):
         raise ValueError("track needs checkpoint=<path to model.pt or an MLflow run id>.")
     propagation, anchor_every = propagation_settings(cfg.get("tracker"), "tracker")
+    lost_threshold, fallback = fallback_settings(cfg.get("tracker"), "tracker")
     if cfg.inference.get("num_threads"):
         torch.set_num_threads(int(cfg.inference.num_threads))
     model, meta = load_checkpoint(cfg.checkpoint, cfg.get("tracking_uri"))
@@ -252,6 +261,8 @@ def run_tracking(cfg: Any, out_dir: Path | None = None, follow: bool = False) ->
         draw_obj_ids=None if obj_ids is None else set(obj_ids),
         propagation=propagation,
         anchor_every=anchor_every,
+        lost_threshold=lost_threshold,
+        fallback=fallback,
     )
     log.info(
         "tracked scene %d (%d frames, %s propagation) -> %s: %s",

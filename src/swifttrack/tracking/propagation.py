@@ -45,9 +45,11 @@ import numpy as np
 import torch
 
 from swifttrack.data.bop import BopDataset, BopScene
+from swifttrack.data.pairs import LOST_INSIDE
 from swifttrack.inference import predict_from_config
 from swifttrack.inference.settings import node_request
 from swifttrack.inference.timing import batch1_latency
+from swifttrack.metrics import lost_detection
 from swifttrack.tracking.calibration import split_calibration
 from swifttrack.tracking.curve import at_frames, write_error_curve
 from swifttrack.tracking.estimators import OracleEstimator
@@ -150,6 +152,35 @@ def _pooled(
             run.log_artifact(curve_png, "propagation")
 
 
+def _fallback_label(lost_threshold: float | None, fallback: str) -> str:
+    return "none" if lost_threshold is None else f"{fallback}@{lost_threshold:g}"
+
+
+def video_lost_detection(
+    rows: list[dict], lost_threshold: float | None, n_videos: int
+) -> dict[str, float]:
+    """How well SwiftTrack knew it had lost the object, over the propagated frames of every
+    video pooled: :func:`~swifttrack.metrics.lost_detection` of its ``p_lost`` against
+    "less than :data:`~swifttrack.data.pairs.LOST_INSIDE` of the true box inside the
+    frame's crop", at ``lost_threshold`` (0.5 where the tracker has none), as
+    ``video/lost_*``; and ``video/fallback_share`` (% of propagated frames it fell back
+    on) and ``video/fallback_calls`` (the estimator calls its fallback added per video,
+    counted per followed object: one each with the default single followed object).
+    {} without a network ``lost`` head."""
+    own = [r for r in rows if r["tracker"] == "swifttrack" and r["source"] != "estimator"]
+    scored = [r for r in own if math.isfinite(r["p_lost"]) and math.isfinite(r["inside"])]
+    if not scored:
+        return {}
+    p = np.array([r["p_lost"] for r in scored])
+    truth = np.array([r["inside"] for r in scored]) < LOST_INSIDE
+    thr = 0.5 if lost_threshold is None else lost_threshold
+    res = {f"video/{k}": v for k, v in lost_detection(p, truth, thr).items()}
+    res["video/fallback_share"] = 100.0 * float(np.mean([r["fell_back"] for r in own]))
+    calls = sum(r["source"] == "fallback" for r in own)  # one row per followed object
+    res["video/fallback_calls"] = calls / max(n_videos, 1)
+    return res
+
+
 def over_hold(res: dict[str, float]) -> dict[str, float]:
     """SwiftTrack against holding the estimate, from the means over videos.
 
@@ -226,13 +257,15 @@ def evaluate_videos(
     Returns:
         the logged metrics.
     """
-    from swifttrack.config import propagation_label, propagation_settings
+    from swifttrack.config import fallback_settings, propagation_label, propagation_settings
 
     ev = cfg.evaluation
     period = int(ev.period)
     propagation, anchor_every = propagation_settings(ev.get("tracker"), "evaluation.tracker")
+    lost_threshold, fallback = fallback_settings(ev.get("tracker"), "evaluation.tracker")
     strategy = propagation_label(propagation, anchor_every)
     how = {"propagation": propagation, "anchor_every": anchor_every}
+    falls = {"lost_threshold": lost_threshold, "fallback": fallback}
     max_frames = None if ev.get("max_frames") is None else int(ev.max_frames)
     objects = ev.get("objects")
     ds = BopDataset.open(Path(dataset_root), str(cfg.data.test_split), load_points=False)
@@ -247,7 +280,7 @@ def evaluate_videos(
     for k, scene in enumerate(scenes, start=1):
         obj_ids = [int(o) for o in objects] if objects is not None else [followed[scene.scene_id]]
         trackers = [
-            Tracker(predict, S, enlarge, name="swifttrack", **how),
+            Tracker(predict, S, enlarge, name="swifttrack", **how, **falls),
             Tracker(None, S, enlarge, name="estimator"),
             Tracker(no_motion, S, enlarge, name="identity", **how),
         ]
@@ -267,7 +300,8 @@ def evaluate_videos(
             res[f"video{k}/estimator_iou"], res[f"video{k}/estimator_add"],
         )  # fmt: skip
     _pooled(res, len(scenes), all_rows, period, folder, run, n_frames)
+    res.update(video_lost_detection(all_rows, lost_threshold, len(scenes)))
     if run is not None and res:
-        run.set_tags({"propagation": strategy})
+        run.set_tags({"propagation": strategy, "fallback": _fallback_label(*falls.values())})
         run.log_metrics(res)
     return res

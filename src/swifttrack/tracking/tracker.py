@@ -26,6 +26,7 @@ exactly, so under either strategy it holds the estimator's pose.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -34,7 +35,7 @@ import numpy as np
 import torch
 
 from swifttrack import geometry as G
-from swifttrack.config import PROPAGATIONS
+from swifttrack.config import FALLBACKS, PROPAGATIONS
 from swifttrack.data.bop import BopScene, ObjectModel
 from swifttrack.data.identity import followed_instances_cached
 from swifttrack.losses import decode_prediction
@@ -49,7 +50,8 @@ PredictFn = Callable[[torch.Tensor], dict[str, torch.Tensor]]
 
 
 def no_motion(x: torch.Tensor) -> dict[str, torch.Tensor]:
-    """The identity tracker's "network": zero centre/size/translation change, R_delta = I."""
+    """The identity tracker's "network": zero centre/size/translation change, R_delta = I,
+    never lost (``lost`` logit -inf)."""
     B = x.shape[0]
     z = x.new_zeros
     return {
@@ -57,6 +59,7 @@ def no_motion(x: torch.Tensor) -> dict[str, torch.Tensor]:
         "size": z(B, 2),
         "trans": z(B, 3),
         "rot_raw": z(B, 9),
+        "lost": x.new_full((B, 1), -math.inf),
         "R_delta": torch.eye(3, dtype=x.dtype).expand(B, 3, 3).clone(),
     }
 
@@ -89,6 +92,10 @@ class TrackState:
         lost: (N,) bool: the tracker gave up on the object until the next estimator update
             (its box and pose stay frozen at the last valid values).
         score: (N,) float64 (the estimator's score, carried along).
+        p_lost: (N,) float64, the network's probability that the object left this frame's
+            crop (NaN on estimator frames, for a lost object, or without a ``lost`` head).
+        crop: (N, 4) float64 px, the crop region this frame was cut at (NaN where none).
+        fell_back: (N,) bool, the tracker fell back on this frame (``lost_threshold``).
     """
 
     obj_id: np.ndarray
@@ -97,6 +104,18 @@ class TrackState:
     t_m2c: torch.Tensor
     lost: torch.Tensor
     score: np.ndarray
+    p_lost: torch.Tensor | None = None
+    crop: torch.Tensor | None = None
+    fell_back: torch.Tensor | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.obj_id)
+        if self.p_lost is None:
+            self.p_lost = torch.full((n,), math.nan, dtype=torch.float64)
+        if self.crop is None:
+            self.crop = torch.full((n, 4), math.nan, dtype=torch.float64)
+        if self.fell_back is None:
+            self.fell_back = torch.zeros(n, dtype=torch.bool)
 
     @classmethod
     def empty(cls) -> TrackState:
@@ -121,6 +140,9 @@ class TrackState:
             self.t_m2c.clone(),
             self.lost.clone(),
             self.score.copy(),
+            self.p_lost.clone(),
+            self.crop.clone(),
+            self.fell_back.clone(),
         )
 
 
@@ -142,6 +164,13 @@ class Tracker:
             :data:`~swifttrack.config.PROPAGATIONS`.
         anchor_every: ``anchored`` only: re-anchor on the tracker's output every this many
             propagated frames (None = only at estimator frames).
+        lost_threshold: fall back where the network's ``lost`` probability exceeds this
+            (None: never; the network's motion is applied whatever it says).
+        fallback: what falling back does, one of :data:`FALLBACKS`: ``hold`` keeps the
+            object's previous box and pose for this frame (the anchor stays, so it is
+            found again when it comes back into the crop); ``estimator`` asks the
+            estimator for this frame (:attr:`wants_estimate`; :func:`track_video` calls it
+            and counts the calls).
     """
 
     def __init__(
@@ -153,7 +182,13 @@ class Tracker:
         name: str = "swifttrack",
         propagation: str = "chained",
         anchor_every: int | None = None,
+        lost_threshold: float | None = None,
+        fallback: str = "hold",
     ) -> None:
+        if lost_threshold is not None and not 0 < lost_threshold < 1:
+            raise ValueError(f"lost_threshold must be in (0, 1) or None, but got {lost_threshold=}.")
+        if fallback not in FALLBACKS:
+            raise ValueError(f"fallback must be one of {FALLBACKS}, but got {fallback=}.")
         if min_box_px < 0:
             raise ValueError(f"min_box_px must be >= 0, but got {min_box_px=}.")
         if propagation not in PROPAGATIONS:
@@ -169,6 +204,11 @@ class Tracker:
         self.min_box_px = float(min_box_px)
         self.name = name
         self.propagation = propagation
+        self.lost_threshold = lost_threshold
+        self.fallback = fallback
+        #: Set by :meth:`step` when ``fallback="estimator"`` fell back: the caller should
+        #: reset the tracker with an estimate of this frame.
+        self.wants_estimate = False
         # Propagated frames between re-anchorings: chained re-anchors on every frame.
         self.anchor_every = 1 if propagation == "chained" else anchor_every
         self.state = TrackState.empty()
@@ -254,6 +294,10 @@ class Tracker:
             the new state (also kept as ``self.state``).
         """
         s = self.state
+        s.p_lost.fill_(math.nan)
+        s.crop.fill_(math.nan)
+        s.fell_back.zero_()
+        self.wants_estimate = False
         active = torch.nonzero(~s.lost).flatten()
         if self.predict is None or active.numel() == 0:
             return s  # no object left: all stay lost (and the anchor unused) until a reset
@@ -271,10 +315,19 @@ class Tracker:
         lost = box_lost(dec["box_cxcywh"], W, H, self.min_box_px)
         lost |= ~torch.isfinite(dec["t"]).all(dim=1) | ~torch.isfinite(dec["R"]).flatten(1).all(1)
         lost |= dec["t"][:, 2] <= 0
-        ok = active[~lost]
-        s.box_cxcywh[ok] = dec["box_cxcywh"][~lost]
-        s.R_m2c[ok] = dec["R"][~lost]
-        s.t_m2c[ok] = dec["t"][~lost]
+        s.crop[active] = crop.to(torch.float64)
+        if "lost" in out:
+            s.p_lost[active] = torch.sigmoid(out["lost"][:, 0])
+        unsure = torch.zeros_like(lost)
+        if self.lost_threshold is not None and "lost" in out:
+            unsure = (s.p_lost[active] > self.lost_threshold) & ~lost
+            s.fell_back[active[unsure]] = True
+            self.wants_estimate = self.fallback == "estimator" and bool(unsure.any())
+        move = ~lost & ~unsure  # hold: an unsure object keeps its previous box and pose
+        ok = active[move]
+        s.box_cxcywh[ok] = dec["box_cxcywh"][move]
+        s.R_m2c[ok] = dec["R"][move]
+        s.t_m2c[ok] = dec["t"][move]
         s.lost[active[lost]] = True
         self._since_anchor += 1
         if self.anchor_every is not None and self._since_anchor >= self.anchor_every:
@@ -385,7 +438,11 @@ def track_video(
             for t in trackers:
                 t0 = time.perf_counter()
                 t.step(frames, slot, scene.K[f])
-                out[t.name].sources.append("tracker")
+                source = "tracker"
+                if t.wants_estimate:  # fell back on the estimator: an extra call
+                    source = "fallback"
+                    _reset_keeping_call(t, estimator.estimate(scene, f, prior=tracked_poses(t.state)), W, H)
+                out[t.name].sources.append(source)
                 out[t.name].times_s.append(time.perf_counter() - t0)
         for t in trackers:
             out[t.name].frames.append(f)
@@ -394,6 +451,19 @@ def track_video(
             on_frame(f, rgb, {t.name: out[t.name].states[-1] for t in trackers})
         slot = cur
     return out
+
+
+def _reset_keeping_call(tracker: Tracker, est: Estimate, width: int, height: int) -> None:
+    """Reset ``tracker`` with ``est`` (its fallback on the estimator), keeping on the new
+    state the step's lost probability, crop and fallback flag of each object it had."""
+    before = tracker.state
+    state = tracker.reset(est, width, height)
+    row = {int(o): j for j, o in enumerate(before.obj_id)}
+    for j, o in enumerate(state.obj_id):
+        if int(o) in row:
+            k = row[int(o)]
+            state.p_lost[j], state.fell_back[j] = before.p_lost[k], before.fell_back[k]
+            state.crop[j] = before.crop[k]
 
 
 def tracked_poses(state: TrackState) -> dict[int, np.ndarray] | None:
@@ -421,7 +491,10 @@ def frame_errors(
     (thesis 4.2). A lost object counts IoU 0 and the errors of its frozen pose.
 
     Returns:
-        rows with ``frame``, ``im_id``, ``obj_id``, ``lost``, ``iou``, ``add``, ``adds``.
+        rows with ``frame``, ``im_id``, ``obj_id``, ``lost``, ``iou``, ``add``, ``adds``,
+        ``p_lost`` (the network's lost probability, NaN where it did not run),
+        ``inside`` (the share of the true box inside the frame's crop, NaN where no crop
+        was cut) and ``fell_back`` (0 / 1).
     """
     gt = ground_truth(scene, frame, models)
     keep = [j for j, o in enumerate(state.obj_id) if int(o) in gt]
@@ -444,6 +517,8 @@ def frame_errors(
     e_iou = torch.where(lost, torch.zeros_like(e_iou), e_iou)
     e_add = add(R, t, R_gt, t_gt, corners)
     e_adds = adi(R, t, R_gt, t_gt, corners)
+    inside = G.inside_fraction(G.xywh_to_cxcywh(G.xyxy_to_xywh(box_gt)), state.crop[kj])
+    inside = torch.where(torch.isfinite(state.crop[kj]).all(1), inside, math.nan)
     im_id = int(scene.im_ids[frame])
     return [
         {
@@ -454,6 +529,9 @@ def frame_errors(
             "iou": float(e_iou[n]),
             "add": float(e_add[n]),
             "adds": float(e_adds[n]),
+            "p_lost": float(state.p_lost[j]),
+            "inside": float(inside[n]),
+            "fell_back": int(state.fell_back[j]),
         }
         for n, j in enumerate(keep)
     ]

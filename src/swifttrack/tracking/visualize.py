@@ -113,14 +113,15 @@ def strip_labels(track: VideoTrack, frames: list[int]) -> list[str]:
 
     Args:
         track: the tracker's record of the video (its ``sources`` say ``"estimator"`` on
-            update frames, ``"tracker"`` on propagated ones).
+            update frames, ``"tracker"`` on propagated ones, ``"fallback"`` where the
+            tracker fell back on the estimator).
         frames: the strip's frame indices, in tile order.
 
     Returns:
         e.g. ``["frame 0: estimator", "frame 1: propagated", ...]``.
     """
     source = dict(zip(track.frames, track.sources, strict=True))
-    what = {"estimator": "estimator", "tracker": "propagated"}
+    what = {"estimator": "estimator", "tracker": "propagated", "fallback": "estimator (fell back)"}
     return [f"frame {f}: {what[source[f]]}" for f in frames]
 
 

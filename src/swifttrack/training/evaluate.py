@@ -11,7 +11,21 @@ import torch
 
 from swifttrack import geometry as G
 from swifttrack.losses import decode_prediction
-from swifttrack.metrics import ADD_PARTS, accuracy_within, add, add_parts, adi, auc, iou
+from swifttrack.data.pairs import LOST_INSIDE
+from swifttrack.metrics import (
+    ADD_PARTS,
+    accuracy_within,
+    add,
+    add_parts,
+    adi,
+    auc,
+    iou,
+    lost_detection,
+)
+
+#: The probability above which the pair evaluation calls an object lost (the tracker's
+#: own threshold is ``evaluation.tracker.lost_threshold``).
+LOST_THRESHOLD = 0.5
 
 
 def pose_box_errors(
@@ -87,14 +101,19 @@ def decoded_batches(
 
     Yields:
         ``(batch, decoded)``: the sampler's batch and :func:`decode_prediction` of the
-        outputs (``box_cxcywh`` (B, 4) px, ``R`` (B, 3, 3), ``t`` (B, 3) mm), on the CPU.
+        outputs (``box_cxcywh`` (B, 4) px, ``R`` (B, 3, 3), ``t`` (B, 3) mm), on the CPU,
+        with ``p_lost`` (B,), the probability that the object left the crop, where the
+        network has a ``lost`` head.
     """
     n = len(sampler)
     for start in range(0, n, batch_size):
         b = sampler.batch(np.arange(start, min(n, start + batch_size)))
         out = predict(b["image"].to(device))
         out = {k: v.float().cpu() for k, v in out.items()}
-        yield b, decode_prediction(out, b["box_prev"], b["R_prev"], b["t_prev"], b["K"], b["crop"])
+        dec = decode_prediction(out, b["box_prev"], b["R_prev"], b["t_prev"], b["K"], b["crop"])
+        if "lost" in out:
+            dec["p_lost"] = torch.sigmoid(out["lost"][:, 0])
+        yield b, dec
 
 
 @torch.no_grad()
@@ -113,12 +132,19 @@ def evaluate_sampler(
         points: optional model points per obj_id, (P, 3) mm.
 
     Returns:
-        ``(model_metrics, identity_metrics)`` as :func:`summarize` names them.
+        ``(model_metrics, identity_metrics)`` as :func:`summarize` names them; the model's
+        also :func:`~swifttrack.metrics.lost_detection` of its ``lost`` head at probability
+        0.5 (where it has one).
     """
     model_err: dict[str, list[np.ndarray]] = {}
     ident_err: dict[str, list[np.ndarray]] = {}
     diam: list[np.ndarray] = []
+    p_lost: list[np.ndarray] = []
+    inside: list[np.ndarray] = []
     for b, dec in decoded_batches(predict, sampler, batch_size, device):
+        if "p_lost" in dec:
+            p_lost.append(dec["p_lost"].numpy())
+            inside.append(b["inside"].numpy())
         pts = None
         if points:
             pts = torch.stack([points[int(o)] for o in b["obj_id"]])
@@ -132,4 +158,8 @@ def evaluate_sampler(
     d = np.concatenate(diam)
     cat = {k: np.concatenate(v) for k, v in model_err.items()}
     cat_id = {k: np.concatenate(v) for k, v in ident_err.items()}
-    return summarize(cat, d), summarize(cat_id, d)
+    ours = summarize(cat, d)
+    if p_lost:
+        is_lost = np.concatenate(inside) < LOST_INSIDE
+        ours.update(lost_detection(np.concatenate(p_lost), is_lost, LOST_THRESHOLD))
+    return ours, summarize(cat_id, d)

@@ -17,6 +17,8 @@ Batch contract (what :meth:`PairSampler.batch` returns; consumed by losses and m
 - ``corners``: (B, 8, 3) mm model box corners; ``diameter``: (B,) mm; ``symmetric``: (B,) bool;
   ``obj_id``: (B,) int64.
 - ``targets``: dict of the encoded head targets (see ``docs/DESIGN.md``).
+- ``inside``: (B,) float32, the share of the t box inside the crop; below
+  :data:`LOST_INSIDE` the object has left the crop (the ``lost`` head's label).
 
 Modules: ``_select`` (which pairs, the manifest), ``_context`` (the context caches) and
 ``_sampler`` (jitter, crops, batches). Import from the package.
@@ -26,6 +28,7 @@ from swifttrack.data.pairs._context import ContextCache, gather_rows
 from swifttrack.data.pairs._sampler import (
     JitterConfig,
     PairBatches,
+    LOST_INSIDE,
     PairSampler,
     crop_grid,
     jitter_estimate,
@@ -41,6 +44,7 @@ from swifttrack.data.pairs._select import (
 )
 
 __all__ = [
+    "LOST_INSIDE",
     "PAIRS_VERSION",
     "VALIDATION_SETS",
     "ContextCache",

@@ -16,6 +16,11 @@ from swifttrack.data.pairs._context import ContextCache, gather_rows
 from swifttrack.data.pairs._select import PairSet
 
 
+#: An object with less than this share of its box inside the crop has left the crop (the
+#: label of the network's ``lost`` head, and of the video evaluation's lost frames).
+LOST_INSIDE = 0.5
+
+
 @dataclass(frozen=True)
 class JitterConfig:
     """Jitter of the t-k estimate (thesis 4.4.2). Config units at the boundary.
@@ -247,6 +252,7 @@ class PairSampler:
             "diameter": torch.from_numpy(p.diameter[index]).to(f32),
             "symmetric": torch.from_numpy(p.symmetric[index]),
             "obj_id": torch.from_numpy(p.obj_id[index]),
+            "inside": G.inside_fraction(box_cur, crop).to(f32),
             "targets": {
                 "centre": centre.to(f32),
                 "size": size.to(f32),
