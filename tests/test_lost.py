@@ -48,7 +48,7 @@ def test_lost_detection_precision_recall_and_average_precision():
         lost_detection(p, y[:3], 0.5)
 
 
-def test_the_lost_head_is_a_probe_on_detached_features_and_old_checkpoints_load():
+def test_the_lost_head_its_label_and_old_checkpoints():
     torch.manual_seed(0)
     net = SwiftTrack("flownets", S, width=0.125, fc_dim=64)
     out = net(torch.rand(4, 6, S, S))
@@ -57,12 +57,6 @@ def test_the_lost_head_is_a_probe_on_detached_features_and_old_checkpoints_load(
     assert torch.sigmoid(out["lost"]).max() < 0.05
     batch = {"inside": torch.tensor([1.0, 0.9, 0.2, 0.0])}
     loss = lost_loss(out, batch)
-    loss.backward()
-    assert net.heads["lost"].weight.grad.abs().sum() > 0
-    trunk = list(net.backbone.parameters()) + list(net.fc.parameters())
-    others = trunk + [net.heads[k].weight for k in ("centre", "size", "trans", "rot_raw")]
-    # The probe's loss never reaches the trunk or the motion heads (zeros through the cat).
-    assert all(p.grad is None or not p.grad.any() for p in others)
     # The label: less than LOST_INSIDE of the box inside the crop.
     want = torch.nn.functional.binary_cross_entropy_with_logits(
         out["lost"][:, 0].detach(), torch.tensor([0.0, 0.0, 1.0, 1.0])
@@ -159,3 +153,45 @@ def test_fallback_settings_fail_naming_the_key():
         fallback_settings({"lost_threshold": 0.5, "fallback": "wider"}, "tracker")
     with pytest.raises(ValueError, match="fallback must be one of"):
         Tracker(no_motion, S, fallback="wider")
+
+
+def _pair_batch(tiny_dataset, n: int = 8) -> dict:
+    from swifttrack.data.pairs import ContextCache, PairSampler, build_pairs
+
+    ds = BopDataset.open(tiny_dataset, "train")
+    pairs = build_pairs(ds, 3)
+    cache = ContextCache.build(ds, pairs, context_scale=1.9, resolution=81, progress=False)
+    return PairSampler(pairs, cache, S).batch(np.arange(n))
+
+
+@pytest.mark.parametrize("lost_weight", [0.0, 0.1])
+def test_the_lost_head_learns_alone_or_shapes_the_trunk_as_lost_weight_says(
+    tiny_dataset, lost_weight
+):
+    from swifttrack.losses import create_balancer, create_loss
+    from swifttrack.training.module import SwiftTrackModule
+
+    batch = _pair_batch(tiny_dataset)
+    assert batch["inside"].shape == (8,) and ((0 <= batch["inside"]) & (batch["inside"] <= 1)).all()
+
+    def stepped(batch: dict, weight: float) -> SwiftTrack:
+        torch.manual_seed(0)
+        net = SwiftTrack("flownets", S, width=0.125, fc_dim=64)
+        loss = create_loss("essential", theta=0.5)
+        module = SwiftTrackModule(
+            net, loss, create_balancer("fixed", len(loss.weights), loss.weights), [],
+            lr=1e-3, weight_decay=0.0, head_lr_scale=0.01, lr_schedule="constant",
+            max_steps=10, lr_min_scale=1.0, lost_weight=weight,
+        )  # fmt: skip
+        module.train_step(batch, module.configure_optimizers())
+        return net
+
+    without = stepped({k: v for k, v in batch.items() if k != "inside"}, lost_weight)
+    with_lost = stepped({**batch, "inside": torch.zeros(8)}, lost_weight)  # all lost
+    moved = not torch.equal(with_lost.heads["lost"].bias, without.heads["lost"].bias)
+    assert moved  # the head learns either way
+    trunk_same = all(
+        torch.equal(a, b)
+        for a, b in zip(without.backbone.parameters(), with_lost.backbone.parameters(), strict=True)
+    )
+    assert trunk_same == (lost_weight == 0)  # the trunk only where lost_weight > 0

@@ -319,6 +319,8 @@ def _validate_trainer(tr: Any) -> None:
             tr.max_epochs,
         )
     _check(_number(tr.lr) and tr.lr > 0, "trainer.lr", "a number > 0", tr.lr)
+    lw = tr.get("lost_weight", 0.0)
+    _check(_number(lw) and 0 <= lw, "trainer.lost_weight", "a number >= 0", lw)
     scale = tr.head_lr_scale
     _check(_number(scale) and 0 < scale <= 1, "trainer.head_lr_scale", "a number in (0, 1]", scale)
     _check(tr.get("lr_schedule") in LR_SCHEDULES, "trainer.lr_schedule",

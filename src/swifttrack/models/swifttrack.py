@@ -1,7 +1,7 @@
 """The SwiftTrack network (thesis 2.2.2, Figure 2.3): a backbone on the 6-channel crop
 pair, two fully connected layers, and four heads (centre 2, size 2, translation 3,
 rotation 9) whose targets are defined in docs/DESIGN.md, and a fifth, ``lost`` (1): the
-logit that the object has left the crop (trained on the features, not through them).
+logit that the object has left the crop.
 
 Also: width/fc presets and a model summary (parameters, bytes, MACs); how a trained
 network runs fast is :mod:`swifttrack.inference`.
@@ -75,9 +75,9 @@ class SwiftTrack(nn.Module):
     initial prediction is close to "no motion" (centre 0, size 0, trans 0, R_delta = I),
     the identity-tracker baseline, while gradients still reach the backbone.
 
-    The ``lost`` head reads the fc features detached: it is a probe trained beside the
-    motion heads (its loss never reaches the trunk, so the balancers see the four motion
-    terms as before); its bias starts at :data:`LOST_PRIOR_LOGIT`. A checkpoint saved
+    The ``lost`` head reads the fc features like the others; how much its loss shapes
+    them is the training's choice (``trainer.lost_weight``; the balancers see the four
+    motion terms only). Its bias starts at :data:`LOST_PRIOR_LOGIT`. A checkpoint saved
     before the head existed loads with this initial head.
 
     Args:
@@ -171,9 +171,7 @@ class SwiftTrack(nn.Module):
             )
         f = self.backbone(x - self.input_mean)  # (B, C, S/r, S/r)
         h = self.fc(f)  # (B, fc_dim)
-        return torch.cat(
-            [head(h.detach() if k == "lost" else h) for k, head in self.heads.items()], dim=1
-        )  # (B, 17)
+        return torch.cat([head(h) for head in self.heads.values()], dim=1)  # (B, 17)
 
     @staticmethod
     def outputs_from_heads(raw: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -161,5 +161,6 @@ def evaluate_sampler(
     ours = summarize(cat, d)
     if p_lost:
         is_lost = np.concatenate(inside) < LOST_INSIDE
-        ours.update(lost_detection(np.concatenate(p_lost), is_lost, LOST_THRESHOLD))
+        found = lost_detection(np.concatenate(p_lost), is_lost, LOST_THRESHOLD)
+        ours.update({k: v for k, v in found.items() if np.isfinite(v)})  # none: no lost pair
     return ours, summarize(cat_id, d)

@@ -65,6 +65,10 @@ class SwiftTrackModule(pl.LightningModule):
             cosine), so the last steps of a fixed budget average out Adam's noise.
         max_steps: the step budget the cosine spans (needed for ``cosine``).
         lr_min_scale: the cosine's final learning rate as a fraction of the first.
+        lost_weight: the ``lost`` head's loss (:func:`lost_loss`) reaches the trunk with this
+            weight beside the balanced motion terms; 0: only the head learns from it (a
+            probe on the features). The head itself learns at the trunk's lr either way
+            (Adam: the weight does not scale its own steps).
         flip: mirror each training pair left-right and top-bottom at random (probability
             1/2 each) and mirror the outputs back before the loss
             (:mod:`swifttrack.models.mirror`). Validation draws no flips; how the
@@ -87,6 +91,7 @@ class SwiftTrackModule(pl.LightningModule):
         lr_schedule: str,
         max_steps: int,
         lr_min_scale: float,
+        lost_weight: float = 0.0,
         flip: bool = False,
     ):
         super().__init__()
@@ -102,6 +107,7 @@ class SwiftTrackModule(pl.LightningModule):
         self.channels_last = channels_last
         self.grad_clip_norm = grad_clip_norm
         self.flip = bool(flip)
+        self.lost_weight = float(lost_weight)
         if channels_last:
             model.to(memory_format=torch.channels_last)
         # Kept off the module's attributes: a registered submodule would add its own copy
@@ -111,7 +117,7 @@ class SwiftTrackModule(pl.LightningModule):
             torch.compile(model, dynamic=False) if compile else model
         ]
         self.shared_params = list(model.backbone.parameters()) + list(model.fc.parameters())
-        # The lost head is a probe on the detached features, outside the balanced terms.
+        # The lost head is trained beside the balanced terms, not by the balancer.
         self.lost_params = list(model.heads["lost"].parameters()) if "lost" in model.heads else []
         lost = {id(p) for p in self.lost_params}
         self.task_params = [p for p in model.heads.parameters() if id(p) not in lost]
@@ -207,9 +213,14 @@ class SwiftTrackModule(pl.LightningModule):
                 f"non-finite training loss at epoch {self.current_epoch}, step "
                 f"{self.global_step}: {values}"
             )
-        if lost is not None:  # first, the graph kept: its probe reads detached features
+        if lost is not None:  # first, the graph kept for the balancer
             self.lost_bce = float(lost.detach())
-            lost.backward(retain_graph=True)
+            if self.lost_weight > 0:  # into the trunk too, weighted
+                (self.lost_weight * lost).backward(retain_graph=True)
+            else:  # the head alone
+                grads = torch.autograd.grad(lost, self.lost_params, retain_graph=True)
+                for p, g in zip(self.lost_params, grads, strict=True):
+                    p.grad = g if p.grad is None else p.grad + g
         weights = self.balancer.backward(
             losses, shared_params=self.shared_params, task_params=self.task_params
         )

@@ -337,6 +337,7 @@ def fit(
         channels_last=setup.precision == "bf16",
         grad_clip_norm=cfg.trainer.grad_clip_norm,
         compile=setup.compiled,
+        lost_weight=float(cfg.trainer.get("lost_weight", 0.0)),
         flip=bool(cfg.augmentation.flip),
     )
     ckpt = ModelCheckpoint(
