@@ -94,7 +94,7 @@ def loss_curves(client, run_id: str, path: Path, title: str) -> list[str]:
     plt = _plt()
     keys = [m for m in client.get_run(run_id).data.metrics if m.startswith("train/")]
     comps = sorted(k.split("/")[1] for k in keys if "weight_" not in k and k != "train/total")
-    fig, ax = plt.subplots(figsize=(5.5, 3.4), dpi=110)
+    fig, ax = plt.subplots(figsize=(6.8, 3.4), dpi=110)
     for c in comps:
         hist = sorted(client.get_metric_history(run_id, f"train/{c}"), key=lambda m: m.step)
         w = {m.step: m.value for m in client.get_metric_history(run_id, f"train/weight_{c}")}
@@ -103,9 +103,10 @@ def loss_curves(client, run_id: str, path: Path, title: str) -> list[str]:
         ax.plot(steps, vals, marker="o", ms=3, label=f"w·L_{c}")
     ax.set_yscale("log")
     ax.set_xlabel("optimizer step")
-    ax.set_ylabel("weighted component (train, mean since last validation)")
+    ax.set_ylabel("w·L (train mean)")
     ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=8)
+    # Off the data, right of the axes: the curves fill the plot.
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -1,4 +1,4 @@
-"""Figures drawn from the runs' records: loss components per epoch (Figs. 4.7, 4.8), the
+"""Figures drawn from the runs' records: loss components per validation (Figs. 4.7, 4.8), the
 propagated 8-frame strips (Figs. 4.9-4.11, 4.14) and the error against frames since the
 estimator update per video table (SwiftTrack against hold).
 """
@@ -45,7 +45,7 @@ def _first_run(runs: pd.DataFrame, table: str, row: str) -> pd.Series | None:
 
 
 def run_figures(rep: Report, out: Path, client, runs: pd.DataFrame) -> None:
-    """Figs. 4.7, 4.8 (weighted loss components per epoch) and 4.9-4.11, 4.14 (propagated
+    """Figs. 4.7, 4.8 (weighted loss components per validation) and 4.9-4.11, 4.14 (propagated
     strips) from each shown row's lowest-seed finished run; a missing one says why."""
     figs = out / "figures"
     figs.mkdir(parents=True, exist_ok=True)
@@ -59,7 +59,11 @@ def run_figures(rep: Report, out: Path, client, runs: pd.DataFrame) -> None:
         path = figs / f"fig_{fig.replace('.', '_')}{sub}_{row}.png"
         title = f"Fig. {fig}{sub}: {label} (run {r['run_id'][:8]}, seed {r['tags.seed']})"
         _figures.loss_curves(client, r["run_id"], path, title)
-        rep.image(path, title + ": weighted train components w_i·L_i per epoch")
+        rep.image(
+            path,
+            title + ": weighted train components w_i·L_i, the mean over the optimizer steps "
+            "between two validations, against the step",
+        )
     rep.heading("Propagated 8-frame strips (Figs. 4.9-4.11, 4.14)")
     for fig, table, row, video, what in STRIP_FIGS:
         r = _first_run(runs, table, row)

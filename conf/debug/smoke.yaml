@@ -11,6 +11,7 @@ trainer:
   val_every_steps: 3
   batch_size: 32
   val_batch_size: 64
+  lost_pairs: 64
   progress: false
 pretrain:                # the default backbone.init=motion, in seconds
   steps: 2

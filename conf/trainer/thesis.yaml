@@ -8,6 +8,7 @@ val_batch_size: 64
 lr: 1.0e-4
 head_lr_scale: 1.0
 lost_weight: 0.0         # the thesis has no lost head: here it learns alone, the trunk as the thesis's
+lost_pairs: 4000         # fitted after training (conf/trainer/default.yaml)
 lr_schedule: constant    # the thesis's Adam at a fixed lr
 lr_min_scale: 0.05
 ema_decay: null          # the thesis averages no weights

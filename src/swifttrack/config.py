@@ -319,6 +319,9 @@ def _validate_trainer(tr: Any) -> None:
             tr.max_epochs,
         )
     _check(_number(tr.lr) and tr.lr > 0, "trainer.lr", "a number > 0", tr.lr)
+    lp = tr.get("lost_pairs", 0)
+    ok = lp is None or (isinstance(lp, int) and not isinstance(lp, bool) and lp >= 0)
+    _check(ok, "trainer.lost_pairs", "an int >= 0 (0: no fit)", lp)
     lw = tr.get("lost_weight", 0.0)
     _check(_number(lw) and 0 <= lw, "trainer.lost_weight", "a number >= 0", lw)
     scale = tr.head_lr_scale

@@ -174,7 +174,8 @@ def video_lost_detection(
     p = np.array([r["p_lost"] for r in scored])
     truth = np.array([r["inside"] for r in scored]) < LOST_INSIDE
     thr = 0.5 if lost_threshold is None else lost_threshold
-    res = {f"video/{k}": v for k, v in lost_detection(p, truth, thr).items()}
+    found = lost_detection(p, truth, thr)
+    res = {f"video/{k}": v for k, v in found.items() if math.isfinite(v)}  # none: no lost frame
     res["video/fallback_share"] = 100.0 * float(np.mean([r["fell_back"] for r in own]))
     calls = sum(r["source"] == "fallback" for r in own)  # one row per followed object
     res["video/fallback_calls"] = calls / max(n_videos, 1)

@@ -53,6 +53,7 @@ class TrainData:
     train: PairSampler
     val: dict[str, PairSampler]
     models: dict
+    lost: PairSampler | None = None  # the lost head's fit set (trainer.lost_pairs)
 
 
 #: The content-digest memo of every dataset's files, in ``paths.cache_dir``.
@@ -225,7 +226,25 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
         )
     models = opened[d.train_split].models
     _check_model_points(root, models, {int(o) for vp, _ in by_gap.values() for o in vp.obj_id})
-    return TrainData(root=root, train=train, val=val, models=models)
+    lost = None
+    n_lost = int(cfg.trainer.get("lost_pairs") or 0)
+    if n_lost:  # the lost head's fit set: half as drawn, half displaced (training.lost)
+        from swifttrack.training.lost import DISPLACEMENT, lost_set
+
+        halves = lost_set(train.pairs, n_lost, seed=0)
+        key = cache_key({"train_gap": list(train_gaps(d.train_gap)), "n": n_lost,
+                         "displacement": list(DISPLACEMENT), "lost": 1})  # fmt: skip
+        caches = ContextCache.build_many(
+            opened[d.train_split],
+            list(halves),
+            context_scale=d.context_scale,
+            resolution=resolution,
+            paths=[cache_dir / f"context_lost{h}_{key}_{resolution}_{d.context_scale}.npy"
+                   for h in ("natural", "displaced")],
+            progress=progress,
+        )  # fmt: skip
+        lost = PairSampler(PairSet.concat(list(halves)), ContextCache.concat(caches), S, d.enlarge)
+    return TrainData(root=root, train=train, val=val, models=models, lost=lost)
 
 
 def _check_model_points(root: Path, models: dict, used: set[int]) -> None:

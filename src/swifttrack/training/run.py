@@ -392,7 +392,12 @@ def finish(
     Returns:
         The final metrics (``<set>/<metric>``, ``video...`` when ``evaluation.propagation``).
     """
-    final = final_evaluation(cfg, model.cpu().eval(), data)
+    final = {}
+    if data.lost is not None and "lost" in getattr(model, "heads", {}):
+        from swifttrack.training.lost import fit_lost_head
+
+        final.update(fit_lost_head(model.cpu(), data.lost))
+    final.update(final_evaluation(cfg, model.cpu().eval(), data))
     run.log_metrics(final, step=steps)
     weights_path = out_dir / "model.pt"
     torch.save(
