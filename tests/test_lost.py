@@ -195,3 +195,42 @@ def test_the_lost_head_learns_alone_or_shapes_the_trunk_as_lost_weight_says(
         for a, b in zip(without.backbone.parameters(), with_lost.backbone.parameters(), strict=True)
     )
     assert trunk_same == (lost_weight == 0)  # the trunk only where lost_weight > 0
+
+
+def test_displaced_pairs_move_the_reference_box_off_the_object(tiny_dataset):
+    from swifttrack.data.pairs import build_pairs
+    from swifttrack.training.lost import DISPLACEMENT, displaced_pairs, lost_set
+
+    pairs = build_pairs(BopDataset.open(tiny_dataset, "train"), 3)
+    moved = displaced_pairs(pairs, 50, seed=0)
+    assert len(moved) == 50
+    # Each moved box keeps its size; its centre moved by DISPLACEMENT x its larger side.
+    src = {k: i for i, k in enumerate(pairs.keys)}
+    orig = pairs.box_prev[[src[k] for k in moved.keys]]
+    np.testing.assert_array_equal(moved.box_prev[:, 2:], orig[:, 2:])
+    r = np.linalg.norm(moved.box_prev[:, :2] - orig[:, :2], axis=1) / orig[:, 2:].max(axis=1)
+    assert (r >= DISPLACEMENT[0] - 1e-9).all() and (r <= DISPLACEMENT[1] + 1e-9).all()
+    np.testing.assert_array_equal(moved.t_prev, pairs.t_prev[[src[k] for k in moved.keys]])
+    natural, displaced = lost_set(pairs, 11, seed=0)
+    assert (len(natural), len(displaced)) == (5, 6)
+
+
+def test_fit_lost_head_learns_the_lost_set_and_touches_nothing_else(tiny_dataset):
+    from swifttrack.data.pairs import ContextCache, PairSampler, PairSet, build_pairs
+    from swifttrack.training.lost import fit_lost_head, lost_set
+
+    ds = BopDataset.open(tiny_dataset, "train")
+    halves = lost_set(build_pairs(ds, 3), 64, seed=0)
+    caches = ContextCache.build_many(
+        ds, list(halves), context_scale=1.9, resolution=81, paths=[None, None], progress=False
+    )
+    sampler = PairSampler(PairSet.concat(list(halves)), ContextCache.concat(caches), S)
+    torch.manual_seed(0)
+    net = SwiftTrack("flownets", S, width=0.125, fc_dim=64)
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    res = fit_lost_head(net, sampler, steps=200)
+    assert res["lost/fit_pairs"] == 128  # each pair and its mirror
+    assert 30 < res["lost/fit_positives"] < 70  # the displaced half is mostly lost
+    assert res["lost/fit_bce"] < res["lost/fit_bce_before"]
+    changed = {k for k, v in net.state_dict().items() if not torch.equal(v, before[k])}
+    assert changed == {"heads.lost.weight", "heads.lost.bias"}
