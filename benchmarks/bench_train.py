@@ -77,7 +77,6 @@ def _module(cfg, variant: str):
         lr_schedule="constant",  # the step alone is timed (the schedule is one scalar a step)
         max_steps=int(cfg.trainer.max_steps),
         lr_min_scale=float(cfg.trainer.lr_min_scale),
-        lost_weight=float(cfg.trainer.lost_weight),
         channels_last=bf16,
         grad_clip_norm=cfg.trainer.get("grad_clip_norm"),
         compile=variant.endswith("compile"),

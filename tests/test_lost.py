@@ -1,6 +1,6 @@
-"""The lost-object head and the tracker's fallback (issue 26, part 2): its label, its
-metric, a probe that leaves the trunk's training alone, and the fallback engaging on a
-pair whose object is outside the crop."""
+"""The lost-object detector and the tracker's fallback (issue 26, part 2): its label, its
+metric, its training set and training, and the fallback engaging on a pair whose object is
+outside the crop."""
 
 from __future__ import annotations
 
@@ -15,10 +15,8 @@ from swifttrack.data.bop import BopDataset
 from swifttrack.data.pairs import LOST_INSIDE
 from swifttrack.metrics import lost_detection
 from swifttrack.models import SwiftTrack
-from swifttrack.models.swifttrack import LOST_PRIOR_LOGIT
 from swifttrack.tracking import OracleEstimator, Tracker, no_motion, track_errors, track_video
 from swifttrack.tracking.propagation import video_lost_detection
-from swifttrack.training.module import lost_loss
 
 S = 64
 
@@ -48,26 +46,19 @@ def test_lost_detection_precision_recall_and_average_precision():
         lost_detection(p, y[:3], 0.5)
 
 
-def test_the_lost_head_its_label_and_old_checkpoints():
+def test_with_lost_adds_the_detectors_mirror_averaged_logit():
+    from swifttrack.models import LostDetector, with_lost
+
     torch.manual_seed(0)
-    net = SwiftTrack("flownets", S, width=0.125, fc_dim=64)
-    out = net(torch.rand(4, 6, S, S))
-    assert out["lost"].shape == (4, 1)
-    # Untrained: sure the object is still there (the training set's prior).
-    assert torch.sigmoid(out["lost"]).max() < 0.05
-    batch = {"inside": torch.tensor([1.0, 0.9, 0.2, 0.0])}
-    loss = lost_loss(out, batch)
-    # The label: less than LOST_INSIDE of the box inside the crop.
-    want = torch.nn.functional.binary_cross_entropy_with_logits(
-        out["lost"][:, 0].detach(), torch.tensor([0.0, 0.0, 1.0, 1.0])
-    )
-    assert float(loss.detach()) == pytest.approx(float(want))
-    assert lost_loss({"centre": out["centre"]}, batch) is None
-    # A checkpoint written before the head existed loads with the initial head.
-    old = {k: v for k, v in net.state_dict().items() if not k.startswith("heads.lost")}
-    fresh = SwiftTrack("flownets", S, width=0.125, fc_dim=64)
-    fresh.load_state_dict(old)
-    assert float(fresh.heads["lost"].bias.detach()) == pytest.approx(LOST_PRIOR_LOGIT)
+    det = LostDetector(S)
+    x = torch.rand(3, 6, S, S)
+    out = with_lost(no_motion, det)(x)
+    want = 0.5 * (det(x) + det(x.flip(-1)))
+    torch.testing.assert_close(out["lost"], want)
+    assert out["lost"].shape == (3, 1) and torch.equal(out["centre"], no_motion(x)["centre"])
+    assert with_lost(no_motion, None) is no_motion
+    with pytest.raises(ValueError, match="divisible by 16"):
+        LostDetector(60)
 
 
 class _OffsetOracle(OracleEstimator):
@@ -155,48 +146,6 @@ def test_fallback_settings_fail_naming_the_key():
         Tracker(no_motion, S, fallback="wider")
 
 
-def _pair_batch(tiny_dataset, n: int = 8) -> dict:
-    from swifttrack.data.pairs import ContextCache, PairSampler, build_pairs
-
-    ds = BopDataset.open(tiny_dataset, "train")
-    pairs = build_pairs(ds, 3)
-    cache = ContextCache.build(ds, pairs, context_scale=1.9, resolution=81, progress=False)
-    return PairSampler(pairs, cache, S).batch(np.arange(n))
-
-
-@pytest.mark.parametrize("lost_weight", [0.0, 0.1])
-def test_the_lost_head_learns_alone_or_shapes_the_trunk_as_lost_weight_says(
-    tiny_dataset, lost_weight
-):
-    from swifttrack.losses import create_balancer, create_loss
-    from swifttrack.training.module import SwiftTrackModule
-
-    batch = _pair_batch(tiny_dataset)
-    assert batch["inside"].shape == (8,) and ((0 <= batch["inside"]) & (batch["inside"] <= 1)).all()
-
-    def stepped(batch: dict, weight: float) -> SwiftTrack:
-        torch.manual_seed(0)
-        net = SwiftTrack("flownets", S, width=0.125, fc_dim=64)
-        loss = create_loss("essential", theta=0.5)
-        module = SwiftTrackModule(
-            net, loss, create_balancer("fixed", len(loss.weights), loss.weights), [],
-            lr=1e-3, weight_decay=0.0, head_lr_scale=0.01, lr_schedule="constant",
-            max_steps=10, lr_min_scale=1.0, lost_weight=weight,
-        )  # fmt: skip
-        module.train_step(batch, module.configure_optimizers())
-        return net
-
-    without = stepped({k: v for k, v in batch.items() if k != "inside"}, lost_weight)
-    with_lost = stepped({**batch, "inside": torch.zeros(8)}, lost_weight)  # all lost
-    moved = not torch.equal(with_lost.heads["lost"].bias, without.heads["lost"].bias)
-    assert moved  # the head learns either way
-    trunk_same = all(
-        torch.equal(a, b)
-        for a, b in zip(without.backbone.parameters(), with_lost.backbone.parameters(), strict=True)
-    )
-    assert trunk_same == (lost_weight == 0)  # the trunk only where lost_weight > 0
-
-
 def test_displaced_pairs_move_the_reference_box_off_the_object(tiny_dataset):
     from swifttrack.data.pairs import build_pairs
     from swifttrack.training.lost import DISPLACEMENT, displaced_pairs, lost_set
@@ -215,22 +164,21 @@ def test_displaced_pairs_move_the_reference_box_off_the_object(tiny_dataset):
     assert (len(natural), len(displaced)) == (5, 6)
 
 
-def test_fit_lost_head_learns_the_lost_set_and_touches_nothing_else(tiny_dataset):
+def test_the_detector_learns_the_lost_set(tiny_dataset):
     from swifttrack.data.pairs import ContextCache, PairSampler, PairSet, build_pairs
-    from swifttrack.training.lost import fit_lost_head, lost_set
+    from swifttrack.training.lost import lost_set, train_lost_detector
 
     ds = BopDataset.open(tiny_dataset, "train")
-    halves = lost_set(build_pairs(ds, 3), 64, seed=0)
+    halves = lost_set(build_pairs(ds, 3), 128, seed=0)
     caches = ContextCache.build_many(
         ds, list(halves), context_scale=1.9, resolution=81, paths=[None, None], progress=False
     )
     sampler = PairSampler(PairSet.concat(list(halves)), ContextCache.concat(caches), S)
-    torch.manual_seed(0)
-    net = SwiftTrack("flownets", S, width=0.125, fc_dim=64)
-    before = {k: v.clone() for k, v in net.state_dict().items()}
-    res = fit_lost_head(net, sampler, steps=200)
-    assert res["lost/fit_pairs"] == 128  # each pair and its mirror
-    assert 30 < res["lost/fit_positives"] < 70  # the displaced half is mostly lost
-    assert res["lost/fit_bce"] < res["lost/fit_bce_before"]
-    changed = {k for k, v in net.state_dict().items() if not torch.equal(v, before[k])}
-    assert changed == {"heads.lost.weight", "heads.lost.bias"}
+    det, res = train_lost_detector(sampler, S, steps=150, batch_size=64)
+    assert res["lost/train_pairs"] == 128
+    assert 30 < res["lost/train_positives"] < 70  # the displaced half is mostly lost
+    b = sampler.batch(np.arange(128))
+    with torch.no_grad():
+        p = torch.sigmoid(det(b["image"]))[:, 0].numpy()
+    found = lost_detection(p, b["inside"].numpy() < LOST_INSIDE, 0.5)
+    assert found["lost_ap"] > found["lost_share"] / 100 + 0.2  # well above chance

@@ -122,10 +122,7 @@ def test_the_heads_learn_at_head_lr_scale_times_lr():
     )
     trunk, heads = module.configure_optimizers().param_groups
     assert trunk["lr"] == 1e-3 and heads["lr"] == pytest.approx(1e-5)
-    motion = [model.heads[k] for k in ("centre", "size", "trans", "rot_raw")]
-    # The motion heads at the scaled lr; the lost head (a logit) learns at the trunk's.
-    assert {id(p) for p in heads["params"]} == {id(p) for h in motion for p in h.parameters()}
-    assert {id(p) for p in model.heads["lost"].parameters()} <= {id(p) for p in trunk["params"]}
+    assert {id(p) for p in heads["params"]} == {id(p) for p in model.heads.parameters()}
     everything = {id(p) for p in model.parameters()} | {id(p) for p in balancer.parameters()}
     assert {id(p) for g in (trunk, heads) for p in g["params"]} == everything
 

@@ -333,6 +333,12 @@ def test_smoke_training_logs_everything(tiny_dataset, out_dir, tmp_path, monkeyp
     assert len(client.get_metric_history(run.info.run_id, "val_loss")) == 2
     arts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert "config_resolved.yaml" in arts and "model" in arts
+    # The lost-object detector is trained after the network and saved beside it.
+    from swifttrack.tracking.io import load_checkpoint
+
+    assert m["lost/train_pairs"] == cfg.trainer.lost_pairs and "lost/train_bce" in m
+    pts = [p for p in out_dir.rglob("model.pt") if "mlartifacts" not in p.parts]
+    assert pts and all(load_checkpoint(p)[1]["lost_detector"] is not None for p in pts)
     prop = {a.path for a in client.list_artifacts(run.info.run_id, "propagation")}
     assert {"propagation/error_vs_frames.csv", "propagation/error_vs_frames.png"} <= prop
     csv = client.download_artifacts(

@@ -12,6 +12,7 @@ trainer:
   batch_size: 32
   val_batch_size: 64
   lost_pairs: 64
+  lost_steps: 20
   progress: false
 pretrain:                # the default backbone.init=motion, in seconds
   steps: 2

@@ -10,11 +10,9 @@ batch_size: 64
 val_batch_size: 64       # thesis 4.3
 lr: 1.0e-3
 head_lr_scale: 0.01       # the heads learn at lr * this (SwiftTrackModule: Adam and tiny targets)
-lost_weight: 0.0         # the lost head's loss on the trunk beside the motion terms; 0: the head learns alone
-                         # (measured, default run: 0.1 gave video ADD 16.41 mm against 14.28 at 0, and
-                         # lost-pair AP on S-10F 0.77 against 0.71: docs/RESULTS.md)
-lost_pairs: 4000         # after training, the lost head is fitted on this many training pairs, half
-                         # with the t-k box moved off the object (swifttrack.training.lost); 0 = not
+lost_pairs: 4000         # after training, a lost-object detector is trained on this many training pairs,
+                         # half with the t-k box moved off the object (swifttrack.training.lost); 0 = none
+lost_steps: 1500         # its optimizer steps (batches of 128)
 lr_schedule: cosine      # constant | cosine: lr falls to lr * lr_min_scale over max_steps (half cosine).
                          # Measured, default run otherwise, same seed, 4000 steps: cosine D-10F ADD
                          # 5.48 mm (constant 5.57), S-10F 4.29 (4.38), videos IoU 95.2 % (94.8)

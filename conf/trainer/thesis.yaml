@@ -7,8 +7,8 @@ batch_size: 512
 val_batch_size: 64
 lr: 1.0e-4
 head_lr_scale: 1.0
-lost_weight: 0.0         # the thesis has no lost head: here it learns alone, the trunk as the thesis's
-lost_pairs: 4000         # fitted after training (conf/trainer/default.yaml)
+lost_pairs: 4000         # the lost-object detector, trained after the network (conf/trainer/default.yaml)
+lost_steps: 1500
 lr_schedule: constant    # the thesis's Adam at a fixed lr
 lr_min_scale: 0.05
 ema_decay: null          # the thesis averages no weights

@@ -321,9 +321,10 @@ def _validate_trainer(tr: Any) -> None:
     _check(_number(tr.lr) and tr.lr > 0, "trainer.lr", "a number > 0", tr.lr)
     lp = tr.get("lost_pairs", 0)
     ok = lp is None or (isinstance(lp, int) and not isinstance(lp, bool) and lp >= 0)
-    _check(ok, "trainer.lost_pairs", "an int >= 0 (0: no fit)", lp)
-    lw = tr.get("lost_weight", 0.0)
-    _check(_number(lw) and 0 <= lw, "trainer.lost_weight", "a number >= 0", lw)
+    _check(ok, "trainer.lost_pairs", "an int >= 0 (0: no lost detector)", lp)
+    ls = tr.get("lost_steps", 0)
+    ok = isinstance(ls, int) and not isinstance(ls, bool) and ls >= 0
+    _check(ok, "trainer.lost_steps", "an int >= 0 (optimizer steps)", ls)
     scale = tr.head_lr_scale
     _check(_number(scale) and 0 < scale <= 1, "trainer.head_lr_scale", "a number in (0, 1]", scale)
     _check(tr.get("lr_schedule") in LR_SCHEDULES, "trainer.lr_schedule",

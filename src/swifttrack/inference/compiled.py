@@ -243,7 +243,7 @@ class FastInference:
         return torch._inductor.aoti_load_package(str(path))  # runner(x) -> [raw, R]
 
     def _run(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B <= max_bucket, C, S, S) float32 -> (B, 17) raw, (B, 3, 3) R_delta."""
+        """(B <= max_bucket, C, S, S) float32 -> (B, 16) raw, (B, 3, 3) R_delta."""
         n = x.shape[0]
         bucket = _bucket(n, self.max_bucket)
         run = self._runners.get(bucket)

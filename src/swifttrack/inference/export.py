@@ -55,7 +55,7 @@ def eager_bf16(model: SwiftTrack) -> InferenceFn:
     def bf16_fn(x: torch.Tensor) -> dict[str, torch.Tensor]:
         with torch.no_grad():
             xb = x.to(dtype=torch.bfloat16, memory_format=torch.channels_last)
-            raw = m.forward_heads(xb).float()  # (B, 17)
+            raw = m.forward_heads(xb).float()  # (B, 16)
             return m.outputs_from_heads(raw)
 
     return bf16_fn

@@ -137,22 +137,22 @@ class SpecialisedSwiftTrack(nn.Module):
         self.register_buffer("input_mean", model.input_mean.clone(), persistent=False)
         self.layers = nn.Sequential(*layers)
         self.fc = copy.deepcopy(model.fc)
-        heads = list(model.heads.values())  # HEADS order: centre, size, trans, rot_raw, lost
+        heads = list(model.heads.values())  # HEADS order: centre, size, trans, rot_raw
         self.head = nn.Linear(heads[0].in_features, sum(h.out_features for h in heads))
-        self.head.weight.data.copy_(torch.cat([h.weight.detach() for h in heads]))  # (17, fc)
-        self.head.bias.data.copy_(torch.cat([h.bias.detach() for h in heads]))  # (17,)
+        self.head.weight.data.copy_(torch.cat([h.weight.detach() for h in heads]))  # (16, fc)
+        self.head.bias.data.copy_(torch.cat([h.bias.detach() for h in heads]))  # (16,)
         self.dropped_params = dropped_params
         self.outputs_from_heads = model.outputs_from_heads
 
     def forward_heads(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, in_chs, S, S) crop pair in [0, 1] -> (B, 17) raw head outputs."""
+        """(B, in_chs, S, S) crop pair in [0, 1] -> (B, 16) raw head outputs."""
         return self.forward_normalised(x - self.input_mean)
 
     def forward_normalised(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, in_chs, S, S) crop pair minus ``input_mean`` -> (B, 17) raw head outputs."""
+        """(B, in_chs, S, S) crop pair minus ``input_mean`` -> (B, 16) raw head outputs."""
         f = self.layers(x)  # (B, C) or (B, C, h, w)
         h = self.fc(f)  # (B, fc_dim); fc's Flatten is a no-op on (B, C)
-        return self.head(h)  # (B, 17): the five heads as one Linear
+        return self.head(h)  # (B, 16): the four heads as one Linear
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """As :meth:`SwiftTrack.forward`."""

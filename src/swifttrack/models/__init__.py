@@ -30,6 +30,7 @@ from swifttrack.models.swifttrack import (
     model_preset,
     model_summary,
 )
+from swifttrack.models.lost import LostDetector, with_lost
 from swifttrack.models.vgg16 import VGG16Features
 
 __all__ = [
@@ -40,12 +41,14 @@ __all__ = [
     "FlowNetSEncoder",
     "FlowNetSFull",
     "LightFlowEncoder",
+    "LostDetector",
     "SwiftTrack",
     "VGG16Features",
     "count_macs",
     "create_backbone",
     "flownets_full_parameter_count",
     "list_backbones",
+    "with_lost",
     "load_flownets_checkpoint",
     "model_preset",
     "model_summary",

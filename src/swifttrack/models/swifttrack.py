@@ -1,7 +1,6 @@
 """The SwiftTrack network (thesis 2.2.2, Figure 2.3): a backbone on the 6-channel crop
 pair, two fully connected layers, and four heads (centre 2, size 2, translation 3,
-rotation 9) whose targets are defined in docs/DESIGN.md, and a fifth, ``lost`` (1): the
-logit that the object has left the crop.
+rotation 9) whose targets are defined in docs/DESIGN.md.
 
 Also: width/fc presets and a model summary (parameters, bytes, MACs); how a trained
 network runs fast is :mod:`swifttrack.inference`.
@@ -21,17 +20,13 @@ from swifttrack.registry import Registry
 
 log = logging.getLogger(__name__)
 
-# Head name -> output width; the order of the concatenated raw head vector (B, 17).
-HEADS: dict[str, int] = {"centre": 2, "size": 2, "trans": 3, "rot_raw": 9, "lost": 1}
+# Head name -> output width; the order of the concatenated raw head vector (B, 16).
+HEADS: dict[str, int] = {"centre": 2, "size": 2, "trans": 3, "rot_raw": 9}
 #: Where each head's outputs lie in the raw head vector.
 HEAD_SLICES: dict[str, slice] = {}
 for _k, _n in HEADS.items():
     _at = sum(s.stop - s.start for s in HEAD_SLICES.values())
     HEAD_SLICES[_k] = slice(_at, _at + _n)
-#: The ``lost`` head's initial bias: the logit of the 2.6 % of the default preset's
-#: training pairs whose object is less than half inside the crop, so an untrained (or
-#: pre-``lost``) network is sure it has not lost the object.
-LOST_PRIOR_LOGIT = -3.6
 
 # FlowNetPytorch's input normalisation: images in [0, 1] minus this per-channel mean
 # (std 1), the statistics the public FlowNetS weights were trained with.
@@ -74,11 +69,6 @@ class SwiftTrack(nn.Module):
     The heads' last layers start with tiny weights (std 1e-3) and zero biases, so the
     initial prediction is close to "no motion" (centre 0, size 0, trans 0, R_delta = I),
     the identity-tracker baseline, while gradients still reach the backbone.
-
-    The ``lost`` head reads the fc features like the others; how much its loss shapes
-    them is the training's choice (``trainer.lost_weight``; the balancers see the four
-    motion terms only). Its bias starts at :data:`LOST_PRIOR_LOGIT`. A checkpoint saved
-    before the head existed loads with this initial head.
 
     Args:
         backbone: registry key (see :func:`swifttrack.models.list_backbones`).
@@ -145,13 +135,6 @@ class SwiftTrack(nn.Module):
         for head in self.heads.values():
             nn.init.normal_(head.weight, std=1e-3)
             nn.init.zeros_(head.bias)
-        nn.init.constant_(self.heads["lost"].bias, LOST_PRIOR_LOGIT)
-
-    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
-        """A state dict from before the ``lost`` head keeps this network's initial head."""
-        for name, value in self.heads["lost"].state_dict().items():
-            state_dict.setdefault(f"{prefix}heads.lost.{name}", value.clone())
-        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def forward_heads(self, x: torch.Tensor) -> torch.Tensor:
         """Raw head outputs.
@@ -160,8 +143,7 @@ class SwiftTrack(nn.Module):
             x: (B, in_chs, S, S) crop pair, float in [0, 1].
 
         Returns:
-            (B, 17) concatenated ``centre (2) | size (2) | trans (3) | rot_raw (9) |
-            lost (1)``.
+            (B, 16) concatenated ``centre (2) | size (2) | trans (3) | rot_raw (9)``.
         """
         S = self.input_size
         if x.dim() != 4 or tuple(x.shape[1:]) != (self.in_chs, S, S):
@@ -171,19 +153,18 @@ class SwiftTrack(nn.Module):
             )
         f = self.backbone(x - self.input_mean)  # (B, C, S/r, S/r)
         h = self.fc(f)  # (B, fc_dim)
-        return torch.cat([head(h) for head in self.heads.values()], dim=1)  # (B, 17)
+        return torch.cat([head(h) for head in self.heads.values()], dim=1)  # (B, 16)
 
     @staticmethod
     def outputs_from_heads(raw: torch.Tensor) -> dict[str, torch.Tensor]:
         """Split the raw head vector and map the rotation head to a rotation.
 
         Args:
-            raw: (B, 17) from :meth:`forward_heads`.
+            raw: (B, 16) from :meth:`forward_heads`.
 
         Returns:
-            ``centre`` (B, 2), ``size`` (B, 2), ``trans`` (B, 3), ``rot_raw`` (B, 9),
-            ``lost`` (B, 1) logit and ``R_delta`` (B, 3, 3) = ``rotation_from_raw(rot_raw)``;
-            meanings in DESIGN.md.
+            ``centre`` (B, 2), ``size`` (B, 2), ``trans`` (B, 3), ``rot_raw`` (B, 9) and
+            ``R_delta`` (B, 3, 3) = ``rotation_from_raw(rot_raw)``; meanings in DESIGN.md.
         """
         out = dict(zip(HEADS, raw.split(list(HEADS.values()), dim=1), strict=True))
         out["R_delta"] = rotation_from_raw(out["rot_raw"])
@@ -197,7 +178,7 @@ class SwiftTrack(nn.Module):
 
         Returns:
             dict with ``centre`` (B, 2), ``size`` (B, 2), ``trans`` (B, 3),
-            ``rot_raw`` (B, 9), ``lost`` (B, 1), ``R_delta`` (B, 3, 3).
+            ``rot_raw`` (B, 9), ``R_delta`` (B, 3, 3).
         """
         return self.outputs_from_heads(self.forward_heads(x))
 

@@ -209,8 +209,9 @@ def load_checkpoint(
 
     Returns:
         ``(model in eval mode, meta)``; meta has ``input_size``, ``enlarge``, ``config``,
-        ``path``, and the ``data`` group and ``dataset_root`` it was trained on (None in a
-        file written before they were stored).
+        ``path``, the ``data`` group and ``dataset_root`` it was trained on (None in a
+        file written before they were stored) and ``lost_detector`` (its
+        :class:`~swifttrack.models.lost.LostDetector`, or None).
     """
     from swifttrack.models import SwiftTrack
 
@@ -225,6 +226,13 @@ def load_checkpoint(
     model = SwiftTrack(backbone, input_size, **config)
     model.load_state_dict(ckpt["state_dict"])
     model.eval()
+    detector = None
+    if "lost_detector" in ckpt:
+        from swifttrack.models.lost import LostDetector
+
+        detector = LostDetector(**ckpt["lost_detector"]["config"])
+        detector.load_state_dict(ckpt["lost_detector"]["state_dict"])
+        detector.eval()
     meta = {
         "input_size": int(ckpt.get("input_size", input_size)),
         "enlarge": float(ckpt.get("enlarge", 0.5)),
@@ -232,6 +240,7 @@ def load_checkpoint(
         "path": str(path),
         "data": ckpt.get("data"),  # the training config's data group (None: older files)
         "dataset_root": ckpt.get("dataset_root"),
+        "lost_detector": detector,  # a LostDetector, or None (none trained, older files)
     }
     log.info("loaded %s (%s@%d)", path, backbone, input_size)
     return model, meta

@@ -20,6 +20,7 @@ import torch
 from swifttrack.data.bop import BopDataset, BopScene, ObjectModel
 from swifttrack.data.root import dataset_root
 from swifttrack.inference import predict_from_config
+from swifttrack.models.lost import with_lost
 from swifttrack.tracking.calibration import split_calibration
 from swifttrack.tracking.estimators import PoseEstimator, create_estimator
 from swifttrack.tracking.io import load_checkpoint, write_bop_results
@@ -240,6 +241,7 @@ def run_tracking(cfg: Any, out_dir: Path | None = None, follow: bool = False) ->
         ),
         warmup_batch=max(len(first), 1),
     )  # fmt: skip
+    predict = with_lost(predict, meta.get("lost_detector"))
     if out_dir is None:
         out_dir = Path(cfg.get("output_dir") or os.getcwd())
     o = cfg.outputs

@@ -50,6 +50,7 @@ from swifttrack.inference import predict_from_config
 from swifttrack.inference.settings import node_request
 from swifttrack.inference.timing import batch1_latency
 from swifttrack.metrics import lost_detection
+from swifttrack.models.lost import with_lost
 from swifttrack.tracking.calibration import split_calibration
 from swifttrack.tracking.curve import at_frames, write_error_curve
 from swifttrack.tracking.estimators import OracleEstimator
@@ -226,7 +227,12 @@ def _write_video(
 
 
 def evaluate_videos(
-    cfg: Any, model: torch.nn.Module, dataset_root: Path, run: Any, out_dir: Path
+    cfg: Any,
+    model: torch.nn.Module,
+    dataset_root: Path,
+    run: Any,
+    out_dir: Path,
+    lost_detector: torch.nn.Module | None = None,
 ) -> dict[str, float]:
     """Run the video protocol after training and log it to MLflow.
 
@@ -254,6 +260,8 @@ def evaluate_videos(
         dataset_root: the dataset root.
         run: a :class:`swifttrack.training.tracking_store.RunLogger` (or None: no logging).
         out_dir: the run's output folder (files go to ``out_dir/propagation``).
+        lost_detector: the run's :class:`~swifttrack.models.lost.LostDetector` (None: no
+            ``lost`` output, so no fallback and no ``video/lost_*`` detection metrics).
 
     Returns:
         the logged metrics.
@@ -273,7 +281,7 @@ def evaluate_videos(
     scenes = _select_scenes(ds, ev.get("videos"))
     followed = followed_objects(Path(dataset_root), str(cfg.data.test_split), scenes)
     S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
-    predict = _video_predict(cfg, model, Path(dataset_root), objects)
+    predict = with_lost(_video_predict(cfg, model, Path(dataset_root), objects), lost_detector)
     res: dict[str, float] = _latency(cfg, predict, S)
     folder = Path(out_dir) / "propagation"
     all_rows: list[dict] = []

@@ -1,26 +1,29 @@
-"""The ``lost`` head fitted after training, on the trained network's frozen features.
+"""The lost-object detector's training set and training, after SwiftTrack's.
 
-The training pairs teach it one way of losing the object: the object leaves a crop that
-was cut at its own t-k box (2.6 % of the default preset's pairs). On the test videos
-most lost frames are the other way: the tracker's reference box has drifted off the
-object, so neither crop shows it, a pair training never drew (issue 26; docs/RESULTS.md).
-So after training, the head is fitted again on a *lost set*: training pairs as they are,
-and as many again whose t-k box is moved off the object (:func:`displaced_pairs`), each
-seen as a pair and as its mirror image (the evaluation averages the two). The fit is a
-logistic regression of the label "less than :data:`~swifttrack.data.pairs.LOST_INSIDE`
-of the t box inside the crop" on the fc features, which the motion heads read unchanged.
+The training pairs show one way of losing the object: it leaves a crop cut at its own
+t-k box (2.6 % of the default preset's pairs). On the test videos most lost frames are
+the other way: the tracker's reference box has drifted off the object, so neither crop
+shows it, a pair training never drew (issue 26; docs/RESULTS.md). So the detector
+(:class:`~swifttrack.models.lost.LostDetector`) trains on a *lost set*: training pairs as
+they are, and as many again whose t-k box is moved off the object
+(:func:`displaced_pairs`), labelled "less than :data:`~swifttrack.data.pairs.LOST_INSIDE`
+of the t box inside the crop".
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 
 import numpy as np
 import torch
 import torch.nn.functional as F
+from tqdm.auto import tqdm
 
+from swifttrack import geometry as G
 from swifttrack.data.pairs import LOST_INSIDE, PairSampler, PairSet
+from swifttrack.models.lost import LostDetector
 
 log = logging.getLogger(__name__)
 
@@ -74,77 +77,65 @@ def displaced_pairs(pairs: PairSet, n: int, seed: int) -> PairSet:
     return dataclasses.replace(moved, box_prev=box)
 
 
-@torch.no_grad()
-def _features(model: torch.nn.Module, sampler: PairSampler, batch_size: int):
-    """(N', fc_dim) fc features of every pair of ``sampler`` and of its mirror image, and
-    (N',) labels, N' = 2N."""
-    feats, labels = [], []
-    for start in range(0, len(sampler), batch_size):
-        b = sampler.batch(np.arange(start, min(len(sampler), start + batch_size)))
-        x = b["image"]
-        for img in (x, x.flip(-1)):
-            f = model.backbone(img - model.input_mean)
-            feats.append(model.fc(f))
-            labels.append(b["inside"] < LOST_INSIDE)
-    return torch.cat(feats), torch.cat(labels).float()
-
-
-def fit_lost_head(
-    model: torch.nn.Module,
+def train_lost_detector(
     sampler: PairSampler,
-    steps: int = 300,
-    lr: float = 0.01,
-    batch_size: int = 256,
-) -> dict[str, float]:
-    """Fit ``model.heads["lost"]`` on the frozen features of ``sampler``'s pairs.
+    input_size: int,
+    steps: int,
+    batch_size: int = 128,
+    lr: float = 1e-3,
+    seed: int = 0,
+) -> tuple[LostDetector, dict[str, float]]:
+    """Train a :class:`~swifttrack.models.lost.LostDetector` on the lost set.
 
-    Full-batch Adam on the binary cross-entropy, from the head's current weights; the
-    rest of the network is untouched.
+    Adam on the binary cross-entropy of "less than :data:`LOST_INSIDE` of the t box inside
+    the crop"; each batch is ``batch_size`` pairs drawn at random, each mirrored with
+    probability 1/2 (the detector is evaluated as the mean over both).
 
     Args:
-        model: a :class:`~swifttrack.models.SwiftTrack` (eval mode is set and restored).
-        sampler: the lost set (``PairSampler`` without jitter).
-        steps: Adam steps.
-        lr: Adam's learning rate.
+        sampler: the lost set (a :class:`PairSampler` without jitter).
+        input_size: crop side S.
+        steps: optimizer steps.
 
     Returns:
-        ``lost/fit_pairs`` (samples fitted, mirrors included), ``lost/fit_positives``
-        (their lost share, %), ``lost/fit_bce_before`` and ``lost/fit_bce`` (the loss
-        before and after).
+        ``(detector in eval mode, metrics)``: ``lost/train_pairs``, ``lost/train_positives``
+        (% of the set that is lost), ``lost/train_bce`` (the mean over the last tenth of the
+        steps).
     """
-    was = model.training
-    model.eval()
-    try:
-        h, y = _features(model, sampler, batch_size)
-    finally:
-        model.train(was)
-    head = model.heads["lost"]
-    w = head.weight.detach().clone().requires_grad_(True)
-    b = head.bias.detach().clone().requires_grad_(True)
-    opt = torch.optim.Adam([w, b], lr=lr)
-
-    def bce() -> torch.Tensor:
-        return F.binary_cross_entropy_with_logits((h @ w.T + b)[:, 0], y)
-
-    with torch.no_grad():
-        before = float(bce())
-    for _ in range(int(steps)):
+    g = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    det = LostDetector(input_size)
+    opt = torch.optim.Adam(det.parameters(), lr=lr)
+    labels = torch.from_numpy(
+        G.inside_fraction(
+            torch.from_numpy(sampler.pairs.box_cur),
+            G.crop_box_from_box(torch.from_numpy(sampler.pairs.box_prev), sampler.enlarge),
+        ).numpy()
+        < LOST_INSIDE
+    )
+    tail: list[float] = []
+    det.train()
+    for step in tqdm(range(int(steps)), desc="lost detector", leave=False, disable=steps < 100):
+        idx = torch.randint(len(sampler), (batch_size,), generator=g).numpy()
+        b = sampler.batch(idx)
+        x = b["image"]
+        flip = torch.rand(len(x), generator=g) < 0.5
+        x = torch.where(flip[:, None, None, None], x.flip(-1), x)
+        loss = F.binary_cross_entropy_with_logits(
+            det(x)[:, 0], (b["inside"] < LOST_INSIDE).float()
+        )
         opt.zero_grad(set_to_none=True)
-        loss = bce()
         loss.backward()
         opt.step()
-    with torch.no_grad():
-        head.weight.copy_(w)
-        head.bias.copy_(b)
-        after = float(bce())
+        if step >= steps - max(1, steps // 10):
+            tail.append(float(loss.detach()))
+    det.eval()
     res = {
-        "lost/fit_pairs": float(len(y)),
-        "lost/fit_positives": 100.0 * float(y.mean()),
-        "lost/fit_bce_before": before,
-        "lost/fit_bce": after,
+        "lost/train_pairs": float(len(sampler)),
+        "lost/train_positives": 100.0 * float(labels.float().mean()),
+        "lost/train_bce": float(np.mean(tail)) if tail else math.nan,
     }
     log.info(
-        "lost head fitted on %d samples (%.1f %% lost): BCE %.4f -> %.4f",
-        len(y), res["lost/fit_positives"], before, res["lost/fit_bce"],
+        "lost detector: %d steps on %d pairs (%.1f %% lost), BCE %.3f at the end",
+        steps, len(sampler), res["lost/train_positives"], res["lost/train_bce"],
     )  # fmt: skip
-    return res
+    return det, res

@@ -10,9 +10,7 @@ from collections.abc import Sequence
 import lightning.pytorch as pl
 import numpy as np
 import torch
-import torch.nn.functional as F
 
-from swifttrack.data.pairs import LOST_INSIDE
 from swifttrack.losses import decode_prediction
 from swifttrack.models.mirror import flip_images, mirror_averaged, random_flips, unflip_outputs
 from swifttrack.training.evaluate import pose_box_errors
@@ -26,16 +24,6 @@ def _fp32(x: torch.Tensor) -> torch.autocast:
     """A context that turns autocast off on ``x``'s device: what follows the network
     (losses, decoding, metrics) stays fp32 under ``trainer.precision=bf16``."""
     return torch.autocast(x.device.type, enabled=False)
-
-
-def lost_loss(out: dict[str, torch.Tensor], batch: dict) -> torch.Tensor | None:
-    """The ``lost`` head's loss: binary cross-entropy of its logit (B, 1) against "less
-    than :data:`~swifttrack.data.pairs.LOST_INSIDE` of the t box inside the crop"
-    (``batch["inside"]`` (B,)); None where the network or the batch has no such field."""
-    if "lost" not in out or "inside" not in batch:
-        return None
-    label = (batch["inside"] < LOST_INSIDE).to(torch.float32)
-    return F.binary_cross_entropy_with_logits(out["lost"].float()[:, 0], label)
 
 
 class SwiftTrackModule(pl.LightningModule):
@@ -65,10 +53,6 @@ class SwiftTrackModule(pl.LightningModule):
             cosine), so the last steps of a fixed budget average out Adam's noise.
         max_steps: the step budget the cosine spans (needed for ``cosine``).
         lr_min_scale: the cosine's final learning rate as a fraction of the first.
-        lost_weight: the ``lost`` head's loss (:func:`lost_loss`) reaches the trunk with this
-            weight beside the balanced motion terms; 0: only the head learns from it (a
-            probe on the features). The head itself learns at the trunk's lr either way
-            (Adam: the weight does not scale its own steps).
         flip: mirror each training pair left-right and top-bottom at random (probability
             1/2 each) and mirror the outputs back before the loss
             (:mod:`swifttrack.models.mirror`). Validation draws no flips; how the
@@ -91,7 +75,6 @@ class SwiftTrackModule(pl.LightningModule):
         lr_schedule: str,
         max_steps: int,
         lr_min_scale: float,
-        lost_weight: float = 0.0,
         flip: bool = False,
     ):
         super().__init__()
@@ -107,7 +90,6 @@ class SwiftTrackModule(pl.LightningModule):
         self.channels_last = channels_last
         self.grad_clip_norm = grad_clip_norm
         self.flip = bool(flip)
-        self.lost_weight = float(lost_weight)
         if channels_last:
             model.to(memory_format=torch.channels_last)
         # Kept off the module's attributes: a registered submodule would add its own copy
@@ -117,24 +99,18 @@ class SwiftTrackModule(pl.LightningModule):
             torch.compile(model, dynamic=False) if compile else model
         ]
         self.shared_params = list(model.backbone.parameters()) + list(model.fc.parameters())
-        # The lost head is trained beside the balanced terms, not by the balancer.
-        self.lost_params = list(model.heads["lost"].parameters()) if "lost" in model.heads else []
-        lost = {id(p) for p in self.lost_params}
-        self.task_params = [p for p in model.heads.parameters() if id(p) not in lost]
+        self.task_params = list(model.heads.parameters())
         self._train_sums: dict[str, float] = {}
-        self.lost_bce: float | None = None  # the last step's lost-head loss
         self._train_n = 0
         self._val: dict[str, dict[str, list]] = {}
         self.epoch_metrics: dict[str, float] = {}
 
     def configure_optimizers(self):
-        # The motion heads learn at lr * head_lr_scale; the lost probe (a logit, not a tiny
-        # motion) at the trunk's lr.
-        heads = {id(p) for p in self.task_params}
+        heads = {id(p) for p in self.model.heads.parameters()}
         trunk = [p for p in self.model.parameters() if id(p) not in heads]
         groups = [
             {"params": trunk + list(self.balancer.parameters())},
-            {"params": self.task_params, "lr": self.lr * self.head_lr_scale},
+            {"params": list(self.model.heads.parameters()), "lr": self.lr * self.head_lr_scale},
         ]
         opt = torch.optim.Adam(groups, lr=self.lr, weight_decay=self.weight_decay)
         if self.lr_schedule == "constant":
@@ -176,10 +152,6 @@ class SwiftTrackModule(pl.LightningModule):
                 self._train_sums.get(f"train/weight_{k}", 0.0) + float(w) * B
             )
         self._train_sums["train/total"] = self._train_sums.get("train/total", 0.0) + total * B
-        if self.lost_bce is not None:  # off train/, so the loss-component figures skip it
-            self._train_sums["lost/train_bce"] = (
-                self._train_sums.get("lost/train_bce", 0.0) + self.lost_bce * B
-            )
         self._train_n += B
         self.log("loss", total, prog_bar=True, on_step=True, on_epoch=False, batch_size=B)
 
@@ -206,21 +178,12 @@ class SwiftTrackModule(pl.LightningModule):
             out = unflip_outputs(out, signs)
         with _fp32(image):  # under bf16 autocast only the network runs in bf16
             losses = self.loss({k: v.float() for k, v in out.items()}, batch)
-            lost = lost_loss(out, batch)
         values = {k: float(v.detach()) for k, v in losses.items()}
         if not all(math.isfinite(v) for v in values.values()):
             raise NonFiniteLossError(
                 f"non-finite training loss at epoch {self.current_epoch}, step "
                 f"{self.global_step}: {values}"
             )
-        if lost is not None:  # first, the graph kept for the balancer
-            self.lost_bce = float(lost.detach())
-            if self.lost_weight > 0:  # into the trunk too, weighted
-                (self.lost_weight * lost).backward(retain_graph=True)
-            else:  # the head alone
-                grads = torch.autograd.grad(lost, self.lost_params, retain_graph=True)
-                for p, g in zip(self.lost_params, grads, strict=True):
-                    p.grad = g if p.grad is None else p.grad + g
         weights = self.balancer.backward(
             losses, shared_params=self.shared_params, task_params=self.task_params
         )

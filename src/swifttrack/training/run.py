@@ -337,7 +337,6 @@ def fit(
         channels_last=setup.precision == "bf16",
         grad_clip_norm=cfg.trainer.grad_clip_norm,
         compile=setup.compiled,
-        lost_weight=float(cfg.trainer.get("lost_weight", 0.0)),
         flip=bool(cfg.augmentation.flip),
     )
     ckpt = ModelCheckpoint(
@@ -392,12 +391,16 @@ def finish(
     Returns:
         The final metrics (``<set>/<metric>``, ``video...`` when ``evaluation.propagation``).
     """
-    final = {}
-    if data.lost is not None and "lost" in getattr(model, "heads", {}):
-        from swifttrack.training.lost import fit_lost_head
+    final: dict[str, float] = {}
+    detector = None
+    if data.lost is not None and int(cfg.trainer.get("lost_steps") or 0):
+        from swifttrack.training.lost import train_lost_detector
 
-        final.update(fit_lost_head(model.cpu(), data.lost))
-    final.update(final_evaluation(cfg, model.cpu().eval(), data))
+        detector, found = train_lost_detector(
+            data.lost, int(cfg.input_size), int(cfg.trainer.lost_steps), seed=int(cfg.seed)
+        )
+        final.update(found)
+    final.update(final_evaluation(cfg, model.cpu().eval(), data, detector))
     run.log_metrics(final, step=steps)
     weights_path = out_dir / "model.pt"
     torch.save(
@@ -409,6 +412,11 @@ def finish(
             # What it was trained on: track.py follows it unless told otherwise.
             "data": OmegaConf.to_container(cfg.data, resolve=True),
             "dataset_root": str(data.root),
+            **(
+                {"lost_detector": {"config": detector.config, "state_dict": detector.state_dict()}}
+                if detector is not None
+                else {}
+            ),
         },
         weights_path,
     )
@@ -419,7 +427,7 @@ def finish(
     if cfg.evaluation.propagation:
         from swifttrack.tracking.propagation import evaluate_videos
 
-        final.update(evaluate_videos(cfg, model, data.root, run, out_dir))
+        final.update(evaluate_videos(cfg, model, data.root, run, out_dir, detector))
     (out_dir / "metrics.json").write_text(json.dumps(final, indent=1))
     return final
 
@@ -493,8 +501,12 @@ def budget_tags(cfg: DictConfig, steps: int, timer: Any) -> dict[str, str]:
     return {"budget_exhausted": ended, "train_steps": str(steps)}
 
 
-def final_evaluation(cfg: DictConfig, model: torch.nn.Module, data: TrainData) -> dict[str, float]:
-    """IoU / ADD / ADD-S on the four validation sets, and the identity tracker beside them."""
+def final_evaluation(
+    cfg: DictConfig, model: torch.nn.Module, data: TrainData, detector: Any = None
+) -> dict[str, float]:
+    """IoU / ADD / ADD-S on the four validation sets, and the identity tracker beside them;
+    with a lost-object ``detector``, its precision and recall on the sets' lost pairs."""
+    from swifttrack.models.lost import with_lost
     from swifttrack.models.mirror import predictor
     from swifttrack.training.evaluate import evaluate_sampler
 
@@ -511,8 +523,9 @@ def final_evaluation(cfg: DictConfig, model: torch.nn.Module, data: TrainData) -
     res: dict[str, float] = {}
     for name in cfg.evaluation.val_sets:
         ours, ident = evaluate_sampler(
-            predictor(model), data.val[name], batch_size=256, points=points or None
-        )
+            with_lost(predictor(model), detector), data.val[name], batch_size=256,
+            points=points or None,
+        )  # fmt: skip
         res.update({f"{name}/{k}": v for k, v in ours.items()})
         res.update({f"{name}/identity_{k}": v for k, v in ident.items()})
     return res
