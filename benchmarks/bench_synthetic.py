@@ -17,7 +17,14 @@ from pathlib import Path
 
 import cv2
 
-from swifttrack.data.synthetic import DEFAULT_PRESET, PRESETS, dataset_stats, generate, plan_scene, render_scene
+from swifttrack.data.synthetic import (
+    DEFAULT_PRESET,
+    PRESETS,
+    dataset_stats,
+    generate,
+    plan_scene,
+    render_scene,
+)
 
 
 def _cpu_s() -> float:

@@ -14,7 +14,6 @@ from swifttrack import geometry as G
 from swifttrack.data.bop import BopDataset
 from swifttrack.data.pairs import LOST_INSIDE
 from swifttrack.metrics import lost_detection
-from swifttrack.models import SwiftTrack
 from swifttrack.tracking import OracleEstimator, Tracker, no_motion, track_errors, track_video
 from swifttrack.tracking.propagation import video_lost_detection
 

@@ -5,7 +5,6 @@ transforms), ``iou``, ``accuracy_within`` (10 % of the diameter) and ``auc``; ``
 (precision and recall of the tracker's lost-object call)."""
 
 from swifttrack.metrics.lost import lost_detection
-
 from swifttrack.metrics.pose_error import (
     ADD_PARTS,
     accuracy_within,

@@ -45,4 +45,5 @@ def lost_detection(p_lost: np.ndarray, is_lost: np.ndarray, threshold: float) ->
     recall = hits[last] / pos
     ap = float(np.sum(np.diff(np.r_[0.0, recall]) * precision))
     ok = precision >= 0.8
-    return {**res, "lost_ap": ap, "lost_recall_at_p80": float(recall[ok].max()) if ok.any() else 0.0}
+    at_p80 = float(recall[ok].max()) if ok.any() else 0.0
+    return {**res, "lost_ap": ap, "lost_recall_at_p80": at_p80}

@@ -21,6 +21,7 @@ from swifttrack.models.flownets import (
     load_flownets_checkpoint,
 )
 from swifttrack.models.lightflow import LightFlowEncoder
+from swifttrack.models.lost import LostDetector, with_lost
 from swifttrack.models.swifttrack import (
     HEAD_SLICES,
     HEADS,
@@ -30,7 +31,6 @@ from swifttrack.models.swifttrack import (
     model_preset,
     model_summary,
 )
-from swifttrack.models.lost import LostDetector, with_lost
 from swifttrack.models.vgg16 import VGG16Features
 
 __all__ = [

@@ -88,7 +88,8 @@ def mirror_averaged(predict: PredictFn, stacked: bool = False) -> PredictFn:
 
     Returns:
         a predict function of the same contract: ``centre``, ``size``, ``trans``,
-        ``rot_raw`` and (when present) the ``lost`` logit are the means of the two passes (the mirrored one mirrored back) and
+        ``rot_raw`` and (when present) the ``lost`` logit are the means of the two passes
+        (the mirrored one mirrored back) and
         ``R_delta`` the rotation of the mean ``rot_raw``.
     """
 

@@ -186,7 +186,7 @@ class Tracker:
         fallback: str = "hold",
     ) -> None:
         if lost_threshold is not None and not 0 < lost_threshold < 1:
-            raise ValueError(f"lost_threshold must be in (0, 1) or None, but got {lost_threshold=}.")
+            raise ValueError(f"lost_threshold must be in (0, 1) or None, got {lost_threshold=}.")
         if fallback not in FALLBACKS:
             raise ValueError(f"fallback must be one of {FALLBACKS}, but got {fallback=}.")
         if min_box_px < 0:
@@ -441,7 +441,8 @@ def track_video(
                 source = "tracker"
                 if t.wants_estimate:  # fell back on the estimator: an extra call
                     source = "fallback"
-                    _reset_keeping_call(t, estimator.estimate(scene, f, prior=tracked_poses(t.state)), W, H)
+                    est = estimator.estimate(scene, f, prior=tracked_poses(t.state))
+                    _reset_keeping_call(t, est, W, H)
                 out[t.name].sources.append(source)
                 out[t.name].times_s.append(time.perf_counter() - t0)
         for t in trackers:

@@ -10,8 +10,8 @@ import numpy as np
 import torch
 
 from swifttrack import geometry as G
-from swifttrack.losses import decode_prediction
 from swifttrack.data.pairs import LOST_INSIDE
+from swifttrack.losses import decode_prediction
 from swifttrack.metrics import (
     ADD_PARTS,
     accuracy_within,

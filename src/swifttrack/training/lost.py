@@ -120,9 +120,7 @@ def train_lost_detector(
         x = b["image"]
         flip = torch.rand(len(x), generator=g) < 0.5
         x = torch.where(flip[:, None, None, None], x.flip(-1), x)
-        loss = F.binary_cross_entropy_with_logits(
-            det(x)[:, 0], (b["inside"] < LOST_INSIDE).float()
-        )
+        loss = F.binary_cross_entropy_with_logits(det(x)[:, 0], (b["inside"] < LOST_INSIDE).float())
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

@@ -26,9 +26,9 @@ Modules: ``_select`` (which pairs, the manifest), ``_context`` (the context cach
 
 from swifttrack.data.pairs._context import ContextCache, gather_rows
 from swifttrack.data.pairs._sampler import (
+    LOST_INSIDE,
     JitterConfig,
     PairBatches,
-    LOST_INSIDE,
     PairSampler,
     crop_grid,
     jitter_estimate,

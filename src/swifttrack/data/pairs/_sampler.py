@@ -15,7 +15,6 @@ from swifttrack import geometry as G
 from swifttrack.data.pairs._context import ContextCache, gather_rows
 from swifttrack.data.pairs._select import PairSet
 
-
 #: An object with less than this share of its box inside the crop has left the crop (the
 #: label of the network's ``lost`` head, and of the video evaluation's lost frames).
 LOST_INSIDE = 0.5

@@ -46,8 +46,8 @@ Import from the package.
 
 from swifttrack.data.synthetic._cli import main  # noqa: F401  (the command line, not in __all__)
 from swifttrack.data.synthetic._config import (
-    GENERATOR_VERSION,
     DEFAULT_PRESET,
+    GENERATOR_VERSION,
     PRESETS,
     SPLITS,
     SyntheticConfig,
