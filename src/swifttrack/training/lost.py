@@ -84,6 +84,7 @@ def train_lost_detector(
     batch_size: int = 128,
     lr: float = 1e-3,
     seed: int = 0,
+    progress: bool = True,
 ) -> tuple[LostDetector, dict[str, float]]:
     """Train a :class:`~swifttrack.models.lost.LostDetector` on the lost set.
 
@@ -95,6 +96,7 @@ def train_lost_detector(
         sampler: the lost set (a :class:`PairSampler` without jitter).
         input_size: crop side S.
         steps: optimizer steps.
+        progress: show a progress bar (runs of 100 steps or more).
 
     Returns:
         ``(detector in eval mode, metrics)``: ``lost/train_pairs``, ``lost/train_positives``
@@ -114,7 +116,7 @@ def train_lost_detector(
     )
     tail: list[float] = []
     det.train()
-    for step in tqdm(range(int(steps)), desc="lost detector", leave=False, disable=steps < 100):
+    for step in tqdm(range(int(steps)), desc="lost detector", leave=False, disable=not progress or steps < 100):
         idx = torch.randint(len(sampler), (batch_size,), generator=g).numpy()
         b = sampler.batch(idx)
         x = b["image"]

@@ -397,8 +397,9 @@ def finish(
         from swifttrack.training.lost import train_lost_detector
 
         detector, found = train_lost_detector(
-            data.lost, int(cfg.input_size), int(cfg.trainer.lost_steps), seed=int(cfg.seed)
-        )
+            data.lost, int(cfg.input_size), int(cfg.trainer.lost_steps), seed=int(cfg.seed),
+            progress=bool(cfg.trainer.progress),
+        )  # fmt: skip
         final.update(found)
     final.update(final_evaluation(cfg, model.cpu().eval(), data, detector))
     run.log_metrics(final, step=steps)
