@@ -163,14 +163,12 @@ def main(argv: list[str] | None = None) -> int:
         # The tables compare accuracy: their video evaluations run the reference eager fp32
         # network rather than measuring inference.backend/weights=auto for every checkpoint.
         # They follow each object over the first QUICK_VIDEO_FRAMES frames of each
-        # (1000-frame) test video (the whole videos would add ~0.5 min a run), and train no
-        # lost-object detector (~1 min a run; the default tracker does not fall back).
+        # (1000-frame) test video: the whole videos would add ~0.5 min a run.
         common += [
             f"trainer.max_steps={args.steps_per_run}",
             "inference.backend=eager",
             "inference.weights=fp32",
             f"evaluation.max_frames={QUICK_VIDEO_FRAMES}",
-            "trainer.lost_pairs=0",
         ]
     seed = [] if args.full else ["seed=0"]
     stages: list[tuple[str, list[str]]] = []

@@ -10,8 +10,10 @@ batch_size: 64
 val_batch_size: 64       # thesis 4.3
 lr: 1.0e-3
 head_lr_scale: 0.01       # the heads learn at lr * this (SwiftTrackModule: Adam and tiny targets)
-lost_pairs: 4000         # after training, a lost-object detector is trained on this many training pairs,
-                         # half with the t-k box moved off the object (swifttrack.training.lost); 0 = none
+lost_pairs: 0            # > 0: after training, a lost-object detector is trained on this many training
+                         # pairs, half with the t-k box moved off the object (swifttrack.training.lost),
+                         # for evaluation.tracker.lost_threshold. Off: at 4000 it found the videos' lost
+                         # frames at precision 0.07-0.13 (docs/RESULTS.md), and costs ~80 s a run
 lost_steps: 1500         # its optimizer steps (batches of 128)
 lr_schedule: cosine      # constant | cosine: lr falls to lr * lr_min_scale over max_steps (half cosine).
                          # Measured, default run otherwise, same seed, 4000 steps: cosine D-10F ADD

@@ -7,7 +7,7 @@ batch_size: 512
 val_batch_size: 64
 lr: 1.0e-4
 head_lr_scale: 1.0
-lost_pairs: 4000         # the lost-object detector, trained after the network (conf/trainer/default.yaml)
+lost_pairs: 0            # the lost-object detector (conf/trainer/default.yaml): none, as in the thesis
 lost_steps: 1500
 lr_schedule: constant    # the thesis's Adam at a fixed lr
 lr_min_scale: 0.05

@@ -233,7 +233,7 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
 
         halves = lost_set(train.pairs, n_lost, seed=0)
         key = cache_key({"train_gap": list(train_gaps(d.train_gap)), "n": n_lost,
-                         "displacement": list(DISPLACEMENT), "lost": 1})  # fmt: skip
+                         "displacement": list(DISPLACEMENT), "lost": 2})  # fmt: skip
         caches = ContextCache.build_many(
             opened[d.train_split],
             list(halves),

@@ -44,10 +44,23 @@ def subset(pairs: PairSet, index: np.ndarray) -> PairSet:
 
 def lost_set(pairs: PairSet, n: int, seed: int) -> tuple[PairSet, PairSet]:
     """The two halves of a lost set of ``n`` pairs drawn from ``pairs``: ``n // 2`` as they
-    are, and ``n - n // 2`` displaced (:func:`displaced_pairs`)."""
+    are, half of them (as far as there are) pairs whose object left the crop, and
+    ``n - n // 2`` displaced (:func:`displaced_pairs`). The natural lost pairs are few
+    (2.6 % of the default preset's), and they are the other way of losing the object: it
+    is in the t-k crop and not in the t crop."""
     rng = np.random.default_rng(seed)
-    natural = subset(pairs, rng.choice(len(pairs), size=n // 2, replace=n // 2 > len(pairs)))
-    return natural, displaced_pairs(pairs, n - n // 2, seed + 1)
+    inside = G.inside_fraction(
+        torch.from_numpy(pairs.box_cur), G.crop_box_from_box(torch.from_numpy(pairs.box_prev), 0.5)
+    ).numpy()
+    gone, kept = np.flatnonzero(inside < LOST_INSIDE), np.flatnonzero(inside >= LOST_INSIDE)
+    m = n // 2
+    n_gone = min(m // 2, len(gone)) if len(kept) else m
+    pick = [rng.choice(gone, size=n_gone, replace=False)] if n_gone else []
+    if m - n_gone:
+        pool = kept if len(kept) else np.arange(len(pairs))
+        pick.append(rng.choice(pool, size=m - n_gone, replace=m - n_gone > len(pool)))
+    natural = subset(pairs, np.sort(np.concatenate(pick)) if pick else np.zeros(0, np.int64))
+    return natural, displaced_pairs(pairs, n - m, seed + 1)
 
 
 def displaced_pairs(pairs: PairSet, n: int, seed: int) -> PairSet:
