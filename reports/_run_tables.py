@@ -42,7 +42,7 @@ def metric_table(
     )
     if _tables.is_video_table(spec):
         caption += f"; {_tables.propagation_text(spec, ours)}"
-    caption += ")"
+    caption += f"; {_tables.regime_text(ours)})"
     (out / f"{name}.md").write_text(f"{caption}\n\n{markdown_table(header, body)}\n")
     _writers.long_frame(spec, ours, ident, thesis).to_csv(out / f"{name}.csv", index=False)
     (out / f"{name}.tex").write_text(_writers.latex_table(spec, ours, ident, thesis))

@@ -6,7 +6,11 @@ A table row is the set of MLflow runs tagged ``table=<sweep table>`` and ``row=<
 - only FINISHED runs count; FAILED / KILLED runs are counted and named in the notes;
 - one run per seed: when a seed finished more than once, the latest finished run is kept;
 - a row with fewer distinct finished seeds than expected is MISSING (its cells are empty,
-  never filled in from elsewhere) and the reason says how many seeds finished / failed.
+  never filled in from elsewhere) and the reason says how many seeds finished / failed;
+- like with like: a table holds the runs of one *regime* only (step budget and dataset,
+  :func:`run_regimes`): the one with the most finished runs, the latest on a tie
+  (:func:`main_regime`); runs of another budget or dataset (a smoke run, a run on another
+  preset) are left out and counted in the caption, so they never change the rows.
 """
 
 from __future__ import annotations
@@ -177,6 +181,8 @@ class RowResult:
     sd: dict[str, float] = field(default_factory=dict)
     missing: str | None = None  # reason the row is shown as missing
     propagation: list[str] = field(default_factory=list)  # strategies of the finished runs
+    regime: str = ""  # the table's budget and dataset (main_regime)
+    other_regimes: int = 0  # runs of the table's source left out: another budget or dataset
 
     @property
     def note(self) -> str:
@@ -269,12 +275,69 @@ def propagation_text(spec: TableSpec, ours: list[RowResult]) -> str:
     return "propagation: mixed, " + ", ".join(f"{lab}: {'+'.join(ps)}" for lab, ps in rows)
 
 
+def _column(runs: pd.DataFrame, *names: str) -> pd.Series:
+    """The first of ``names`` that is a column of ``runs`` (a missing value: ""), else ""."""
+    for n in names:
+        if n in runs:
+            return runs[n].fillna("").astype(str)
+    return pd.Series([""] * len(runs), index=runs.index, dtype=str)
+
+
+def run_regimes(runs: pd.DataFrame) -> pd.Series:
+    """Each run's regime: ``"<steps> steps, <dataset>"`` from its budget (tag
+    ``budget_steps``, else the param ``trainer.max_steps``) and its dataset (tag
+    ``dataset_fingerprint``, else the folder name of ``dataset_root``); "" parts where a run
+    does not say (an older run)."""
+    steps = _column(runs, "tags.budget_steps", "params.trainer.max_steps")
+    folder = _column(runs, "tags.dataset_root").map(lambda p: Path(p).name if p else "")
+    fp = _column(runs, "tags.dataset_fingerprint")
+    data = [f"{d} ({f})" if f else d for d, f in zip(folder, fp, strict=True)]
+    return pd.Series(
+        [f"{s or '?'} steps, {d or 'dataset ?'}" for s, d in zip(steps, data, strict=True)],
+        index=runs.index,
+        dtype=str,
+    )
+
+
+def main_regime(runs: pd.DataFrame) -> tuple[pd.DataFrame, str, int]:
+    """The runs of the regime with the most FINISHED runs (on a tie, the one that finished
+    a run last; all runs when none finished), the regime, and how many runs of other
+    regimes were left out."""
+    if runs.empty:
+        return runs, "", 0
+    regimes = run_regimes(runs)
+    done = runs[runs["status"] == "FINISHED"]
+    if done.empty:
+        return runs, "", 0
+    order = done.sort_values("start_time")
+    counts = regimes[order.index].value_counts()
+    best = counts[counts == counts.max()].index
+    main = [r for r in regimes[order.index] if r in set(best)][-1]  # the latest of the most
+    keep = regimes == main
+    return runs[keep], main, int((~keep).sum())
+
+
+def regime_text(ours: list[RowResult]) -> str:
+    """A table's regime for its caption: ``"200 steps, synthetic_handheld_... (fp)"`` and,
+    where runs were left out, how many."""
+    if not ours or not ours[0].regime:
+        return "regime: no finished run"
+    text = f"budget and dataset: {ours[0].regime}"
+    if ours[0].other_regimes:
+        text += f"; {ours[0].other_regimes} run(s) of other budgets or datasets left out"
+    return text
+
+
 def aggregate(
     runs: pd.DataFrame, spec: TableSpec, n_seeds: int, identity: bool = True
 ) -> tuple[list[RowResult], list[RowResult]]:
-    """Rows of a table: ours and (if ``identity``) the identity tracker from the same runs."""
+    """Rows of a table: ours and (if ``identity``) the identity tracker from the same runs,
+    the runs of one regime (:func:`main_regime`)."""
     src = runs[runs["tags.table"].astype(str) == spec.source] if len(runs) else runs
+    src, regime, others = main_regime(src)
     ours = [aggregate_row(src, r, lab, spec.columns, n_seeds) for r, lab in spec.rows]
+    for r in ours:
+        r.regime, r.other_regimes = regime, others
     ident = []
     if identity:
         id_cols = [_identity(c) for c in spec.columns]

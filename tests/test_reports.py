@@ -236,13 +236,48 @@ def test_video_tables_say_which_propagation_strategy_ran(tmp_path):
          "--bench-csv", str(tmp_path / "none.csv")]
     )  # fmt: skip
     md = (out / "table_4_6.md").read_text().splitlines()[0]
-    assert md.endswith("propagation: mixed, No: anchored, Yes: anchored+chained)"), md
+    assert "propagation: mixed, No: anchored, Yes: anchored+chained; budget" in md, md
     assert "propagation" not in (out / "table_4_5.md").read_text().splitlines()[0]  # pairs
     assert "propagation: mixed" in (out / "table_4_6.tex").read_text().splitlines()[0]
     df = pd.read_csv(out / "table_4_6.csv").set_index(["row", "source"])
     assert df.loc[("aug_yes", "ours"), "propagation"] == "anchored+chained"
     assert df.loc[("aug_no", "thesis"), "propagation"] == "chained"
     assert "propagation" not in pd.read_csv(out / "table_4_5.csv")
+
+
+def test_a_smoke_run_or_another_dataset_never_changes_a_tables_rows(tmp_path):
+    """Tables compare like with like: the regime (budget, dataset) with the most finished
+    runs is shown, others are left out and counted in the caption."""
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.create_experiment("swifttrack", artifact_location=str(tmp_path / "art"))
+    full = {"budget_steps": "200", "dataset_root": "/d/synthetic_handheld_c08b9a2cb0",
+            "dataset_fingerprint": "ab12"}  # fmt: skip
+    for row in ("aug_no", "aug_yes"):
+        for seed, v in enumerate([90.0, 91.0, 92.0]):
+            _log_fake(client, exp, row, seed, "FINISHED", {"ssf/iou": v}, tags=full)
+    spec = _tables.SPECS["4.5"]
+    before, _ = _tables.aggregate(_tables.load_runs(uri, "swifttrack"), spec, n_seeds=3)
+    smoke = {**full, "budget_steps": "6"}
+    other = {**full, "dataset_root": "/d/synthetic_smooth_dfa7e88d6e", "dataset_fingerprint": "cd"}
+    for tags in (smoke, other):  # later, and with other values
+        _log_fake(client, exp, "aug_no", 0, "FINISHED", {"ssf/iou": 10.0}, tags=tags)
+        _log_fake(client, exp, "aug_yes", 0, "FINISHED", {"ssf/iou": 11.0}, tags=tags)
+    after, _ = _tables.aggregate(_tables.load_runs(uri, "swifttrack"), spec, n_seeds=3)
+    for b, a in zip(before, after, strict=True):
+        assert (a.mean, a.sd, a.n, a.run_ids) == (b.mean, b.sd, b.n, b.run_ids)
+    assert after[0].regime == "200 steps, synthetic_handheld_c08b9a2cb0 (ab12)"
+    assert _tables.regime_text(after) == (
+        "budget and dataset: 200 steps, synthetic_handheld_c08b9a2cb0 (ab12); 4 run(s) of "
+        "other budgets or datasets left out"
+    )
+    out = tmp_path / "report"
+    make_tables.main(["--out", str(out), "--tracking-uri", uri, "--seeds", "3",
+                      "--bench-csv", str(tmp_path / "none.csv")])  # fmt: skip
+    caption = (out / "table_4_5.md").read_text().splitlines()[0]
+    assert "200 steps, synthetic_handheld_c08b9a2cb0" in caption and "4 run(s)" in caption
 
 
 def test_source_label_says_n_and_shows_sd_only_from_two_seeds():

@@ -53,7 +53,8 @@ class TrainData:
     train: PairSampler
     val: dict[str, PairSampler]
     models: dict
-    lost: PairSampler | None = None  # the lost head's fit set (trainer.lost_pairs)
+    lost: PairSampler | None = None  # the lost detector's training set (trainer.lost_pairs)
+    fingerprint: str = ""  # the dataset's content fingerprint (dataset_fingerprint)
 
 
 #: The content-digest memo of every dataset's files, in ``paths.cache_dir``.
@@ -244,7 +245,9 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
             progress=progress,
         )  # fmt: skip
         lost = PairSampler(PairSet.concat(list(halves)), ContextCache.concat(caches), S, d.enlarge)
-    return TrainData(root=root, train=train, val=val, models=models, lost=lost)
+    return TrainData(
+        root=root, train=train, val=val, models=models, lost=lost, fingerprint=fingerprint
+    )
 
 
 def _check_model_points(root: Path, models: dict, used: set[int]) -> None:

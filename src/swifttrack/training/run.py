@@ -272,6 +272,9 @@ def run_tags(cfg: DictConfig, setup: Prepared, out_dir: Path, reporter: Any) -> 
         precision=setup.precision,  # what trainer.precision (auto included) resolved to
         compiled=str(setup.compiled).lower(),
         dataset_root=str(setup.data.root),
+        # What the report groups runs by (a table never mixes budgets or datasets).
+        dataset_fingerprint=setup.data.fingerprint,
+        budget_steps=str(int(cfg.trainer.max_steps)),
         train_pairs=str(len(setup.data.train)),
     )
     tags.update({str(k): str(v) for k, v in (cfg.get("tags") or {}).items()})
