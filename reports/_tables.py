@@ -183,6 +183,7 @@ class RowResult:
     propagation: list[str] = field(default_factory=list)  # strategies of the finished runs
     regime: str = ""  # the table's budget and dataset (main_regime)
     other_regimes: int = 0  # runs of the table's source left out: another budget or dataset
+    per_seed: dict[str, dict[str, float]] = field(default_factory=dict)  # metric -> seed -> value
 
     @property
     def note(self) -> str:
@@ -221,6 +222,11 @@ def aggregate_row(
     res.seeds = sorted(str(s) for s in done["tags.seed"])
     res.run_ids = list(done["run_id"])
     res.propagation = run_propagations(done)
+    for col in columns:
+        key = f"metrics.{col}"
+        if key in done:
+            vals = zip(done["tags.seed"].astype(str), done[key].astype(float), strict=True)
+            res.per_seed[col] = {s: v for s, v in vals if math.isfinite(v)}
     if len(done) < n_seeds:
         why = f"{len(done)} of {n_seeds} seeds finished"
         if res.n_failed:

@@ -45,6 +45,7 @@ from _run_figures import CURVE_TABLES, LOSS_FIGS, STRIP_FIGS, curve_figures, run
 from _run_tables import metric_table, noise_text, table_4_9  # noqa: E402
 from _speed import SPEED_ROWS, bench_sd_s, speed_tables, thesis_speed_rows  # noqa: E402
 from _tables import SPECS, SWEEP_FILES  # noqa: E402
+from _verdicts import verdict_section  # noqa: E402
 
 __all__ = [
     "CURVE_TABLES",
@@ -174,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
     runs = _tables.load_runs(uri, args.experiment)
     rep = Report(out)
     _intro(rep, uri, args.experiment, runs)
+    required = {t: required_seeds(SWEEP_FILES[SPECS[t].source], args.seeds) for t in SPECS}
+    verdict_section(rep, runs, list(ACCURACY_TABLES), required)
     dataset_section(rep, out, args.data_root or runs_dataset_root(runs), args.split)
     accuracy_section(rep, out, runs, args.seeds)
     rep.heading("Speed (Tables 4.12, 4.13)")

@@ -478,3 +478,37 @@ def test_shift_bins_resolve_sub_pixel_shifts_and_cover_all():
     large = np.linspace(0.5, 14.5, 200)
     edges = _figures._shift_bins(large)
     assert np.allclose(np.diff(edges), 1.0) and edges[-1] >= np.percentile(large, 99)
+
+
+def _verdict_runs(values: dict[str, list[float]], table: str = "4.10") -> pd.DataFrame:
+    rows = []
+    for row, vals in values.items():
+        for seed, v in enumerate(vals):
+            rows.append({"run_id": f"{row}{seed}", "status": "FINISHED", "start_time": len(rows),
+                         "tags.table": table, "tags.row": row, "tags.seed": str(seed),
+                         "metrics.d10f/add": v})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def test_verdicts_hold_reverse_or_say_how_many_seeds_would_resolve():
+    import _verdicts
+
+    # Table 4.10: the thesis's best D-10F ADD is FlowNet Simple's.
+    holds = _verdict_runs({"bb_flownets": [5.0, 5.1, 5.2], "bb_vgg16": [6.0, 6.2, 6.1],
+                           "bb_lightflow": [5.9, 6.0, 6.2]})  # fmt: skip
+    v = _verdicts.table_verdict(holds, "4.10", 3)
+    assert v.claim.startswith("FlowNet Simple best on D-10F ADD") and v.verdict == "holds"
+    assert v.n == 3 and "[" in v.interval
+    rev = _verdict_runs({"bb_flownets": [6.0, 6.1, 6.2], "bb_vgg16": [5.0, 5.2, 5.1],
+                         "bb_lightflow": [6.5, 6.6, 6.7]})  # fmt: skip
+    assert _verdicts.table_verdict(rev, "4.10", 3).verdict == "reversed (VGG16 better)"
+    noisy = _verdict_runs({"bb_flownets": [5.0, 6.0, 5.5], "bb_vgg16": [5.6, 5.4, 5.9],
+                           "bb_lightflow": [7.0, 7.1, 7.2]})  # fmt: skip
+    v = _verdicts.table_verdict(noisy, "4.10", 3)
+    assert v.verdict.startswith("not resolved at 3 seed(s) (vs VGG16: about ") and v.n == 3
+    one = _verdict_runs({"bb_flownets": [5.0], "bb_vgg16": [6.0], "bb_lightflow": [7.0]})
+    v = _verdicts.table_verdict(one, "4.10", 1)
+    assert v.verdict == "not resolved at 1 seed(s) (vs VGG16: more than 1 seed)"
+    assert v.interval == "VGG16 - FlowNet Simple: +1.00 mm"
+    none = _verdicts.table_verdict(_verdict_runs({"bb_vgg16": [6.0]}), "4.10", 1)
+    assert none.verdict == "no runs"

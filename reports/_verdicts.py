@@ -1,0 +1,150 @@
+"""Does each of the thesis's findings hold here? One verdict per accuracy table (4.3-4.11).
+
+The thesis's finding of a table is read from its own numbers: the row with the lowest
+ADD on its headline measure (D-10F for the pair tables, the mean over the three videos for
+the video tables) is its winner, against every other row. Ours are the seed-paired
+differences ``ADD(other row) - ADD(winner)`` over the seeds both rows finished (runs of the
+table's regime only: :func:`_tables.main_regime`), with a 95 % Student-t interval:
+
+- **holds**: every other row is worse than the thesis's winner (every interval above 0);
+- **reversed**: some row is better (an interval below 0);
+- **not resolved at n seeds** otherwise, with about how many seeds the closest comparison
+  would need for its interval to exclude 0 at the same mean and sd
+  (``ceil((t * sd / mean)^2)``, t ~ 2), or "more than 1 seed" at n = 1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import _tables
+import numpy as np
+import pandas as pd
+import thesis_values as TV
+
+#: The headline measure of each kind of table: lower is better.
+PAIR_MEASURE = ("d10f/add",)
+VIDEO_MEASURE = ("video1/add", "video2/add", "video3/add")
+MEASURE_LABEL = {PAIR_MEASURE: "D-10F ADD", VIDEO_MEASURE: "mean video ADD"}
+
+
+@dataclass
+class Verdict:
+    """One table's verdict."""
+
+    table: str
+    claim: str  # the thesis's finding, with its figures
+    ours: str  # our means of the same rows
+    verdict: str  # holds | reversed | not resolved at n seeds (...)
+    interval: str  # the deciding comparison's mean difference and 95 % interval
+    n: int  # seeds of the deciding comparison
+
+
+def _measure(spec: _tables.TableSpec) -> tuple[str, ...]:
+    return VIDEO_MEASURE if _tables.is_video_table(spec) else PAIR_MEASURE
+
+
+def _thesis_value(values: dict, measure: tuple[str, ...]) -> float:
+    return float(np.mean([values[m] for m in measure]))
+
+
+def _per_seed(row: _tables.RowResult, measure: tuple[str, ...]) -> dict[str, float]:
+    """{seed: the measure} over the seeds where every part of it was logged."""
+    seeds = set.intersection(*(set(row.per_seed.get(m, {})) for m in measure))
+    return {s: float(np.mean([row.per_seed[m][s] for m in measure])) for s in seeds}
+
+
+def _t95(dof: int) -> float:
+    from scipy import stats
+
+    return float(stats.t.ppf(0.975, dof))
+
+
+def paired(a: dict[str, float], b: dict[str, float]) -> tuple[float, float, float, int]:
+    """Mean, 95 % interval (lo, hi) and n of ``b[s] - a[s]`` over the shared seeds; the
+    interval is NaN for fewer than 2 seeds."""
+    seeds = sorted(set(a) & set(b))
+    d = np.array([b[s] - a[s] for s in seeds])
+    if len(d) == 0:
+        return math.nan, math.nan, math.nan, 0
+    if len(d) == 1:
+        return float(d[0]), math.nan, math.nan, 1
+    half = _t95(len(d) - 1) * float(np.std(d, ddof=1)) / math.sqrt(len(d))
+    return float(d.mean()), float(d.mean() - half), float(d.mean() + half), len(d)
+
+
+def _seeds_needed(a: dict[str, float], b: dict[str, float]) -> str:
+    seeds = sorted(set(a) & set(b))
+    d = np.array([b[s] - a[s] for s in seeds])
+    if len(d) < 2 or not np.any(d - d.mean()):
+        return "more than 1 seed" if len(d) < 2 else "?"
+    need = math.ceil((2.0 * float(np.std(d, ddof=1)) / abs(float(d.mean()))) ** 2)
+    return f"about {max(need, len(d) + 1)} seeds"
+
+
+def table_verdict(runs: pd.DataFrame, table: str, n_seeds: int) -> Verdict | None:
+    """The verdict of one accuracy table (None for a table without rows to compare)."""
+    spec = _tables.SPECS[table]
+    thesis = TV.TABLES[table]
+    measure = _measure(spec)
+    label = MEASURE_LABEL[measure]
+    rows = [r for r, _ in spec.rows if r in thesis]
+    if len(rows) < 2:
+        return None
+    names = dict(spec.rows)
+    th = {r: _thesis_value(thesis[r], measure) for r in rows}
+    best = min(rows, key=th.get)
+    others = [r for r in rows if r != best]
+    claim = f"{names[best]} best on {label} ({th[best]:.2f} mm; next {min(th[o] for o in others):.2f})"
+    ours, _ = _tables.aggregate(runs, spec, 1, identity=False)
+    by_row = {r.row: r for r in ours}
+    vals = {r: _per_seed(by_row[r], measure) for r in rows}
+    means = {r: float(np.mean(list(v.values()))) for r, v in vals.items() if v}
+    if best not in means:
+        return Verdict(table, claim, "no runs of the thesis's best row", "no runs", "", 0)
+    ours_text = ", ".join(f"{names[r]} {means[r]:.2f}" for r in rows if r in means)
+    comps = []
+    for o in others:
+        if o in means:
+            comps.append((o, *paired(vals[best], vals[o])))
+    if not comps:
+        return Verdict(table, claim, ours_text, "no runs of the other rows", "", 0)
+    reversed_ = [c for c in comps if c[3] < 0]  # hi < 0: the other row is lower
+    if reversed_:
+        o, m, lo, hi, n = min(reversed_, key=lambda c: c[1])
+        verdict, deciding = f"reversed ({names[o]} better)", (o, m, lo, hi, n)
+    elif all(c[2] > 0 for c in comps):
+        verdict, deciding = "holds", min(comps, key=lambda c: c[2])
+    else:
+        o, m, lo, hi, n = min(comps, key=lambda c: abs(c[1]))
+        need = _seeds_needed(vals[best], vals[o])
+        verdict = f"not resolved at {n} seed(s) (vs {names[o]}: {need})"
+        deciding = (o, m, lo, hi, n)
+    o, m, lo, hi, n = deciding
+    interval = f"{names[o]} - {names[best]}: {m:+.2f} mm"
+    if not math.isnan(lo):
+        interval += f" [{lo:+.2f}, {hi:+.2f}]"
+    return Verdict(table, claim, ours_text, verdict, interval, n)
+
+
+def verdict_section(rep, runs: pd.DataFrame, tables: list[str], seeds: dict[str, int]) -> list:
+    """The report's opening table of verdicts (``seeds``: each table's required seeds, for
+    the caption)."""
+    found = [v for t in tables if (v := table_verdict(runs, t, seeds.get(t, 1))) is not None]
+    rep.heading("Does each finding of the thesis hold? (Tables 4.3-4.11)")
+    rep.para(
+        "The thesis's finding per table is its lowest-ADD row on the table's headline measure "
+        "(D-10F for the pair tables, the mean over the three videos for the video tables), "
+        "against every other row. Ours: the seed-paired differences over the seeds both rows "
+        "finished, in the table's regime, with a 95 % t interval; holds = every other row "
+        "worse, reversed = some row better, otherwise not resolved at that many seeds (with "
+        "about how many would resolve it)."
+    )
+    header = ["Table", "thesis finding", "ours (mean mm)", "verdict", "deciding difference"]
+    body = [[f"{v.table}", v.claim, v.ours, v.verdict, v.interval] for v in found]
+    if body:
+        rep.table(header, body)
+    else:
+        rep.para("No accuracy table has rows to compare.")
+    return found
