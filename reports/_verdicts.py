@@ -96,7 +96,8 @@ def table_verdict(runs: pd.DataFrame, table: str, n_seeds: int) -> Verdict | Non
     th = {r: _thesis_value(thesis[r], measure) for r in rows}
     best = min(rows, key=th.get)
     others = [r for r in rows if r != best]
-    claim = f"{names[best]} best on {label} ({th[best]:.2f} mm; next {min(th[o] for o in others):.2f})"
+    nxt = min(th[o] for o in others)
+    claim = f"{names[best]} best on {label} ({th[best]:.2f} mm; next {nxt:.2f})"
     ours, _ = _tables.aggregate(runs, spec, 1, identity=False)
     by_row = {r.row: r for r in ours}
     vals = {r: _per_seed(by_row[r], measure) for r in rows}

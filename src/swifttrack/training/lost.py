@@ -129,7 +129,8 @@ def train_lost_detector(
     )
     tail: list[float] = []
     det.train()
-    for step in tqdm(range(int(steps)), desc="lost detector", leave=False, disable=not progress or steps < 100):
+    quiet = not progress or steps < 100
+    for step in tqdm(range(int(steps)), desc="lost detector", leave=False, disable=quiet):
         idx = torch.randint(len(sampler), (batch_size,), generator=g).numpy()
         b = sampler.batch(idx)
         x = b["image"]
