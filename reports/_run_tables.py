@@ -17,6 +17,21 @@ from _tables import SPECS
 from _writers import fmt, markdown_table
 
 
+#: What a table's rows do differently from the thesis's, said under the table.
+DEVIATIONS = {
+    "4.3": "Deviation: the Multifaceted rows use the thesis's weights as numbers (beta 4.75, "
+    "gamma 1495, delta 1200) on this project's normalised targets (centre and x/y "
+    "translation in crop sizes, size and depth as log ratios, rotation as matrix entries), "
+    "not converted: the thesis set them for its own units, so the same numbers weight the "
+    "four terms differently here.",
+    "4.10": "Deviation: every backbone here starts from the project's motion-pretrained trunk "
+    "(backbone.init=motion); in the thesis only FlowNet Simple started from pretrained "
+    "weights. The thesis's setting for VGG16 and Light Flow is one override away: "
+    "`backbone.init=scratch` on their rows.",
+}
+DEVIATIONS["4.4"], DEVIATIONS["4.11"] = DEVIATIONS["4.3"], DEVIATIONS["4.10"]
+
+
 def metric_table(
     rep: Report,
     out: Path,
@@ -50,6 +65,8 @@ def metric_table(
     rep.table(header, body)
     summ = _tables.noise_summary(spec, ours, thesis)
     rep.para(noise_text(spec, ours, thesis, ident, reference, summ))
+    if table in DEVIATIONS:
+        rep.para(DEVIATIONS[table])
     if reference is not None:
         for col, (sd, source) in seed_sds(spec, summ).items():
             reference.setdefault(col, (sd, source))

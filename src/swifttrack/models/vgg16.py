@@ -1,6 +1,8 @@
 """VGG16's 13 convs (Simonyan & Zisserman 2015, configuration D) with a 6-channel input,
 as the SwiftTrack backbone compared in thesis 4.4.4. No ImageNet weights (they take
-3 channels); trained from scratch.
+3 channels). Its trunk starts, like every backbone's, from the project's motion
+pretraining (``backbone.init=motion``, the default); ``backbone.init=scratch`` trains it
+from scratch, as the thesis did.
 """
 
 from __future__ import annotations
