@@ -49,3 +49,15 @@ def test_readme_default_backbone_is_the_configs():
         cfg = compose("train")
     assert cfg.backbone.name == said.group(1)
     assert cfg.loss.name == "essential" and f"theta {cfg.loss.theta}" in README
+
+
+def test_architecture_names_every_module_under_src():
+    arch = (ROOT / "docs" / "ARCHITECTURE.md").read_text()
+    modules = sorted(p.relative_to(ROOT / "src").as_posix() for p in (ROOT / "src").rglob("*.py"))
+    missing = [m for m in modules if f"`{m}`" not in arch]
+    assert not missing, f"docs/ARCHITECTURE.md does not name these modules: {missing}"
+
+
+def test_readme_is_the_users_page_at_most_300_lines():
+    lines = README.count("\n")
+    assert lines <= 300, f"README.md has {lines} lines; details go to docs/GUIDE.md"
