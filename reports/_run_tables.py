@@ -16,7 +16,6 @@ from _report import Report, write_simple
 from _tables import SPECS
 from _writers import fmt, markdown_table
 
-
 #: What a table's rows do differently from the thesis's, said under the table.
 DEVIATIONS = {
     "4.3": "Deviation: the Multifaceted rows use the thesis's weights as numbers (beta 4.75, "
