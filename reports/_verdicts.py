@@ -74,17 +74,44 @@ def paired(a: dict[str, float], b: dict[str, float]) -> tuple[float, float, floa
     return float(d.mean()), float(d.mean() - half), float(d.mean() + half), len(d)
 
 
-def _seeds_needed(a: dict[str, float], b: dict[str, float]) -> str:
+def _seeds_needed(a: dict[str, float], b: dict[str, float], seed_sd: float = math.nan) -> str:
+    """About how many seeds would resolve the difference ``b - a`` at its mean: from its own
+    sd, or at one seed from ``seed_sd`` (a row's seed sd elsewhere, the difference of two
+    rows then having sqrt(2) times it)."""
     seeds = sorted(set(a) & set(b))
     d = np.array([b[s] - a[s] for s in seeds])
-    if len(d) < 2 or not np.any(d - d.mean()):
-        return "more than 1 seed" if len(d) < 2 else "?"
-    need = math.ceil((2.0 * float(np.std(d, ddof=1)) / abs(float(d.mean()))) ** 2)
-    return f"about {max(need, len(d) + 1)} seeds"
+    if len(d) == 0 or not d.mean():
+        return "?"
+    if len(d) < 2:
+        if not math.isfinite(seed_sd):
+            return "more than 1 seed"
+        sd, how = math.sqrt(2.0) * seed_sd, " at the repeated row's seed sd"
+    else:
+        sd, how = float(np.std(d, ddof=1)), ""
+    need = math.ceil((2.0 * sd / abs(float(d.mean()))) ** 2 - 1e-9)
+    return f"about {max(need, len(d) + 1)} seeds{how}"
 
 
-def table_verdict(runs: pd.DataFrame, table: str, n_seeds: int) -> Verdict | None:
-    """The verdict of one accuracy table (None for a table without rows to compare)."""
+def seed_sd(runs: pd.DataFrame, measure: tuple[str, ...], tables: list[str]) -> float:
+    """The seed sd of ``measure`` of the first row of ``tables`` with two or more seeds
+    (the quick reproduction repeats one row of Table 4.3), NaN if none."""
+    for t in tables:
+        spec = _tables.SPECS[t]
+        if _measure(spec) != measure:
+            continue
+        ours, _ = _tables.aggregate(runs, spec, 1, identity=False)
+        for r in ours:
+            v = list(_per_seed(r, measure).values())
+            if len(v) >= 2:
+                return float(np.std(v, ddof=1))
+    return math.nan
+
+
+def table_verdict(
+    runs: pd.DataFrame, table: str, n_seeds: int, noise: float = math.nan
+) -> Verdict | None:
+    """The verdict of one accuracy table (None for a table without rows to compare);
+    ``noise``: a seed sd of the table's measure for the seeds-needed estimate at 1 seed."""
     spec = _tables.SPECS[table]
     thesis = TV.TABLES[table]
     measure = _measure(spec)
@@ -119,7 +146,7 @@ def table_verdict(runs: pd.DataFrame, table: str, n_seeds: int) -> Verdict | Non
         verdict, deciding = "holds", min(comps, key=lambda c: c[2])
     else:
         o, m, lo, hi, n = min(comps, key=lambda c: abs(c[1]))
-        need = _seeds_needed(vals[best], vals[o])
+        need = _seeds_needed(vals[best], vals[o], noise)
         verdict = f"not resolved at {n} seed(s) (vs {names[o]}: {need})"
         deciding = (o, m, lo, hi, n)
     o, m, lo, hi, n = deciding
@@ -132,7 +159,13 @@ def table_verdict(runs: pd.DataFrame, table: str, n_seeds: int) -> Verdict | Non
 def verdict_section(rep, runs: pd.DataFrame, tables: list[str], seeds: dict[str, int]) -> list:
     """The report's opening table of verdicts (``seeds``: each table's required seeds, for
     the caption)."""
-    found = [v for t in tables if (v := table_verdict(runs, t, seeds.get(t, 1))) is not None]
+    noise = {m: seed_sd(runs, m, tables) for m in (PAIR_MEASURE, VIDEO_MEASURE)}
+    found = [
+        v
+        for t in tables
+        if (v := table_verdict(runs, t, seeds.get(t, 1), noise[_measure(_tables.SPECS[t])]))
+        is not None
+    ]
     rep.heading("Does each finding of the thesis hold? (Tables 4.3-4.11)")
     rep.para(
         "The thesis's finding per table is its lowest-ADD row on the table's headline measure "

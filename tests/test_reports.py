@@ -512,3 +512,16 @@ def test_verdicts_hold_reverse_or_say_how_many_seeds_would_resolve():
     assert v.interval == "VGG16 - FlowNet Simple: +1.00 mm"
     none = _verdicts.table_verdict(_verdict_runs({"bb_vgg16": [6.0]}), "4.10", 1)
     assert none.verdict == "no runs"
+
+
+def test_a_one_seed_verdict_estimates_the_seeds_from_a_repeated_rows_sd():
+    import _verdicts
+
+    one = _verdict_runs({"bb_flownets": [5.0], "bb_vgg16": [6.0], "bb_lightflow": [7.0]})
+    v = _verdicts.table_verdict(one, "4.10", 1, noise=0.5)
+    # sd of a difference sqrt(2) x 0.5; (2 x 0.707 / 1.0)^2 = 2 -> at least n + 1 = 2
+    assert v.verdict == (
+        "not resolved at 1 seed(s) (vs VGG16: about 2 seeds at the repeated row's seed sd)"
+    )
+    rep = _verdict_runs({"ess_0.17": [5.0, 5.5, 6.0], "ess_0.5": [5.2]}, table="4.3")
+    assert _verdicts.seed_sd(rep, _verdicts.PAIR_MEASURE, ["4.3"]) == pytest.approx(0.5)
