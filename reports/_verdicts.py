@@ -27,6 +27,8 @@ import thesis_values as TV
 PAIR_MEASURE = ("d10f/add",)
 VIDEO_MEASURE = ("video1/add", "video2/add", "video3/add")
 MEASURE_LABEL = {PAIR_MEASURE: "D-10F ADD", VIDEO_MEASURE: "mean video ADD"}
+#: Above this many seeds needed, a verdict says there is no difference to resolve.
+MAX_SEEDS = 100
 
 
 @dataclass
@@ -89,6 +91,8 @@ def _seeds_needed(a: dict[str, float], b: dict[str, float], seed_sd: float = mat
     else:
         sd, how = float(np.std(d, ddof=1)), ""
     need = math.ceil((2.0 * sd / abs(float(d.mean()))) ** 2 - 1e-9)
+    if need > MAX_SEEDS:  # a difference this small is no difference at this budget
+        return f"more than {MAX_SEEDS} seeds{how}: no difference to resolve"
     return f"about {max(need, len(d) + 1)} seeds{how}"
 
 

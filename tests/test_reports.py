@@ -525,3 +525,6 @@ def test_a_one_seed_verdict_estimates_the_seeds_from_a_repeated_rows_sd():
     )
     rep = _verdict_runs({"ess_0.17": [5.0, 5.5, 6.0], "ess_0.5": [5.2]}, table="4.3")
     assert _verdicts.seed_sd(rep, _verdicts.PAIR_MEASURE, ["4.3"]) == pytest.approx(0.5)
+    tiny = _verdict_runs({"bb_flownets": [5.0], "bb_vgg16": [5.001], "bb_lightflow": [7.0]})
+    v = _verdicts.table_verdict(tiny, "4.10", 1, noise=0.5)
+    assert "more than 100 seeds at the repeated row's seed sd: no difference" in v.verdict
