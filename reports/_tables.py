@@ -182,6 +182,7 @@ class RowResult:
     missing: str | None = None  # reason the row is shown as missing
     propagation: list[str] = field(default_factory=list)  # strategies of the finished runs
     regime: str = ""  # the table's budget and dataset (main_regime)
+    video_frames: list[str] = field(default_factory=list)  # evaluation.max_frames of the runs
     other_regimes: int = 0  # runs of the table's source left out: another budget or dataset
     per_seed: dict[str, dict[str, float]] = field(default_factory=dict)  # metric -> seed -> value
 
@@ -222,6 +223,8 @@ def aggregate_row(
     res.seeds = sorted(str(s) for s in done["tags.seed"])
     res.run_ids = list(done["run_id"])
     res.propagation = run_propagations(done)
+    frames = _column(done, "params.evaluation.max_frames")
+    res.video_frames = sorted({f if f not in ("", "None", "null") else "all" for f in frames})
     for col in columns:
         key = f"metrics.{col}"
         if key in done:
@@ -276,9 +279,12 @@ def propagation_text(spec: TableSpec, ours: list[RowResult]) -> str:
     used = sorted({p for _, ps in rows for p in ps})
     if not used:
         return "propagation: no finished run"
+    frames = sorted({f for r in ours for f in r.video_frames} - {"all"})
+    # The thesis's videos are 1000 frames; a quick run follows the first few hundred.
+    cut = f"; the first {'/'.join(frames)} frames of each video" if frames else ""
     if len(used) == 1:
-        return f"propagation: {used[0]}"
-    return "propagation: mixed, " + ", ".join(f"{lab}: {'+'.join(ps)}" for lab, ps in rows)
+        return f"propagation: {used[0]}{cut}"
+    return "propagation: mixed, " + ", ".join(f"{lab}: {'+'.join(ps)}" for lab, ps in rows) + cut
 
 
 def _column(runs: pd.DataFrame, *names: str) -> pd.Series:

@@ -528,3 +528,11 @@ def test_a_one_seed_verdict_estimates_the_seeds_from_a_repeated_rows_sd():
     tiny = _verdict_runs({"bb_flownets": [5.0], "bb_vgg16": [5.001], "bb_lightflow": [7.0]})
     v = _verdicts.table_verdict(tiny, "4.10", 1, noise=0.5)
     assert "more than 100 seeds at the repeated row's seed sd: no difference" in v.verdict
+
+
+def test_a_video_tables_caption_says_when_its_runs_followed_part_of_each_video():
+    ours = [_tables.RowResult("aug_no", "No", propagation=["anchored/10"], video_frames=["300"])]
+    text = _tables.propagation_text(_tables.SPECS["4.6"], ours)
+    assert text == "propagation: anchored/10; the first 300 frames of each video"
+    ours[0].video_frames = ["all"]
+    assert _tables.propagation_text(_tables.SPECS["4.6"], ours) == "propagation: anchored/10"
