@@ -106,7 +106,8 @@ def loss_curves(client, run_id: str, path: Path, title: str) -> list[str]:
     ax.set_ylabel("w·L (train mean)")
     ax.set_title(title, fontsize=9)
     # Off the data, right of the axes: the curves fill the plot.
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    if comps:
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

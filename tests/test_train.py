@@ -203,7 +203,8 @@ def test_inputs_are_prepared_before_the_run_and_its_handler(tiny_dataset, out_di
     seen = _calls_seen(monkeypatch, ContextCache, "build_many", out_dir)
     before = signal.getsignal(signal.SIGTERM)
     train(_cfg(tiny_dataset, "trainer.max_steps=1", "evaluation.val_sets=[d10f]"))
-    assert seen == [(before, False)] * 2  # train and val, before the run
+    # train, val and the lost detector's set (debug=smoke trains one), before the run
+    assert seen == [(before, False)] * 3
     assert signal.getsignal(signal.SIGTERM) is before
     _, (run,) = _runs(out_dir)
     assert run.info.status == "FINISHED" and int(run.data.tags["train_pairs"]) > 0

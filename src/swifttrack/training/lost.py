@@ -148,7 +148,7 @@ def train_lost_detector(
         "lost/train_positives": 100.0 * float(labels.float().mean()),
         "lost/train_bce": float(np.mean(tail)) if tail else math.nan,
     }
-    log.info(
+    log.debug(  # its figures are the run's lost/train_* metrics
         "lost detector: %d steps on %d pairs (%.1f %% lost), BCE %.3f at the end",
         steps, len(sampler), res["lost/train_positives"], res["lost/train_bce"],
     )  # fmt: skip
