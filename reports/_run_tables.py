@@ -49,7 +49,11 @@ def metric_table(
     thesis = TV.TABLES[table]
     ours, ident = _tables.aggregate(runs, spec, n_seeds)
     name = "table_" + table.replace(".", "_")
-    header, body = _writers.table_body(spec, ours, ident, thesis)
+    summ = _tables.noise_summary(spec, ours, thesis)
+    sd = {c: v for c, (v, _) in {**(reference or {}), **seed_sds(spec, summ)}.items()}
+    header, body = _writers.table_body(
+        spec, ours, ident, thesis, _writers.noise_marks(spec, ours, sd)
+    )
     caption = (
         f"Table {table}: {spec.title} (runs tagged table={spec.source}; IoU in %, ADD in mm; "
         f"{n_seeds} seed(s) required per row"
@@ -62,7 +66,7 @@ def metric_table(
     (out / f"{name}.tex").write_text(_writers.latex_table(spec, ours, ident, thesis))
     rep.heading(caption, 3)
     rep.table(header, body)
-    summ = _tables.noise_summary(spec, ours, thesis)
+    rep.para("Bold: the best of our rows in a column; (≈): within two seed sd of it.")
     rep.para(noise_text(spec, ours, thesis, ident, reference, summ))
     if table in DEVIATIONS:
         rep.para(DEVIATIONS[table])

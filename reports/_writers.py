@@ -94,17 +94,50 @@ def markdown_table(header: list[str], body: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
+def noise_marks(
+    spec: TableSpec, ours: list[RowResult], sd: dict[str, float]
+) -> dict[tuple[str, str], str]:
+    """Which of our cells are the best of their column (``best``: highest IoU, lowest ADD)
+    and which are within two seed sd of it (``noise``), given a seed sd per column."""
+    marks: dict[tuple[str, str], str] = {}
+    for col in spec.columns:
+        vals = {r.row: r.mean.get(col, math.nan) for r in ours if not r.missing}
+        vals = {k: v for k, v in vals.items() if math.isfinite(v)}
+        if len(vals) < 2:
+            continue
+        best = max(vals, key=vals.get) if col.endswith("/iou") else min(vals, key=vals.get)
+        marks[(best, col)] = "best"
+        s = sd.get(col, math.nan)
+        if math.isfinite(s) and s > 0:
+            for k, v in vals.items():
+                if k != best and abs(v - vals[best]) <= 2 * s:
+                    marks[(k, col)] = "noise"
+    return marks
+
+
+def _marked(text: str, mark: str | None) -> str:
+    return f"**{text}**" if mark == "best" else f"{text} (≈)" if mark == "noise" else text
+
+
 def table_body(
-    spec: TableSpec, ours: list[RowResult], ident: list[RowResult], thesis: dict
+    spec: TableSpec,
+    ours: list[RowResult],
+    ident: list[RowResult],
+    thesis: dict,
+    marks: dict[tuple[str, str], str] | None = None,
 ) -> tuple[list[str], list[list[str]]]:
-    """Header and rows for Markdown / HTML: per row, ours, identity and thesis sub-rows."""
+    """Header and rows for Markdown / HTML: per row, ours, identity and thesis sub-rows;
+    ``marks`` (:func:`noise_marks`) bolds the best of our cells and marks those within
+    noise of it."""
+    marks = marks or {}
     header = [spec.row_header, "source"] + [
         f"{spec.groups[c.split('/')[0]]} {METRIC_LABELS[c.split('/')[1]]}" for c in spec.columns
     ]
     body = []
     by_row = {r.row: r for r in ident}
     for r in ours:
-        body.append([r.label, source_label("ours", r)] + [cell(r, c) for c in spec.columns])
+        cells = [_marked(cell(r, c), marks.get((r.row, c))) for c in spec.columns]
+        body.append([r.label, source_label("ours", r), *cells])
         if r.row in by_row and not r.missing:
             body.append(
                 ["", source_label("identity tracker (same runs)", by_row[r.row])]

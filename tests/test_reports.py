@@ -536,3 +536,16 @@ def test_a_video_tables_caption_says_when_its_runs_followed_part_of_each_video()
     assert text == "propagation: anchored/10; the first 300 frames of each video"
     ours[0].video_frames = ["all"]
     assert _tables.propagation_text(_tables.SPECS["4.6"], ours) == "propagation: anchored/10"
+
+
+def test_the_best_row_is_bold_and_rows_within_two_seed_sd_are_marked():
+    import _writers
+
+    spec = _tables.SPECS["4.5"]
+    no = _tables.RowResult("aug_no", "No", n=1, mean={"ssf/iou": 90.0, "ssf/add": 5.0})
+    yes = _tables.RowResult("aug_yes", "Yes", n=1, mean={"ssf/iou": 89.5, "ssf/add": 7.0})
+    marks = _writers.noise_marks(spec, [no, yes], {"ssf/iou": 0.3, "ssf/add": 0.3})
+    assert marks == {("aug_no", "ssf/iou"): "best", ("aug_yes", "ssf/iou"): "noise",
+                     ("aug_no", "ssf/add"): "best"}  # fmt: skip
+    _, body = _writers.table_body(spec, [no, yes], [], {}, marks)
+    assert body[0][2].startswith("**") and body[2][2].endswith("(≈)")
