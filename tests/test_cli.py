@@ -101,3 +101,15 @@ def test_reproduce_plan_gives_each_stage_its_expected_time_and_learns_the_measur
     first.done("table_4_3", 1.25)
     later = rep.Plan(names, tmp_path, first_run=False)  # the last measured time
     assert later.expected["table_4_3"] == 1.25
+
+
+def test_train_help_lists_each_group_once_without_walking_the_checkout(tmp_path):
+    """The sweeps group's search path is a folder holding only ``sweeps``, so ``--help``
+    neither walks ``.venv``, ``data`` and ``outputs`` (it hung on a used checkout) nor lists
+    ``conf/<group>`` beside ``<group>``."""
+    proc = run_python(ROOT / "src" / "train.py", "--help", timeout=120, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    groups = proc.stdout.split("== Configuration groups ==")[1].split("== Config ==")[0]
+    names = [line.split(":")[0] for line in groups.splitlines() if ":" in line]
+    assert "backbone" in names and "sweeps" in names and "sweeps/rows" in names
+    assert len(names) == len(set(names)) and not [n for n in names if n.startswith("conf")]

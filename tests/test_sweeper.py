@@ -293,14 +293,17 @@ def test_hyperband_prunes_on_steps_and_says_where_and_why(tmp_path: Path) -> Non
     assert frozen.intermediate_values == {100: 50.0}
 
 
-def test_search_path_plugin_adds_project_root() -> None:
+def test_search_path_plugin_adds_a_root_holding_only_the_sweeps_folder() -> None:
     from hydra._internal.config_search_path_impl import ConfigSearchPathImpl
+    from hydra_plugins.swifttrack_sweeper.searchpath import SEARCH_ROOT
 
     search_path: ConfigSearchPath = ConfigSearchPathImpl()
     SwiftTrackSearchPathPlugin().manipulate_search_path(search_path)
     paths = [e.path for e in search_path.get_path()]
-    assert (f"file://{PROJECT_ROOT}" in paths) == (PROJECT_ROOT / "sweeps").is_dir()
-    assert (PROJECT_ROOT / "hydra_plugins").is_dir()
+    assert (f"file://{SEARCH_ROOT}" in paths) == (PROJECT_ROOT / "sweeps").is_dir()
+    assert f"file://{PROJECT_ROOT}" not in paths  # the whole checkout is never searched
+    assert [p.name for p in SEARCH_ROOT.iterdir()] == ["sweeps"]
+    assert (SEARCH_ROOT / "sweeps").resolve() == (PROJECT_ROOT / "sweeps").resolve()
 
 
 # ----------------------------------------------------------------------------- sweeps

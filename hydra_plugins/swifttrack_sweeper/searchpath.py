@@ -9,14 +9,18 @@ from hydra.plugins.search_path_plugin import SearchPathPlugin
 
 #: The directory holding ``hydra_plugins/`` (the project root in a source checkout).
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
+#: A folder whose one entry is ``sweeps``, a link to ``<project root>/sweeps``: the search
+#: path's root. (The project root itself made ``--help`` walk every folder of the checkout,
+#: ``.venv``, ``data`` and ``outputs`` included, and list ``conf/*`` twice.)
+SEARCH_ROOT = Path(__file__).resolve().parent / "searchroot"
 
 
 class SwiftTrackSearchPathPlugin(SearchPathPlugin):
-    """Append ``file://<project root>`` so that ``sweeps=NAME`` resolves ``sweeps/NAME.yaml``.
+    """Append ``file://<SEARCH_ROOT>`` so that ``sweeps=NAME`` resolves ``sweeps/NAME.yaml``.
 
     Only added when ``<project root>/sweeps`` exists (not in a wheel install).
     """
 
     def manipulate_search_path(self, search_path: ConfigSearchPath) -> None:
-        if (PROJECT_ROOT / "sweeps").is_dir():
-            search_path.append(provider="swifttrack-sweeps", path=f"file://{PROJECT_ROOT}")
+        if (PROJECT_ROOT / "sweeps").is_dir() and (SEARCH_ROOT / "sweeps").is_dir():
+            search_path.append(provider="swifttrack-sweeps", path=f"file://{SEARCH_ROOT}")
