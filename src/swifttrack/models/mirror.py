@@ -87,9 +87,8 @@ def mirror_averaged(predict: PredictFn, stacked: bool = False) -> PredictFn:
             the caller's batch, so that a compiled backend sees the batch it was built for.
 
     Returns:
-        a predict function of the same contract: ``centre``, ``size``, ``trans``,
-        ``rot_raw`` and (when present) the ``lost`` logit are the means of the two passes
-        (the mirrored one mirrored back) and
+        a predict function of the same contract: ``centre``, ``size``, ``trans`` and
+        ``rot_raw`` are the means of the two passes (the mirrored one mirrored back) and
         ``R_delta`` the rotation of the mean ``rot_raw``.
     """
 
@@ -103,8 +102,7 @@ def mirror_averaged(predict: PredictFn, stacked: bool = False) -> PredictFn:
             out, mirrored = predict(image), predict(image.flip(-1))
         signs = torch.tensor([[-1.0, 1.0]], device=image.device).expand(B, 2)
         back = unflip_outputs(mirrored, signs)
-        keys = [k for k in ("centre", "size", "trans", "rot_raw", "lost") if k in out]
-        res = {k: 0.5 * (out[k] + back[k]) for k in keys}
+        res = {k: 0.5 * (out[k] + back[k]) for k in ("centre", "size", "trans", "rot_raw")}
         res["R_delta"] = rotation_from_raw(res["rot_raw"].float()).to(out["R_delta"].dtype)
         return res
 

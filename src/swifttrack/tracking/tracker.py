@@ -511,14 +511,15 @@ def frame_errors(
     )  # (n, 8, 3)
     R_gt = torch.as_tensor(scene.R_m2c[inst], dtype=torch.float64)
     t_gt = torch.as_tensor(scene.t_m2c[inst], dtype=torch.float64)
-    box_gt = G.xywh_to_xyxy(torch.as_tensor(scene.bbox_obj[inst], dtype=torch.float64))
+    box_xywh = torch.as_tensor(scene.bbox_obj[inst], dtype=torch.float64)
+    box_gt = G.xywh_to_xyxy(box_xywh)
     R, t = state.R_m2c[kj], state.t_m2c[kj]
     e_iou = 100.0 * iou(G.cxcywh_to_xyxy(state.box_cxcywh[kj]), box_gt)
     lost = state.lost[kj]
     e_iou = torch.where(lost, torch.zeros_like(e_iou), e_iou)
     e_add = add(R, t, R_gt, t_gt, corners)
     e_adds = adi(R, t, R_gt, t_gt, corners)
-    inside = G.inside_fraction(G.xywh_to_cxcywh(G.xyxy_to_xywh(box_gt)), state.crop[kj])
+    inside = G.inside_fraction(G.xywh_to_cxcywh(box_xywh), state.crop[kj])
     inside = torch.where(torch.isfinite(state.crop[kj]).all(1), inside, math.nan)
     im_id = int(scene.im_ids[frame])
     return [

@@ -229,12 +229,13 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
     _check_model_points(root, models, {int(o) for vp, _ in by_gap.values() for o in vp.obj_id})
     lost = None
     n_lost = int(cfg.trainer.get("lost_pairs") or 0)
-    if n_lost:  # the lost head's fit set: half as drawn, half displaced (training.lost)
+    if n_lost:  # the lost detector's training set: half as drawn, half displaced
         from swifttrack.training.lost import DISPLACEMENT, lost_set
 
-        halves = lost_set(train.pairs, n_lost, seed=0)
+        halves = lost_set(train.pairs, n_lost, seed=0, enlarge=d.enlarge)
         key = cache_key({"train_gap": list(train_gaps(d.train_gap)), "n": n_lost,
-                         "displacement": list(DISPLACEMENT), "lost": 2})  # fmt: skip
+                         "displacement": list(DISPLACEMENT), "enlarge": d.enlarge,
+                         "lost": 2})  # fmt: skip
         caches = ContextCache.build_many(
             opened[d.train_split],
             list(halves),

@@ -42,16 +42,23 @@ def subset(pairs: PairSet, index: np.ndarray) -> PairSet:
     return PairSet(gap=pairs.gap, keys=keys, **arrays)
 
 
-def lost_set(pairs: PairSet, n: int, seed: int) -> tuple[PairSet, PairSet]:
+def pair_inside(pairs: PairSet, enlarge: float) -> np.ndarray:
+    """(N,) the share of each pair's t box inside the crop cut at its t-k box enlarged by
+    ``enlarge`` (the label: below :data:`LOST_INSIDE`, lost)."""
+    box_prev = torch.from_numpy(pairs.box_prev)
+    return G.inside_fraction(
+        torch.from_numpy(pairs.box_cur), G.crop_box_from_box(box_prev, enlarge)
+    ).numpy()
+
+
+def lost_set(pairs: PairSet, n: int, seed: int, enlarge: float = 0.5) -> tuple[PairSet, PairSet]:
     """The two halves of a lost set of ``n`` pairs drawn from ``pairs``: ``n // 2`` as they
     are, half of them (as far as there are) pairs whose object left the crop, and
     ``n - n // 2`` displaced (:func:`displaced_pairs`). The natural lost pairs are few
     (2.6 % of the default preset's), and they are the other way of losing the object: it
     is in the t-k crop and not in the t crop."""
     rng = np.random.default_rng(seed)
-    inside = G.inside_fraction(
-        torch.from_numpy(pairs.box_cur), G.crop_box_from_box(torch.from_numpy(pairs.box_prev), 0.5)
-    ).numpy()
+    inside = pair_inside(pairs, enlarge)
     gone, kept = np.flatnonzero(inside < LOST_INSIDE), np.flatnonzero(inside >= LOST_INSIDE)
     m = n // 2
     n_gone = min(m // 2, len(gone)) if len(kept) else m
@@ -120,13 +127,7 @@ def train_lost_detector(
     torch.manual_seed(seed)
     det = LostDetector(input_size)
     opt = torch.optim.Adam(det.parameters(), lr=lr)
-    labels = torch.from_numpy(
-        G.inside_fraction(
-            torch.from_numpy(sampler.pairs.box_cur),
-            G.crop_box_from_box(torch.from_numpy(sampler.pairs.box_prev), sampler.enlarge),
-        ).numpy()
-        < LOST_INSIDE
-    )
+    lost_share = float(np.mean(pair_inside(sampler.pairs, sampler.enlarge) < LOST_INSIDE))
     tail: list[float] = []
     det.train()
     quiet = not progress or steps < 100
@@ -145,7 +146,7 @@ def train_lost_detector(
     det.eval()
     res = {
         "lost/train_pairs": float(len(sampler)),
-        "lost/train_positives": 100.0 * float(labels.float().mean()),
+        "lost/train_positives": 100.0 * lost_share,
         "lost/train_bce": float(np.mean(tail)) if tail else math.nan,
     }
     log.debug(  # its figures are the run's lost/train_* metrics
