@@ -35,6 +35,7 @@ The CPU's model and the flags ``auto`` prunes by are printed first.
 from __future__ import annotations
 
 import argparse
+import copy
 import csv
 import math
 import os
@@ -58,6 +59,7 @@ from swifttrack.inference import (
     cpu_info,
     make_predict,
 )
+from swifttrack.inference.cpu import unsupported
 from swifttrack.inference.timing import interleaved, time_calls
 from swifttrack.models import SwiftTrack, model_preset, model_summary
 from swifttrack.tracking.estimators import Estimate
@@ -70,9 +72,21 @@ PRESETS = ("compact", "full")
 AOTI_CACHE = Path(os.environ.get("SWIFTTRACK_DATA", ROOT / "data")) / "cache" / "aoti"
 CALIBRATION_PAIRS = 64
 MAX_OBJECTS = 36  # end-to-end boxes of 60 x 80 px: 4 rows of 9 fit a 640 x 480 frame
-# Besides the pairs (by label or old mode name): auto, the no-network framework, CUDA graphs.
-SPECIAL = ("auto", "identity", "cudagraphs")
-DEFAULT_MODES = ",".join([c.label for c in COMBINATIONS] + ["auto", "identity"])
+# Besides the pairs (by label or old mode name): auto, the default configuration's step
+# (conf/model/<preset>.yaml's mirror, conf/inference's keys), the no-network framework, CUDA
+# graphs.
+SPECIAL = ("auto", "default", "identity", "cudagraphs")
+DEFAULT_MODES = ",".join([c.label for c in COMBINATIONS] + ["auto", "default", "identity"])
+
+
+def default_setting(preset: str) -> tuple[bool, str, str]:
+    """``(model.mirror, inference.backend, inference.weights)`` of the project's config for
+    a model preset: what ``python src/train.py`` and ``track.py`` run."""
+    from omegaconf import OmegaConf
+
+    model = OmegaConf.load(ROOT / "conf" / "model" / f"{preset}.yaml")
+    inference = OmegaConf.load(ROOT / "conf" / "inference" / "default.yaml")
+    return bool(model.get("mirror", False)), str(inference.backend), str(inference.weights)
 
 
 def pair_of(mode: str) -> Combination | None:
@@ -90,11 +104,12 @@ def tolerance(mode: str) -> float:
     return TOLERANCE[pair.weights] if pair is not None else max(TOLERANCE.values())
 
 
-def make_fn(model: SwiftTrack, mode: str, device: str, batch: int = 64):
+def make_fn(model: SwiftTrack, mode: str, device: str, batch: int = 64, preset: str = "compact"):
     """The inference callable of ``mode``: a pair (``build``, dropped ones included),
-    ``auto`` (``make_predict``, choosing for batch 1, 8 and ``batch``), ``cudagraphs`` on a
-    GPU and ``identity`` (the identity tracker's no-op network: the framework's cost
-    without a network)."""
+    ``auto`` (``make_predict``, choosing for batch 1, 8 and ``batch``), ``default`` (the
+    default configuration of ``preset``: its ``model.mirror`` and ``conf/inference`` keys,
+    through ``make_predict``), ``cudagraphs`` on a GPU and ``identity`` (the identity
+    tracker's no-op network: the framework's cost without a network)."""
     if mode == "identity":
         return no_motion
     if mode == "cudagraphs":
@@ -111,8 +126,13 @@ def make_fn(model: SwiftTrack, mode: str, device: str, batch: int = 64):
     def calibration() -> torch.Tensor:  # fast_w8a8: crops like the benchmark's inputs
         return torch.rand(CALIBRATION_PAIRS, 6, S, S, generator=torch.Generator().manual_seed(0))
 
-    if mode == "auto":
-        return make_predict(model, "auto", "auto", device, AOTI_CACHE, calibration=calibration,
+    if mode in ("auto", "default"):
+        backend = weights = "auto"
+        if mode == "default":
+            mirror, backend, weights = default_setting(preset)
+            model = copy.deepcopy(model)
+            model.mirror = mirror
+        return make_predict(model, backend, weights, device, AOTI_CACHE, calibration=calibration,
                             batch_sizes=(1, 8, batch))  # fmt: skip
     pair = pair_of(mode)
     if pair.backend != "eager" and device != "cpu":
@@ -193,7 +213,7 @@ def end_to_end(
     return times
 
 
-def build_fns(model, modes, device: str, args, name: str) -> tuple[dict, dict]:
+def build_fns(model, modes, device: str, args, name: str, preset: str) -> tuple[dict, dict]:
     """``{mode: fn}`` and ``{mode: build s}`` of the modes that build here (--quick compiles
     only FlowNetS@64); prints auto's choice."""
     fns, builds = {}, {}
@@ -206,14 +226,14 @@ def build_fns(model, modes, device: str, args, name: str) -> tuple[dict, dict]:
             continue
         try:
             t0 = time.perf_counter()
-            fns[mode] = make_fn(model, mode, device, args.batch)
+            fns[mode] = make_fn(model, mode, device, args.batch, preset)
             builds[mode] = time.perf_counter() - t0
         except (RuntimeError, ValueError) as err:  # e.g. aoti on cuda
             print(f"  {name} {mode}: unavailable ({err})")
             continue
         if hasattr(fns[mode], "choice"):
             c = fns[mode].choice
-            print(f"  {name} auto chose in {builds[mode]:.1f} s: {c.summary()}; rejected: "
+            print(f"  {name} {mode} chose in {builds[mode]:.1f} s: {c.summary()}; rejected: "
                   f"{c.rejected or 'none'}", flush=True)  # fmt: skip
     return fns, builds
 
@@ -263,11 +283,14 @@ def bench_model(model, preset: str, modes, device: str, args) -> list[dict]:
     S = model.input_size
     name = f"{model.backbone_name:9s}@{S:<3d} {preset:7s}"
     s, ref, x1 = model_summary(model), build(model, EAGER), torch.rand(1, 6, S, S, device=device)
-    fns, builds = build_fns(model, modes, device, args, name)
+    fns, builds = build_fns(model, modes, device, args, name, preset)
     batch1 = interleaved({m: (lambda fn=fn: fn(x1)) for m, fn in fns.items()}, args.iters, device)
+    mirror = default_setting(preset)[0]
     rows = []
     for mode, fn in fns.items():
-        d_abs, d_rel = (math.nan, math.nan) if mode == "identity" else max_diff(fn, ref, x1)
+        # the default step is checked against the eager step of its own config (mirror)
+        r = build(model, EAGER, mirror=mirror) if mode == "default" else ref
+        d_abs, d_rel = (math.nan, math.nan) if mode == "identity" else max_diff(fn, r, x1)
         ts, xb = batch1[mode], torch.rand(args.batch, 6, S, S, device=device)
         tb = time_calls(lambda fn=fn, xb=xb: fn(xb), 1, 3 if args.quick else 10, device, 5.0)
         mean = statistics.mean(ts)
@@ -282,6 +305,7 @@ def bench_model(model, preset: str, modes, device: str, args) -> list[dict]:
             "max_abs_diff": d_abs, "rel_diff": d_rel, "tolerance": tolerance(mode),
             "within_tol": d_rel <= tolerance(mode),
             "pair": fn.choice.summary() if hasattr(fn, "choice") else mode,
+            "mirror": mirror if mode == "default" else False,
             "build_s": builds[mode], "threads": torch.get_num_threads(),
         }  # fmt: skip
         if (model.backbone_name, S, device) == ("flownets", 64, "cpu"):
@@ -368,7 +392,7 @@ def print_auto_verdict(rows: list[dict]) -> None:
         same = [o for o in nets if all(o[k] == r[k] for k in ("device", "backbone", "input_size",
                                                               "preset"))]  # fmt: skip
         eager = next((o for o in same if o["mode"] == "eager_fp32"), None)
-        others = [o for o in same if o["mode"] != "auto"]
+        others = [o for o in same if o["mode"] not in ("auto", "default")]
         if not others or eager is None:
             continue
         checks = [("batch 1", "median_s", min), ("8 objects", "e2e_8obj_s", min)]
@@ -396,6 +420,35 @@ def print_auto_verdict(rows: list[dict]) -> None:
               + f"; never slower than eager: {never}")  # fmt: skip
 
 
+#: The default configuration's tracking step against the single pass (issue 29's targets).
+STEP_OVER_SINGLE = 1.3
+EIGHT_OVER_ONE = 2.0
+
+
+def print_default_step(rows: list[dict]) -> None:
+    """The headline: the default configuration's tracking step (``default``: its mirror and
+    inference keys) end to end at 1 and 8 objects, beside one pass of ``auto`` (no mirror)
+    and the framework without a network (``identity``: the crops and decode), medians."""
+    e2e = [r for r in rows if r["kind"] == "model" and math.isfinite(r.get("e2e_1obj_s", math.nan))]
+    for r in [r for r in e2e if r["mode"] == "default"]:
+        same = {
+            o["mode"]: o for o in e2e if (o["device"], o["preset"]) == (r["device"], r["preset"])
+        }
+        single, crops = same.get("auto"), same.get("identity")
+        line = (f"  {r['preset']:7s} (model.mirror={str(r['mirror']).lower()}, {r['pair']}): "
+                f"step 1 obj {r['e2e_1obj_s'] * 1e3:.3f} ms, 8 obj {r['e2e_8obj_s'] * 1e3:.3f} ms "
+                f"(x{r['e2e_ratio']:.2f}, target <= {EIGHT_OVER_ONE:g}: "
+                f"{'met' if r['e2e_ratio'] <= EIGHT_OVER_ONE else 'MISSED'})")  # fmt: skip
+        if single is not None:
+            k = r["e2e_1obj_s"] / single["e2e_1obj_s"]
+            line += (f"; one pass + crops (auto) 1 obj {single['e2e_1obj_s'] * 1e3:.3f} ms: "
+                     f"x{k:.2f} (target <= {STEP_OVER_SINGLE:g}: "
+                     f"{'met' if k <= STEP_OVER_SINGLE else 'MISSED'})")  # fmt: skip
+        if crops is not None:
+            line += f"; crops and decode alone {crops['e2e_1obj_s'] * 1e3:.3f} ms"
+        print(line)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="few iterations; compile only FlowNetS@64")
@@ -417,6 +470,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpu-only", action="store_true")
     p.add_argument("--csv", type=Path, default=ROOT / "outputs" / "bench_inference.csv")
     args = p.parse_args(argv)
+    args.modes_default = args.modes == DEFAULT_MODES
     args.modes = [m for m in args.modes.split(",") if m]
     args.backbones = [b for b in args.backbones.split(",") if b]
     args.sizes = [int(s) for s in args.sizes.split(",") if s]
@@ -437,8 +491,20 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"CPU {cpu.model or 'unknown'}; flags auto uses: {', '.join(cpu.reported) or 'none read'}"
     )
+    if args.modes_default:  # a pair the CPU's flags rule out would spend minutes to lose
+        for m in list(args.modes):
+            pair = pair_of(m)
+            if pair is not None and (why := unsupported(pair, cpu.flags)):
+                args.modes.remove(m)
+                print(f"skipping {m}: {why} (name it in --modes to time it anyway)")
     rows = bench(args)
     print_tables(rows)
+    if any(r["mode"] == "default" for r in rows):
+        print(
+            "\nThe default configuration's tracking step, end to end (medians; what "
+            "`python src/train.py` / track.py run):"
+        )
+        print_default_step(rows)
     if any(r["mode"] == "auto" for r in rows):
         print(f"\nauto against its target (within {AUTO_WITHIN:.0%} of the best pair, medians):")
         print_auto_verdict(rows)

@@ -59,4 +59,4 @@ hydra:
       backbone: lightflow,flownets
       model.width: choice(0.125, 0.25)
       input_size: choice(64, 128)
-      inference.pair: eager_fp32,compile_fp32,aoti_fp32,aoti_bf16,aoti_int8,aoti_w8a8
+      inference.pair: eager_fp32,compile_fp32,aoti_fp32,aoti_bf16,aoti_int8,aoti_w8a8,onnx_fp32,onnx_w8a8

@@ -94,10 +94,10 @@ def test_select_rejects_an_incorrect_candidate_even_when_it_is_fastest():
 
 
 def test_candidates_are_pruned_by_the_cpu_flags_and_the_calibration():
-    kept, pruned = candidates("auto", "auto", frozenset({"avx2", "avx512f"}), calibrated=True)
+    kept, pruned = candidates("aoti", "auto", frozenset({"avx2", "avx512f"}), calibrated=True)
     assert kept[0] == EAGER and AOTI_W8A8 in kept  # int8 kernels without VNNI still run
     assert {"aoti_bf16", "aoti_int8"} == set(pruned) and "emulated" in pruned["aoti_bf16"]
-    kept, pruned = candidates("auto", "w8a8", X86, calibrated=False)
+    kept, pruned = candidates("aoti", "w8a8", X86, calibrated=False)
     assert kept == [EAGER] and pruned == {"aoti_w8a8": "no calibration crops"}
     assert _parse("model name\t: Xeon\nflags\t\t: fpu avx2\n", "model name", "flags") == (
         "Xeon", frozenset({"fpu", "avx2"}),
@@ -263,12 +263,13 @@ def test_another_checkpoint_of_a_timed_architecture_builds_only_what_the_timings
     outputs reject that pair."""
     monkeypatch.setattr("swifttrack.inference.auto.cpu_info", lambda: CpuInfo("Test CPU", X86))
     model = SwiftTrack("flownets", 64, **model_preset("compact"))
-    table = {EAGER: {1: 1.0}, AOTI_BF16: {1: 0.2}, AOTI_W8A8: {1: 0.5}, COMPILE: {1: 0.8}}
+    aoti_fp32 = Combination("aoti", "fp32")
+    table = {EAGER: {1: 1.0}, AOTI_BF16: {1: 0.2}, AOTI_W8A8: {1: 0.5}, aoti_fp32: {1: 0.8}}
     calls: list = []
     crops = torch.rand(4, 6, 64, 64)
 
     def run(build):
-        return auto_inference(model, "auto", "auto", [1], build, lambda: crops, tmp_path,
+        return auto_inference(model, "aoti", "auto", [1], build, lambda: crops, tmp_path,
                               timer=_timer(table, calls))  # fmt: skip
 
     first = run(_FakeBuild())
@@ -281,5 +282,5 @@ def test_another_checkpoint_of_a_timed_architecture_builds_only_what_the_timings
     assert len(calls) == 1 and "cached timings of this architecture" in caplog.text
     assert second.choice.pairs == {1: AOTI_W8A8}
     assert "aoti_bf16" in second.choice.rejected
-    assert {p for p, _ in build.built} == {EAGER, AOTI_BF16, AOTI_W8A8}  # not compile_fp32
+    assert {p for p, _ in build.built} == {EAGER, AOTI_BF16, AOTI_W8A8}  # not aoti_fp32
     assert second(torch.rand(1, 6, 64, 64))["pair"] == AOTI_W8A8

@@ -41,7 +41,15 @@ from pathlib import Path
 import torch
 
 from swifttrack.inference.cpu import CpuInfo, cpu_info, unsupported
-from swifttrack.inference.settings import EAGER, TOLERANCE, Combination, matching, parse_label
+from swifttrack.inference.settings import (
+    AUTO,
+    EAGER,
+    SLOW_BUILDS,
+    TOLERANCE,
+    Combination,
+    matching,
+    parse_label,
+)
 
 log = logging.getLogger(__name__)
 
@@ -110,10 +118,20 @@ def candidates(
 ) -> tuple[list[Combination], dict[str, str]]:
     """The pairs worth measuring for a request, and the reasons the others were pruned.
 
-    Eager fp32 is always among them (the reference, and the fallback)."""
+    Eager fp32 is always among them (the reference, and the fallback). With ``backend``
+    ``auto``, the backends of :data:`~swifttrack.inference.settings.SLOW_BUILDS` are left
+    out (tens of seconds a build, and slower than ``onnx`` where measured); name one as
+    ``inference.backend`` to have auto measure its pairs."""
+    from swifttrack.inference.onnx import available
+
     kept, pruned = [EAGER], {}
+    onnx_missing = available()
     for pair in matching(backend, weights):
         why = unsupported(pair, flags) if flags else None
+        if backend == AUTO and pair.backend in SLOW_BUILDS:
+            why = f"slow to build; inference.backend={pair.backend} measures it"
+        if pair.backend == "onnx" and onnx_missing:
+            why = onnx_missing
         if pair.weights == "w8a8" and not calibrated:
             why = "no calibration crops"
         if why:
@@ -226,6 +244,7 @@ def cache_key(
         "checkpoint": checkpoint_hash(model),
         "batch_sizes": sorted(set(int(b) for b in batch_sizes)),
         "request": list(request),
+        "mirror": bool(getattr(model, "mirror", False)),
         "code": CODE_HASH,
     }
 

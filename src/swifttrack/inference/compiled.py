@@ -117,6 +117,9 @@ class FastInference:
         calibration: ``(N, C, S, S)`` float32 crop pairs in [0, 1] like those the network
             will see (``weights="w8a8"`` only, where it is required): the activation ranges
             are observed on them. Part of the package's cache key.
+        mirror: compile the mirror-averaged step (``model.mirror``): a call of batch B runs
+            the pairs and their mirror images as one batch of 2B in one graph
+            (:class:`~swifttrack.inference.graph._Graph`).
 
     Call:
         ``fn(x)`` with ``x: (B, 6, S, S)`` float32 crop pairs in [0, 1] returns the dict of
@@ -139,6 +142,7 @@ class FastInference:
         warmup_batch: int = 1,
         weights: str = "bf16",
         calibration: torch.Tensor | None = None,
+        mirror: bool = False,
     ) -> None:
         if backend not in COMPILED_BACKENDS:
             raise ValueError(
@@ -154,12 +158,15 @@ class FastInference:
         self.name = f"{model.backbone_name!r}@{model.input_size}"
         self.in_chs, self.input_size = model.in_chs, model.input_size
         self.weights = weights
+        self.mirror = bool(mirror)
         self._calibration = self._check_calibration(calibration)
         self._spec = specialise(model).cpu()  # float32, exact; the model stays where it is
         # fp32 / bf16: one graph for every bucket, built now; w8a8: one for every bucket,
         # quantised by graph() when a package is first compiled; int8: one per bucket.
         plain = weights in ("fp32", "bf16")
-        self.net = _Graph(copy.deepcopy(self._spec), self.dtype).eval() if plain else None
+        self.net = (
+            _Graph(copy.deepcopy(self._spec), self.dtype, self.mirror).eval() if plain else None
+        )
         self._tmp: tempfile.TemporaryDirectory | None = None
         if cache_dir is None and backend == "aoti":
             self._tmp = tempfile.TemporaryDirectory(prefix="swifttrack_aoti_")
@@ -189,14 +196,15 @@ class FastInference:
         if self.net is None and self.weights == "w8a8":  # once, for the first uncached bucket
             log.info("compiled inference: w8a8 %s, %d calibration crops", self.name,
                      len(self._calibration))  # fmt: skip
-            self.net = _w8a8(self._spec, self._calibration)
+            self.net = _w8a8(self._spec, self._calibration, self.mirror)
         if self.net is not None:
             return self.net
         if bucket not in self._nets:
             spec = copy.deepcopy(self._spec)
-            n = _int8_small_gemms(spec, bucket)
-            log.info("compiled inference: %d int8 layers in %s at batch %d", n, self.name, bucket)
-            self._nets[bucket] = _Graph(spec, self.dtype).eval()
+            rows = bucket * (2 if self.mirror else 1)  # the mirror doubles the GEMMs' rows
+            n = _int8_small_gemms(spec, rows)
+            log.info("compiled inference: %d int8 layers in %s at batch %d", n, self.name, rows)
+            self._nets[bucket] = _Graph(spec, self.dtype, self.mirror).eval()
         return self._nets[bucket]
 
     def _compile(self, bucket: int):
@@ -225,6 +233,7 @@ class FastInference:
 
         assert self.cache_dir is not None
         tag = f"{self._key}_{str(self.dtype).removeprefix('torch.')}_{self.weights}_b{bucket}"
+        tag += "_mirror" if self.mirror else ""
         path = self.cache_dir / f"{tag}_torch{torch.__version__.replace('+', '_')}.pt2"
         if not path.is_file():
             self.cache_dir.mkdir(parents=True, exist_ok=True)
@@ -283,6 +292,7 @@ def fast_inference(
     warmup_batch: int = 1,
     weights: str = "bf16",
     calibration: torch.Tensor | None = None,
+    mirror: bool = False,
 ) -> FastInference:
     """The compiled inference callable; see :class:`FastInference`."""
     return FastInference(
@@ -293,4 +303,5 @@ def fast_inference(
         warmup_batch=warmup_batch,
         weights=weights,
         calibration=calibration,
+        mirror=mirror,
     )

@@ -5,6 +5,11 @@ and the rotation decode are one module, so a compiler fuses the casts into the f
 last layers and the caller hands over float32 crops and gets float32 outputs. The 16 raw
 head outputs are cast back to float32 before the closed-form Cayley map, so ``R_delta`` is
 an exact float32 rotation whatever the weights.
+
+With ``mirror`` (``model.mirror``) the graph is the whole mirror-averaged step of
+:func:`~swifttrack.models.mirror.mirror_averaged`: each pair and its left-right mirror
+image run as one batch of 2B, and the mirrored outputs are mirrored back (a sign per raw
+output) and averaged before the decode, in one call.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from torch import nn
 
 from swifttrack.geometry import rotation_from_raw
 from swifttrack.models import HEAD_SLICES
+from swifttrack.models.mirror import raw_mirror_signs
 
 
 class _Normalised(nn.Module):
@@ -35,18 +41,26 @@ class _Graph(nn.Module):
     outputs; w8a8 replaces it by its quantised network, which the decode stays outside of.
 
     Shapes: ``(B, C, S, S)`` float32 in [0, 1] -> ``raw (B, 16)`` float32 and
-    ``R_delta (B, 3, 3)`` float32, the rotation head through the closed-form Cayley map.
+    ``R_delta (B, 3, 3)`` float32, the rotation head through the closed-form Cayley map;
+    with ``mirror``, ``raw`` is the mean of the pair's and its mirror's (mirrored back).
     """
 
-    def __init__(self, spec: nn.Module, dtype: torch.dtype) -> None:
+    def __init__(self, spec: nn.Module, dtype: torch.dtype, mirror: bool = False) -> None:
         super().__init__()
         self.register_buffer("mean", spec.input_mean.float().clone(), persistent=False)
+        self.register_buffer("signs", raw_mirror_signs(), persistent=False)
         self.net = _Normalised(spec.to(dtype=dtype, memory_format=torch.channels_last))
         self.dtype = dtype
+        self.mirror = bool(mirror)
         self.rot = HEAD_SLICES["rot_raw"]
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, C, S, S) float32 -> (B, 16) raw, (B, 3, 3) R_delta."""
+        B = x.shape[0]
+        if self.mirror:
+            x = torch.cat([x, x.flip(-1)])  # (2B, C, S, S): both passes in one batch
         xb = (x - self.mean).to(self.dtype).contiguous(memory_format=torch.channels_last)
-        raw = self.net(xb).float()  # (B, 16)
+        raw = self.net(xb).float()  # (B or 2B, 16)
+        if self.mirror:
+            raw = 0.5 * (raw[:B] + raw[B:] * self.signs)
         return raw, rotation_from_raw(raw[:, self.rot])

@@ -28,16 +28,20 @@ log = logging.getLogger(__name__)
 
 def build(
     model: torch.nn.Module, pair: Combination, cache_dir: str | os.PathLike[str] | None = None,
-    warmup_batch: int = 1, calibration: torch.Tensor | None = None,
+    warmup_batch: int = 1, calibration: torch.Tensor | None = None, mirror: bool = False,
 ) -> PredictFn:  # fmt: skip
     """The predict function of one pair, offered or dropped (the benchmark times those).
 
     Args:
         model: the trained network, on the device it runs on (compiled pairs: CPU).
         pair: (backend, weights).
-        cache_dir: where ``aoti`` keeps its packages (None = a temporary folder).
+        cache_dir: where ``aoti`` and ``onnx`` keep their files (None = a temporary folder).
         warmup_batch: the batch a compiled pair compiles first.
         calibration: ``(N, C, S, S)`` crops; used by w8a8 only.
+        mirror: the mirror-averaged step (``model.mirror``) in one call: the pairs and
+            their mirror images as one batch of 2B (``aoti`` and ``onnx``: in the one
+            graph; eager and ``compile``: :func:`~swifttrack.models.mirror.mirror_averaged`
+            stacked).
 
     Raises:
         ValueError: a pair nothing builds, or w8a8 without calibration crops.
@@ -46,13 +50,23 @@ def build(
     from swifttrack.inference.compiled import FastInference
     from swifttrack.inference.export import EXPORTED
 
+    cal = calibration if pair.weights == "w8a8" else None
     if pair in EXPORTED:
-        return EXPORTED[pair](model)
+        fn = EXPORTED[pair](model)
+        if mirror:
+            from swifttrack.models.mirror import mirror_averaged
+
+            fn = mirror_averaged(fn, stacked=True)
+        return fn
     if pair.backend == "eager":
         raise ValueError(f"no eager path stores {pair.weights} weights ({pair.label}).")
+    if pair.backend == "onnx":
+        from swifttrack.inference.onnx import OnnxInference
+
+        return OnnxInference(model, pair.weights, cache_dir, cal, mirror)
     return FastInference(
         model, backend=pair.backend, cache_dir=cache_dir, warmup_batch=warmup_batch,
-        weights=pair.weights, calibration=calibration if pair.weights == "w8a8" else None,
+        weights=pair.weights, calibration=cal, mirror=mirror,
     )  # fmt: skip
 
 
@@ -107,17 +121,13 @@ def make_predict(
             f"{key}.backend={backend} ({backend}_{weights}) is the CPU path, but got {device=}."
         )
     model = model.to(device).eval()
+    mirror = bool(getattr(model, "mirror", False))  # model.mirror: both passes in one call
     if AUTO in (backend, weights):
         fn = _auto(model, backend, weights, device, cache_dir, warmup_batch, calibration,
-                   batch_sizes, auto_dir)  # fmt: skip
+                   batch_sizes, auto_dir, mirror)  # fmt: skip
     else:
         crops = _crops(calibration, f"{key}.weights=w8a8") if weights == "w8a8" else None
-        fn = build(model, Combination(backend, weights), cache_dir, warmup_batch, crops)
-    if getattr(model, "mirror", False):  # model.mirror: two passes of the chosen path
-        from swifttrack.models.mirror import mirror_averaged
-
-        # eager takes any batch: both passes in one call; a compiled path keeps its batch
-        fn = mirror_averaged(fn, stacked=backend == "eager")
+        fn = build(model, Combination(backend, weights), cache_dir, warmup_batch, crops, mirror)
     return fn if device == "cpu" else _on_device(fn, device)
 
 
@@ -125,12 +135,12 @@ def _auto(
     model: torch.nn.Module, backend: str, weights: str, device: str,
     cache_dir: str | os.PathLike[str] | None, warmup_batch: int,
     calibration: CalibrationSource | None, batch_sizes: Sequence[int] | None,
-    auto_dir: str | os.PathLike[str] | None,
+    auto_dir: str | os.PathLike[str] | None, mirror: bool = False,
 ) -> PredictFn:  # fmt: skip
     """``auto`` on the CPU; eager elsewhere (the compiled pairs are CPU only)."""
     if device != "cpu":
         log.info("auto: eager on %s (the compiled pairs are CPU only).", device)
-        return build(model, EAGER)
+        return build(model, EAGER, mirror=mirror)
     sizes = sorted({1, int(warmup_batch), *(batch_sizes or ())})
     crops: list[torch.Tensor | None] = []
 
@@ -146,7 +156,7 @@ def _auto(
 
     def make(pair: Combination, batch: int) -> PredictFn:
         cal = _crops(source, "auto's w8a8") if pair.weights == "w8a8" else None
-        return build(model, pair, cache_dir, batch, cal)
+        return build(model, pair, cache_dir, batch, cal, mirror)
 
     return auto_inference(model, backend, weights, sizes, make, source, auto_dir)
 

@@ -21,8 +21,9 @@ from typing import Any, NamedTuple
 log = logging.getLogger(__name__)
 
 AUTO = "auto"
-#: ``inference.backend``: eager PyTorch, ``torch.compile`` (inductor), AOTInductor packages.
-BACKENDS: tuple[str, ...] = ("eager", "compile", "aoti")
+#: ``inference.backend``: eager PyTorch, ``torch.compile`` (inductor), AOTInductor packages,
+#: ONNX Runtime (the exported graph).
+BACKENDS: tuple[str, ...] = ("eager", "compile", "aoti", "onnx")
 #: ``inference.weights``: float32, bfloat16, weight-only int8 in the memory-bound layers,
 #: int8 weights and activations (PT2E, calibrated).
 WEIGHTS: tuple[str, ...] = ("fp32", "bf16", "int8", "w8a8")
@@ -49,7 +50,14 @@ COMBINATIONS: tuple[Combination, ...] = (
     Combination("aoti", "bf16"),
     Combination("aoti", "int8"),
     Combination("aoti", "w8a8"),
+    Combination("onnx", "fp32"),
+    Combination("onnx", "w8a8"),
 )
+#: The pairs that take tens of seconds each to build (an AOTInductor package, an inductor
+#: compile): ``auto`` measures them only where ``inference.backend`` names their backend,
+#: since ONNX Runtime beat them on every CPU measured (docs/RESULTS.md, "Inference") and
+#: builds in seconds, which keeps auto's first choice within its 30 s.
+SLOW_BUILDS: tuple[str, ...] = ("compile", "aoti")
 #: Measured and never the fastest (docs/RESULTS.md): bf16 without a compiler (the old
 #: ``bf16``) loses to ``aoti_bf16`` everywhere; ``compile_bf16`` (the old ``fast_compile``)
 #: is ``aoti_bf16`` plus Dynamo's guards and a Python wrapper per call.

@@ -109,6 +109,22 @@ def mirror_averaged(predict: PredictFn, stacked: bool = False) -> PredictFn:
     return averaged
 
 
+def raw_mirror_signs() -> torch.Tensor:
+    """The signs that mirror the 16 raw head outputs (``centre``, ``size``, ``trans``,
+    ``rot_raw`` in :data:`~swifttrack.models.HEADS` order) of a left-right mirrored pair
+    back, as :func:`unflip_outputs` does: ``raw_back = raw_mirrored * signs``.
+
+    Returns:
+        (16,) float32 of +-1 (what a compiled graph of :func:`mirror_averaged` multiplies by).
+    """
+    from swifttrack.models import HEADS
+
+    ones = {k: torch.ones(1, n) for k, n in HEADS.items()}
+    ones["R_delta"] = torch.ones(1, 3, 3)
+    back = unflip_outputs(ones, torch.tensor([[-1.0, 1.0]]))
+    return torch.cat([back[k] for k in HEADS], dim=1)[0]
+
+
 def predictor(model: torch.nn.Module) -> PredictFn:
     """How ``model`` predicts: :func:`mirror_averaged` (both passes in one call) where its
     ``mirror`` is set (``model.mirror``), else the network itself."""
