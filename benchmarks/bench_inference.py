@@ -10,7 +10,9 @@ inputs), and ``auto`` (:mod:`swifttrack.inference.auto`, choosing for batch 1, 8
 sd, fps), batched throughput (batch 64), and the framework's end-to-end per-frame
 cost (the decoded frame's copy into the tracker's buffer + the crops' window to float +
 one batched crop + forward + decode) for 1 and 8 objects. CPU always; a CUDA GPU when
-present (then also CUDA graphs via ``torch.compile(mode="reduce-overhead")``). A model's
+present (then also ``cudagraphs``, :mod:`swifttrack.inference.cuda`; ``gpu_check.sh``
+runs the GPU rows alone). The ``default`` mode is the default configuration's tracking step
+(its ``model.mirror`` and inference keys), the headline. A model's
 modes are timed in alternating rounds (batch 1), as are the 1- and 8-object frames, so
 the machine's drift (+-20 % here) reaches the figures that are compared alike.
 
@@ -112,15 +114,10 @@ def make_fn(model: SwiftTrack, mode: str, device: str, batch: int = 64, preset: 
     tracker's no-op network: the framework's cost without a network)."""
     if mode == "identity":
         return no_motion
-    if mode == "cudagraphs":
-        m = model.eval()
-        compiled = torch.compile(m, mode="reduce-overhead")
+    if mode == "cudagraphs":  # the project's GPU path (what auto runs on a GPU), one pass
+        from swifttrack.inference.cuda import CudaGraphInference
 
-        def fn(x):
-            with torch.no_grad():
-                return compiled(x)
-
-        return fn
+        return CudaGraphInference(model, device)
     S = model.input_size
 
     def calibration() -> torch.Tensor:  # fast_w8a8: crops like the benchmark's inputs
@@ -308,8 +305,9 @@ def bench_model(model, preset: str, modes, device: str, args) -> list[dict]:
             "mirror": mirror if mode == "default" else False,
             "build_s": builds[mode], "threads": torch.get_num_threads(),
         }  # fmt: skip
-        if (model.backbone_name, S, device) == ("flownets", 64, "cpu"):
-            row.update(end_to_end_row(fn, S, args))
+        if (model.backbone_name, S) == ("flownets", 64):  # on a GPU too: crops on the CPU
+            on = fn if device == "cpu" else (lambda x, fn=fn: fn(x.to(device, non_blocking=True)))
+            row.update(end_to_end_row(on, S, args))
         rows.append(row)
         print_row(row, name)
     return rows
@@ -318,6 +316,10 @@ def bench_model(model, preset: str, modes, device: str, args) -> list[dict]:
 def bench(args) -> list[dict]:
     rows = []
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() and not args.cpu_only else [])
+    if args.gpu_only:
+        if not torch.cuda.is_available():
+            raise SystemExit("--gpu-only: torch sees no CUDA GPU here.")
+        devices = ["cuda"]
     for device in devices:
         rows += bounds(device, args.quick)
         modes = list(args.modes)
@@ -468,6 +470,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--iters", type=int, default=None)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
     p.add_argument("--cpu-only", action="store_true")
+    p.add_argument("--gpu-only", action="store_true", help="the CUDA rows alone (gpu_check.sh)")
     p.add_argument("--csv", type=Path, default=ROOT / "outputs" / "bench_inference.csv")
     args = p.parse_args(argv)
     args.modes_default = args.modes == DEFAULT_MODES

@@ -183,7 +183,7 @@ def test_fast_compile_backend_through_build() -> None:
 def test_make_predict_names_bad_modes() -> None:
     model = SwiftTrack("flownets", 64, **COMPACT)
     with pytest.raises(ValueError, match="inference.mode"):
-        make_predict(model, "onnx")
+        make_predict(model, "tensorrt")
     with pytest.raises(ValueError, match="CPU path"):
         make_predict(model, "fast", device="cuda")
     with pytest.raises(ValueError, match="backends"):

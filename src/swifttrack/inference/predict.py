@@ -137,7 +137,10 @@ def _auto(
     calibration: CalibrationSource | None, batch_sizes: Sequence[int] | None,
     auto_dir: str | os.PathLike[str] | None, mirror: bool = False,
 ) -> PredictFn:  # fmt: skip
-    """``auto`` on the CPU; eager elsewhere (the compiled pairs are CPU only)."""
+    """``auto`` on the CPU; CUDA graphs on a GPU (eager where they fail or differ); eager
+    elsewhere (the compiled pairs are CPU only)."""
+    if device.startswith("cuda"):
+        return _cuda_graphs(model, device, mirror, warmup_batch)
     if device != "cpu":
         log.info("auto: eager on %s (the compiled pairs are CPU only).", device)
         return build(model, EAGER, mirror=mirror)
@@ -159,6 +162,29 @@ def _auto(
         return build(model, pair, cache_dir, batch, cal, mirror)
 
     return auto_inference(model, backend, weights, sizes, make, source, auto_dir)
+
+
+def _cuda_graphs(model: torch.nn.Module, device: str, mirror: bool, batch: int) -> PredictFn:
+    """CUDA graphs of the step, checked against eager on random crops; eager (with a
+    warning saying why) where the capture fails or the outputs differ."""
+    from swifttrack.inference.auto import rel_diff
+    from swifttrack.inference.cuda import CudaGraphInference
+    from swifttrack.inference.settings import TOLERANCE
+
+    eager = build(model, EAGER, mirror=mirror)
+    try:
+        fn = CudaGraphInference(model, device, mirror, warmup_batch=batch)
+    except RuntimeError as err:
+        log.warning("auto: eager on %s (%s)", device, err)
+        return eager
+    x = torch.rand(8, model.in_chs, model.input_size, model.input_size, device=device)
+    with torch.no_grad():
+        ref = eager(x)
+    if (d := rel_diff(fn, ref, x, batch=1)) > TOLERANCE["fp32"]:
+        log.warning("auto: eager on %s (CUDA graphs' outputs %.1e from eager)", device, d)
+        return eager
+    log.info("auto: CUDA graphs on %s (outputs within %.1e of eager)", device, d)
+    return fn
 
 
 def _on_device(fn: PredictFn, device: str) -> PredictFn:
