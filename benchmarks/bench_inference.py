@@ -77,8 +77,36 @@ MAX_OBJECTS = 36  # end-to-end boxes of 60 x 80 px: 4 rows of 9 fit a 640 x 480 
 # Besides the pairs (by label or old mode name): auto, the default configuration's step
 # (conf/model/<preset>.yaml's mirror, conf/inference's keys), the no-network framework, CUDA
 # graphs.
-SPECIAL = ("auto", "default", "identity", "cudagraphs")
+SPECIAL = ("auto", "default", "identity", "cudagraphs", "openvino_fp32")
 DEFAULT_MODES = ",".join([c.label for c in COMBINATIONS] + ["auto", "default", "identity"])
+
+
+def openvino_fn(onnx_fn):
+    """OpenVINO's CPU runtime on the graph ``onnx_fp32`` exported (the same file): an
+    engine evaluated beside ONNX Runtime, not a project dependency (``pip install
+    openvino`` to time it; docs/RESULTS.md, "Inference"). OpenVINO does not read ORT's
+    quantised (QOperator) graphs, so there is no ``openvino_w8a8``."""
+    try:
+        import openvino as ov
+    except ImportError as err:
+        raise RuntimeError("openvino is not installed (pip install openvino)") from err
+    from swifttrack.models import HEADS
+
+    compiled = ov.Core().compile_model(
+        str(onnx_fn.path), "CPU",
+        {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_NUM_THREADS": torch.get_num_threads(),
+         "INFERENCE_PRECISION_HINT": "f32"},  # else bf16 where the CPU has it
+    )  # fmt: skip
+    request = compiled.create_infer_request()
+
+    def fn(x: torch.Tensor) -> dict[str, torch.Tensor]:
+        raw, R = request.infer({0: x.contiguous().numpy()}).values()
+        raw = torch.from_numpy(raw.copy())
+        out = dict(zip(HEADS, raw.split(list(HEADS.values()), dim=1), strict=True))
+        out["R_delta"] = torch.from_numpy(R.copy())
+        return out
+
+    return fn
 
 
 def default_setting(preset: str) -> tuple[bool, str, str]:
@@ -131,6 +159,10 @@ def make_fn(model: SwiftTrack, mode: str, device: str, batch: int = 64, preset: 
             model.mirror = mirror
         return make_predict(model, backend, weights, device, AOTI_CACHE, calibration=calibration,
                             batch_sizes=(1, 8, batch))  # fmt: skip
+    if mode.startswith("openvino_"):
+        if device != "cpu":
+            raise ValueError("OpenVINO is timed on the CPU")
+        return openvino_fn(build(model.eval(), Combination("onnx", "fp32"), AOTI_CACHE))
     pair = pair_of(mode)
     if pair.backend != "eager" and device != "cpu":
         raise ValueError(f"{pair.label} is the CPU path")
