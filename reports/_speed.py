@@ -99,7 +99,9 @@ def speed_tables(rep: Report, out: Path, bench_csv: Path) -> None:
     write_simple(out, "table_4_12", header, body, caption, pd.DataFrame(rows_csv))
     rep.table(header, body)
     rep.para(
-        f"Source: {src}. CPU timings on a shared machine are not comparable with the thesis's "
+        f"Source: {src}. Mode `default` is the default configuration's network call (its "
+        "`model.mirror`: the pair and its mirror image in one call), `auto` one pass of the "
+        "pair auto chose. CPU timings on a shared machine are not comparable with the thesis's "
         "GPU. The thesis prints Excel's variance of the per-image times with the unit s; "
         "its unit is s², so its square root is the row comparable with our sd."
     )

@@ -160,13 +160,14 @@ def main(argv: list[str] | None = None) -> int:
     outputs = Path(os.environ.get("SWIFTTRACK_OUTPUTS", ROOT / "outputs"))
     common = ["trainer.progress=false"]
     if not args.full:
-        # The tables compare accuracy: their video evaluations run the reference eager fp32
-        # network rather than measuring inference.backend/weights=auto for every checkpoint.
+        # The tables compare accuracy: their video evaluations run the float32 network in
+        # ONNX Runtime (outputs within 1e-6 of eager, 3-4x faster; no int8, no measuring
+        # inference.backend/weights=auto for every checkpoint).
         # They follow each object over the first QUICK_VIDEO_FRAMES frames of each
         # (1000-frame) test video: the whole videos would add ~0.5 min a run.
         common += [
             f"trainer.max_steps={args.steps_per_run}",
-            "inference.backend=eager",
+            "inference.backend=onnx",
             "inference.weights=fp32",
             f"evaluation.max_frames={QUICK_VIDEO_FRAMES}",
         ]
@@ -204,10 +205,11 @@ def main(argv: list[str] | None = None) -> int:
                 "64",
                 "--presets",
                 "compact",
-                # The reference and what auto picks on this machine (bf16 only where the CPU
-                # runs it natively): the table runs' own network, not a fixed guess.
+                # The reference, what auto picks on this machine (bf16 only where the CPU
+                # runs it natively) and the default configuration's tracking step (its
+                # mirror included): the table runs' own network, not a fixed guess.
                 "--modes",
-                "eager,auto",
+                "eager,auto,default",
             ]
         stages.append(("inference benchmark", bench))
     seeds = [] if args.full else ["--seeds", "1"]
