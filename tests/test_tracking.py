@@ -285,6 +285,30 @@ def test_split_calibration_reads_the_training_ground_truth_and_names_a_missing_s
         split_calibration(tiny_dataset, "train_real", S)
 
 
+def test_track_errors_in_one_batch_are_the_rows_of_each_frame(test_split, model):
+    """The batched rows equal those of every frame alone (the offsets of the states of many
+    frames, some objects lost, all columns)."""
+    from swifttrack.tracking import frame_errors
+
+    scene = test_split.scenes[0]
+    tracks = track_video(scene, OracleEstimator(test_split.models),
+                         [Tracker(make_predict(model), S)], period=4, max_frames=12)  # fmt: skip
+    track = tracks["swifttrack"]
+    track.states[5].lost[:] = True  # a lost frame: IoU 0
+    rows = track_errors(scene, track, test_split.models)
+    each = [
+        {"tracker": track.name, "source": src, **r}
+        for f, st, src in zip(track.frames, track.states, track.sources, strict=True)
+        for r in frame_errors(scene, f, st, test_split.models)
+    ]
+    assert len(rows) == len(each) > len(track.frames) - 1
+    for a, b in zip(rows, each, strict=True):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert a[k] == pytest.approx(b[k], nan_ok=True), k
+    assert any(r["iou"] == 0 and r["lost"] for r in rows)
+
+
 def test_perfect_oracle_every_frame_equals_the_estimator(test_split, model):
     scene = test_split.scenes[0]
     trackers = [Tracker(make_predict(model), S, name="swifttrack"), Tracker(None, S, name="est")]

@@ -38,6 +38,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -233,6 +234,7 @@ def evaluate_videos(
     run: Any,
     out_dir: Path,
     lost_detector: torch.nn.Module | None = None,
+    open_split: Callable[[str], BopDataset] | None = None,
 ) -> dict[str, float]:
     """Run the video protocol after training and log it to MLflow.
 
@@ -262,6 +264,8 @@ def evaluate_videos(
         out_dir: the run's output folder (files go to ``out_dir/propagation``).
         lost_detector: the run's :class:`~swifttrack.models.lost.LostDetector` (None: no
             ``lost`` output, so no fallback and no ``video/lost_*`` detection metrics).
+        open_split: ``open_split(split) -> BopDataset`` without model points (the training
+            run's parsed-annotation cache); None: parsed from ``dataset_root``.
 
     Returns:
         the logged metrics.
@@ -277,7 +281,9 @@ def evaluate_videos(
     falls = {"lost_threshold": lost_threshold, "fallback": fallback}
     max_frames = None if ev.get("max_frames") is None else int(ev.max_frames)
     objects = ev.get("objects")
-    ds = BopDataset.open(Path(dataset_root), str(cfg.data.test_split), load_points=False)
+    test_split = str(cfg.data.test_split)
+    ds = (open_split(test_split) if open_split is not None
+          else BopDataset.open(Path(dataset_root), test_split, load_points=False))  # fmt: skip
     scenes = _select_scenes(ds, ev.get("videos"))
     followed = followed_objects(Path(dataset_root), str(cfg.data.test_split), scenes)
     S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)

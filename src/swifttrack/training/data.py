@@ -136,6 +136,21 @@ def _parsed(path: Path, make: Callable[[], object]) -> object:
     return value
 
 
+def parsed_split(
+    cfg: DictConfig, root: Path, fingerprint: str, split: str, load_points: bool = True
+) -> BopDataset:
+    """``BopDataset.open(root, split, load_points=...)``, from the dataset's parsed-annotation
+    cache (``paths.cache_dir/<root name>_<fingerprint>/parsed/``, :func:`_parsed`): what
+    the training splits and the video evaluation's test split are read from after the first
+    time (a 1000-frame test split: 1.7 s to parse)."""
+    cache_dir = Path(cfg.paths.cache_dir) / f"{Path(root).name}_{fingerprint}"
+    tag = "" if load_points else "_nopoints"
+    return _parsed(
+        cache_dir / "parsed" / f"{split}{tag}_{_code_key()}.pkl",
+        lambda: BopDataset.open(root, split, load_points=load_points),
+    )
+
+
 def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None) -> TrainData:
     """Open the dataset, select pairs (manifests), build or reuse the context caches.
 
@@ -156,10 +171,7 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
     def select(split: str, gap: int, max_pairs: int | None, seed: int):
         """(pairs, their context cache path) of one split and gap."""
         if split not in opened:  # read and validate each split's annotations once
-            opened[split] = _parsed(
-                cache_dir / "parsed" / f"{split}_{_code_key()}.pkl",
-                lambda: BopDataset.open(root, split),
-            )
+            opened[split] = parsed_split(cfg, root, fingerprint, split)
         sel = dict(
             split=split,
             gap=gap,

@@ -430,8 +430,12 @@ def finish(
             run.log_artifact(Path(best), "checkpoints")
     if cfg.evaluation.propagation:
         from swifttrack.tracking.propagation import evaluate_videos
+        from swifttrack.training.data import parsed_split
 
-        final.update(evaluate_videos(cfg, model, data.root, run, out_dir, detector))
+        def open_split(split: str):  # the test split from the parsed-annotation cache
+            return parsed_split(cfg, data.root, data.fingerprint, split, load_points=False)
+
+        final.update(evaluate_videos(cfg, model, data.root, run, out_dir, detector, open_split))
     (out_dir / "metrics.json").write_text(json.dumps(final, indent=1))
     return final
 
