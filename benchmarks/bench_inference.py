@@ -90,7 +90,7 @@ def openvino_fn(onnx_fn):
         import openvino as ov
     except ImportError as err:
         raise RuntimeError("openvino is not installed (pip install openvino)") from err
-    from swifttrack.models import HEADS
+    from swifttrack.inference.graph import outputs
 
     compiled = ov.Core().compile_model(
         str(onnx_fn.path), "CPU",
@@ -101,10 +101,7 @@ def openvino_fn(onnx_fn):
 
     def fn(x: torch.Tensor) -> dict[str, torch.Tensor]:
         raw, R = request.infer({0: x.contiguous().numpy()}).values()
-        raw = torch.from_numpy(raw.copy())
-        out = dict(zip(HEADS, raw.split(list(HEADS.values()), dim=1), strict=True))
-        out["R_delta"] = torch.from_numpy(R.copy())
-        return out
+        return outputs(torch.from_numpy(raw.copy()), torch.from_numpy(R.copy()))
 
     return fn
 

@@ -39,11 +39,11 @@ from swifttrack.geometry import rotation_from_raw
 from swifttrack.inference import graph as _graph_module
 from swifttrack.inference import quantise as _quantise_module
 from swifttrack.inference.calibration import check_calibration
-from swifttrack.inference.graph import _Graph
+from swifttrack.inference.graph import _Graph, check_input, in_chunks, outputs
 from swifttrack.inference.quantise import _int8_small_gemms, _w8a8
 from swifttrack.inference.settings import BACKENDS, WEIGHTS
 from swifttrack.inference.specialise import specialise
-from swifttrack.models import HEADS, SwiftTrack
+from swifttrack.models import SwiftTrack
 
 log = logging.getLogger(__name__)
 
@@ -264,24 +264,9 @@ class FastInference:
         return (raw[:n], R[:n]) if n < bucket else (raw, R)
 
     def __call__(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        S = self.input_size
-        if x.dim() != 4 or tuple(x.shape[1:]) != (self.in_chs, S, S):
-            raise ValueError(
-                f"compiled inference for {self.name} expects input (B, {self.in_chs}, {S}, {S}), "
-                f"but got shape {tuple(x.shape)}."
-            )
-        x = x.float()
+        check_input(x, self.in_chs, self.input_size, f"compiled inference for {self.name}")
         with torch.no_grad():
-            if len(x) <= self.max_bucket:
-                raw, R = self._run(x)
-            else:
-                parts = [
-                    self._run(x[i : i + self.max_bucket]) for i in range(0, len(x), self.max_bucket)
-                ]
-                raw, R = torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
-        out = dict(zip(HEADS, raw.split(list(HEADS.values()), dim=1), strict=True))
-        out["R_delta"] = R
-        return out
+            return outputs(*in_chunks(self._run, x.float(), self.max_bucket))
 
 
 def fast_inference(

@@ -19,9 +19,9 @@ import logging
 import torch
 
 from swifttrack.inference.compiled import _bucket
-from swifttrack.inference.graph import _Graph
+from swifttrack.inference.graph import _Graph, check_input, in_chunks, outputs
 from swifttrack.inference.specialise import specialise
-from swifttrack.models import HEADS, SwiftTrack
+from swifttrack.models import SwiftTrack
 
 log = logging.getLogger(__name__)
 
@@ -90,14 +90,5 @@ class CudaGraphInference:
         return raw[:n].clone(), R[:n].clone()
 
     def __call__(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        S = self.input_size
-        if x.dim() != 4 or tuple(x.shape[1:]) != (self.in_chs, S, S):
-            raise ValueError(
-                f"CUDA graphs expect input (B, {self.in_chs}, {S}, {S}), "
-                f"but got shape {tuple(x.shape)}."
-            )
-        parts = [self._run(x[i : i + self.max_bucket]) for i in range(0, len(x), self.max_bucket)]
-        raw, R = torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
-        out = dict(zip(HEADS, raw.split(list(HEADS.values()), dim=1), strict=True))
-        out["R_delta"] = R
-        return out
+        check_input(x, self.in_chs, self.input_size, "CUDA graph inference")
+        return outputs(*in_chunks(self._run, x, self.max_bucket))

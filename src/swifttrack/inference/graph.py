@@ -14,11 +14,13 @@ output) and averaged before the decode, in one call.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import nn
 
 from swifttrack.geometry import rotation_from_raw
-from swifttrack.models import HEAD_SLICES
+from swifttrack.models import HEAD_SLICES, HEADS
 from swifttrack.models.mirror import raw_mirror_signs
 
 
@@ -64,3 +66,32 @@ class _Graph(nn.Module):
         if self.mirror:
             raw = 0.5 * (raw[:B] + raw[B:] * self.signs)
         return raw, rotation_from_raw(raw[:, self.rot])
+
+
+def check_input(x: torch.Tensor, in_chs: int, size: int, what: str) -> None:
+    """Raise ValueError unless ``x`` is ``(B, in_chs, size, size)`` (``what`` names the
+    backend and network in the message)."""
+    if x.dim() != 4 or tuple(x.shape[1:]) != (in_chs, size, size):
+        raise ValueError(
+            f"{what} expects input (B, {in_chs}, {size}, {size}), but got shape {tuple(x.shape)}."
+        )
+
+
+def in_chunks(
+    run: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor,
+    max_batch: int,
+) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """``run`` (a graph's ``(B, C, S, S) -> (raw, R_delta)``) over ``x`` in chunks of at most
+    ``max_batch`` rows, concatenated."""
+    if len(x) <= max_batch:
+        return run(x)
+    parts = [run(x[i : i + max_batch]) for i in range(0, len(x), max_batch)]
+    return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
+
+
+def outputs(raw: torch.Tensor, R: torch.Tensor) -> dict[str, torch.Tensor]:
+    """A graph's ``raw (B, 16)`` and ``R_delta (B, 3, 3)`` as :meth:`SwiftTrack.forward`'s
+    dict: ``centre``, ``size``, ``trans``, ``rot_raw`` (views of ``raw``) and ``R_delta``."""
+    out = dict(zip(HEADS, raw.split(list(HEADS.values()), dim=1), strict=True))
+    out["R_delta"] = R
+    return out

@@ -40,9 +40,9 @@ import numpy as np
 import torch
 
 from swifttrack.inference.calibration import CALIBRATION_BATCH, check_calibration
-from swifttrack.inference.graph import _Graph
+from swifttrack.inference.graph import _Graph, check_input, outputs
 from swifttrack.inference.specialise import specialise
-from swifttrack.models import HEADS, SwiftTrack
+from swifttrack.models import SwiftTrack
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +88,20 @@ def _quiet_export():
             lg.setLevel(level)
 
 
+@contextlib.contextmanager
+def _written(path: Path, *parts: str):
+    """Temporary paths beside ``path`` (one per name in ``parts``: ``tmp`` first), removed
+    on exit; the caller writes the first and ``os.replace``-s it onto ``path`` (atomic: a
+    concurrent process sees all or nothing)."""
+    tmps = [path.with_name(f".{path.name}.{os.getpid()}.{p}.onnx") for p in parts]
+    try:
+        yield tmps
+    finally:
+        for t in tmps:
+            with contextlib.suppress(FileNotFoundError):
+                t.unlink()
+
+
 def export_graph(graph: torch.nn.Module, in_chs: int, size: int, path: Path) -> None:
     """Export ``graph`` (``(B, C, S, S)`` float32 -> ``raw (B, 16)``, ``R_delta (B, 3, 3)``)
     to ``path`` with a symbolic batch, atomically.
@@ -96,21 +110,18 @@ def export_graph(graph: torch.nn.Module, in_chs: int, size: int, path: Path) -> 
         RuntimeError: the export failed (the message names the network).
     """
     example = torch.rand(2, in_chs, size, size)  # batch 2: 1 would specialise the batch
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.onnx")
-    try:
-        with _quiet_export(), torch.no_grad():
-            program = torch.onnx.export(
-                graph, (example,), None, dynamo=True, verbose=False,
-                input_names=["x"], output_names=["raw", "R_delta"],
-                dynamic_shapes=({0: torch.export.Dim("batch", min=1, max=MAX_BATCH)},),
-            )  # fmt: skip
-            program.save(str(tmp), external_data=False)  # one file (the weights inside)
-        os.replace(tmp, path)
-    except Exception as err:
-        raise RuntimeError(f"ONNX export failed: {type(err).__name__}: {err}") from err
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+    with _written(path, "tmp") as (tmp,):
+        try:
+            with _quiet_export(), torch.no_grad():
+                program = torch.onnx.export(
+                    graph, (example,), None, dynamo=True, verbose=False,
+                    input_names=["x"], output_names=["raw", "R_delta"],
+                    dynamic_shapes=({0: torch.export.Dim("batch", min=1, max=MAX_BATCH)},),
+                )  # fmt: skip
+                program.save(str(tmp), external_data=False)  # one file (the weights inside)
+            os.replace(tmp, path)
+        except Exception as err:
+            raise RuntimeError(f"ONNX export failed: {type(err).__name__}: {err}") from err
 
 
 def with_weights(template: Path, graph: torch.nn.Module, path: Path) -> bool:
@@ -130,13 +141,9 @@ def with_weights(template: Path, graph: torch.nn.Module, path: Path) -> bool:
         if tuple(init.dims) != value.shape:
             return False
         init.CopyFrom(numpy_helper.from_array(value, init.name))
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.onnx")
-    try:
+    with _written(path, "tmp") as (tmp,):
         onnx.save_model(proto, str(tmp))
         os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
     return True
 
 
@@ -183,22 +190,15 @@ def _quantise(src: Path, dst: Path, calibration: torch.Tensor) -> None:
         if any(p.key == "pkg.torch.onnx.name_scopes" and HEAD_SCOPE in p.value
                for p in n.metadata_props)
     ]  # fmt: skip
-    pre = dst.with_name(f".{dst.name}.{os.getpid()}.pre.onnx")
-    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp.onnx")
-    try:
-        with _quiet_export():
-            quant_pre_process(str(src), str(pre))
-            quantize_static(
-                str(pre), str(tmp), Reader(), quant_format=QuantFormat.QOperator,
-                per_channel=True, activation_type=QuantType.QUInt8,
-                weight_type=QuantType.QInt8, op_types_to_quantize=["Conv", "Gemm", "MatMul"],
-                nodes_to_exclude=heads,
-            )  # fmt: skip
+    with _written(dst, "tmp", "pre") as (tmp, pre), _quiet_export():
+        quant_pre_process(str(src), str(pre))
+        quantize_static(
+            str(pre), str(tmp), Reader(), quant_format=QuantFormat.QOperator,
+            per_channel=True, activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8, op_types_to_quantize=["Conv", "Gemm", "MatMul"],
+            nodes_to_exclude=heads,
+        )  # fmt: skip
         os.replace(tmp, dst)
-    finally:
-        for p in (pre, tmp):
-            with contextlib.suppress(FileNotFoundError):
-                p.unlink()
 
 
 class OnnxInference:
@@ -295,15 +295,7 @@ class OnnxInference:
         self(torch.rand(1, self.in_chs, self.input_size, self.input_size))
 
     def __call__(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        S = self.input_size
-        if x.dim() != 4 or tuple(x.shape[1:]) != (self.in_chs, S, S):
-            raise ValueError(
-                f"ONNX inference for {self.name} expects input (B, {self.in_chs}, {S}, {S}), "
-                f"but got shape {tuple(x.shape)}."
-            )
+        check_input(x, self.in_chs, self.input_size, f"ONNX inference for {self.name}")
         xn = x.detach().to("cpu", torch.float32).contiguous().numpy()
         raw, R = self.session.run(None, {"x": xn})
-        raw_t = torch.from_numpy(raw)
-        out = dict(zip(HEADS, raw_t.split(list(HEADS.values()), dim=1), strict=True))
-        out["R_delta"] = torch.from_numpy(R)
-        return out
+        return outputs(torch.from_numpy(raw), torch.from_numpy(R))
