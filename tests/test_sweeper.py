@@ -51,13 +51,17 @@ def _sweep_cmd(tmp_path: Path, *overrides: str) -> list[str]:
 
 
 def _run_sweep(tmp_path: Path, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
-    proc = subprocess.run(
-        _sweep_cmd(tmp_path, *overrides),
-        capture_output=True,
-        text=True,
-        timeout=SUBPROCESS_TIMEOUT_S,
-        env=_env(),
-    )
+    try:
+        proc = subprocess.run(
+            _sweep_cmd(tmp_path, *overrides),
+            capture_output=True,
+            text=True,
+            timeout=SUBPROCESS_TIMEOUT_S,
+            env=_env(SWEEPER_APP_STACKS_AFTER_S=str(SUBPROCESS_TIMEOUT_S - 30)),
+        )
+    except subprocess.TimeoutExpired as err:  # the sweep's own stacks, dumped before the kill
+        out = [x.decode() if isinstance(x, bytes) else (x or "") for x in (err.stdout, err.stderr)]
+        raise AssertionError(f"sweep hung:\n{out[0][-3000:]}\n{out[1][-6000:]}") from None
     if check and proc.returncode != 0:
         raise AssertionError(f"sweep failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
     return proc
@@ -311,16 +315,18 @@ def test_search_path_plugin_adds_a_root_holding_only_the_sweeps_folder() -> None
 
 @pytest.mark.slow
 def test_sweep_complete_pruned_fail_with_joblib(tmp_path: Path) -> None:
-    """COMPLETE, one PRUNED (huge reports), one FAIL (NaN); jobs in joblib processes."""
+    """COMPLETE, one PRUNED (huge reports), one FAIL (NaN), one whose process died (FAIL,
+    and its worker goes on in a new process); jobs in joblib processes."""
     proc = _run_sweep(
         tmp_path,
         "hydra/launcher=joblib",
         "hydra.sweeper.n_jobs=2",
-        "hydra.sweeper.n_trials=5",
+        "hydra.sweeper.n_trials=6",
         "+hydra.sweeper.pruner.upper=100.0",
         "hydra.sweeper.pruner._target_=optuna.pruners.ThresholdPruner",
         "terrible_on=1",
         "nan_on=2",
+        "die_on=3",
     )
     trials = _load(tmp_path).get_trials()
     states = {t.number: t.state for t in trials}
@@ -328,14 +334,16 @@ def test_sweep_complete_pruned_fail_with_joblib(tmp_path: Path) -> None:
         0: TrialState.COMPLETE,
         1: TrialState.PRUNED,
         2: TrialState.FAIL,
-        3: TrialState.COMPLETE,
+        3: TrialState.FAIL,
         4: TrialState.COMPLETE,
+        5: TrialState.COMPLETE,
     }
     assert "non-finite" in trials[2].user_attrs[FAIL_REASON_ATTR]
+    assert "launcher error" in trials[3].user_attrs[FAIL_REASON_ATTR]
     # The study ends with its tally, best trial, folder and the dashboard's command.
     said = proc.stdout + proc.stderr
     best = min((t for t in trials if t.state == TrialState.COMPLETE), key=lambda t: t.value)
-    assert "Study 'toy' done: 5 trial(s) (COMPLETE 3, FAIL 1, PRUNED 1)." in said, said[-3000:]
+    assert "Study 'toy' done: 6 trial(s) (COMPLETE 3, FAIL 2, PRUNED 1)." in said, said[-3000:]
     assert f"best     trial {best.number}: " in said
     assert f"optuna-dashboard sqlite:///{tmp_path}/optuna.db" in said
     # Jobs ran in other processes and reported through the storage.
@@ -347,12 +355,12 @@ def test_sweep_complete_pruned_fail_with_joblib(tmp_path: Path) -> None:
     }
     assert trials[1].intermediate_values == {0: 1e6}
     sweep_dir = tmp_path / "multirun" / "toy"
-    assert {p.name for p in sweep_dir.glob("trial_*")} == {f"trial_{i}" for i in range(5)}
+    assert {p.name for p in sweep_dir.glob("trial_*")} == {f"trial_{i}" for i in range(6)}
     best = OmegaConf.load(sweep_dir / "best.yaml")
     assert best.value == min(t.value for t in trials if t.state == TrialState.COMPLETE)
     # Re-running the same command runs nothing more: n_trials is the study total.
-    _run_sweep(tmp_path, "hydra.sweeper.n_trials=5", "nan_on=2")
-    assert len(_load(tmp_path).get_trials()) == 5
+    _run_sweep(tmp_path, "hydra.sweeper.n_trials=6", "nan_on=2")
+    assert len(_load(tmp_path).get_trials()) == 6
 
 
 @pytest.mark.slow

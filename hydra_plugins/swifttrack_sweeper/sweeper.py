@@ -66,6 +66,7 @@ class _Sweep:
         self.sweep_dir = sweep_dir
         self.heartbeat = heartbeat
         self.utilisation = workers.Utilisation(1)
+        self.slots: workers.ProcessSlots | None = None
 
 
 class SwiftTrackOptunaSweeper(Sweeper):
@@ -272,10 +273,14 @@ class SwiftTrackOptunaSweeper(Sweeper):
         n = workers.worker_count(self.launcher, self.n_jobs)
         workers.share_cores(self.launcher, n)
         sw.utilisation = workers.Utilisation(n)
+        if workers.ProcessSlots.wanted(self.launcher, n):
+            sw.slots = workers.ProcessSlots(self.launcher, n)
         stop = threading.Event()
         try:
             workers.run_workers(lambda i: self._work(sw, i, stop), n, stop)
         finally:
+            if sw.slots is not None:
+                sw.slots.close()
             sw.utilisation.stop()
             log.info("Study %r: %s", self.study_name, sw.utilisation.summary())
             self.mlflow.log_utilisation(sw.utilisation.fraction)
@@ -300,7 +305,7 @@ class SwiftTrackOptunaSweeper(Sweeper):
             if not batch:
                 continue
             started = time.monotonic()
-            self._launch_and_tell(sw, batch)
+            self._launch_and_tell(sw, batch, worker)
             sw.utilisation.add(worker, time.monotonic() - started)
             with self._progress_lock:  # MLflow I/O, off the study's lock
                 self.mlflow.log_progress(sw.study, sw.sweep_dir)
@@ -324,8 +329,9 @@ class SwiftTrackOptunaSweeper(Sweeper):
             batch.append((trial, overrides))
         return batch
 
-    def _launch_and_tell(self, sw: _Sweep, batch: Batch) -> None:
-        """Launch one batch of jobs and tell each trial its outcome."""
+    def _launch_and_tell(self, sw: _Sweep, batch: Batch, worker: int = 0) -> None:
+        """Launch one batch of jobs (in ``worker``'s process slot when the sweep has
+        :class:`~.workers.ProcessSlots`) and tell each trial its outcome."""
         assert self.launcher is not None
         with self._compose_lock:  # not the study's lock: the other workers ask and tell
             try:
@@ -339,7 +345,11 @@ class SwiftTrackOptunaSweeper(Sweeper):
             job_idx = self.job_idx
             self.job_idx += len(batch)
         try:
-            returns = self.launcher.launch([o for _, o in batch], initial_job_idx=job_idx)
+            if sw.slots is not None:
+                (_, overrides), = batch
+                returns = sw.slots.launch(worker, overrides, job_idx)
+            else:
+                returns = self.launcher.launch([o for _, o in batch], initial_job_idx=job_idx)
         except Exception as exc:
             log.exception("The launcher failed on a batch of %d trial(s).", len(batch))
             returns = [exc] * len(batch)  # type: ignore[list-item]

@@ -10,6 +10,13 @@ handlers, which only the main thread may) gets one worker, in the main thread.
 
 Busy time is what the launches of this process took; :class:`Utilisation` turns it into
 busy / (workers x wall), the figure the study benchmark prints.
+
+Hydra's joblib launcher runs every ``launch`` through joblib's one process-wide loky
+executor, which is not safe to use from several threads at once (joblib/joblib#1743,
+joblib/loky#458): two workers launching together hung a resumed sweep for good, now and
+then (CI, 2026-12-21). :class:`ProcessSlots` gives each worker its own one-process loky
+executor instead and runs the joblib launcher's own ``execute_job`` there, so a job sees
+exactly what it sees under ``launcher.launch``.
 """
 
 from __future__ import annotations
@@ -18,7 +25,8 @@ import logging
 import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from swifttrack.sweeps_api import CONCURRENT_JOBS_ENV
@@ -150,3 +158,87 @@ def run_workers(work: Callable[[int], None], workers: int, stop: threading.Event
         raise
     if errors:
         raise errors[0]
+
+
+#: Thread-count variables a job process gets (cores / workers), as joblib's loky backend sets.
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+class ProcessSlots:
+    """One single-process loky executor per worker, for Hydra's joblib launcher.
+
+    ``launch(worker, overrides, job_idx)`` does what ``JoblibLauncher.launch`` does for one
+    job (the sweep folder, the "Launching" log lines, Hydra's singletons handed over, the
+    plugin's ``execute_job`` in a separate process), but in ``worker``'s own executor. A
+    process that dies (killed, out of memory) breaks only its slot; the next launch there
+    starts a fresh one.
+
+    Args:
+        launcher: The set-up ``JoblibLauncher``.
+        workers: Number of workers, >= 1.
+    """
+
+    def __init__(self, launcher: Any, workers: int) -> None:
+        self.launcher = launcher
+        threads = str(max(1, (os.cpu_count() or 1) // workers))
+        self._env = {name: threads for name in THREAD_VARS}
+        self._executors: list[Any] = [None] * workers
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def wanted(launcher: Any, workers: int) -> bool:
+        """Whether a sweep of ``workers`` workers on ``launcher`` needs slots."""
+        return workers > 1 and type(launcher).__name__ == "JoblibLauncher"
+
+    def _executor(self, worker: int) -> Any:
+        from joblib.externals.loky import ProcessPoolExecutor
+
+        with self._lock:
+            if self._executors[worker] is None:
+                self._executors[worker] = ProcessPoolExecutor(max_workers=1, env=self._env)
+            return self._executors[worker]
+
+    def launch(self, worker: int, overrides: Sequence[str], job_idx: int) -> list[Any]:
+        """Run one job in ``worker``'s process and return its ``[JobReturn]``.
+
+        Raises:
+            Exception: What the executor raised (a dead process: ``TerminatedWorkerError``).
+        """
+        from hydra.core.singleton import Singleton
+        from hydra.core.utils import filter_overrides
+        from hydra_plugins.hydra_joblib_launcher._core import execute_job
+
+        launcher = self.launcher
+        sweep_dir = Path(str(launcher.config.hydra.sweep.dir))
+        sweep_dir.mkdir(parents=True, exist_ok=True)
+        log.info("Launching job #%d in worker %d's process, sweep output dir : %s",
+                 job_idx, worker, sweep_dir)  # fmt: skip
+        log.info("\t#%d : %s", job_idx, " ".join(filter_overrides(overrides)))
+        future = self._executor(worker).submit(
+            execute_job,
+            job_idx,
+            list(overrides),
+            launcher.hydra_context,
+            launcher.config,
+            launcher.task_function,
+            Singleton.get_state(),
+        )
+        try:
+            return [future.result()]
+        except BaseException:
+            self._drop(worker)
+            raise
+
+    def _drop(self, worker: int) -> None:
+        with self._lock:
+            executor, self._executors[worker] = self._executors[worker], None
+        if executor is not None:
+            executor.shutdown(wait=False, kill_workers=True)
+
+    def close(self) -> None:
+        """Shut every worker's process down (they are idle once the sweep ends)."""
+        for worker in range(len(self._executors)):
+            with self._lock:
+                executor, self._executors[worker] = self._executors[worker], None
+            if executor is not None:
+                executor.shutdown(wait=True)

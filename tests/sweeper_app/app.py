@@ -2,7 +2,8 @@
 
 Faults are injected by trial number so tests are deterministic:
 ``nan_on`` returns NaN, ``raise_on`` raises, ``terrible_on`` reports huge intermediate values
-(pruned by a ThresholdPruner), ``slow_on`` sleeps ``slow_s`` in its first epoch.
+(pruned by a ThresholdPruner), ``slow_on`` sleeps ``slow_s`` in its first epoch, ``die_on``
+ends its process at once (``os._exit``: a job killed, out of memory).
 With ``mlflow=true`` each trial is one MLflow run (experiment ``mlflow_experiment``) logged like
 ``train()`` logs it: params from the flattened config, the trial's id in the run's tags and
 the run id in the trial's ``mlflow_run_id`` user attr, FAILED with ``failure_reason`` on errors.
@@ -77,6 +78,8 @@ def _objective(cfg: DictConfig, reporter: TrialReporter | None, run) -> float | 
         reporter.set_user_attr("output_dir", HydraConfig.get().runtime.output_dir)
         if reporter.mlflow_parent_run_id:
             reporter.set_user_attr("seen_parent", reporter.mlflow_parent_run_id)
+    if number == cfg.die_on:
+        os._exit(1)
     if number == cfg.nan_on:
         return float("nan")
     if number == cfg.raise_on:
@@ -88,4 +91,9 @@ def _objective(cfg: DictConfig, reporter: TrialReporter | None, run) -> float | 
 
 
 if __name__ == "__main__":
+    # A hung sweep prints every thread's stack once (the tests set this below their timeout).
+    if os.environ.get("SWEEPER_APP_STACKS_AFTER_S"):
+        import faulthandler
+
+        faulthandler.dump_traceback_later(float(os.environ["SWEEPER_APP_STACKS_AFTER_S"]))
     main()

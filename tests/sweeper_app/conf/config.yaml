@@ -11,6 +11,7 @@ slow_s: 30.0
 terrible_on: -1
 nan_on: -1
 raise_on: -1
+die_on: -1
 multi: false
 # One MLflow run per trial (tracking URI: MLFLOW_TRACKING_URI, else the sweeper's).
 mlflow: false
