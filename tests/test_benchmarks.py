@@ -15,6 +15,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from _inference_timing import native_bf16  # noqa: E402
 
 
+@pytest.mark.slow
 def test_bench_inference_writes_rows_for_every_mode_with_end_to_end_figures(tmp_path):
     out = tmp_path / "bench.csv"
     # bf16 is timed where this CPU runs it natively; emulated (an AVX2-only CPU) it is slow
@@ -53,6 +54,7 @@ def test_bench_inference_writes_rows_for_every_mode_with_end_to_end_figures(tmp_
     assert "8 objects / 1 object >=" in proc.stdout
 
 
+@pytest.mark.slow
 def test_bench_inference_rejects_bad_modes_and_object_counts_before_any_work():
     script = str(ROOT / "benchmarks" / "bench_inference.py")
     bad = ((["--modes", "eager,fastest"], "--modes"), (["--objects", "1,40"], "--objects"))
@@ -77,6 +79,7 @@ def test_bench_propagation_prints_every_strategy():
         assert f"{name}: median" in proc.stdout and "(2 steps)" in proc.stdout, name
 
 
+@pytest.mark.slow
 def test_bench_train_prints_every_variant_with_its_ratio_and_the_cpu_flags():
     proc = subprocess.run(
         [
@@ -248,6 +251,7 @@ def test_error_parts_attribute_an_error_to_the_part_that_made_it():
     assert float(rot["z"].abs().max()) == 0 and float(rot["xy"].abs().max()) == 0
 
 
+@pytest.mark.slow
 def test_bench_pretrain_prints_the_generator_and_step_times(tmp_path):
     proc = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "bench_pretrain.py"), "--backbones",

@@ -34,6 +34,7 @@ def _lines(text: str) -> list[str]:
     ],
     ids=["run", "multirun", "swept value"],
 )
+@pytest.mark.slow
 def test_train_impossible_value_is_one_line_before_any_job(tmp_path, args, bad):
     proc = _run(tmp_path, "train.py", *args)
     assert proc.returncode == 1
@@ -43,6 +44,7 @@ def test_train_impossible_value_is_one_line_before_any_job(tmp_path, args, bad):
     assert not (tmp_path / "outputs").exists()  # no run folder, no multirun, no dataset
 
 
+@pytest.mark.slow
 def test_full_hydra_error_keeps_the_traceback(tmp_path):
     proc = _run(tmp_path, "train.py", "debug=smoke", "loss.theta=2", full_error=True)
     assert proc.returncode == 1
@@ -50,6 +52,7 @@ def test_full_hydra_error_keeps_the_traceback(tmp_path):
     assert _lines(proc.stderr)[-1].startswith("ValueError: config key 'loss.theta'")
 
 
+@pytest.mark.slow
 def test_a_data_error_is_one_line_naming_the_file_and_the_trace_under_full_error(
     tiny_dataset, tmp_path
 ):

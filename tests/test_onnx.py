@@ -65,6 +65,7 @@ def test_onnx_fp32_matches_eager_at_any_batch(tmp_path, backbone, mirror):
     assert fn.session.get_session_options().intra_op_num_threads == torch.get_num_threads()
 
 
+@pytest.mark.slow
 def test_the_onnx_file_is_cached_by_weights_and_mirror(tmp_path, caplog):
     model = _model()
     with caplog.at_level(logging.INFO, logger="swifttrack.inference.onnx"):

@@ -359,6 +359,7 @@ def test_flownetpytorch_checkpoint_for_another_backbone_fails_naming_init(tmp_pa
         init_trunk(cfg, model, progress=False)
 
 
+@pytest.mark.slow
 def test_motion_init_run_is_tagged_and_logs_its_trunk(tiny_dataset, tmp_path, monkeypatch):
     from mlflow.tracking import MlflowClient
 

@@ -127,6 +127,7 @@ def test_the_heads_learn_at_head_lr_scale_times_lr():
     assert {id(p) for g in (trunk, heads) for p in g["params"]} == everything
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("native", "want"), [(True, "bf16"), (False, "fp32")])
 def test_the_resolved_precision_is_logged_on_the_run(
     tiny_dataset, tmp_path, monkeypatch, native, want

@@ -304,6 +304,7 @@ def _session_alive(pgid: int) -> bool:
 _MULTI = {"name": "multi", **split_sizes(train=(4, 2), val=(2, 2), test=(1, 4)), "workers": 2}
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(sys.platform != "linux", reason="reads /proc")
 @pytest.mark.timeout(180)
 def test_multi_worker_generation_under_a_training_runs_sigterm_handler(tmp_path: Path):

@@ -185,6 +185,7 @@ def test_track_cli(tiny_dataset, model_pt, tmp_path, propagation):
     assert {r.obj_id for r in rows} == {3} and len(rows) == 9
 
 
+@pytest.mark.slow
 def test_track_cli_follows_the_dataset_its_checkpoint_was_trained_on(tiny_dataset, model, tmp_path):
     # A checkpoint of a run on the tiny preset: track.py, told nothing of the dataset, tracks
     # on that one (the default preset is never generated).

@@ -194,6 +194,7 @@ def _calls_seen(monkeypatch, owner, name: str, out_dir: Path) -> list[tuple]:
     return seen
 
 
+@pytest.mark.slow
 def test_inputs_are_prepared_before_the_run_and_its_handler(tiny_dataset, out_dir, monkeypatch):
     """The context caches (like the dataset and the trunk) are built before the MLflow run
     starts, under the caller's SIGTERM handler."""
@@ -291,6 +292,7 @@ def test_ui_url_opens_the_runs_table_in_the_training_view(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_smoke_training_logs_everything(tiny_dataset, out_dir, tmp_path, monkeypatch):
     from swifttrack.training.run import train
     from swifttrack.training.tracking_store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG
@@ -363,6 +365,7 @@ def _final_metrics(out_dir: Path, run_name: str) -> dict[str, float]:
     return run.data.metrics
 
 
+@pytest.mark.slow
 def test_same_seed_same_step_budget_same_metrics(tiny_dataset, out_dir):
     """The budget is optimizer steps, not minutes: two runs of one seed agree exactly."""
     from swifttrack.training.run import train
@@ -384,6 +387,7 @@ def test_same_seed_same_step_budget_same_metrics(tiny_dataset, out_dir):
     assert first == second and "d10f/add" in first
 
 
+@pytest.mark.slow
 def test_ema_decay_checkpoints_and_evaluates_the_averaged_weights(tiny_dataset, out_dir):
     """trainer.ema_decay: the checkpoint holds the moving average, not the raw weights, and
     the run's metrics come from it (they differ from a run without it)."""
@@ -467,6 +471,7 @@ def test_multirun_over_backbones_leaves_three_runs(tiny_dataset, tmp_path):
     assert OmegaConf.load(cfgs[0]).trainer.max_steps == 6
 
 
+@pytest.mark.slow
 def test_a_smoke_run_ends_with_its_closing_block_and_prints_little_else(tiny_dataset, tmp_path):
     out = tmp_path / "out"
     res = run_python(
