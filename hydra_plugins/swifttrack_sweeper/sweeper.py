@@ -346,7 +346,7 @@ class SwiftTrackOptunaSweeper(Sweeper):
             self.job_idx += len(batch)
         try:
             if sw.slots is not None:
-                (_, overrides), = batch
+                ((_, overrides),) = batch
                 returns = sw.slots.launch(worker, overrides, job_idx)
             else:
                 returns = self.launcher.launch([o for _, o in batch], initial_job_idx=job_idx)
