@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import torch
 
+from swifttrack.config import default_option
 from swifttrack.inference import cpu_info, specialise
 from swifttrack.inference.cpu import BF16_FLAGS
 from swifttrack.inference.timing import time_calls
@@ -66,7 +67,7 @@ def bounds(device: str, quick: bool) -> list[dict]:
     )
     rows = []
     for preset in ("full", "compact"):
-        m = SwiftTrack("flownets", 64, **model_preset(preset))
+        m = SwiftTrack(default_option("backbone"), 64, **model_preset(preset))
         s = model_summary(m)
         spec = specialise(m)
         n_spec = sum(p.numel() for p in spec.parameters())
@@ -90,7 +91,7 @@ def bounds(device: str, quick: bool) -> list[dict]:
                 f"{wbytes / 1e6:.1f} MB); 8 objects / 1 object >= x{ratio8:.2f}"
             )
             rows.append(
-                {"device": device, "kind": "bound", "backbone": "flownets", "input_size": 64,
+                {"device": device, "kind": "bound", "backbone": m.backbone_name, "input_size": 64,
                  "preset": preset, "mode": name, "mean_s": bound, "params_M": params / 1e6,
                  "e2e_ratio": ratio8}
             )  # fmt: skip

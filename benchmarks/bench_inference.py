@@ -50,6 +50,7 @@ import numpy as np
 import torch
 from _inference_timing import bounds
 
+from swifttrack.config import default_option
 from swifttrack.inference import (
     ALIASES,
     COMBINATIONS,
@@ -63,12 +64,15 @@ from swifttrack.inference import (
 )
 from swifttrack.inference.cpu import unsupported
 from swifttrack.inference.timing import interleaved, time_calls
-from swifttrack.models import SwiftTrack, model_preset, model_summary
+from swifttrack.models import SwiftTrack, list_backbones, model_preset, model_summary
 from swifttrack.tracking.estimators import Estimate
 from swifttrack.tracking.tracker import Tracker, no_motion
 
 ROOT = Path(__file__).resolve().parents[1]
-BACKBONES = ("flownets", "lightflow", "vgg16")
+BACKBONES = tuple(list_backbones())
+#: The network of the headline rows (end to end, targets): the default config's backbone
+#: at 64 px (the thesis's FlowNetS@64).
+HEADLINE = (default_option("backbone"), 64)
 SIZES = (64, 128)
 PRESETS = ("compact", "full")
 AOTI_CACHE = Path(os.environ.get("SWIFTTRACK_DATA", ROOT / "data")) / "cache" / "aoti"
@@ -243,7 +247,7 @@ def build_fns(model, modes, device: str, args, name: str, preset: str) -> tuple[
     """``{mode: fn}`` and ``{mode: build s}`` of the modes that build here (--quick compiles
     only FlowNetS@64); prints auto's choice."""
     fns, builds = {}, {}
-    thesis = (model.backbone_name, model.input_size) == ("flownets", 64)
+    thesis = (model.backbone_name, model.input_size) == HEADLINE
     for mode in modes:
         if device == "cpu" and mode == "cudagraphs":
             continue
@@ -334,7 +338,7 @@ def bench_model(model, preset: str, modes, device: str, args) -> list[dict]:
             "mirror": mirror if mode == "default" else False,
             "build_s": builds[mode], "threads": torch.get_num_threads(),
         }  # fmt: skip
-        if (model.backbone_name, S) == ("flownets", 64):  # on a GPU too: crops on the CPU
+        if (model.backbone_name, S) == HEADLINE:  # on a GPU too: crops on the CPU
             on = fn if device == "cpu" else (lambda x, fn=fn: fn(x.to(device, non_blocking=True)))
             row.update(end_to_end_row(on, S, args))
         rows.append(row)
@@ -398,7 +402,7 @@ def print_tables(rows: list[dict]) -> None:
             r
             for r in nets
             if (r["device"], r["backbone"], r["input_size"], r["preset"])
-            == ("cpu", "flownets", 64, preset)
+            == ("cpu", *HEADLINE, preset)
         ]
         if cand:
             best = min(cand, key=lambda r: r["mean_s"])

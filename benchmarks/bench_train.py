@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
 
+from swifttrack.config import group_options
 from swifttrack.data.synthetic import PRESETS, generate
 from swifttrack.training.speed import REPORTED_CPU_FLAGS, cpu_flags, native_bf16
 
@@ -175,7 +176,7 @@ def _print_row(r: dict[str, Any]) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--backbones", default="flownets,lightflow,vgg16")
+    p.add_argument("--backbones", default=",".join(group_options("backbone")))
     p.add_argument("--sizes", default="64,128")
     p.add_argument("--variants", default=",".join(VARIANTS))
     p.add_argument("--preset", default="compact", help="model preset (conf/model)")

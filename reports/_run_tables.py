@@ -166,7 +166,7 @@ def table_4_9(rep: Report, out: Path, runs: pd.DataFrame, n_seeds: int) -> None:
     """Table 4.9, parameters (M) and parameter size (MB) per backbone: the runs'
     ``model/parameters`` and ``model/bytes``, the full-width counts from the model code and
     the thesis's, with a note on why FlowNet Simple differs."""
-    from swifttrack.models import SwiftTrack, flownets_full_parameter_count
+    from swifttrack.models import BACKBONES, SwiftTrack
 
     spec = _tables.TableSpec(
         "4.9",
@@ -193,10 +193,15 @@ def table_4_9(rep: Report, out: Path, runs: pd.DataFrame, n_seeds: int) -> None:
         full[row] = (m.num_parameters(), m.num_parameters() - bb, m.parameter_bytes())
         full_p.append(fmt(full[row][0] / 1e6, 3))
         full_b.append(fmt(full[row][2] / 1e6, 3))
-    whole = flownets_full_parameter_count()
-    head = full["bb_flownets"][1]
+    # The backbone whose published network is bigger than its trunk (FlowNetS's decoder).
+    whole_of = {
+        r: BACKBONES.trait(r.removeprefix("bb_"), "full_parameter_count") for r, _ in spec.rows
+    }
+    ((whole_row_id, count_whole),) = ((r, f) for r, f in whole_of.items() if f is not None)
+    whole = count_whole()
+    head = full[whole_row_id][1]
     whole_row = ["Parameters (M), whole FlowNetS incl. flow decoder + our head (computed)"]
-    whole_row += ["", fmt((whole + head) / 1e6, 3), ""]
+    whole_row += [fmt((whole + head) / 1e6, 3) if r == whole_row_id else "" for r, _ in spec.rows]
     th_p = ["Parameters (M), thesis"] + [fmt(TV.TABLE_4_9[r]["params_M"], 1) for r, _ in spec.rows]
     th_b = ["Parameter size (MB), thesis"] + [
         fmt(TV.TABLE_4_9[r]["size_MB"], 3) for r, _ in spec.rows
@@ -215,7 +220,7 @@ def table_4_9(rep: Report, out: Path, runs: pd.DataFrame, n_seeds: int) -> None:
         f"({whole / 1e6:.1f} M: encoder conv1..conv6_1 plus the flow decoder, "
         f"models.flownets_full_parameter_count()) plus the ~{head / 1e6:.1f} M head, "
         f"{(whole + head) / 1e6:.1f} M; the tracker uses only the 10 encoder convs, "
-        f"{full['bb_flownets'][0] / 1e6:.1f} M with the head at full width. The runs' own counts "
+        f"{full[whole_row_id][0] / 1e6:.1f} M with the head at full width. The runs' own counts "
         f"follow their model preset (model=compact by default is narrower). "
         + ("Row status: " + "; ".join(notes) if notes else "")
     )

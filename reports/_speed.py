@@ -10,6 +10,7 @@ from pathlib import Path
 import pandas as pd
 import thesis_values as TV
 from _report import Report, write_simple
+from _tables import BB_ROWS
 from _writers import fmt
 
 #: Table 4.12 / 4.13 rows: (key, label, decimals). ``sd_s`` is a standard deviation in s:
@@ -77,9 +78,8 @@ def speed_tables(rep: Report, out: Path, bench_csv: Path) -> None:
     the thesis's GPU) and 4.13 (GDR-Net against SwiftTrack, the thesis's only); times in s."""
     caption = "Table 4.12: batch-1 inference time per backbone (64x64)"
     rep.heading(caption, 3)
-    backbones = ("vgg16", "flownets", "lightflow")
-    names = {"vgg16": "VGG16", "flownets": "FlowNet Simple", "lightflow": "Light Flow"}
-    header = ["", *(names[b] for b in backbones)]
+    backbones = tuple(row.removeprefix("bb_") for row, _ in BB_ROWS)  # the thesis's order
+    header = ["", *(title for _, title in BB_ROWS)]
     body = []
     rows_csv = []
     if bench_csv.is_file():

@@ -21,6 +21,9 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import thesis_values as TV
+
+from swifttrack.models import BACKBONES
 
 SET_LABELS = {"ssf": "SSF", "dsf": "DSF", "s10f": "S-10F", "d10f": "D-10F"}
 VIDEO_LABELS = {"video1": "Video 1", "video2": "Video 2", "video3": "Video 3"}
@@ -60,7 +63,8 @@ BAL_ROWS = (
     ("bal_uncertainty", "Uncertainty"),
     ("bal_cagrad", "CAGrad"),
 )
-BB_ROWS = (("bb_vgg16", "VGG16"), ("bb_flownets", "FlowNet Simple"), ("bb_lightflow", "Light Flow"))
+#: Table 4.10's rows in the thesis's order (its Table 4.9 keys), titled by the registry.
+BB_ROWS = tuple((row, BACKBONES.title(row.removeprefix("bb_"))) for row in TV.TABLE_4_9)
 
 _VIDEO_SUFFIX = ", three videos, estimator (ground truth) every 30 frames"
 SPECS: dict[str, TableSpec] = {

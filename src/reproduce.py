@@ -26,6 +26,7 @@ import sys
 import time
 from pathlib import Path
 
+from swifttrack.config import group_options
 from swifttrack.training.record import StopRequested
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -199,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
             bench += [
                 "--quick",
                 "--backbones",
-                "flownets,lightflow,vgg16",
+                ",".join(group_options("backbone")),
                 "--sizes",
                 "64",
                 "--presets",

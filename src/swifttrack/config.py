@@ -49,6 +49,25 @@ def project_root() -> Path:
     return here if (here / "conf").is_dir() else Path.cwd()
 
 
+def group_options(group: str) -> list[str]:
+    """The options of config group ``group``: the names of ``conf/<group>/*.yaml``, sorted
+    (for a group with a registry, its keys: tests check the two agree)."""
+    return sorted(p.stem for p in (project_root() / "conf" / group).glob("*.yaml"))
+
+
+def default_option(group: str, config: str = "train") -> str:
+    """The option of ``group`` that ``conf/<config>.yaml``'s defaults list picks.
+
+    Raises:
+        KeyError: the defaults list does not name ``group``.
+    """
+    path = project_root() / "conf" / f"{config}.yaml"
+    for entry in OmegaConf.load(path).get("defaults", []):
+        if isinstance(entry, DictConfig) and group in entry:
+            return str(entry[group])
+    raise KeyError(f"{path}: the defaults list names no option of group {group!r}")
+
+
 def register_resolvers() -> None:
     """Register ``${swifttrack_root:}`` and ``${swifttrack_pid:}`` (idempotent)."""
     if not OmegaConf.has_resolver("swifttrack_root"):

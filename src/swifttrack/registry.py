@@ -86,8 +86,14 @@ class Registry(Generic[T]):
         self.group = group
         self._entries: dict[str, T] = {}
 
-    def register(self, name: str) -> Callable[[T], T]:
+    def register(self, name: str, **traits: Any) -> Callable[[T], T]:
         """Decorator adding a constructor (a class or a function) under ``name``.
+
+        Args:
+            name: the option name (= config file = command-line value).
+            **traits: what the project knows of the option besides how to build it
+                (``title="FlowNet Simple"``), set as attributes of the constructor and read
+                with :meth:`trait`, so that no list keyed by option names lives elsewhere.
 
         Raises:
             ValueError: ``name`` is already registered.
@@ -96,10 +102,24 @@ class Registry(Generic[T]):
         def deco(fn: T) -> T:
             if name in self._entries:
                 raise ValueError(f"{self.group} {name!r} is already registered")
+            for key, value in traits.items():
+                setattr(fn, key, value)
             self._entries[name] = fn
             return fn
 
         return deco
+
+    def trait(self, name: str, key: str, default: Any = None) -> Any:
+        """Trait ``key`` of option ``name`` (see :meth:`register`), ``default`` if unset.
+
+        Raises:
+            ValueError: unknown ``name``; the message lists the registered ones.
+        """
+        return getattr(self[name], key, default)
+
+    def title(self, name: str) -> str:
+        """The option's name as tables print it (its ``title`` trait, else ``name``)."""
+        return str(self.trait(name, "title", name))
 
     def names(self) -> list[str]:
         """The registered option names, sorted."""

@@ -87,7 +87,7 @@ class FlowNetSEncoder(FeatureContractMixin, nn.Module):
         return x
 
 
-@register_backbone("flownets")
+@register_backbone("flownets", title="FlowNet Simple", bf16_faster_at=(64, 128))
 def flownets(in_chs: int = 6, width: float = 1.0, batchnorm: bool = False) -> FlowNetSEncoder:
     """FlowNetSimple encoder (first ten convs); see :class:`FlowNetSEncoder`."""
     return FlowNetSEncoder(in_chs=in_chs, width=width, batchnorm=batchnorm)
@@ -163,7 +163,7 @@ def _torch_load(path: Path, allow_pickle: bool) -> object:
 
 def load_flownets_checkpoint(
     backbone: FlowNetSEncoder, path: str | os.PathLike[str], allow_pickle: bool = False
-) -> int:
+) -> int:  # the ``external_checkpoint`` trait of ``flownets`` (``backbone.init=<file>``)
     """Load the encoder weights (conv1 .. conv6_1) of a FlowNetPytorch checkpoint.
 
     The checkpoint is ``{'state_dict': ..., ...}`` (as FlowNetPytorch saves it, e.g.
@@ -216,3 +216,9 @@ def load_flownets_checkpoint(
     backbone.load_state_dict(enc, strict=False)
     log.info("Loaded %d FlowNetS encoder tensors from %s.", len(enc), path)
     return len(enc)
+
+
+#: ``backbone.init=<file>`` of a file that is not a trunk: a FlowNetPytorch checkpoint.
+flownets.external_checkpoint = load_flownets_checkpoint
+#: The whole published network's parameter count (what the thesis's Table 4.9 counts).
+flownets.full_parameter_count = flownets_full_parameter_count

@@ -85,7 +85,7 @@ class LightFlowEncoder(FeatureContractMixin, nn.Module):
         return self.layers(x)
 
 
-@register_backbone("lightflow")
+@register_backbone("lightflow", title="Light Flow", bf16_faster_at=(128,))
 def lightflow(in_chs: int = 6, width: float = 1.0) -> LightFlowEncoder:
     """Light Flow encoder; see :class:`LightFlowEncoder`."""
     return LightFlowEncoder(in_chs=in_chs, width=width)

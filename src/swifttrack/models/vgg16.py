@@ -66,7 +66,7 @@ class VGG16Features(FeatureContractMixin, nn.Module):
         return self.features(x)
 
 
-@register_backbone("vgg16")
+@register_backbone("vgg16", title="VGG16", bf16_faster_at=(64, 128))
 def vgg16(in_chs: int = 6, width: float = 1.0, batchnorm: bool = False) -> VGG16Features:
     """VGG16 conv features; see :class:`VGG16Features`."""
     return VGG16Features(in_chs=in_chs, width=width, batchnorm=batchnorm)

@@ -65,7 +65,7 @@ def init_trunk(cfg: DictConfig, model: Any, progress: bool = True) -> dict[str, 
         ValueError: a checkpoint that does not fit the network (naming ``backbone.init``).
     """
     from swifttrack.config import backbone_init
-    from swifttrack.models import load_flownets_checkpoint
+    from swifttrack.models import BACKBONES
     from swifttrack.training.pretrain import (
         ensure_pretrained,
         is_trunk_file,
@@ -81,15 +81,17 @@ def init_trunk(cfg: DictConfig, model: Any, progress: bool = True) -> dict[str, 
         path = ensure_pretrained(Path(cfg.paths.data_dir) / "pretrain", s, progress=progress)
         load_trunk(model, path)
         return {"backbone_init": "motion", "pretrain_file": str(path), "pretrain_hash": s.hash()}
+    load_external = BACKBONES.trait(cfg.backbone.name, "external_checkpoint")
     if is_trunk_file(init):
         load_trunk(model, init)
-    elif cfg.backbone.name == "flownets":
-        load_flownets_checkpoint(model.backbone, init)
+    elif load_external is not None:
+        load_external(model.backbone, init)
     else:
+        takers = [b for b in BACKBONES.names() if BACKBONES.trait(b, "external_checkpoint")]
         raise ValueError(
             f"config key 'backbone.init' must be a pretrained trunk file for backbone "
             f"{cfg.backbone.name} (a FlowNetPytorch checkpoint is only valid for backbone "
-            f"'flownets'), got {init!r}"
+            f"{' or '.join(repr(b) for b in takers)}), got {init!r}"
         )
     return {"backbone_init": "checkpoint", "init_checkpoint": str(init)}
 

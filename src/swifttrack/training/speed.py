@@ -15,6 +15,8 @@ from pathlib import Path
 
 import torch
 
+from swifttrack.models import BACKBONES
+
 log = logging.getLogger(__name__)
 
 #: lscpu flags that say a CPU computes bf16 natively (AVX512-BF16 dot products, AMX tiles).
@@ -22,7 +24,8 @@ BF16_CPU_FLAGS = ("avx512_bf16", "amx_bf16")
 #: lscpu flags the training benchmark reports (what decides bf16 and int8 speed on a CPU).
 REPORTED_CPU_FLAGS = ("avx512f", "avx512_bf16", "amx_bf16", "avx512_vnni", "amx_int8")
 
-# (backbone, input size) -> bf16 autocast + channels-last trains faster than fp32 eager.
+# (backbone, input size) -> bf16 autocast + channels-last trains faster than fp32 eager,
+# from each backbone's ``bf16_faster_at`` trait (its registration in swifttrack.models).
 # Measured with ``benchmarks/bench_train.py --quick --threads 1 --variants fp32,bf16`` (the
 # real step: sampler batch, forward, loss, balancer backward, clip, Adam; compact, batch 64)
 # on an Intel Xeon with AMX-BF16 and AVX512-BF16 (docs/training_speed.md, 2026-12-16),
@@ -30,12 +33,9 @@ REPORTED_CPU_FLAGS = ("avx512f", "avx512_bf16", "amx_bf16", "avx512_vnni", "amx_
 # lightflow 0.72x at 64 px (slower: fp32) and 1.66x at 128 (bench_model.py, the bare
 # model: 1.02x and 1.22x).
 BF16_FASTER: dict[tuple[str, int], bool] = {
-    ("flownets", 64): True,
-    ("flownets", 128): True,
-    ("vgg16", 64): True,
-    ("vgg16", 128): True,
-    ("lightflow", 64): False,
-    ("lightflow", 128): True,
+    (name, size): size in BACKBONES.trait(name, "bf16_faster_at", ())
+    for name in BACKBONES.names()
+    for size in (64, 128)
 }
 
 # torch.compile of the training step: off unless asked for. Measured end to end with two
