@@ -132,7 +132,8 @@ def _mlflow_url(outputs: Path) -> str:
     return ui_url(f"sqlite:///{outputs / 'mlflow.db'}", "swifttrack")
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    """The command line, checked (a budget in minutes is refused: steps only)."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--full", action="store_true", help="3 seeds, default training budget")
     p.add_argument(
@@ -155,9 +156,13 @@ def main(argv: list[str] | None = None) -> int:
         )
     if args.steps_per_run <= 0:
         p.error(f"--steps-per-run must be > 0, got {args.steps_per_run}")
+    return args
 
+
+def _stages(args: argparse.Namespace, outputs: Path) -> list[tuple[str, list[str]]]:
+    """``(name, command)`` of each stage: the table sweeps (and the seed-noise row), the
+    study, the inference benchmark, the report."""
     py = sys.executable
-    outputs = Path(os.environ.get("SWIFTTRACK_OUTPUTS", ROOT / "outputs"))
     common = ["trainer.progress=false"]
     if not args.full:
         # The tables compare accuracy: their video evaluations run the float32 network in
@@ -180,51 +185,31 @@ def main(argv: list[str] | None = None) -> int:
             extra = [f"+sweeps/rows={row}", f"seed={seeds}"]
             cmd = [py, "src/train.py", "-m", f"sweeps={table}", *common, *extra]
             stages.append((f"{table} row {row}, seeds {seeds} (seed noise)", cmd))
-    study = (
-        [
-            "hydra.sweeper.study_name=essential_theta_quick",
-            f"hydra.sweeper.n_trials={args.study_trials}",
-        ]
-        if not args.full
-        else []
-    )
-    stages.append(
-        (
-            "optuna study essential_theta",
-            [py, "src/train.py", "-m", "sweeps=essential_theta", *common, *seed, *study],
-        )
-    )
+    study = [] if args.full else [
+        "hydra.sweeper.study_name=essential_theta_quick",
+        f"hydra.sweeper.n_trials={args.study_trials}",
+    ]  # fmt: skip
+    study_cmd = [py, "src/train.py", "-m", "sweeps=essential_theta", *common, *seed, *study]
+    stages.append(("optuna study essential_theta", study_cmd))
     if not args.skip_bench:
         bench = [py, "benchmarks/bench_inference.py", "--csv", str(outputs / "bench_inference.csv")]
         if not args.full:
-            bench += [
-                "--quick",
-                "--backbones",
-                ",".join(group_options("backbone")),
-                "--sizes",
-                "64",
-                "--presets",
-                "compact",
-                # The reference, what auto picks on this machine (bf16 only where the CPU
-                # runs it natively) and the default configuration's tracking step (its
-                # mirror included): the table runs' own network, not a fixed guess.
-                "--modes",
-                "eager,auto,default",
-            ]
+            # The reference, what auto picks on this machine (bf16 only where the CPU runs
+            # it natively) and the default configuration's tracking step (its mirror
+            # included): the table runs' own network, not a fixed guess.
+            backbones = ",".join(group_options("backbone"))
+            bench += ["--quick", "--backbones", backbones, "--sizes", "64",
+                      "--presets", "compact", "--modes", "eager,auto,default"]  # fmt: skip
         stages.append(("inference benchmark", bench))
     seeds = [] if args.full else ["--seeds", "1"]
-    stages.append(
-        ("report", [py, "reports/make_tables.py", "--out", str(outputs / "reports"), *seeds])
-    )
-    first_run = not any(Path(os.environ.get("SWIFTTRACK_DATA", ROOT / "data")).glob("synthetic_*"))
-    plan = Plan([n for n, _ in stages], outputs, first_run and not args.full)
-    print(plan.summary(), flush=True)
-    log: list[tuple[str, float, int]] = []
-    t0 = time.perf_counter()
-    for name, cmd in stages:
-        _run(name, cmd, log, plan)
+    report = [py, "reports/make_tables.py", "--out", str(outputs / "reports"), *seeds]
+    stages.append(("report", report))
+    return stages
 
-    print(f"\n=== done in {(time.perf_counter() - t0) / 60:.1f} min")
+
+def _summary(log: list[tuple[str, float, int]], outputs: Path, minutes: float) -> None:
+    """Each stage's outcome and time, then where the report, studies and runs are."""
+    print(f"\n=== done in {minutes:.1f} min")
     for name, dt, rc in log:
         print(f"  {'ok    ' if rc == 0 else 'FAILED'} {dt / 60:6.1f} min  {name}")
     print(f"\nReport:          {outputs / 'reports' / 'REPORT.md'}")
@@ -234,6 +219,20 @@ def main(argv: list[str] | None = None) -> int:
         " --host 127.0.0.1"
     )
     print(f"                 then open {_mlflow_url(outputs)}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parse(argv)
+    outputs = Path(os.environ.get("SWIFTTRACK_OUTPUTS", ROOT / "outputs"))
+    stages = _stages(args, outputs)
+    first_run = not any(Path(os.environ.get("SWIFTTRACK_DATA", ROOT / "data")).glob("synthetic_*"))
+    plan = Plan([n for n, _ in stages], outputs, first_run and not args.full)
+    print(plan.summary(), flush=True)
+    log: list[tuple[str, float, int]] = []
+    t0 = time.perf_counter()
+    for name, cmd in stages:
+        _run(name, cmd, log, plan)
+    _summary(log, outputs, (time.perf_counter() - t0) / 60)
     return 0 if all(rc == 0 for _, _, rc in log) else 1
 
 

@@ -151,6 +151,78 @@ def parsed_split(
     )
 
 
+class _Selection:
+    """The pairs of a dataset's splits and gaps, and their context caches, built or reused
+    under ``<paths.cache_dir>/<root name>_<fingerprint>/`` (each split's annotations read
+    and validated once)."""
+
+    def __init__(self, cfg: DictConfig, root: Path, progress: bool) -> None:
+        self.cfg, self.d, self.root, self.progress = cfg, cfg.data, root, progress
+        self.resolution = int(
+            round(int(cfg.input_size) * self.d.context_scale / (1 + self.d.enlarge))
+        )
+        self.fingerprint = dataset_fingerprint(root, Path(cfg.paths.cache_dir) / DIGEST_MEMO)
+        self.cache_dir = Path(cfg.paths.cache_dir) / f"{root.name}_{self.fingerprint}"
+        _write_source(self.cache_dir, root, self.fingerprint)
+        self.opened: dict[str, BopDataset] = {}
+
+    def split(self, split: str) -> BopDataset:
+        """The parsed split (read once)."""
+        if split not in self.opened:
+            self.opened[split] = parsed_split(self.cfg, self.root, self.fingerprint, split)
+        return self.opened[split]
+
+    def select(self, split: str, gap: int, max_pairs: int | None, seed: int):
+        """(pairs, their context cache path) of one split and gap."""
+        d, dataset = self.d, self.split(split)
+        sel = dict(split=split, gap=gap, min_visib=d.min_visib, min_box_px=d.min_box_px,
+                   box=d.box, max_pairs=max_pairs, seed=seed)  # fmt: skip
+        key = cache_key(sel)
+        pairs = _parsed(
+            self.cache_dir / "parsed" / f"{split}_gap{gap}_{key}_{_code_key()}.pkl",
+            lambda: build_pairs(
+                dataset, gap, min_visib=d.min_visib, min_box_px=d.min_box_px, box=d.box,
+                max_pairs_per_scene=max_pairs, seed=seed,
+                manifest=self.cache_dir / "manifests" / f"{split}_gap{gap}_{key}.json",
+            ),
+        )  # fmt: skip
+        log.debug("%s gap %d: %d pairs", split, gap, len(pairs))
+        name = f"context_{split}_gap{gap}_{key}_{self.resolution}_{d.context_scale}.npy"
+        return pairs, self.cache_dir / name
+
+    def caches(self, split: str, pair_sets: list, paths: list[Path]) -> list:
+        """The context caches of ``pair_sets`` of ``split`` (each frame decoded once)."""
+        return ContextCache.build_many(
+            self.split(split), pair_sets, context_scale=self.d.context_scale,
+            resolution=self.resolution, paths=paths, progress=self.progress,
+        )  # fmt: skip
+
+    def by_gap(self, split: str, gaps: list[int], max_pairs: int | None, seed: int) -> dict:
+        """``{gap: (pairs, context cache)}`` of a split."""
+        selected = [self.select(split, g, max_pairs, seed) for g in gaps]
+        counts = ", ".join(f"{g}: {len(p)}" for g, (p, _) in zip(gaps, selected, strict=True))
+        log.info("%s pairs by gap (%s): %s", split, self.root.name, counts)
+        caches = self.caches(split, [p for p, _ in selected], [path for _, path in selected])
+        return {g: (pairs, c) for g, (pairs, _), c in zip(gaps, selected, caches, strict=True)}
+
+    def lost(self, train: PairSampler, n_lost: int) -> PairSampler:
+        """The lost detector's training set: ``n_lost`` pairs, half as drawn, half displaced."""
+        from swifttrack.training.lost import DISPLACEMENT, lost_set
+
+        d = self.d
+        halves = lost_set(train.pairs, n_lost, seed=0, enlarge=d.enlarge)
+        key = cache_key({"train_gap": list(train_gaps(d.train_gap)), "n": n_lost,
+                         "displacement": list(DISPLACEMENT), "enlarge": d.enlarge,
+                         "lost": 2})  # fmt: skip
+        paths = [
+            self.cache_dir / f"context_lost{h}_{key}_{self.resolution}_{d.context_scale}.npy"
+            for h in ("natural", "displaced")
+        ]
+        caches = self.caches(d.train_split, list(halves), paths)
+        S = int(self.cfg.input_size)
+        return PairSampler(PairSet.concat(list(halves)), ContextCache.concat(caches), S, d.enlarge)
+
+
 def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None) -> TrainData:
     """Open the dataset, select pairs (manifests), build or reuse the context caches.
 
@@ -160,106 +232,28 @@ def build_data(cfg: DictConfig, progress: bool = True, root: Path | None = None)
     d = cfg.data
     root = dataset_root(cfg, progress) if root is None else Path(root)
     S = int(cfg.input_size)
-    resolution = int(round(S * d.context_scale / (1 + d.enlarge)))
-    memo = Path(cfg.paths.cache_dir) / DIGEST_MEMO
-    fingerprint = dataset_fingerprint(root, memo)
-    cache_dir = Path(cfg.paths.cache_dir) / f"{root.name}_{fingerprint}"
-    _write_source(cache_dir, root, fingerprint)
-
-    opened: dict[str, BopDataset] = {}
-
-    def select(split: str, gap: int, max_pairs: int | None, seed: int):
-        """(pairs, their context cache path) of one split and gap."""
-        if split not in opened:  # read and validate each split's annotations once
-            opened[split] = parsed_split(cfg, root, fingerprint, split)
-        sel = dict(
-            split=split,
-            gap=gap,
-            min_visib=d.min_visib,
-            min_box_px=d.min_box_px,
-            box=d.box,
-            max_pairs=max_pairs,
-            seed=seed,
-        )
-        key = cache_key(sel)
-        pairs = _parsed(
-            cache_dir / "parsed" / f"{split}_gap{gap}_{key}_{_code_key()}.pkl",
-            lambda: build_pairs(
-                opened[split],
-                gap,
-                min_visib=d.min_visib,
-                min_box_px=d.min_box_px,
-                box=d.box,
-                max_pairs_per_scene=max_pairs,
-                seed=seed,
-                manifest=cache_dir / "manifests" / f"{split}_gap{gap}_{key}.json",
-            ),
-        )
-        log.debug("%s gap %d: %d pairs", split, gap, len(pairs))
-        name = f"context_{split}_gap{gap}_{key}_{resolution}_{d.context_scale}.npy"
-        return pairs, cache_dir / name
-
-    def pair_sets(split: str, gaps: list[int], max_pairs: int | None, seed: int) -> dict:
-        """``{gap: (pairs, context cache)}`` of a split, each frame decoded once for all."""
-        selected = [select(split, g, max_pairs, seed) for g in gaps]
-        counts = ", ".join(f"{g}: {len(p)}" for g, (p, _) in zip(gaps, selected, strict=True))
-        log.info("%s pairs by gap (%s): %s", split, root.name, counts)
-        caches = ContextCache.build_many(
-            opened[split],
-            [pairs for pairs, _ in selected],
-            context_scale=d.context_scale,
-            resolution=resolution,
-            paths=[path for _, path in selected],
-            progress=progress,
-        )
-        return {g: (pairs, c) for g, (pairs, _), c in zip(gaps, selected, caches, strict=True)}
-
-    aug = cfg.augmentation
-    jitter = JitterConfig(
-        aug.a_m, aug.b_deg, aug.c_px, aug.extra_m, aug.brightness, aug.saturation, aug.clean
+    sel = _Selection(cfg, root, progress)
+    jitter = JitterConfig.from_config(cfg.augmentation)
+    per_gap = sel.by_gap(
+        d.train_split, sorted(set(train_gaps(d.train_gap))), d.max_pairs_per_scene, 0
     )
-    gaps = sorted(set(train_gaps(d.train_gap)))
-    per_gap = pair_sets(d.train_split, gaps, d.max_pairs_per_scene, 0)
     mix = [per_gap[g] for g in train_gaps(d.train_gap)]  # a gap listed twice: twice as often
     if len(mix) > 1:
         mix = [(PairSet.concat([p for p, _ in mix]), ContextCache.concat([c for _, c in mix]))]
     train = PairSampler(*mix[0], S, d.enlarge, jitter)
     val_gaps = sorted({gap for gap, _ in VALIDATION_SETS.values()})
-    by_gap = pair_sets(d.val_split, val_gaps, d.val_max_pairs_per_scene, 1)
+    by_gap = sel.by_gap(d.val_split, val_gaps, d.val_max_pairs_per_scene, 1)
     val: dict[str, PairSampler] = {}
     for i, (name, (gap, jit)) in enumerate(VALIDATION_SETS.items()):
         vp, vc = by_gap[gap]
-        val[name] = PairSampler(
-            vp,
-            vc,
-            S,
-            d.enlarge,
-            VAL_JITTER if jit else None,
-            fixed_seed=int(cfg.evaluation.val_seed) + i,
-        )
-    models = opened[d.train_split].models
+        seed = int(cfg.evaluation.val_seed) + i
+        val[name] = PairSampler(vp, vc, S, d.enlarge, VAL_JITTER if jit else None, fixed_seed=seed)
+    models = sel.split(d.train_split).models
     _check_model_points(root, models, {int(o) for vp, _ in by_gap.values() for o in vp.obj_id})
-    lost = None
     n_lost = int(cfg.trainer.get("lost_pairs") or 0)
-    if n_lost:  # the lost detector's training set: half as drawn, half displaced
-        from swifttrack.training.lost import DISPLACEMENT, lost_set
-
-        halves = lost_set(train.pairs, n_lost, seed=0, enlarge=d.enlarge)
-        key = cache_key({"train_gap": list(train_gaps(d.train_gap)), "n": n_lost,
-                         "displacement": list(DISPLACEMENT), "enlarge": d.enlarge,
-                         "lost": 2})  # fmt: skip
-        caches = ContextCache.build_many(
-            opened[d.train_split],
-            list(halves),
-            context_scale=d.context_scale,
-            resolution=resolution,
-            paths=[cache_dir / f"context_lost{h}_{key}_{resolution}_{d.context_scale}.npy"
-                   for h in ("natural", "displaced")],
-            progress=progress,
-        )  # fmt: skip
-        lost = PairSampler(PairSet.concat(list(halves)), ContextCache.concat(caches), S, d.enlarge)
+    lost = sel.lost(train, n_lost) if n_lost else None
     return TrainData(
-        root=root, train=train, val=val, models=models, lost=lost, fingerprint=fingerprint
+        root=root, train=train, val=val, models=models, lost=lost, fingerprint=sel.fingerprint
     )
 
 

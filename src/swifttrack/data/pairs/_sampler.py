@@ -5,7 +5,8 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 import torch
@@ -57,6 +58,11 @@ class JitterConfig:
                 "augmentation.brightness and augmentation.saturation must be in [0, 1), "
                 f"got {self.brightness!r} and {self.saturation!r}"
             )
+
+    @classmethod
+    def from_config(cls, node: Any) -> JitterConfig:
+        """From an ``augmentation`` config node: its seven settings, by name."""
+        return cls(**{f.name: node[f.name] for f in fields(cls)})
 
     @property
     def active(self) -> bool:
