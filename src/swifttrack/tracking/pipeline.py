@@ -88,6 +88,32 @@ class TrackOutputs:
     paths: dict[str, Path] = field(default_factory=dict)
 
 
+def _write_outputs(
+    out_dir: Path,
+    prefix: str,
+    scene: BopScene,
+    track: Any,
+    errors: list[dict],
+    writer: VideoWriter | None,
+    tiles: list[np.ndarray],
+    s0: int,
+) -> dict[str, Path]:
+    """Write the BOP results, the error rows and (if any tiles) the strip from frame ``s0``;
+    return every written file by kind (the closed video's too)."""
+    paths = {
+        "results": write_bop_results(out_dir / f"{prefix}results.csv", track.results(scene)),
+        "errors": write_rows_csv(out_dir / f"{prefix}errors.csv", errors),
+    }
+    if writer is not None:
+        paths["video"] = writer.path
+    if tiles:
+        labels = strip_labels(track, list(range(s0, s0 + len(tiles))))
+        paths["strip"] = write_png(
+            out_dir / f"{prefix}strip.png", strip_image(tiles, labels=labels)
+        )
+    return paths
+
+
 def track_and_write(
     scene: BopScene,
     models: dict[int, ObjectModel],
@@ -158,16 +184,9 @@ def track_and_write(
         if writer is not None:
             writer.close()
     errors = track_errors(scene, track, models)
-    paths = {
-        "results": write_bop_results(out_dir / f"{prefix}results.csv", track.results(scene)),
-        "errors": write_rows_csv(out_dir / f"{prefix}errors.csv", errors),
-    }
-    if writer is not None:
-        paths["video"] = writer.path
-    if strip and tiles:
-        labels = strip_labels(track, list(range(s0, s0 + len(tiles))))
-        strip_png = strip_image(tiles, labels=labels)
-        paths["strip"] = write_png(out_dir / f"{prefix}strip.png", strip_png)
+    paths = _write_outputs(
+        out_dir, prefix, scene, track, errors, writer, tiles if strip else [], s0
+    )
     return TrackOutputs(track, errors, _summary(track, errors), paths)
 
 

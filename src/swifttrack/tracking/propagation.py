@@ -227,6 +227,40 @@ def _write_video(
         run.log_artifact(csv_path, "propagation")
 
 
+def _one_video(
+    k: int,
+    scene: Any,
+    models: dict,
+    obj_ids: list[int],
+    trackers: list[Tracker],
+    timing: tuple[int, int | None],
+    res: dict[str, float],
+    where: tuple[Path, Any, str],
+) -> tuple[list[dict], int]:
+    """Track video ``k`` with the three trackers, add its metrics to ``res``, write its
+    strip and error rows (``where``: folder, run, strategy label for the log).
+
+    Returns:
+        (its per-frame error rows, its number of frames).
+    """
+    period, max_frames = timing
+    folder, run, strategy = where
+    tiles: list[np.ndarray] = []
+    on_frame = _strip_collector(tiles, scene, models, set(obj_ids))
+    oracle = OracleEstimator(models, obj_ids=obj_ids)
+    tracks = track_video(scene, oracle, trackers, period, max_frames, 0, on_frame)
+    rows = _video_errors(k, scene, tracks, models, res)
+    _write_video(folder, k, rows, tracks["swifttrack"], tiles, run)
+    n = len(tracks["swifttrack"].frames)
+    log.info(
+        "video%d (scene %d, obj %s, %d frames, %s): IoU %.2f%% ADD %.2f mm (estimator "
+        "only %.2f%% %.2f mm)",
+        k, scene.scene_id, obj_ids, n, strategy, res[f"video{k}/iou"], res[f"video{k}/add"],
+        res[f"video{k}/estimator_iou"], res[f"video{k}/estimator_add"],
+    )  # fmt: skip
+    return rows, n
+
+
 def evaluate_videos(
     cfg: Any,
     model: torch.nn.Module,
@@ -299,21 +333,10 @@ def evaluate_videos(
             Tracker(None, S, enlarge, name="estimator"),
             Tracker(no_motion, S, enlarge, name="identity", **how),
         ]
-        tiles: list[np.ndarray] = []
-        on_frame = _strip_collector(tiles, scene, ds.models, set(obj_ids))
-        oracle = OracleEstimator(ds.models, obj_ids=obj_ids)
-        tracks = track_video(scene, oracle, trackers, period, max_frames, 0, on_frame)
-        rows = _video_errors(k, scene, tracks, ds.models, res)
+        rows, frames = _one_video(k, scene, ds.models, obj_ids, trackers, (period, max_frames),
+                                  res, (folder, run, strategy))  # fmt: skip
         all_rows.extend(rows)
-        n_frames += len(tracks["swifttrack"].frames)
-        _write_video(folder, k, rows, tracks["swifttrack"], tiles, run)
-        log.info(
-            "video%d (scene %d, obj %s, %d frames, %s): IoU %.2f%% ADD %.2f mm (estimator "
-            "only %.2f%% %.2f mm)",
-            k, scene.scene_id, obj_ids, len(tracks["swifttrack"].frames), strategy,
-            res[f"video{k}/iou"], res[f"video{k}/add"],
-            res[f"video{k}/estimator_iou"], res[f"video{k}/estimator_add"],
-        )  # fmt: skip
+        n_frames += frames
     _pooled(res, len(scenes), all_rows, period, folder, run, n_frames)
     res.update(video_lost_detection(all_rows, lost_threshold, len(scenes)))
     if run is not None and res:
