@@ -21,10 +21,11 @@ from swifttrack.data.identity import followed_instances, match_translations
 from swifttrack.data.pairs import build_pairs, instance_pairs
 from swifttrack.data.ycbv import YCBV_K
 from swifttrack.models import SwiftTrack
+from swifttrack.tracking.errors import track_errors
 from swifttrack.tracking.estimators import BopCsvEstimator, OracleEstimator
 from swifttrack.tracking.io import PoseResult, write_bop_results
 from swifttrack.tracking.propagation import evaluate_videos
-from swifttrack.tracking.tracker import Tracker, track_errors, track_video
+from swifttrack.tracking.tracker import Tracker, track_video
 
 FRAMES = 8
 COPIES = 3

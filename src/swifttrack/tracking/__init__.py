@@ -8,6 +8,7 @@ between, all objects of a frame in one forward pass.
 
 from swifttrack.tracking.calibration import calibration_crops, split_calibration
 from swifttrack.tracking.crops import crop_pairs, crop_window
+from swifttrack.tracking.errors import frame_errors, track_errors
 from swifttrack.tracking.estimators import (
     ESTIMATORS,
     BopCsvEstimator,
@@ -29,9 +30,7 @@ from swifttrack.tracking.tracker import (
     TrackState,
     VideoTrack,
     box_lost,
-    frame_errors,
     no_motion,
-    track_errors,
     track_video,
 )
 

@@ -7,7 +7,7 @@ update SwiftTrack is better than holding, which the video means of
 :mod:`swifttrack.tracking.propagation` average away.
 
 :func:`error_vs_frames` buckets the per-frame error rows of
-:func:`~swifttrack.tracking.tracker.track_errors` by ``frames since the update`` (0 = the
+:func:`~swifttrack.tracking.errors.track_errors` by ``frames since the update`` (0 = the
 update frame itself, where every tracker holds the estimate, up to ``period - 1``);
 :func:`plot_error_curves` draws IoU (%) and ADD (mm) against it, one line per series.
 """
@@ -55,7 +55,7 @@ def error_vs_frames(rows: Sequence[Mapping], period: int, start: int = 0) -> pd.
 
     Args:
         rows: per-frame, per-object error rows of one or several videos
-            (:func:`~swifttrack.tracking.tracker.track_errors`, or read back from
+            (:func:`~swifttrack.tracking.errors.track_errors`, or read back from
             ``video<k>_errors.csv``): ``tracker``, ``frame`` (index into the video),
             ``source`` (``estimator`` / ``tracker``), ``iou`` (%), ``add``, ``adds`` (mm)
             and ``lost`` (0 / 1). Every row counts once: videos are pooled.

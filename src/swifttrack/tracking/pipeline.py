@@ -22,17 +22,10 @@ from swifttrack.data.root import dataset_root
 from swifttrack.inference import predict_from_config
 from swifttrack.models.lost import with_lost
 from swifttrack.tracking.calibration import split_calibration
+from swifttrack.tracking.errors import ground_truth, track_errors
 from swifttrack.tracking.estimators import PoseEstimator, create_estimator
 from swifttrack.tracking.io import load_checkpoint, write_bop_results
-from swifttrack.tracking.tracker import (
-    PredictFn,
-    Tracker,
-    TrackState,
-    VideoTrack,
-    ground_truth,
-    track_errors,
-    track_video,
-)
+from swifttrack.tracking.tracker import PredictFn, Tracker, TrackState, VideoTrack, track_video
 from swifttrack.tracking.visualize import (
     VideoWriter,
     draw_frame,

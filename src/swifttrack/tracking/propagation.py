@@ -54,15 +54,10 @@ from swifttrack.metrics import lost_detection
 from swifttrack.models.lost import with_lost
 from swifttrack.tracking.calibration import split_calibration
 from swifttrack.tracking.curve import at_frames, write_error_curve
+from swifttrack.tracking.errors import track_errors
 from swifttrack.tracking.estimators import OracleEstimator
 from swifttrack.tracking.pipeline import STRIP_FRAMES, summarize_errors, write_rows_csv
-from swifttrack.tracking.tracker import (
-    Tracker,
-    TrackState,
-    no_motion,
-    track_errors,
-    track_video,
-)
+from swifttrack.tracking.tracker import Tracker, TrackState, no_motion, track_video
 from swifttrack.tracking.visualize import draw_frame, strip_image, strip_labels, write_png
 
 log = logging.getLogger(__name__)

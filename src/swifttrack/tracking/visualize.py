@@ -15,7 +15,8 @@ import torch
 
 from swifttrack import geometry as G
 from swifttrack.data.bop import BopScene, ObjectModel
-from swifttrack.tracking.tracker import TrackState, VideoTrack, ground_truth
+from swifttrack.tracking.errors import ground_truth
+from swifttrack.tracking.tracker import TrackState, VideoTrack
 
 # RGB colours.
 GT_BOX = (0, 200, 0)  # green
