@@ -252,7 +252,7 @@ class OnnxInference:
             cache_dir = self._tmp.name
         self.cache_dir = Path(cache_dir)
         self.cache_dir.mkdir(parents=True, exist_ok=True)
-        from swifttrack.inference.auto import architecture_hash
+        from swifttrack.inference.auto_cache import architecture_hash
 
         tail = f"{_code_hash()}" + ("_mirror" if self.mirror else "")
         key = f"{_weights_hash(spec)}_{tail}"

@@ -222,6 +222,16 @@ def _write_video(
         run.log_artifact(csv_path, "propagation")
 
 
+def _trackers(predict: Any, S: int, enlarge: float, how: dict, falls: dict) -> list[Tracker]:
+    """SwiftTrack (with its fallback), the estimator alone and the identity tracker, the
+    first and the last under the same propagation strategy ``how``."""
+    return [
+        Tracker(predict, S, enlarge, name="swifttrack", **how, **falls),
+        Tracker(None, S, enlarge, name="estimator"),
+        Tracker(no_motion, S, enlarge, name="identity", **how),
+    ]
+
+
 def _one_video(
     k: int,
     scene: Any,
@@ -323,11 +333,7 @@ def evaluate_videos(
     n_frames = 0
     for k, scene in enumerate(scenes, start=1):
         obj_ids = [int(o) for o in objects] if objects is not None else [followed[scene.scene_id]]
-        trackers = [
-            Tracker(predict, S, enlarge, name="swifttrack", **how, **falls),
-            Tracker(None, S, enlarge, name="estimator"),
-            Tracker(no_motion, S, enlarge, name="identity", **how),
-        ]
+        trackers = _trackers(predict, S, enlarge, how, falls)
         rows, frames = _one_video(k, scene, ds.models, obj_ids, trackers, (period, max_frames),
                                   res, (folder, run, strategy))  # fmt: skip
         all_rows.extend(rows)

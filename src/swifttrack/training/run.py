@@ -20,6 +20,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from swifttrack.config import flatten, mask_secrets, objective_names, project_root
+from swifttrack.training.budget import budget_tags, time_cap, trainer_budget, weight_average
 from swifttrack.training.build import build_balancer, build_loss, build_model, validate
 
 # build_data, dataset_fingerprint, train_gaps, RunKilled and _on_sigterm: importable here too.
@@ -352,9 +353,9 @@ def fit(
         save_top_k=1,
         save_last=True,
     )
-    timer = _time_cap(cfg)
+    timer = time_cap(cfg)
     callbacks = [
-        *_weight_average(cfg),
+        *weight_average(cfg),
         EarlyStopping(monitor="val_loss", mode="min", patience=int(cfg.trainer.patience)),
         ckpt,
         MlflowEpochLogger(run, reporter, objectives[0] if len(objectives) == 1 else None),
@@ -362,7 +363,7 @@ def fit(
         *([timer] if timer is not None else []),
     ]
     trainer = pl.Trainer(
-        **_budget(cfg),
+        **trainer_budget(cfg),
         accelerator=cfg.trainer.accelerator,
         devices=1,
         precision="bf16-mixed" if setup.precision == "bf16" else "32-true",
@@ -440,75 +441,6 @@ def finish(
         final.update(evaluate_videos(cfg, model, data.root, run, out_dir, detector, open_split))
     (out_dir / "metrics.json").write_text(json.dumps(final, indent=1))
     return final
-
-
-def _budget(cfg: DictConfig) -> dict[str, Any]:
-    """The Lightning Trainer's budget arguments: ``trainer.max_steps`` optimizer steps,
-    validation every ``trainer.val_every_steps`` steps (not per epoch, so early stopping's
-    patience counts validations at fixed steps), ``trainer.max_epochs`` if set (else none).
-    """
-    tr = cfg.trainer
-    return dict(
-        max_steps=int(tr.max_steps),
-        max_epochs=int(tr.max_epochs) if tr.get("max_epochs") else -1,
-        val_check_interval=int(tr.val_every_steps),
-        check_val_every_n_epoch=None,
-        limit_train_batches=tr.get("limit_train_batches") or 1.0,
-        deterministic="warn",  # CPU ops are deterministic; on CUDA a few only warn
-    )
-
-
-def _weight_average(cfg: DictConfig) -> list[Any]:
-    """An exponential moving average of the weights, or nothing (``trainer.ema_decay: null``).
-
-    Validation, the checkpoints and the returned model use the average; training updates
-    the raw weights.
-    """
-    decay = cfg.trainer.get("ema_decay")
-    if decay is None:
-        return []
-    from lightning.pytorch.callbacks import EMAWeightAveraging
-
-    return [EMAWeightAveraging(decay=float(decay))]
-
-
-def _time_cap(cfg: DictConfig) -> Any:
-    """The wall-clock safety cap, ``trainer.max_time_min`` minutes (None: no cap), as a
-    Lightning ``Timer``: checked after every optimizer step."""
-    from lightning.pytorch.callbacks import Timer
-
-    minutes = cfg.trainer.get("max_time_min")
-    return Timer(duration={"minutes": float(minutes)}, verbose=False) if minutes else None
-
-
-def budget_tags(cfg: DictConfig, steps: int, timer: Any) -> dict[str, str]:
-    """Tags that say what ended training: ``budget_exhausted`` is ``steps`` (the step budget
-    ``trainer.max_steps`` was spent), ``time`` (the safety cap ``trainer.max_time_min`` hit
-    first: the result depends on the machine's speed and load, and a warning says so) or
-    ``early_stopping`` (patience, or ``trainer.max_epochs`` if set, ran out first);
-    ``train_steps`` is the optimizer steps run.
-
-    Args:
-        cfg: the composed config.
-        steps: optimizer steps run (``trainer.global_step``).
-        timer: the run's ``Timer`` from :func:`_time_cap`, or None.
-    """
-    max_steps = int(cfg.trainer.max_steps)
-    if steps >= max_steps:
-        ended = "steps"
-    elif timer is not None and timer.time_remaining() is not None and timer.time_remaining() <= 0:
-        ended = "time"
-        log.warning(
-            "training stopped by the time cap trainer.max_time_min=%s after %d of "
-            "trainer.max_steps=%d steps: this result depends on the machine's speed and load; "
-            "raise trainer.max_time_min or lower trainer.max_steps",
-            cfg.trainer.max_time_min,
-            steps,
-            max_steps,
-        )
-    else:
-        ended = "early_stopping"
-    return {"budget_exhausted": ended, "train_steps": str(steps)}
 
 
 def final_evaluation(
