@@ -23,7 +23,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from swifttrack.tracking.io import load_checkpoint
-from swifttrack.tracking.propagation import evaluate_videos
+from swifttrack.tracking.video_evaluation import evaluate_videos
 
 ROOT = Path(__file__).resolve().parents[1]
 

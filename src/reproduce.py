@@ -127,7 +127,7 @@ def _run(name: str, cmd: list[str], log: list[tuple[str, float, int]], plan: Pla
 
 def _mlflow_url(outputs: Path) -> str:
     """The runs table of the project's experiment in the MLflow UI (Model-training view)."""
-    from swifttrack.training.tracking_store import ui_url
+    from swifttrack.training.mlflow_store import ui_url
 
     return ui_url(f"sqlite:///{outputs / 'mlflow.db'}", "swifttrack")
 

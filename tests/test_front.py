@@ -25,7 +25,7 @@ from swifttrack.inference import COMBINATIONS, predict_from_config
 from swifttrack.inference.settings import from_pair
 from swifttrack.inference.timing import batch1_latency
 from swifttrack.models import SwiftTrack
-from swifttrack.tracking.propagation import evaluate_videos, over_hold
+from swifttrack.tracking.video_evaluation import evaluate_videos, over_hold
 
 sys.path.insert(0, str(ROOT / "reports"))
 

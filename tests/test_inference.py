@@ -241,7 +241,7 @@ def test_auto_measures_real_pairs_and_matches_eager(tmp_path):
 def test_compile_stays_compiled_past_dynamo_recompile_limit(caplog):
     """Each copy compiled in one process (the benchmark's, auto's candidates) is compiled, not
     eager after Dynamo's recompile limit: with the limit at 1, a second build still compiles."""
-    from swifttrack.inference.export import compile_fp32
+    from swifttrack.inference.eager import compile_fp32
 
     x = torch.rand(1, 6, 64, 64)  # the warm-up's batch size: one cache entry per build
     with torch._dynamo.config.patch(recompile_limit=1), caplog.at_level(logging.WARNING):

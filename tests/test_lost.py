@@ -15,7 +15,7 @@ from swifttrack.data.bop import BopDataset
 from swifttrack.data.pairs import LOST_INSIDE
 from swifttrack.metrics import lost_detection
 from swifttrack.tracking import OracleEstimator, Tracker, no_motion, track_errors, track_video
-from swifttrack.tracking.propagation import video_lost_detection
+from swifttrack.tracking.video_evaluation import video_lost_detection
 
 S = 64
 

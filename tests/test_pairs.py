@@ -24,8 +24,8 @@ from swifttrack.models import SwiftTrack
 from swifttrack.tracking.errors import track_errors
 from swifttrack.tracking.estimators import BopCsvEstimator, OracleEstimator
 from swifttrack.tracking.io import PoseResult, write_bop_results
-from swifttrack.tracking.propagation import evaluate_videos
 from swifttrack.tracking.tracker import Tracker, track_video
+from swifttrack.tracking.video_evaluation import evaluate_videos
 
 FRAMES = 8
 COPIES = 3

@@ -40,11 +40,11 @@ from swifttrack.tracking import (
     track_video,
     write_bop_results,
 )
-from swifttrack.tracking.calibration import split_calibration
+from swifttrack.tracking.calibration_crops import split_calibration
 from swifttrack.tracking.curve import error_vs_frames
 from swifttrack.tracking.pipeline import track_and_write
-from swifttrack.tracking.propagation import evaluate_videos
 from swifttrack.tracking.tracker import VideoTrack
+from swifttrack.tracking.video_evaluation import evaluate_videos
 from swifttrack.tracking.visualize import LEGEND, LEGEND_H, strip_image, strip_labels
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -255,7 +255,7 @@ def test_run_names_tell_runs_apart(tiny_dataset):
 
 
 def test_repeated_run_name_gets_a_suffix(tmp_path):
-    from swifttrack.training.tracking_store import init_store, unique_run_name
+    from swifttrack.training.mlflow_store import init_store, unique_run_name
 
     client, exp_id = init_store(f"sqlite:///{tmp_path}/mlflow.db", "e", tmp_path / "outputs")
     assert unique_run_name(client, exp_id, "vgg16-s0") == "vgg16-s0"
@@ -267,11 +267,11 @@ def test_repeated_run_name_gets_a_suffix(tmp_path):
 def test_older_experiment_is_tagged_and_its_other_location_warned(tmp_path, caplog):
     from mlflow.tracking import MlflowClient
 
-    from swifttrack.training.tracking_store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG, init_store
+    from swifttrack.training.mlflow_store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG, init_store
 
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     old = MlflowClient(tracking_uri=uri).create_experiment("e", artifact_location=str(tmp_path))
-    with caplog.at_level("WARNING", logger="swifttrack.training.tracking_store"):
+    with caplog.at_level("WARNING", logger="swifttrack.training.mlflow_store"):
         client, exp_id = init_store(uri, "e", tmp_path / "outputs")
     assert exp_id == old
     assert client.get_experiment(exp_id).tags[EXPERIMENT_KIND_TAG] == EXPERIMENT_KIND
@@ -279,7 +279,7 @@ def test_older_experiment_is_tagged_and_its_other_location_warned(tmp_path, capl
 
 
 def test_ui_url_opens_the_runs_table_in_the_training_view(tmp_path):
-    from swifttrack.training.tracking_store import init_store, ui_url
+    from swifttrack.training.mlflow_store import init_store, ui_url
 
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     assert ui_url(f"sqlite:///{tmp_path}/none.db", "e").endswith(
@@ -294,8 +294,8 @@ def test_ui_url_opens_the_runs_table_in_the_training_view(tmp_path):
 
 @pytest.mark.slow
 def test_smoke_training_logs_everything(tiny_dataset, out_dir, tmp_path, monkeypatch):
+    from swifttrack.training.mlflow_store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG
     from swifttrack.training.run import train
-    from swifttrack.training.tracking_store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG
 
     cwd = tmp_path / "elsewhere"
     cwd.mkdir()

@@ -16,7 +16,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 VAL_SETS = ("ssf", "dsf", "s10f", "d10f")
 METRICS = ("iou", "add", "adds")
-#: Objectives the video protocol logs (``swifttrack.tracking.propagation``): SwiftTrack's
+#: Objectives the video protocol logs (``swifttrack.tracking.video_evaluation``): SwiftTrack's
 #: means over videos and the two against holding the estimate (IoU minus hold's, points;
 #: ADD over hold's, ratio).
 VIDEO_OBJECTIVES = (

@@ -32,7 +32,7 @@ def main(cfg: DictConfig) -> float | list[float] | None:
     reporter = TrialReporter.from_config(cfg)
     if not cfg.mlflow:
         return _objective(cfg, reporter, None)
-    from swifttrack.training.tracking_store import RunLogger, init_store
+    from swifttrack.training.mlflow_store import RunLogger, init_store
 
     uri = os.environ.get("MLFLOW_TRACKING_URI") or cfg.optuna_trial.mlflow_tracking_uri
     client, exp_id = init_store(uri, cfg.mlflow_experiment)

@@ -19,7 +19,7 @@ from swifttrack.inference.calibration import (
 )
 from swifttrack.inference.compiled import CODE_HASH, FastInference, fast_inference
 from swifttrack.inference.cpu import CpuInfo, cpu_info
-from swifttrack.inference.export import InferenceFn, export_inference
+from swifttrack.inference.eager import InferenceFn, export_inference
 from swifttrack.inference.predict import build, make_predict, predict_from_config
 from swifttrack.inference.settings import (
     ALIASES,

@@ -3,7 +3,7 @@ crops ``auto`` checks every candidate against eager on.
 
 The crops come from the caller as a callable (``calibration=``), called only when a
 setting needs them: tracking passes the training split's ground-truth crops
-(:func:`swifttrack.tracking.calibration.split_calibration`, cut the way the tracker cuts
+(:func:`swifttrack.tracking.calibration_crops.split_calibration`, cut the way the tracker cuts
 them), the benchmark uniform random ones. This module says what such crops must be.
 """
 

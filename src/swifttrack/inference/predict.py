@@ -48,7 +48,7 @@ def build(
         RuntimeError: compilation failed.
     """
     from swifttrack.inference.compiled import FastInference
-    from swifttrack.inference.export import EXPORTED
+    from swifttrack.inference.eager import EXPORTED
 
     cal = calibration if pair.weights == "w8a8" else None
     if pair in EXPORTED:
@@ -101,7 +101,7 @@ def make_predict(
         cache_dir: where ``aoti`` keeps its packages (None = a temporary folder).
         warmup_batch: the batch a compiled pair compiles first (the expected object count).
         calibration: returns ``(N, 6, S, S)`` crop pairs (e.g.
-            :func:`swifttrack.tracking.calibration.split_calibration`); called only by
+            :func:`swifttrack.tracking.calibration_crops.split_calibration`); called only by
             ``w8a8`` and ``auto``.
         mode: an old ``inference.mode`` value (deprecated alias of the two keys).
         batch_sizes: what ``auto`` chooses for (default: 1 and ``warmup_batch``).

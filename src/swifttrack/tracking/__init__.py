@@ -6,7 +6,7 @@ GDR-Net) resets boxes and poses every ``period`` frames; SwiftTrack propagates t
 between, all objects of a frame in one forward pass.
 """
 
-from swifttrack.tracking.calibration import calibration_crops, split_calibration
+from swifttrack.tracking.calibration_crops import calibration_crops, split_calibration
 from swifttrack.tracking.crops import crop_pairs, crop_window
 from swifttrack.tracking.errors import frame_errors, track_errors
 from swifttrack.tracking.estimators import (

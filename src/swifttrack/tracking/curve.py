@@ -4,7 +4,7 @@ Between two updates SwiftTrack propagates its own output, so its error grows wit
 frames since the estimator; holding the estimate (the estimator-only baseline) grows too,
 as the object moves away from the held pose. The curve says at which distance from the
 update SwiftTrack is better than holding, which the video means of
-:mod:`swifttrack.tracking.propagation` average away.
+:mod:`swifttrack.tracking.video_evaluation` average away.
 
 :func:`error_vs_frames` buckets the per-frame error rows of
 :func:`~swifttrack.tracking.errors.track_errors` by ``frames since the update`` (0 = the

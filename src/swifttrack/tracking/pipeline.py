@@ -21,7 +21,7 @@ from swifttrack.data.bop import BopDataset, BopScene, ObjectModel
 from swifttrack.data.root import dataset_root
 from swifttrack.inference import predict_from_config
 from swifttrack.models.lost import with_lost
-from swifttrack.tracking.calibration import split_calibration
+from swifttrack.tracking.calibration_crops import split_calibration
 from swifttrack.tracking.errors import ground_truth, track_errors
 from swifttrack.tracking.estimators import PoseEstimator, create_estimator
 from swifttrack.tracking.io import load_checkpoint, write_bop_results

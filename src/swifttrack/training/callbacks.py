@@ -70,7 +70,7 @@ class MlflowEpochLogger(pl.Callback):
     the kept checkpoint stays.
 
     Args:
-        run: a :class:`swifttrack.training.tracking_store.RunLogger`.
+        run: a :class:`swifttrack.training.mlflow_store.RunLogger`.
         reporter: the Optuna trial reporter, or None outside a sweep.
         objective: the single objective's metric name (pruning needs one), or None.
     """

@@ -19,7 +19,7 @@ from typing import Any
 
 from omegaconf import DictConfig
 
-from swifttrack.training.tracking_store import RunLogger, init_store, unique_run_name
+from swifttrack.training.mlflow_store import RunLogger, init_store, unique_run_name
 
 log = logging.getLogger(__name__)
 

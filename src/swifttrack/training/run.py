@@ -221,7 +221,7 @@ def closing_block(
     Every metric is in ``metrics.json`` and MLflow."""
     from mlflow.tracking import MlflowClient
 
-    from swifttrack.training.tracking_store import UI_TRAINING_VIEW, mlflow_ui_command, ui_base
+    from swifttrack.training.mlflow_store import UI_TRAINING_VIEW, mlflow_ui_command, ui_base
 
     uri = str(cfg.logger.tracking_uri)
     try:
@@ -432,7 +432,7 @@ def finish(
         if best:
             run.log_artifact(Path(best), "checkpoints")
     if cfg.evaluation.propagation:
-        from swifttrack.tracking.propagation import evaluate_videos
+        from swifttrack.tracking.video_evaluation import evaluate_videos
         from swifttrack.training.data import parsed_split
 
         def open_split(split: str):  # the test split from the parsed-annotation cache

@@ -52,7 +52,7 @@ from swifttrack.inference.settings import node_request
 from swifttrack.inference.timing import batch1_latency
 from swifttrack.metrics import lost_detection
 from swifttrack.models.lost import with_lost
-from swifttrack.tracking.calibration import split_calibration
+from swifttrack.tracking.calibration_crops import split_calibration
 from swifttrack.tracking.curve import at_frames, write_error_curve
 from swifttrack.tracking.errors import track_errors
 from swifttrack.tracking.estimators import OracleEstimator
@@ -299,7 +299,7 @@ def evaluate_videos(
         cfg: the training config.
         model: the trained network (CPU).
         dataset_root: the dataset root.
-        run: a :class:`swifttrack.training.tracking_store.RunLogger` (or None: no logging).
+        run: a :class:`swifttrack.training.mlflow_store.RunLogger` (or None: no logging).
         out_dir: the run's output folder (files go to ``out_dir/propagation``).
         lost_detector: the run's :class:`~swifttrack.models.lost.LostDetector` (None: no
             ``lost`` output, so no fallback and no ``video/lost_*`` detection metrics).
