@@ -120,3 +120,25 @@ def test_the_thesis_figures_are_keyed_by_the_registry() -> None:
     assert set(TV.TABLE_4_12) == names
     for table in (TV.TABLE_4_9, TV.TABLE_4_10):
         assert {row.removeprefix("bb_") for row in table} == names
+
+
+def test_every_backbone_is_built_by_the_registry_from_its_config_group() -> None:
+    """``conf/backbone/<name>.yaml`` holds the backbone's own settings; the training config
+    builds the backbone through ``BACKBONES.from_config`` (flownets' ``batchnorm`` is a
+    ``backbone.*`` key, not a ``model.*`` one)."""
+    from unittest import mock
+
+    from torch import nn
+
+    from swifttrack.training.build import build_model
+    from swifttrack.training.pretrain import _compose
+
+    for name in BACKBONES.names():
+        with mock.patch.object(BACKBONES, "from_config", wraps=BACKBONES.from_config) as spy:
+            model = build_model(_compose([f"backbone={name}"]))
+        assert spy.call_count == 1 and spy.call_args.args[0]["name"] == name
+        assert model.backbone_name == name
+    plain = build_model(_compose(["backbone=flownets"]))
+    bn = build_model(_compose(["backbone=flownets", "backbone.batchnorm=true"]))
+    assert not any(isinstance(m, nn.BatchNorm2d) for m in plain.backbone.modules())
+    assert any(isinstance(m, nn.BatchNorm2d) for m in bn.backbone.modules())

@@ -29,6 +29,18 @@ register_backbone = BACKBONES.register
 list_backbones = BACKBONES.names
 
 
+#: Keys of a ``backbone`` config node that say how the trunk starts, not how it is built.
+TRUNK_START_KEYS = ("init", "checkpoint", "pretrain_lr", "pretrain_steps")
+
+
+def backbone_settings(node: object) -> dict[str, object]:
+    """The constructor settings of a ``backbone`` config node: everything but ``name`` and
+    :data:`TRUNK_START_KEYS` (flownets' ``batchnorm``; none for the others)."""
+    from swifttrack.registry import _plain
+
+    return {k: v for k, v in _plain(node).items() if k not in ("name", *TRUNK_START_KEYS)}
+
+
 def create_backbone(name: str, in_chs: int = 6, width: float = 1.0, **kw: object) -> nn.Module:
     """Build a registered backbone.
 
@@ -48,7 +60,7 @@ def create_backbone(name: str, in_chs: int = 6, width: float = 1.0, **kw: object
             non-positive ``width`` (``model.width must be > 0``).
     """
     width = check_positive("model.width", width)
-    return BACKBONES.build(name, in_chs=in_chs, width=width, **kw)
+    return BACKBONES.from_config({"name": name, **kw}, in_chs=in_chs, width=width)
 
 
 def scale_channels(chs: int, width: float, divisor: int = 8) -> int:

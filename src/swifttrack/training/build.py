@@ -19,6 +19,7 @@ from omegaconf import DictConfig
 from swifttrack import config
 from swifttrack.losses import BALANCERS, LOSSES, Balancer, PairLoss
 from swifttrack.models import MODELS, SwiftTrack
+from swifttrack.models._registry import backbone_settings
 
 log = logging.getLogger(__name__)
 
@@ -29,7 +30,9 @@ def build_model(cfg: DictConfig) -> SwiftTrack:
     Raises:
         ValueError: ``model.width`` not > 0, or an input size the backbone cannot take.
     """
-    return MODELS.from_config(cfg.model, str(cfg.backbone.name), int(cfg.input_size))
+    return MODELS.from_config(
+        cfg.model, str(cfg.backbone.name), int(cfg.input_size), **backbone_settings(cfg.backbone)
+    )
 
 
 def build_loss(cfg: DictConfig) -> PairLoss:
