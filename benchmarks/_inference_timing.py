@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import torch
 
-from swifttrack.config import default_option
+from swifttrack.config import default_option, group_options
 from swifttrack.inference import cpu_info, specialise
 from swifttrack.inference.cpu import BF16_FLAGS
 from swifttrack.inference.timing import time_calls
@@ -66,7 +66,7 @@ def bounds(device: str, quick: bool) -> list[dict]:
         + f"read {roof['bandwidth_Bps'] / 1e9:.1f} GB/s"
     )
     rows = []
-    for preset in ("full", "compact"):
+    for preset in sorted(group_options("model"), reverse=True):  # full, then compact
         m = SwiftTrack(default_option("backbone"), 64, **model_preset(preset))
         s = model_summary(m)
         spec = specialise(m)

@@ -50,7 +50,7 @@ import numpy as np
 import torch
 from _inference_timing import bounds
 
-from swifttrack.config import default_option
+from swifttrack.config import default_option, group_options
 from swifttrack.inference import (
     ALIASES,
     COMBINATIONS,
@@ -74,7 +74,7 @@ BACKBONES = tuple(list_backbones())
 #: at 64 px (the thesis's FlowNetS@64).
 HEADLINE = (default_option("backbone"), 64)
 SIZES = (64, 128)
-PRESETS = ("compact", "full")
+PRESETS = tuple(group_options("model"))
 AOTI_CACHE = Path(os.environ.get("SWIFTTRACK_DATA", ROOT / "data")) / "cache" / "aoti"
 CALIBRATION_PAIRS = 64
 MAX_OBJECTS = 36  # end-to-end boxes of 60 x 80 px: 4 rows of 9 fit a 640 x 480 frame
@@ -495,7 +495,7 @@ def main(argv: list[str] | None = None) -> int:
                    "the framework alone; cudagraphs: GPU only)")  # fmt: skip
     p.add_argument("--backbones", default=",".join(BACKBONES))
     p.add_argument("--sizes", default="64,128")
-    p.add_argument("--presets", default="compact,full")
+    p.add_argument("--presets", default=",".join(PRESETS))
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--objects", default="1,8",
                    help="object counts of the end-to-end frames (1 and 8 always; extra "

@@ -14,6 +14,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from swifttrack.config import group_options
 from swifttrack.geometry import rotation_from_raw
 from swifttrack.models._registry import create_backbone
 from swifttrack.registry import Registry
@@ -32,30 +33,34 @@ for _k, _n in HEADS.items():
 # (std 1), the statistics the public FlowNetS weights were trained with.
 FLOWNET_RGB_MEAN: tuple[float, float, float] = (0.45, 0.432, 0.411)
 
-_PRESETS: dict[str, dict[str, float | int]] = {
-    # Thesis widths: FlowNetS@64 has ~24.9 M parameters with the head.
-    "full": {"width": 1.0, "fc_dim": 512},
-    # Quarter width: ~1.9 M parameters for FlowNetS@64; trains in minutes on 2 CPU cores.
-    "compact": {"width": 0.25, "fc_dim": 512},
-}
+#: The settings of a ``conf/model`` preset that shape the network (its ``dropout`` is how it
+#: trains and its ``mirror`` how it is evaluated, not what it is).
+PRESET_KEYS = ("width", "fc_dim")
 
 
 def model_preset(name: str) -> dict[str, float | int]:
-    """Width and fc size of a named preset.
+    """The network settings of a named preset, read from ``conf/model/<name>.yaml`` (the one
+    place presets live).
 
     Args:
-        name: ``"full"`` (width 1.0, fc 512; the thesis network) or ``"compact"``
-            (width 0.25, fc 512).
+        name: a ``model`` option: ``"full"`` (width 1.0, fc 512; the thesis network) or
+            ``"compact"`` (width 0.25, fc 512).
 
     Returns:
-        ``{"width": ..., "fc_dim": ...}``, to splat into :class:`SwiftTrack`.
+        ``{"width": ..., "fc_dim": ...}`` (:data:`PRESET_KEYS`), to splat
+        into :class:`SwiftTrack`.
 
     Raises:
         ValueError: unknown preset (the message lists the presets).
     """
-    if name not in _PRESETS:
-        raise ValueError(f"Unknown model preset {name!r}; presets: {sorted(_PRESETS)}.")
-    return dict(_PRESETS[name])
+    from omegaconf import OmegaConf
+
+    from swifttrack.config import group_options, project_root
+
+    if name not in group_options("model"):
+        raise ValueError(f"Unknown model preset {name!r}; presets: {group_options('model')}.")
+    node = OmegaConf.load(project_root() / "conf" / "model" / f"{name}.yaml")
+    return {k: node[k] for k in PRESET_KEYS if k in node}
 
 
 class SwiftTrack(nn.Module):
@@ -195,7 +200,7 @@ MODELS: Registry[type[SwiftTrack]] = Registry("model")
 """The ``model`` group: each option (``compact``, ``full``) is one network's settings
 (``width``, ``fc_dim``, ``dropout``), built as ``MODELS.from_config(cfg.model, backbone,
 input_size)``."""
-for _name in ("compact", "full"):
+for _name in group_options("model"):  # every conf/model preset is one SwiftTrack
     MODELS.register(_name)(SwiftTrack)
 
 
