@@ -1,5 +1,5 @@
 """The code's layout: rooms of the right size (modules at most 500 lines, functions at
-most 80) under src/ and the sweeper plugin."""
+most 80) under src/, the sweeper plugin, the benchmarks and the report scripts."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-FOLDERS = ("src", "hydra_plugins")
+FOLDERS = ("src", "hydra_plugins", "benchmarks", "reports")
 MAX_MODULE_LINES = 500
 MAX_FUNCTION_LINES = 80
 
