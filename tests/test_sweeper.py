@@ -501,6 +501,40 @@ def test_resume_after_sigkill_requeues_stale_trial(tmp_path: Path, launch: tuple
 
 
 @pytest.mark.slow
+def test_sigterm_to_a_two_worker_sweep_ends_its_jobs_too(tmp_path: Path) -> None:
+    """A stop request to the sweeper reaches the jobs in their own processes: none is left
+    running (orphaned, training on), and the sweep ends by the signal."""
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    overrides = ("hydra/launcher=joblib", "hydra.sweeper.n_jobs=2", "hydra.sweeper.n_trials=4",
+                 "slow_on=0", "slow_s=120", f"pid_dir={pids}")  # fmt: skip
+    proc = subprocess.Popen(
+        _sweep_cmd(tmp_path, *overrides),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=_env(),
+    )
+    deadline = time.monotonic() + SUBPROCESS_TIMEOUT_S
+    try:
+        while not (pids / "0.pid").exists():
+            assert time.monotonic() < deadline and proc.poll() is None, "trial 0 never started"
+            time.sleep(0.3)
+        job = int((pids / "0.pid").read_text())
+        proc.send_signal(signal.SIGTERM)
+        said, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGTERM, said[-3000:]
+    assert "passed on to the jobs in flight" in said
+    gone = time.monotonic() + 30
+    while Path(f"/proc/{job}").exists() and time.monotonic() < gone:
+        time.sleep(0.2)
+    assert not Path(f"/proc/{job}").exists(), "the slow trial's job is still running"
+
+
+@pytest.mark.slow
 def test_two_concurrent_sweeps_share_one_study(tmp_path: Path) -> None:
     overrides = ("hydra.sweeper.n_trials=6", "sleep_s=0.1")
     procs = [

@@ -21,8 +21,10 @@ exactly what it sees under ``launcher.launch``.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -160,6 +162,8 @@ def run_workers(work: Callable[[int], None], workers: int, stop: threading.Event
         raise errors[0]
 
 
+#: Seconds a stop request waits for the jobs in flight to end their runs (KILLED).
+STOP_GRACE_S = 20.0
 #: Thread-count variables a job process gets (cores / workers), as joblib's loky backend sets.
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 
@@ -184,6 +188,39 @@ class ProcessSlots:
         self._env = {name: threads for name in THREAD_VARS}
         self._executors: list[Any] = [None] * workers
         self._lock = threading.Lock()
+        self._previous: Any = None
+        self._inflight: dict[int, Any] = {}
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGTERM, self._on_sigterm)
+
+    def job_pids(self) -> list[int]:
+        """The process ids of the workers' job processes (started ones)."""
+        with self._lock:
+            executors = [e for e in self._executors if e is not None]
+        return [pid for e in executors for pid in list(getattr(e, "_processes", {}) or {})]
+
+    def _on_sigterm(self, signum: int, frame: Any) -> None:
+        """A stop request: pass it on to the jobs in flight (each marks its run KILLED and
+        ends, where the app handles it), wait up to :data:`STOP_GRACE_S` for them, end the
+        job processes, then call this process's own handler (the default: exit 143); the
+        trials in flight are re-enqueued (here, or by the next run of the command)."""
+        from concurrent.futures import wait
+
+        pids = self.job_pids()
+        for pid in pids:
+            with contextlib.suppress(ProcessLookupError):  # its job ended meanwhile
+                os.kill(pid, signum)
+        log.warning("Stop request (signal %d) passed on to the jobs in flight.", signum)
+        wait(list(self._inflight.values()), timeout=STOP_GRACE_S)
+        for pid in pids:  # idle now; an orphaned loky process would wait for work forever
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        previous, self._previous = self._previous, None
+        signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
+        if callable(previous):
+            previous(signum, frame)
+        else:
+            os.kill(os.getpid(), signum)
 
     @staticmethod
     def wanted(launcher: Any, workers: int) -> bool:
@@ -214,7 +251,7 @@ class ProcessSlots:
         log.info("Launching job #%d in worker %d's process, sweep output dir : %s",
                  job_idx, worker, sweep_dir)  # fmt: skip
         log.info("\t#%d : %s", job_idx, " ".join(filter_overrides(overrides)))
-        future = self._executor(worker).submit(
+        future = self._inflight[worker] = self._executor(worker).submit(
             execute_job,
             job_idx,
             list(overrides),
@@ -228,6 +265,8 @@ class ProcessSlots:
         except BaseException:
             self._drop(worker)
             raise
+        finally:
+            self._inflight.pop(worker, None)
 
     def _drop(self, worker: int) -> None:
         with self._lock:
@@ -236,7 +275,11 @@ class ProcessSlots:
             executor.shutdown(wait=False, kill_workers=True)
 
     def close(self) -> None:
-        """Shut every worker's process down (they are idle once the sweep ends)."""
+        """Shut every worker's process down (they are idle once the sweep ends) and give
+        SIGTERM back to the handler it had."""
+        if self._previous is not None and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, self._previous)
+            self._previous = None
         for worker in range(len(self._executors)):
             with self._lock:
                 executor, self._executors[worker] = self._executors[worker], None

@@ -3,7 +3,8 @@
 Faults are injected by trial number so tests are deterministic:
 ``nan_on`` returns NaN, ``raise_on`` raises, ``terrible_on`` reports huge intermediate values
 (pruned by a ThresholdPruner), ``slow_on`` sleeps ``slow_s`` in its first epoch, ``die_on``
-ends its process at once (``os._exit``: a job killed, out of memory).
+ends its process at once (``os._exit``: a job killed, out of memory). With ``pid_dir`` each
+job writes its process id to ``<pid_dir>/<trial number>.pid``.
 With ``mlflow=true`` each trial is one MLflow run (experiment ``mlflow_experiment``) logged like
 ``train()`` logs it: params from the flattened config, the trial's id in the run's tags and
 the run id in the trial's ``mlflow_run_id`` user attr, FAILED with ``failure_reason`` on errors.
@@ -14,6 +15,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
@@ -62,6 +64,8 @@ def main(cfg: DictConfig) -> float | list[float] | None:
 
 def _objective(cfg: DictConfig, reporter: TrialReporter | None, run) -> float | list[float] | None:
     number = reporter.number if reporter is not None else -1
+    if cfg.pid_dir:  # where a test finds the job's process
+        Path(cfg.pid_dir, f"{number}.pid").write_text(str(os.getpid()))
     objective = (cfg.x - 2.0) ** 2 + (cfg.y + 1.0) ** 2
     for epoch in range(cfg.epochs):
         time.sleep(cfg.slow_s if (number == cfg.slow_on and epoch == 0) else cfg.sleep_s)

@@ -12,6 +12,7 @@ terrible_on: -1
 nan_on: -1
 raise_on: -1
 die_on: -1
+pid_dir: null
 multi: false
 # One MLflow run per trial (tracking URI: MLFLOW_TRACKING_URI, else the sweeper's).
 mlflow: false
