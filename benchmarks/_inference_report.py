@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import math
 
-from swifttrack.config import default_option, group_options
+from _inference_timing import HEADLINE
+
+from swifttrack.config import group_options
 
 BACKBONES = tuple(group_options("backbone"))
-#: The network of the headline rows: the default config's backbone at 64 px.
-HEADLINE = (default_option("backbone"), 64)
 
 
 def print_tables(rows: list[dict]) -> None:

@@ -13,6 +13,10 @@ from swifttrack.inference.cpu import BF16_FLAGS
 from swifttrack.inference.timing import time_calls
 from swifttrack.models import SwiftTrack, count_macs, model_preset, model_summary
 
+#: The network of the headline rows (bounds, end to end, targets): the default config's
+#: backbone at 64 px (the thesis's FlowNetS@64).
+HEADLINE = (default_option("backbone"), 64)
+
 
 def roofline(device: str, quick: bool) -> dict[str, float]:
     """Peak matmul FLOP/s (fp32, bf16; on CPU also int8: oneDNN's u8 x s8 GEMM, the kernel of
@@ -67,7 +71,7 @@ def bounds(device: str, quick: bool) -> list[dict]:
     )
     rows = []
     for preset in sorted(group_options("model"), reverse=True):  # full, then compact
-        m = SwiftTrack(default_option("backbone"), 64, **model_preset(preset))
+        m = SwiftTrack(*HEADLINE, **model_preset(preset))
         s = model_summary(m)
         spec = specialise(m)
         n_spec = sum(p.numel() for p in spec.parameters())

@@ -58,6 +58,11 @@ def worker_count(launcher: Any, n_jobs: int) -> int:
     return n_jobs
 
 
+def threads_each(workers: int) -> int:
+    """Threads each of ``workers`` jobs on this machine takes: its cores shared evenly."""
+    return max(1, (os.cpu_count() or 1) // workers)
+
+
 #: Launchers whose jobs run as processes on this machine, sharing its cores.
 LOCAL_LAUNCHERS = frozenset({"JoblibLauncher", "LocalLauncher"})
 
@@ -73,7 +78,7 @@ def share_cores(launcher: Any, workers: int, environ: dict | None = None) -> Non
         log.info(
             "%d trials at once on this machine: each takes %d of its %d cores' threads "
             "(unless trainer.num_threads is set).",
-            workers, max(1, (os.cpu_count() or 1) // workers), os.cpu_count() or 1,
+            workers, threads_each(workers), os.cpu_count() or 1,
         )  # fmt: skip
 
 
@@ -184,13 +189,13 @@ class ProcessSlots:
 
     def __init__(self, launcher: Any, workers: int) -> None:
         self.launcher = launcher
-        threads = str(max(1, (os.cpu_count() or 1) // workers))
-        self._env = {name: threads for name in THREAD_VARS}
+        self._env = {name: str(threads_each(workers)) for name in THREAD_VARS}
         self._executors: list[Any] = [None] * workers
         self._lock = threading.Lock()
         self._previous: Any = None
         self._inflight: dict[int, Any] = {}
-        if threading.current_thread() is threading.main_thread():
+        main = threading.current_thread() is threading.main_thread()
+        if main and signal.getsignal(signal.SIGTERM) is not signal.SIG_IGN:  # ignored: stays so
             self._previous = signal.signal(signal.SIGTERM, self._on_sigterm)
 
     def job_pids(self) -> list[int]:
@@ -268,11 +273,13 @@ class ProcessSlots:
         finally:
             self._inflight.pop(worker, None)
 
-    def _drop(self, worker: int) -> None:
+    def _drop(self, worker: int, kill: bool = True) -> None:
+        """Forget ``worker``'s executor and shut it down: at once, killing its process
+        (``kill``), or waiting for it (idle)."""
         with self._lock:
             executor, self._executors[worker] = self._executors[worker], None
         if executor is not None:
-            executor.shutdown(wait=False, kill_workers=True)
+            executor.shutdown(wait=not kill, kill_workers=kill)
 
     def close(self) -> None:
         """Shut every worker's process down (they are idle once the sweep ends) and give
@@ -281,7 +288,4 @@ class ProcessSlots:
             signal.signal(signal.SIGTERM, self._previous)
             self._previous = None
         for worker in range(len(self._executors)):
-            with self._lock:
-                executor, self._executors[worker] = self._executors[worker], None
-            if executor is not None:
-                executor.shutdown(wait=True)
+            self._drop(worker, kill=False)

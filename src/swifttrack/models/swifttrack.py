@@ -55,10 +55,11 @@ def model_preset(name: str) -> dict[str, float | int]:
     """
     from omegaconf import OmegaConf
 
-    from swifttrack.config import group_options, project_root
+    from swifttrack.config import project_root
 
-    if name not in group_options("model"):
-        raise ValueError(f"Unknown model preset {name!r}; presets: {group_options('model')}.")
+    presets = group_options("model")
+    if name not in presets:
+        raise ValueError(f"Unknown model preset {name!r}; presets: {presets}.")
     node = OmegaConf.load(project_root() / "conf" / "model" / f"{name}.yaml")
     return {k: node[k] for k in PRESET_KEYS if k in node}
 

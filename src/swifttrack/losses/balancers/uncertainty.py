@@ -37,8 +37,7 @@ class UncertaintyBalancer(_ScalarizerBalancer):
         task_params: Sequence[Tensor] | None = None,
         features: Tensor | Sequence[Tensor] | None = None,
     ) -> dict[str, float]:
-        total = self.scalarizer(self._own(losses) * self._stack(losses))
-        total.backward()
+        self.total(losses).backward()
         return self._record(losses, self._effective(losses))
 
     def _effective(self, losses: Mapping[str, Tensor]) -> Tensor:
