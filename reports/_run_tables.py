@@ -38,9 +38,12 @@ def metric_table(
     table: str,
     n_seeds: int,
     reference: dict[str, tuple[float, str]] | None = None,
+    thesis_regime: bool = False,
 ) -> dict:
     """Accuracy table ``table`` (IoU in %, ADD in mm) over ``n_seeds`` seeds per row: its
     files, its section and the seed-noise sentence; returns the row results by row id.
+    ``thesis_regime``: a video table of :func:`_tables.thesis_regime_runs` (files
+    ``table_<id>_thesis_regime.*``, the caption says so).
 
     ``reference`` (column -> (seed sd, table)) fills in the seed sd of columns where this
     table has no row with two or more seeds; :func:`seed_sds` gives one, and gains this
@@ -48,15 +51,18 @@ def metric_table(
     spec = SPECS[table]
     thesis = TV.TABLES[table]
     ours, ident = _tables.aggregate(runs, spec, n_seeds)
-    name = "table_" + table.replace(".", "_")
+    name = "table_" + table.replace(".", "_") + ("_thesis_regime" if thesis_regime else "")
     summ = _tables.noise_summary(spec, ours, thesis)
     sd = {c: v for c, (v, _) in {**(reference or {}), **seed_sds(spec, summ)}.items()}
     header, body = _writers.table_body(
         spec, ours, ident, thesis, _writers.noise_marks(spec, ours, sd)
     )
+    which = ""
+    if _tables.is_video_table(spec):
+        which = ", the thesis's regime" if thesis_regime else ", our default regime"
     caption = (
-        f"Table {table}: {spec.title} (runs tagged table={spec.source}; IoU in %, ADD in mm; "
-        f"{n_seeds} seed(s) required per row"
+        f"Table {table}{which}: {spec.title} (runs tagged table={spec.source}; IoU in %, "
+        f"ADD in mm; {n_seeds} seed(s) required per row"
     )
     if _tables.is_video_table(spec):
         caption += f"; {_tables.propagation_text(spec, ours)}"

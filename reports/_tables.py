@@ -270,6 +270,33 @@ def run_propagations(runs: pd.DataFrame) -> list[str]:
     return sorted({str(t) if isinstance(t, str) and t else UNTAGGED_PROPAGATION for t in tags})
 
 
+#: The ``tags.propagation`` of :func:`thesis_regime_runs`: how the thesis's regime tracks.
+THESIS_REGIME = "chained, one network pass, no fallback (the thesis's regime)"
+_VIDEO_METRICS = ("iou", "add", "adds", "lost", "iou_over_hold", "add_over_hold")
+
+
+def has_thesis_regime(runs: pd.DataFrame) -> bool:
+    """Whether any run logged the thesis's video regime (``evaluation.thesis_regime``)."""
+    col = "metrics.video1/thesis_iou"
+    return col in runs and bool(runs[col].notna().any())
+
+
+def thesis_regime_runs(runs: pd.DataFrame) -> pd.DataFrame:
+    """The runs as the thesis's regime saw them: each ``video<k>/thesis_<m>`` metric under
+    the name of the configured tracker's ``video<k>/<m>`` (NaN for a run without it), the
+    estimator's and the identity tracker's metrics unchanged (the identity tracker equals
+    hold in any regime), ``tags.propagation`` = :data:`THESIS_REGIME`; so every video
+    table, verdict and mark reads the thesis's regime unchanged."""
+    out = runs.copy()
+    for col in list(out.columns):
+        head, _, metric = col.partition("/")
+        if head.startswith("metrics.video") and metric in _VIDEO_METRICS:
+            thesis = f"{head}/thesis_{metric}"
+            out[col] = out[thesis] if thesis in out else math.nan
+    out["tags.propagation"] = THESIS_REGIME
+    return out
+
+
 def is_video_table(spec: TableSpec) -> bool:
     """Whether a table's columns are video-protocol metrics (``video<k>/...``)."""
     return all(g.startswith("video") for g in spec.groups)

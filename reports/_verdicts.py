@@ -164,12 +164,21 @@ def verdict_section(rep, runs: pd.DataFrame, tables: list[str], seeds: dict[str,
     """The report's opening table of verdicts (``seeds``: each table's required seeds, for
     the caption)."""
     noise = {m: seed_sd(runs, m, tables) for m in (PAIR_MEASURE, VIDEO_MEASURE)}
-    found = [
-        v
-        for t in tables
-        if (v := table_verdict(runs, t, seeds.get(t, 1), noise[_measure(_tables.SPECS[t])]))
-        is not None
-    ]
+    found = []
+    for t in tables:
+        if (v := table_verdict(runs, t, seeds.get(t, 1), noise[_measure(_tables.SPECS[t])])):
+            found.append(v)
+            if _tables.is_video_table(_tables.SPECS[t]):
+                v.table += " (ours)"
+    if _tables.has_thesis_regime(runs):
+        # The video tables again, on the tracker the thesis ran (where its drift was seen).
+        view = _tables.thesis_regime_runs(runs)
+        video = [t for t in tables if _tables.is_video_table(_tables.SPECS[t])]
+        sd = seed_sd(view, VIDEO_MEASURE, video)
+        for t in video:
+            if (v := table_verdict(view, t, seeds.get(t, 1), sd)) is not None:
+                v.table += " (thesis's regime)"
+                found.append(v)
     rep.heading("Does each finding of the thesis hold? (Tables 4.3-4.11)")
     rep.para(
         "The thesis's finding per table is its lowest-ADD row on the table's headline measure "
@@ -177,7 +186,9 @@ def verdict_section(rep, runs: pd.DataFrame, tables: list[str], seeds: dict[str,
         "against every other row. Ours: the seed-paired differences over the seeds both rows "
         "finished, in the table's regime, with a 95 % t interval; holds = every other row "
         "worse, reversed = some row better, otherwise not resolved at that many seeds (with "
-        "about how many would resolve it)."
+        "about how many would resolve it). The video tables are judged twice on the same "
+        "runs: with our default tracker (ours) and with the thesis's (chained propagation, "
+        "one network pass, no fallback: the thesis's regime), where runs logged it."
     )
     header = ["Table", "thesis finding", "ours (mean mm)", "verdict", "deciding difference"]
     body = [[f"{v.table}", v.claim, v.ours, v.verdict, v.interval] for v in found]

@@ -155,9 +155,14 @@ def accuracy_section(rep: Report, out: Path, runs: pd.DataFrame, seeds: int | No
     """Tables 4.3-4.11, each with the seeds its sweep file requires (or ``seeds``)."""
     rep.heading("Accuracy tables (Tables 4.3-4.11)")
     reference: dict = {}  # column -> (seed sd, table): for tables run with one seed per row
+    thesis_runs = _tables.thesis_regime_runs(runs) if _tables.has_thesis_regime(runs) else None
+    thesis_reference: dict = {}
     for table in ACCURACY_TABLES:
         n = required_seeds(SWEEP_FILES[SPECS[table].source], seeds)
         metric_table(rep, out, runs, table, n, reference)
+        if thesis_runs is not None and _tables.is_video_table(SPECS[table]):
+            # The same runs, the tracker the thesis ran (chained, one pass, no fallback).
+            metric_table(rep, out, thesis_runs, table, n, thesis_reference, thesis_regime=True)
         if table == "4.8":
             table_4_9(rep, out, runs, required_seeds("table_4_10", seeds))
 

@@ -201,11 +201,11 @@ def test_one_seed_tables_borrow_the_repeated_rows_seed_sd_and_state_the_lead_ove
     make_tables.main(["--out", str(out), "--tracking-uri", uri, "--seeds", "1",
                       "--bench-csv", str(tmp_path / "none.csv")])  # fmt: skip
     text = (out / "REPORT.md").read_text()
-    t45 = text[text.index("Table 4.5:") : text.index("Table 4.6:")]
+    t45 = text[text.index("Table 4.5:") : text.index("Table 4.6, our")]
     assert "s10f/iou: range 2.00 vs sd 0.50" in t45
     assert "the seed sd is that of the repeated row of Table 4.3" in t45
     assert "s10f/iou +3.00 (6.0 sd)" in t45  # aug_no: 92 - 89
-    t43 = text[text.index("Table 4.3:") : text.index("Table 4.4:")]
+    t43 = text[text.index("Table 4.3:") : text.index("Table 4.4, our")]
     assert "repeated row" not in t43 and "s10f/iou +5.00 (10.0 sd)" in t43
 
 
@@ -549,3 +549,35 @@ def test_the_best_row_is_bold_and_rows_within_two_seed_sd_are_marked():
                      ("aug_no", "ssf/add"): "best"}  # fmt: skip
     _, body = _writers.table_body(spec, [no, yes], [], {}, marks)
     assert body[0][2].startswith("**") and body[2][2].endswith("(≈)")
+
+
+def test_video_tables_and_verdicts_show_the_thesis_regime_beside_ours(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.create_experiment("swifttrack", artifact_location=str(tmp_path / "art"))
+    for row, ours_add, thesis_add in (("aug_no", 9.25, 31.75), ("aug_yes", 8.5, 27.25)):
+        metrics = {"ssf/iou": 70.0, "ssf/add": 5.0, "d10f/add": 6.0}
+        for k in (1, 2, 3):
+            metrics |= {f"video{k}/iou": 80.0, f"video{k}/add": ours_add,
+                        f"video{k}/thesis_iou": 61.5, f"video{k}/thesis_add": thesis_add,
+                        f"video{k}/identity_add": 40.0, f"video{k}/identity_iou": 50.0}
+        _log_fake(client, exp, row, 0, "FINISHED", metrics, tags={"propagation": "anchored/10"})
+    runs = _tables.load_runs(uri, "swifttrack")
+    assert _tables.has_thesis_regime(runs)
+    view = _tables.thesis_regime_runs(runs)
+    assert set(view["metrics.video2/add"]) == {31.75, 27.25}
+    assert set(view["metrics.video2/identity_add"]) == {40.0}  # hold: the same in any regime
+    out = tmp_path / "report"
+    make_tables.main(["--out", str(out), "--tracking-uri", uri, "--seeds", "1",
+                      "--bench-csv", str(tmp_path / "none.csv")])  # fmt: skip
+    ours = (out / "table_4_6.md").read_text()
+    thesis = (out / "table_4_6_thesis_regime.md").read_text()
+    assert ours.startswith("Table 4.6, our default regime:") and "anchored/10" in ours
+    assert "31.75" not in ours and "9.25" in ours
+    assert thesis.startswith("Table 4.6, the thesis's regime:") and "31.75" in thesis
+    assert "propagation: chained, one network pass, no fallback" in thesis
+    report = (out / "REPORT.md").read_text()
+    assert "| 4.6 (ours) |" in report and "| 4.6 (thesis's regime) |" in report
+    assert not (out / "table_4_5_thesis_regime.md").exists()  # pair tables: one regime

@@ -10,6 +10,9 @@ tracker:                 # as track.yaml's tracker block (README "Propagation st
   anchor_every: 10       # anchored: re-anchor on its own output every N propagated frames; null = at estimator frames only
   lost_threshold: null   # fall back where the network's lost probability exceeds this; null = never
   fallback: hold         # hold (keep the previous pose this frame) | estimator (ask it for this frame)
+thesis_regime: true      # also run SwiftTrack in the thesis's regime on the same frames (chained,
+                         # one pass, no fallback): video<k>/thesis_* metrics, the report's
+                         # thesis-regime video tables
 videos: null             # null = every test video; an int n = the first n; or a list of scene ids
 objects: null            # null = the object each video follows (videos.json)
 max_frames: null         # null = whole video

@@ -248,6 +248,9 @@ def validate(cfg: DictConfig) -> None:
     _check(
         isinstance(ev.period, int) and ev.period >= 1, "evaluation.period", "an int >= 1", ev.period
     )
+    thesis_regime = ev.get("thesis_regime", False)
+    _check(isinstance(thesis_regime, bool), "evaluation.thesis_regime", "true or false",
+           thesis_regime)  # fmt: skip
     validate_inference(cfg.get("inference"), ev.get("inference_mode"))
     propagation_settings(ev.get("tracker"), "evaluation.tracker")
     fallback_settings(ev.get("tracker"), "evaluation.tracker")

@@ -29,6 +29,7 @@ CURVE_METRICS = ("iou", "add", "adds", "lost")
 #: Tracker names of the video protocol and the labels the figures give them.
 CURVE_LABELS = {
     "swifttrack": "SwiftTrack",
+    "thesis": "SwiftTrack, the thesis's regime (chained, one pass)",
     "estimator": "hold (estimator only)",
     "identity": "identity (no motion)",
 }
@@ -110,7 +111,9 @@ def at_frames(curve: pd.DataFrame, prefixes: Mapping[str, str]) -> dict[str, flo
     return res
 
 
-def curve_series(curve: pd.DataFrame, trackers: Sequence[str] = ("swifttrack", "estimator")):
+def curve_series(
+    curve: pd.DataFrame, trackers: Sequence[str] = ("swifttrack", "thesis", "estimator")
+):
     """``[(label, rows of one tracker)]`` of a curve table, for :func:`plot_error_curves`
     (trackers the table lacks are left out)."""
     return [
@@ -171,7 +174,8 @@ def write_error_curve(
     rows: Sequence[Mapping], period: int, folder: Path, title: str
 ) -> tuple[pd.DataFrame, Path, Path]:
     """:func:`error_vs_frames` of ``rows`` as ``folder/error_vs_frames.csv`` and its figure
-    (SwiftTrack against hold) as ``folder/error_vs_frames.png``.
+    (SwiftTrack, in both regimes where both ran, against hold) as
+    ``folder/error_vs_frames.png``.
 
     Returns:
         ``(table, csv path, png path)``.

@@ -6,9 +6,14 @@ the frames, for the followed object: with several copies of it in the video, one
 the identity chain of :func:`swifttrack.data.identity.followed_instances` (the oracle
 resets to it and the errors are measured against it).
 
-Three trackers run on the same loop over the same decoded frames:
+Three trackers run on the same loop over the same decoded frames, four with
+``evaluation.thesis_regime``:
 
-- ``video<k>/iou|add|adds``: SwiftTrack;
+- ``video<k>/iou|add|adds``: SwiftTrack as configured (``evaluation.tracker``, and the
+  mirror-averaged network where ``model.mirror`` is set);
+- ``video<k>/thesis_*``: SwiftTrack in the thesis's regime (4.2): chained propagation
+  (t-1 -> t), one network pass (no mirror), no fallback, so that its drift is measured
+  where the thesis measured it, on the same frames;
 - ``video<k>/estimator_*``: the estimator only, its pose held constant between updates;
 - ``video<k>/identity_*``: the identity tracker, the network replaced by the "no motion"
   output (:func:`~swifttrack.tracking.tracker.no_motion`) on the same propagation loop
@@ -64,6 +69,9 @@ log = logging.getLogger(__name__)
 
 METRICS = ("iou", "add", "adds")
 BASELINES = {"swifttrack": "", "estimator": "estimator_", "identity": "identity_"}
+#: The thesis's regime (``evaluation.thesis_regime``): its tracker name and metric prefix.
+THESIS = {"thesis": "thesis_"}
+THESIS_HOW = {"propagation": "chained", "anchor_every": None}
 
 
 def followed_objects(root: Path, split: str, scenes: list[BopScene]) -> dict[int, int]:
@@ -133,13 +141,16 @@ def _pooled(
 ) -> None:  # fmt: skip
     """Add the means over videos (``video/<metric>``) and the error curve's points to
     ``res``; write (and log) the curve."""
-    for name in [f"{p}{m}" for p in BASELINES.values() for m in METRICS] + ["lost"]:
+    prefixes = [*BASELINES.values(), *(p for p in THESIS.values() if f"video1/{p}iou" in res)]
+    for name in [f"{p}{m}" for p in prefixes for m in METRICS] + ["lost"]:
         vals = [res[f"video{k}/{name}"] for k in range(1, n_videos + 1)]
         finite = [v for v in vals if not math.isnan(v)]
         if vals:
             res[f"video/{name}"] = float(np.mean(finite)) if finite else math.nan
     if n_videos:
         res.update(over_hold(res))
+        if "video/thesis_iou" in res:
+            res.update(over_hold(res, "thesis_"))
     if rows:
         title = f"{n_videos} video(s), {n_frames} frames, estimator every {period} frames"
         curve, curve_csv, curve_png = write_error_curve(rows, period, folder, title)
@@ -179,19 +190,25 @@ def video_lost_detection(
     return res
 
 
-def over_hold(res: dict[str, float]) -> dict[str, float]:
+def over_hold(res: dict[str, float], prefix: str = "") -> dict[str, float]:
     """SwiftTrack against holding the estimate, from the means over videos.
 
+    Args:
+        res: the metrics, with ``video/<prefix>{iou,add}`` and ``video/estimator_{iou,add}``.
+        prefix: ``""`` (SwiftTrack as configured) or ``"thesis_"`` (the thesis's regime).
+
     Returns:
-        ``video/iou_over_hold``: ``video/iou - video/estimator_iou``, percentage points
-        (> 0: tracking beats holding); ``video/add_over_hold``: ``video/add /
-        video/estimator_add``, a ratio (< 1: tracking beats holding; NaN where hold's ADD
-        is 0 or either is missing).
+        ``video/<prefix>iou_over_hold``: ``video/<prefix>iou - video/estimator_iou``,
+        percentage points (> 0: tracking beats holding); ``video/<prefix>add_over_hold``:
+        ``video/<prefix>add / video/estimator_add``, a ratio (< 1: tracking beats holding;
+        NaN where hold's ADD is 0 or either is missing).
     """
-    iou, hold_iou = res.get("video/iou", math.nan), res.get("video/estimator_iou", math.nan)
-    add, hold_add = res.get("video/add", math.nan), res.get("video/estimator_add", math.nan)
+    iou = res.get(f"video/{prefix}iou", math.nan)
+    add = res.get(f"video/{prefix}add", math.nan)
+    hold_iou = res.get("video/estimator_iou", math.nan)
+    hold_add = res.get("video/estimator_add", math.nan)
     ratio = add / hold_add if hold_add and not math.isnan(hold_add) else math.nan
-    return {"video/iou_over_hold": iou - hold_iou, "video/add_over_hold": ratio}
+    return {f"video/{prefix}iou_over_hold": iou - hold_iou, f"video/{prefix}add_over_hold": ratio}
 
 
 def _video_errors(
@@ -199,7 +216,9 @@ def _video_errors(
 ) -> list[dict]:
     """Per-frame error rows of every tracker of video ``k``; their means go into ``res``."""
     rows = []
-    for name, prefix in BASELINES.items():
+    for name, prefix in {**BASELINES, **THESIS}.items():
+        if name not in tracks:
+            continue
         errs = track_errors(scene, tracks[name], models)
         rows.extend(errs)
         summ = summarize_errors(errs)
@@ -222,14 +241,32 @@ def _write_video(
         run.log_artifact(csv_path, "propagation")
 
 
-def _trackers(predict: Any, S: int, enlarge: float, how: dict, falls: dict) -> list[Tracker]:
+def _trackers(
+    predict: Any, S: int, enlarge: float, how: dict, falls: dict, one_pass: Any = None
+) -> list[Tracker]:  # fmt: skip
     """SwiftTrack (with its fallback), the estimator alone and the identity tracker, the
-    first and the last under the same propagation strategy ``how``."""
-    return [
+    first and the last under the same propagation strategy ``how``; with ``one_pass`` (the
+    network's one-pass predict function), SwiftTrack in the thesis's regime as well."""
+    trackers = [
         Tracker(predict, S, enlarge, name="swifttrack", **how, **falls),
         Tracker(None, S, enlarge, name="estimator"),
         Tracker(no_motion, S, enlarge, name="identity", **how),
     ]
+    if one_pass is not None:
+        trackers.append(Tracker(one_pass, S, enlarge, name="thesis", **THESIS_HOW))
+    return trackers
+
+
+def _one_pass_predict(cfg: Any, model: torch.nn.Module, root: Path, objects: Any, predict: Any):
+    """The thesis regime's predict function: ``predict`` itself where the network runs one
+    pass, else the same inference settings built with the mirror off."""
+    if not getattr(model, "mirror", False):
+        return predict
+    model.mirror = False
+    try:
+        return _video_predict(cfg, model, root, objects)
+    finally:
+        model.mirror = True
 
 
 def _one_video(
@@ -257,11 +294,15 @@ def _one_video(
     rows = _video_errors(k, scene, tracks, models, res)
     _write_video(folder, k, rows, tracks["swifttrack"], tiles, run)
     n = len(tracks["swifttrack"].frames)
+    thesis = (
+        f"; thesis's regime {res[f'video{k}/thesis_iou']:.2f}% "
+        f"{res[f'video{k}/thesis_add']:.2f} mm" if f"video{k}/thesis_iou" in res else ""
+    )
     log.info(
         "video%d (scene %d, obj %s, %d frames, %s): IoU %.2f%% ADD %.2f mm (estimator "
-        "only %.2f%% %.2f mm)",
+        "only %.2f%% %.2f mm%s)",
         k, scene.scene_id, obj_ids, n, strategy, res[f"video{k}/iou"], res[f"video{k}/add"],
-        res[f"video{k}/estimator_iou"], res[f"video{k}/estimator_add"],
+        res[f"video{k}/estimator_iou"], res[f"video{k}/estimator_add"], thesis,
     )  # fmt: skip
     return rows, n
 
@@ -286,6 +327,10 @@ def evaluate_videos(
     ``cfg.data.train_split`` for the calibration crops of ``w8a8`` and ``auto``; optional
     ``evaluation.tracker.propagation`` / ``anchor_every`` (default ``chained``; SwiftTrack
     and the identity tracker both run it), tagged on the run as ``propagation``.
+
+    With ``evaluation.thesis_regime``, SwiftTrack also runs in the thesis's regime (chained,
+    one pass, no fallback) on the same frames: ``video<k>/thesis_{iou,add,adds}``, their
+    means and ``video/thesis_{iou,add}_over_hold``.
 
     Logs ``video<k>/{iou,add,adds,lost}``, ``video<k>/{estimator,identity}_{iou,add,adds}``,
     the means over videos ``video/...``, ``video/{iou,add}_over_hold`` (:func:`over_hold`),
@@ -326,14 +371,20 @@ def evaluate_videos(
     scenes = _select_scenes(ds, ev.get("videos"))
     followed = followed_objects(Path(dataset_root), str(cfg.data.test_split), scenes)
     S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
-    predict = with_lost(_video_predict(cfg, model, Path(dataset_root), objects), lost_detector)
+    raw = _video_predict(cfg, model, Path(dataset_root), objects)
+    predict = with_lost(raw, lost_detector)
     res: dict[str, float] = _latency(cfg, predict, S)
+    one_pass = (
+        _one_pass_predict(cfg, model, Path(dataset_root), objects, raw)
+        if ev.get("thesis_regime", False)
+        else None
+    )
     folder = Path(out_dir) / "propagation"
     all_rows: list[dict] = []
     n_frames = 0
     for k, scene in enumerate(scenes, start=1):
         obj_ids = [int(o) for o in objects] if objects is not None else [followed[scene.scene_id]]
-        trackers = _trackers(predict, S, enlarge, how, falls)
+        trackers = _trackers(predict, S, enlarge, how, falls, one_pass)
         rows, frames = _one_video(k, scene, ds.models, obj_ids, trackers, (period, max_frames),
                                   res, (folder, run, strategy))  # fmt: skip
         all_rows.extend(rows)

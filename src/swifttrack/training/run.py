@@ -259,6 +259,11 @@ def closing_block(
             f"  videos   IoU {final['video/iou']:6.2f} % (hold {hold_iou:6.2f})   ADD "
             f"{final.get('video/add', nan):6.2f} mm (hold {hold_add:6.2f})"
         )
+        if "video/thesis_iou" in final:  # the same videos, the thesis's tracker
+            lines.append(
+                f"  thesis's regime (chained, one pass)  IoU {final['video/thesis_iou']:6.2f} %"
+                f"   ADD {final.get('video/thesis_add', nan):6.2f} mm"
+            )
     return "\n".join(lines)
 
 
