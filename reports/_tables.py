@@ -292,7 +292,7 @@ def thesis_regime_runs(runs: pd.DataFrame) -> pd.DataFrame:
         head, _, metric = col.partition("/")
         if head.startswith("metrics.video") and metric in _VIDEO_METRICS:
             thesis = f"{head}/thesis_{metric}"
-            out[col] = out[thesis] if thesis in out else math.nan
+            out[col] = out.get(thesis, math.nan)
     out["tags.propagation"] = THESIS_REGIME
     return out
 

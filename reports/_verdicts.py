@@ -166,7 +166,7 @@ def verdict_section(rep, runs: pd.DataFrame, tables: list[str], seeds: dict[str,
     noise = {m: seed_sd(runs, m, tables) for m in (PAIR_MEASURE, VIDEO_MEASURE)}
     found = []
     for t in tables:
-        if (v := table_verdict(runs, t, seeds.get(t, 1), noise[_measure(_tables.SPECS[t])])):
+        if v := table_verdict(runs, t, seeds.get(t, 1), noise[_measure(_tables.SPECS[t])]):
             found.append(v)
             if _tables.is_video_table(_tables.SPECS[t]):
                 v.table += " (ours)"

@@ -560,9 +560,14 @@ def test_video_tables_and_verdicts_show_the_thesis_regime_beside_ours(tmp_path):
     for row, ours_add, thesis_add in (("aug_no", 9.25, 31.75), ("aug_yes", 8.5, 27.25)):
         metrics = {"ssf/iou": 70.0, "ssf/add": 5.0, "d10f/add": 6.0}
         for k in (1, 2, 3):
-            metrics |= {f"video{k}/iou": 80.0, f"video{k}/add": ours_add,
-                        f"video{k}/thesis_iou": 61.5, f"video{k}/thesis_add": thesis_add,
-                        f"video{k}/identity_add": 40.0, f"video{k}/identity_iou": 50.0}
+            metrics |= {
+                f"video{k}/iou": 80.0,
+                f"video{k}/add": ours_add,
+                f"video{k}/thesis_iou": 61.5,
+                f"video{k}/thesis_add": thesis_add,
+                f"video{k}/identity_add": 40.0,
+                f"video{k}/identity_iou": 50.0,
+            }
         _log_fake(client, exp, row, 0, "FINISHED", metrics, tags={"propagation": "anchored/10"})
     runs = _tables.load_runs(uri, "swifttrack")
     assert _tables.has_thesis_regime(runs)

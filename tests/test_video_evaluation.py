@@ -50,7 +50,6 @@ def test_the_thesis_regime_is_the_chained_one_pass_tracker_on_the_same_frames(
 
 def test_a_thesis_regime_that_is_not_a_bool_is_named(tiny_dataset):
     from _helpers import compose_train
-
     from swifttrack.config import validate
 
     with pytest.raises(ValueError, match="'evaluation.thesis_regime' must be true or false"):

@@ -295,8 +295,9 @@ def _one_video(
     _write_video(folder, k, rows, tracks["swifttrack"], tiles, run)
     n = len(tracks["swifttrack"].frames)
     thesis = (
-        f"; thesis's regime {res[f'video{k}/thesis_iou']:.2f}% "
-        f"{res[f'video{k}/thesis_add']:.2f} mm" if f"video{k}/thesis_iou" in res else ""
+        f"; thesis's regime {res[f'video{k}/thesis_iou']:.2f}% {res[f'video{k}/thesis_add']:.2f} mm"
+        if f"video{k}/thesis_iou" in res
+        else ""
     )
     log.info(
         "video%d (scene %d, obj %s, %d frames, %s): IoU %.2f%% ADD %.2f mm (estimator "
