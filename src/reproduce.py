@@ -7,8 +7,11 @@ with two more seeds, for the report's seed-noise sentences), a short Optuna stud
 the inference-speed benchmark, and finally ``reports/make_tables.py``. It prints where
 ``REPORT.md`` is and how to open optuna-dashboard and the MLflow UI on the same stores.
 
-``--full`` is the full-size reproduction: every row with 3 seeds and the default training
-budget (see the README for its expected CPU and GPU time).
+``--full`` is the full-size reproduction: every row with 3 seeds (``--seeds``) and the
+default training budget (or ``--steps-per-run``), whole videos. It resumes where it
+stopped: a (table, row, seed) that already FINISHED in the store at the same budget on the
+same dataset is not run again, so it can be run in parts (``--tables`` picks some).
+``reports/bundle.py`` then writes its runs as a dated bundle that ships with the project.
 
 Every step is a real command of the project (what a user would type); a step that fails is
 reported and the others still run, so nothing already computed is lost.
@@ -135,15 +138,18 @@ def _mlflow_url(outputs: Path) -> str:
 def _parse(argv: list[str] | None) -> argparse.Namespace:
     """The command line, checked (a budget in minutes is refused: steps only)."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--full", action="store_true", help="3 seeds, default training budget")
+    p.add_argument(
+        "--full", action="store_true", help="every row at --seeds seeds, resumable (see above)"
+    )
     p.add_argument(
         "--steps-per-run",
         type=int,
-        default=200,
-        help="training budget of each table run in the quick reproduction, in optimizer steps"
-        " (default 200: from the motion-pretrained trunk the compact flownets is 3.7 S-10F IoU"
-        " points over identity at step 200)",
+        default=None,
+        help="training budget of each table run, in optimizer steps (default: 200 in the quick"
+        " reproduction, where from the motion-pretrained trunk the compact flownets is 3.7 S-10F"
+        " IoU points over identity at step 200; the config's trainer.max_steps with --full)",
     )
+    p.add_argument("--seeds", type=int, default=3, help="seeds per row with --full (default 3)")
     p.add_argument("--minutes-per-run", type=float, default=None, help=argparse.SUPPRESS)
     p.add_argument("--tables", default=",".join(TABLES), help="comma list of table sweeps")
     p.add_argument("--study-trials", type=int, default=3, help="trials of the quick study")
@@ -154,8 +160,12 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
             "--minutes-per-run is gone: a run's budget is optimizer steps, so its result does not"
             " depend on the machine's load; use --steps-per-run (default 200)"
         )
-    if args.steps_per_run <= 0:
+    if args.steps_per_run is not None and args.steps_per_run <= 0:
         p.error(f"--steps-per-run must be > 0, got {args.steps_per_run}")
+    if args.seeds < 1:
+        p.error(f"--seeds must be >= 1, got {args.seeds}")
+    if not args.full and args.steps_per_run is None:
+        args.steps_per_run = 200
     return args
 
 
@@ -163,22 +173,24 @@ def _stages(args: argparse.Namespace, outputs: Path) -> list[tuple[str, list[str
     """``(name, command)`` of each stage: the table sweeps (and the seed-noise row), the
     study, the inference benchmark, the report."""
     py = sys.executable
-    common = ["trainer.progress=false"]
+    # The tables compare accuracy: their video evaluations run the float32 network in ONNX
+    # Runtime (outputs within 1e-6 of eager, 3-4x faster; no int8, no measuring
+    # inference.backend/weights=auto for every checkpoint).
+    common = ["trainer.progress=false", "inference.backend=onnx", "inference.weights=fp32"]
     if not args.full:
-        # The tables compare accuracy: their video evaluations run the float32 network in
-        # ONNX Runtime (outputs within 1e-6 of eager, 3-4x faster; no int8, no measuring
-        # inference.backend/weights=auto for every checkpoint).
-        # They follow each object over the first QUICK_VIDEO_FRAMES frames of each
+        # The quick runs follow each object over the first QUICK_VIDEO_FRAMES frames of each
         # (1000-frame) test video: the whole videos would add ~0.5 min a run.
         common += [
             f"trainer.max_steps={args.steps_per_run}",
-            "inference.backend=onnx",
-            "inference.weights=fp32",
             f"evaluation.max_frames={QUICK_VIDEO_FRAMES}",
         ]
     seed = [] if args.full else ["seed=0"]
     stages: list[tuple[str, list[str]]] = []
-    for table in [t for t in args.tables.split(",") if t]:
+    if args.full:
+        if args.steps_per_run is not None:
+            common.append(f"trainer.max_steps={args.steps_per_run}")
+        stages += _resumed_rows(args, outputs, common)
+    for table in [t for t in args.tables.split(",") if t and not args.full]:
         stages.append((table, [py, "src/train.py", "-m", f"sweeps={table}", *common, *seed]))
         if not args.full and table == NOISE_ROW[0]:
             _, row, seeds = NOISE_ROW
@@ -190,7 +202,8 @@ def _stages(args: argparse.Namespace, outputs: Path) -> list[tuple[str, list[str
         f"hydra.sweeper.n_trials={args.study_trials}",
     ]  # fmt: skip
     study_cmd = [py, "src/train.py", "-m", "sweeps=essential_theta", *common, *seed, *study]
-    stages.append(("optuna study essential_theta", study_cmd))
+    if args.study_trials > 0:
+        stages.append(("optuna study essential_theta", study_cmd))
     if not args.skip_bench:
         bench = [py, "benchmarks/bench_inference.py", "--csv", str(outputs / "bench_inference.csv")]
         if not args.full:
@@ -204,6 +217,66 @@ def _stages(args: argparse.Namespace, outputs: Path) -> list[tuple[str, list[str
     seeds = [] if args.full else ["--seeds", "1"]
     report = [py, "reports/make_tables.py", "--out", str(outputs / "reports"), *seeds]
     stages.append(("report", report))
+    return stages
+
+
+def _sweep_rows(table: str) -> tuple[str, list[str]]:
+    """A table sweep's ``tags.table`` and its row ids (``+sweeps/rows`` of its file)."""
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.load(ROOT / "sweeps" / f"{table}.yaml")
+    rows = cfg.hydra.sweeper.params["+sweeps/rows"]
+    return str(cfg.tags.table), [r.strip() for r in str(rows).split(",") if r.strip()]
+
+
+def _finished_seeds(outputs: Path, tag: str, row: str, steps: int, dataset: str) -> set[str]:
+    """Seeds of a table row that FINISHED in ``outputs``' MLflow store at ``steps`` optimizer
+    steps on the dataset folder named ``dataset``."""
+    from mlflow.tracking import MlflowClient
+
+    if not (outputs / "mlflow.db").is_file():
+        return set()
+    client = MlflowClient(tracking_uri=f"sqlite:///{outputs / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("swifttrack")
+    if exp is None:
+        return set()
+    found = client.search_runs(
+        [exp.experiment_id],
+        f"tags.table = '{tag}' and tags.row = '{row}' and tags.budget_steps = '{steps}' "
+        "and attributes.status = 'FINISHED'",
+        max_results=1000,
+    )
+    return {
+        r.data.tags.get("seed", "")
+        for r in found
+        if Path(r.data.tags.get("dataset_root", "")).name == dataset
+    }
+
+
+def _resumed_rows(
+    args: argparse.Namespace, outputs: Path, common: list[str]
+) -> list[tuple[str, list[str]]]:  # fmt: skip
+    """The full reproduction's stages: per table row, a multirun of the seeds that have not
+    FINISHED yet at this budget on this dataset (rows with every seed done are skipped)."""
+    from hydra import compose, initialize_config_dir
+
+    from swifttrack.data.root import planned_root
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=[o for o in common if o.startswith("trainer.")])
+    steps, dataset = int(cfg.trainer.max_steps), planned_root(cfg).name
+    stages = []
+    for table in [t for t in args.tables.split(",") if t]:
+        tag, rows = _sweep_rows(table)
+        for row in rows:
+            done = _finished_seeds(outputs, tag, row, steps, dataset)
+            todo = [str(s) for s in range(args.seeds) if str(s) not in done]
+            print(f"{table} row {row}: {args.seeds - len(todo)} of {args.seeds} seeds finished"
+                  f" at {steps} steps on {dataset}", flush=True)  # fmt: skip
+            if todo:
+                cmd = [sys.executable, "src/train.py", "-m", f"sweeps={table}",
+                       f"+sweeps/rows={row}", f"seed={','.join(todo)}", *common]  # fmt: skip
+                stages.append((f"{table} row {row}, seeds {','.join(todo)}", cmd))
     return stages
 
 

@@ -18,15 +18,37 @@ def dataset_root(cfg: Any, progress: bool = True) -> Path:
         cfg: the composed config.
         progress: show the generator's progress bar.
     """
+    fixed = _named_root(cfg)
+    if fixed is not None:
+        return fixed
+    from swifttrack.data.synthetic import ensure_dataset
+
+    return ensure_dataset(Path(cfg.paths.data_dir), _synthetic(cfg), progress=progress)
+
+
+def planned_root(cfg: Any) -> Path:
+    """The folder :func:`dataset_root` returns for ``cfg``, without generating anything
+    (the synthetic dataset's folder name is its preset and config hash)."""
+    fixed = _named_root(cfg)
+    if fixed is not None:
+        return fixed
+    from swifttrack.data.synthetic import config_hash
+
+    syn = _synthetic(cfg)
+    return Path(cfg.paths.data_dir) / f"synthetic_{syn.name}_{config_hash(syn)}"
+
+
+def _named_root(cfg: Any) -> Path | None:
     if cfg.get("dataset_root"):
         return Path(cfg.dataset_root)
-    d = cfg.data
-    if d.get("root"):
-        return Path(d.root)
-    from swifttrack.data.synthetic import PRESETS, ensure_dataset
+    return Path(cfg.data.root) if cfg.data.get("root") else None
 
+
+def _synthetic(cfg: Any) -> Any:
+    from swifttrack.data.synthetic import PRESETS
+
+    d = cfg.data
     overrides: dict[str, Any] = {"seed": int(d.seed)}
     if d.get("video_frames"):
         overrides["test_frames"] = int(d.video_frames)
-    syn = PRESETS[d.preset](**overrides)
-    return ensure_dataset(Path(cfg.paths.data_dir), syn, progress=progress)
+    return PRESETS[d.preset](**overrides)
