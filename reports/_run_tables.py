@@ -39,11 +39,13 @@ def metric_table(
     n_seeds: int,
     reference: dict[str, tuple[float, str]] | None = None,
     thesis_regime: bool = False,
+    label: str = "",
 ) -> dict:
     """Accuracy table ``table`` (IoU in %, ADD in mm) over ``n_seeds`` seeds per row: its
     files, its section and the seed-noise sentence; returns the row results by row id.
     ``thesis_regime``: a video table of :func:`_tables.thesis_regime_runs` (files
-    ``table_<id>_thesis_regime.*``, the caption says so).
+    ``table_<id>_thesis_regime.*``, the caption says so); ``label``: the runs' source, said
+    in the caption (the user's runs, a shipped bundle).
 
     ``reference`` (column -> (seed sd, table)) fills in the seed sd of columns where this
     table has no row with two or more seeds; :func:`seed_sds` gives one, and gains this
@@ -67,6 +69,8 @@ def metric_table(
     if _tables.is_video_table(spec):
         caption += f"; {_tables.propagation_text(spec, ours)}"
     caption += f"; {_tables.regime_text(ours)})"
+    if label:
+        caption = f"[{label}] {caption}"
     (out / f"{name}.md").write_text(f"{caption}\n\n{markdown_table(header, body)}\n")
     _writers.long_frame(spec, ours, ident, thesis).to_csv(out / f"{name}.csv", index=False)
     (out / f"{name}.tex").write_text(_writers.latex_table(spec, ours, ident, thesis))

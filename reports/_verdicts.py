@@ -160,9 +160,11 @@ def table_verdict(
     return Verdict(table, claim, ours_text, verdict, interval, n)
 
 
-def verdict_section(rep, runs: pd.DataFrame, tables: list[str], seeds: dict[str, int]) -> list:
+def verdict_section(
+    rep, runs: pd.DataFrame, tables: list[str], seeds: dict[str, int], label: str = ""
+) -> list:  # fmt: skip
     """The report's opening table of verdicts (``seeds``: each table's required seeds, for
-    the caption)."""
+    the caption; ``label``: the runs' source, in the heading)."""
     noise = {m: seed_sd(runs, m, tables) for m in (PAIR_MEASURE, VIDEO_MEASURE)}
     found = []
     for t in tables:
@@ -179,7 +181,8 @@ def verdict_section(rep, runs: pd.DataFrame, tables: list[str], seeds: dict[str,
             if (v := table_verdict(view, t, seeds.get(t, 1), sd)) is not None:
                 v.table += " (thesis's regime)"
                 found.append(v)
-    rep.heading("Does each finding of the thesis hold? (Tables 4.3-4.11)")
+    rep.heading("Does each finding of the thesis hold? (Tables 4.3-4.11)"
+                + (f": {label}" if label else ""))  # fmt: skip
     rep.para(
         "The thesis's finding per table is its lowest-ADD row on the table's headline measure "
         "(D-10F for the pair tables, the mean over the three videos for the video tables), "

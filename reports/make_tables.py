@@ -4,6 +4,7 @@
                                   [--seeds N] [--data-root DIR] [--split train]
                                   [--bench-csv outputs/bench_inference.csv]
                                   [--optuna-storage URL] [--front-study accuracy_speed]
+                                  [--bundle newest|none|DIR]
 
 Reads the runs of the table sweeps (``python src/train.py -m sweeps=table_4_3`` ...,
 tagged ``table`` / ``row``) with ``mlflow.search_runs`` and writes, under ``--out``
@@ -12,7 +13,9 @@ tagged ``table`` / ``row``) with ``mlflow.search_runs`` and writes, under ``--ou
 against frames since the estimator update, with its ``curve_table_4_<n>.csv``;
 ``accuracy_speed_front.png``, the front of the study ``accuracy_speed`` read from the
 Optuna storage, with ``accuracy_speed_{front,deploy}.{md,csv,tex}``) and
-``REPORT.md`` / ``REPORT.html`` holding everything. Every number comes from a run, from
+``REPORT.md`` / ``REPORT.html`` holding everything. The newest shipped reproduction
+(``reports/bundles/``, :mod:`bundle`) is rendered beside the store's runs, labelled, its
+table files under ``shipped/``. Every number comes from a run, from
 the dataset's ground truth, from the benchmark CSV, from the model code (labelled) or from
 :mod:`thesis_values` (labelled "thesis").
 
@@ -38,6 +41,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
 import _tables  # noqa: E402
+import bundle as _bundle  # noqa: E402
 from _dataset import dataset_section  # noqa: E402
 from _front import STUDY, front_section  # noqa: E402
 from _report import REPORT_CSS, Report, markdown_to_html, write_simple  # noqa: E402
@@ -123,6 +127,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--front-study", default=STUDY, help=f"the accuracy-speed study (default: {STUDY})"
     )
+    p.add_argument(
+        "--bundle",
+        default="newest",
+        help="a shipped reproduction rendered beside the store's runs: a bundle folder "
+        "(reports/bundle.py), 'newest' (default: the newest under reports/bundles/) or 'none'",
+    )
     return p
 
 
@@ -151,20 +161,45 @@ def _intro(rep: Report, uri: str, experiment: str, runs: pd.DataFrame) -> None:
     )
 
 
-def accuracy_section(rep: Report, out: Path, runs: pd.DataFrame, seeds: int | None) -> None:
-    """Tables 4.3-4.11, each with the seeds its sweep file requires (or ``seeds``)."""
-    rep.heading("Accuracy tables (Tables 4.3-4.11)")
+def accuracy_section(
+    rep: Report, out: Path, runs: pd.DataFrame, seeds: int | None, label: str = ""
+) -> None:  # fmt: skip
+    """Tables 4.3-4.11, each with the seeds its sweep file requires (or ``seeds``);
+    ``label`` names the runs' source in the headings and captions."""
+    rep.heading("Accuracy tables (Tables 4.3-4.11)" + (f": {label}" if label else ""))
     reference: dict = {}  # column -> (seed sd, table): for tables run with one seed per row
     thesis_runs = _tables.thesis_regime_runs(runs) if _tables.has_thesis_regime(runs) else None
     thesis_reference: dict = {}
     for table in ACCURACY_TABLES:
         n = required_seeds(SWEEP_FILES[SPECS[table].source], seeds)
-        metric_table(rep, out, runs, table, n, reference)
+        metric_table(rep, out, runs, table, n, reference, label=label)
         if thesis_runs is not None and _tables.is_video_table(SPECS[table]):
             # The same runs, the tracker the thesis ran (chained, one pass, no fallback).
-            metric_table(rep, out, thesis_runs, table, n, thesis_reference, thesis_regime=True)
+            metric_table(rep, out, thesis_runs, table, n, thesis_reference, True, label)
         if table == "4.8":
             table_4_9(rep, out, runs, required_seeds("table_4_10", seeds))
+
+
+def shipped_bundle(choice: str) -> Path | None:
+    """The bundle ``--bundle`` names (None for 'none' or when none ships)."""
+    if choice == "none":
+        return None
+    if choice == "newest":
+        return _bundle.newest()
+    return Path(choice)
+
+
+def bundle_label(path: Path, meta: dict, runs: pd.DataFrame) -> str:
+    """How the report names a bundle, saying where its dataset is not the user's runs'."""
+    label = f"the shipped reproduction ({path.name})"
+    mine = sorted({str(v) for v in runs.get("tags.dataset_fingerprint", pd.Series()).dropna()})
+    theirs = meta.get("dataset_fingerprint") or []
+    if mine and theirs and not set(mine) & set(theirs):
+        label += (
+            f", on another dataset than your runs (its {', '.join(theirs)}; yours "
+            f"{', '.join(mine)}): compare with care"
+        )
+    return label
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -181,9 +216,21 @@ def main(argv: list[str] | None = None) -> int:
     rep = Report(out)
     _intro(rep, uri, args.experiment, runs)
     required = {t: required_seeds(SWEEP_FILES[SPECS[t].source], args.seeds) for t in SPECS}
-    verdict_section(rep, runs, list(ACCURACY_TABLES), required)
+    shipped = shipped_bundle(args.bundle)
+    if shipped is not None:
+        b_runs, meta = _bundle.load(shipped)
+        b_label = bundle_label(shipped, meta, runs)
+        b_required = {t: required_seeds(SWEEP_FILES[SPECS[t].source], None) for t in SPECS}
+        rep.para(f"Beside your runs: {b_label}, {_bundle.describe(meta)}. Its tables are "
+                 f"files under `{out.name}/shipped/`.")  # fmt: skip
+    verdict_section(rep, runs, list(ACCURACY_TABLES), required, "your runs")
+    if shipped is not None:
+        verdict_section(rep, b_runs, list(ACCURACY_TABLES), b_required, b_label)
     dataset_section(rep, out, args.data_root or runs_dataset_root(runs), args.split)
-    accuracy_section(rep, out, runs, args.seeds)
+    accuracy_section(rep, out, runs, args.seeds, "your runs" if shipped is not None else "")
+    if shipped is not None:
+        (out / "shipped").mkdir(exist_ok=True)
+        accuracy_section(rep, out / "shipped", b_runs, None, b_label)
     rep.heading("Speed (Tables 4.12, 4.13)")
     speed_tables(rep, out, args.bench_csv or _outputs() / "bench_inference.csv")
     front_section(rep, out, args.optuna_storage or default_optuna_storage(), args.front_study)

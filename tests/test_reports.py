@@ -199,7 +199,7 @@ def test_one_seed_tables_borrow_the_repeated_rows_seed_sd_and_state_the_lead_ove
     _log_fake(client, exp, "aug_yes", 0, "FINISHED", {"s10f/iou": 94.0, **ident})
     out = tmp_path / "report"
     make_tables.main(["--out", str(out), "--tracking-uri", uri, "--seeds", "1",
-                      "--bench-csv", str(tmp_path / "none.csv")])  # fmt: skip
+                      "--bench-csv", str(tmp_path / "none.csv"), "--bundle", "none"])  # fmt: skip
     text = (out / "REPORT.md").read_text()
     t45 = text[text.index("Table 4.5:") : text.index("Table 4.6, our")]
     assert "s10f/iou: range 2.00 vs sd 0.50" in t45
@@ -233,7 +233,7 @@ def test_video_tables_say_which_propagation_strategy_ran(tmp_path):
     out = tmp_path / "report"
     make_tables.main(
         ["--out", str(out), "--tracking-uri", uri, "--seeds", "1",
-         "--bench-csv", str(tmp_path / "none.csv")]
+         "--bench-csv", str(tmp_path / "none.csv"), "--bundle", "none"]
     )  # fmt: skip
     md = (out / "table_4_6.md").read_text().splitlines()[0]
     assert "propagation: mixed, No: anchored, Yes: anchored+chained; budget" in md, md
@@ -275,7 +275,7 @@ def test_a_smoke_run_or_another_dataset_never_changes_a_tables_rows(tmp_path):
     )
     out = tmp_path / "report"
     make_tables.main(["--out", str(out), "--tracking-uri", uri, "--seeds", "3",
-                      "--bench-csv", str(tmp_path / "none.csv")])  # fmt: skip
+                      "--bench-csv", str(tmp_path / "none.csv"), "--bundle", "none"])  # fmt: skip
     caption = (out / "table_4_5.md").read_text().splitlines()[0]
     assert "200 steps, synthetic_handheld_c08b9a2cb0" in caption and "4 run(s)" in caption
 
@@ -576,7 +576,7 @@ def test_video_tables_and_verdicts_show_the_thesis_regime_beside_ours(tmp_path):
     assert set(view["metrics.video2/identity_add"]) == {40.0}  # hold: the same in any regime
     out = tmp_path / "report"
     make_tables.main(["--out", str(out), "--tracking-uri", uri, "--seeds", "1",
-                      "--bench-csv", str(tmp_path / "none.csv")])  # fmt: skip
+                      "--bench-csv", str(tmp_path / "none.csv"), "--bundle", "none"])  # fmt: skip
     ours = (out / "table_4_6.md").read_text()
     thesis = (out / "table_4_6_thesis_regime.md").read_text()
     assert ours.startswith("Table 4.6, our default regime:") and "anchored/10" in ours
@@ -586,3 +586,46 @@ def test_video_tables_and_verdicts_show_the_thesis_regime_beside_ours(tmp_path):
     report = (out / "REPORT.md").read_text()
     assert "| 4.6 (ours) |" in report and "| 4.6 (thesis's regime) |" in report
     assert not (out / "table_4_5_thesis_regime.md").exists()  # pair tables: one regime
+
+
+def test_a_bundle_ships_a_stores_runs_and_renders_beside_the_users_labelled(tmp_path):
+    import bundle
+    from mlflow.tracking import MlflowClient
+
+    def store(name: str, fingerprint: str, adds: tuple[float, float]) -> str:
+        uri = f"sqlite:///{tmp_path / name}"
+        client = MlflowClient(tracking_uri=uri)
+        exp = client.create_experiment("swifttrack", artifact_location=str(tmp_path / name[:-3]))
+        tags = {"dataset_fingerprint": fingerprint, "budget_steps": "300",
+                "dataset_root": f"/somewhere/{name}/synthetic_handheld_x"}  # fmt: skip
+        for seed in range(3):
+            for row, add in zip(("aug_no", "aug_yes"), adds, strict=True):
+                m = {"d10f/add": add + 0.125 * seed, "d10f/iou": 70.0, "ssf/add": 2.0}
+                _log_fake(client, exp, row, seed, "FINISHED", m, tags=tags)
+        _log_fake(client, exp, "aug_no", 9, "FAILED", {"d10f/add": 99.0}, tags=tags)
+        return uri
+
+    shipped_uri = store("full.db", "fp_a", (7.5, 6.25))
+    runs = bundle.table_runs(shipped_uri)
+    assert len(runs) == 6 and set(runs["status"]) == {"FINISHED"}
+    assert set(runs["tags.dataset_root"]) == {"synthetic_handheld_x"}  # no machine's paths
+    path = bundle.write(runs, tmp_path / "bundles" / "2026-12-21_300steps", note="test")
+    back, meta = bundle.load(path)
+    assert meta["seeds_per_row"] == {"4.5 aug_no": 3, "4.5 aug_yes": 3}
+    assert meta["budget_steps"] == ["300"] and meta["cpu"]["model"] and meta["runs"] == 6
+    assert back["tags.seed"].tolist() == runs["tags.seed"].astype(str).tolist()
+    assert bundle.newest(tmp_path / "bundles") == path
+    mine = store("mine.db", "fp_b", (8.0, 9.0))
+    out = tmp_path / "report"
+    make_tables.main(["--out", str(out), "--tracking-uri", mine, "--seeds", "3",
+                      "--bench-csv", str(tmp_path / "none.csv"), "--bundle", str(path)])  # fmt: skip
+    report = (out / "REPORT.md").read_text()
+    assert "the shipped reproduction (2026-12-21_300steps), on another dataset than your" in report
+    assert "Does each finding of the thesis hold? (Tables 4.3-4.11): your runs" in report
+    shipped = (out / "shipped" / "table_4_5.md").read_text()
+    assert shipped.startswith("[the shipped reproduction (2026-12-21_300steps)")
+    assert "**6.38 ± 0.12**" in shipped  # aug_yes: 6.25, 6.375, 6.5; the best row
+    assert "8.12 ± 0.12" in (out / "table_4_5.md").read_text()  # the user's aug_no
+    (path / "meta.json").unlink()
+    with pytest.raises(FileNotFoundError, match="meta.json is missing"):
+        bundle.load(path)
