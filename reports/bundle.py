@@ -14,6 +14,7 @@ says where its dataset differs from the user's. A bundle is data: nothing in it 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import platform
 import re
@@ -39,12 +40,10 @@ PATH_TAGS = ("tags.dataset_root", "tags.output_dir")
 
 
 def _cpu() -> dict[str, str]:
-    """The CPU's model name and its SIMD flags (``lscpu``; /proc/cpuinfo as fallback)."""
+    """The CPU's model name and its SIMD flags (``lscpu``; empty where it is absent)."""
     text = ""
-    try:
+    with contextlib.suppress(OSError, subprocess.SubprocessError):
         text = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
-    except (OSError, subprocess.SubprocessError):
-        pass
     fields = dict(re.findall(r"^([^:\n]+):\s*(.*)$", text, flags=re.M))
     flags = fields.get("Flags", "").split()
     keep = sorted(f for f in flags if re.match(r"(avx|amx|fma|f16c|sse4)", f))

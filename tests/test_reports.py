@@ -617,8 +617,8 @@ def test_a_bundle_ships_a_stores_runs_and_renders_beside_the_users_labelled(tmp_
     assert bundle.newest(tmp_path / "bundles") == path
     mine = store("mine.db", "fp_b", (8.0, 9.0))
     out = tmp_path / "report"
-    make_tables.main(["--out", str(out), "--tracking-uri", mine, "--seeds", "3",
-                      "--bench-csv", str(tmp_path / "none.csv"), "--bundle", str(path)])  # fmt: skip
+    make_tables.main(["--out", str(out), "--tracking-uri", mine, "--seeds", "3", "--bench-csv",
+                      str(tmp_path / "none.csv"), "--bundle", str(path)])  # fmt: skip
     report = (out / "REPORT.md").read_text()
     assert "the shipped reproduction (2026-12-21_300steps), on another dataset than your" in report
     assert "Does each finding of the thesis hold? (Tables 4.3-4.11): your runs" in report
