@@ -56,6 +56,10 @@ STAGE_MIN = {
     "report": 0.6,
 }
 FIRST_RUN_MIN = {"table_4_3": 2.1}
+#: The full reproduction's estimate of one run, minutes: start-up, evaluation and whole
+#: videos in both regimes (about 1.1 min on 2 cores), plus about 0.2 s an optimizer step
+#: (measured at 300 steps, 2026-12-21, AMD EPYC with AVX512). A stage's measured time replaces it.
+FULL_RUN_MIN, FULL_STEP_S = 1.1, 0.2
 STAGES_FILE = "reproduce_stages.json"
 #: Frames of each test video the quick reproduction's runs track (``evaluation.max_frames``).
 QUICK_VIDEO_FRAMES = 300
@@ -276,7 +280,9 @@ def _resumed_rows(
             if todo:
                 cmd = [sys.executable, "src/train.py", "-m", f"sweeps={table}",
                        f"+sweeps/rows={row}", f"seed={','.join(todo)}", *common]  # fmt: skip
-                stages.append((f"{table} row {row}, seeds {','.join(todo)}", cmd))
+                name = f"{table} row {row}, seeds {','.join(todo)}"
+                STAGE_MIN.setdefault(name, len(todo) * (FULL_RUN_MIN + steps * FULL_STEP_S / 60))
+                stages.append((name, cmd))
     return stages
 
 
