@@ -218,7 +218,7 @@ def _stages(args: argparse.Namespace, outputs: Path) -> list[tuple[str, list[str
             bench += ["--quick", "--backbones", backbones, "--sizes", "64",
                       "--presets", "compact", "--modes", "eager,auto,default"]  # fmt: skip
         stages.append(("inference benchmark", bench))
-    seeds = [] if args.full else ["--seeds", "1"]
+    seeds = ["--seeds", str(args.seeds if args.full else 1)]
     report = [py, "reports/make_tables.py", "--out", str(outputs / "reports"), *seeds]
     stages.append(("report", report))
     return stages

@@ -106,6 +106,47 @@ def test_reproduce_plan_gives_each_stage_its_expected_time_and_learns_the_measur
     assert later.expected["table_4_3"] == 1.25
 
 
+def test_the_full_reproduction_resumes_with_the_seeds_not_yet_finished(tmp_path, monkeypatch):
+    """A seed that FINISHED at this budget on this dataset is not run again; one that
+    failed, ran another budget or another dataset is."""
+    import importlib.util
+
+    from hydra import compose, initialize_config_dir
+    from mlflow.tracking import MlflowClient
+
+    from swifttrack.data.root import planned_root
+
+    monkeypatch.setenv("SWIFTTRACK_DATA", str(tmp_path / "data"))
+    spec = importlib.util.spec_from_file_location("reproduce", ROOT / "src" / "reproduce.py")
+    rep = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rep)
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        folder = planned_root(compose("train")).name
+    assert folder.startswith("synthetic_") and not (tmp_path / "data").exists()  # not made
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    exp = client.create_experiment("swifttrack", artifact_location=str(tmp_path / "art"))
+    for seed, status, steps, data in (
+        (0, "FINISHED", "300", folder),
+        (1, "FAILED", "300", folder),
+        (2, "FINISHED", "200", folder),
+        (1, "FINISHED", "300", "other"),
+    ):
+        tags = {"table": "4.5", "row": "aug_no", "seed": str(seed), "budget_steps": steps,
+                "dataset_root": f"/x/{data}"}  # fmt: skip
+        client.set_terminated(client.create_run(exp, tags=tags).info.run_id, status)
+    args = rep._parse(["--full", "--steps-per-run", "300", "--tables", "table_4_5",
+                       "--skip-bench", "--study-trials", "0"])  # fmt: skip
+    stages = dict(rep._stages(args, tmp_path))
+    assert list(stages) == ["table_4_5 row aug_no, seeds 1,2", "table_4_5 row aug_yes, seeds 0,1,2",
+                            "report"]  # fmt: skip
+    cmd = stages["table_4_5 row aug_no, seeds 1,2"]
+    assert "+sweeps/rows=aug_no" in cmd and "seed=1,2" in cmd and "trainer.max_steps=300" in cmd
+    assert rep.STAGE_MIN["table_4_5 row aug_no, seeds 1,2"] == pytest.approx(
+        2 * (rep.FULL_RUN_MIN + 300 * rep.FULL_STEP_S / 60)
+    )
+    assert stages["report"][-2:] == ["--seeds", "3"]
+
+
 def test_train_help_lists_each_group_once_without_walking_the_checkout(tmp_path):
     """The sweeps group's search path is a folder holding only ``sweeps``, so ``--help``
     neither walks ``.venv``, ``data`` and ``outputs`` (it hung on a used checkout) nor lists
