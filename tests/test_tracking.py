@@ -124,8 +124,8 @@ def test_track_end_to_end_python_api(test_split, model, model_pt, tmp_path):
     loaded, meta = load_checkpoint(model_pt)
     assert meta["input_size"] == S and meta["enlarge"] == 0.5
     out = track_and_write(
-        scene, test_split.models, OracleEstimator(test_split.models), make_predict(loaded), S,
-        tmp_path, period=5, max_frames=12,
+        scene, test_split.models, OracleEstimator(test_split.models),
+        Tracker(make_predict(loaded), S), tmp_path, period=5, max_frames=12,
     )  # fmt: skip
     assert set(out.paths) == {"results", "errors", "video", "strip"}
     for p in out.paths.values():

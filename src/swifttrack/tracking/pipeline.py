@@ -25,7 +25,7 @@ from swifttrack.tracking.calibration_crops import split_calibration
 from swifttrack.tracking.errors import ground_truth, track_errors
 from swifttrack.tracking.estimators import PoseEstimator, create_estimator
 from swifttrack.tracking.io import load_checkpoint, write_bop_results
-from swifttrack.tracking.tracker import PredictFn, Tracker, TrackState, VideoTrack, track_video
+from swifttrack.tracking.tracker import Tracker, TrackState, VideoTrack, track_video
 from swifttrack.tracking.visualize import (
     VideoWriter,
     draw_frame,
@@ -107,78 +107,83 @@ def _write_outputs(
     return paths
 
 
+@dataclass(frozen=True)
+class WrittenOutputs:
+    """What :func:`track_and_write` writes beside the CSVs (``conf/track.yaml``'s
+    ``outputs`` block): the annotated video, the 8-frame strip from ``strip_start`` (an
+    estimator frame; None = the first), the video's frame rate, the objects drawn (None =
+    every tracked one) and a file-name prefix."""
+
+    video: bool = True
+    strip: bool = True
+    strip_start: int | None = None
+    fps: float = 30.0
+    draw_obj_ids: set[int] | None = None
+    prefix: str = ""
+
+    @classmethod
+    def from_config(cls, node: Any, obj_ids: Sequence[int] | None = None) -> WrittenOutputs:
+        """From ``outputs`` of ``conf/track.yaml``, drawing ``obj_ids`` (None = all)."""
+        start = node.get("strip_start")
+        return cls(
+            video=bool(node.video), strip=bool(node.strip),
+            strip_start=None if start is None else int(start), fps=float(node.fps),
+            draw_obj_ids=None if obj_ids is None else {int(o) for o in obj_ids},
+        )  # fmt: skip
+
+
 def track_and_write(
     scene: BopScene,
     models: dict[int, ObjectModel],
     estimator: PoseEstimator,
-    predict: PredictFn | None,
-    input_size: int,
+    tracker: Tracker,
     out_dir: Path,
-    enlarge: float = 0.5,
     period: int = 30,
     max_frames: int | None = None,
-    min_box_px: float = 4.0,
-    video: bool = True,
-    strip: bool = True,
-    strip_start: int | None = None,
-    fps: float = 30.0,
-    draw_obj_ids: set[int] | None = None,
-    prefix: str = "",
-    propagation: str = "chained",
-    anchor_every: int | None = None,
-    lost_threshold: float | None = None,
-    fallback: str = "hold",
+    outputs: WrittenOutputs = WrittenOutputs(),  # noqa: B008 - frozen, shared safely
 ) -> TrackOutputs:
-    """Track a scene and write its outputs under ``out_dir``.
+    """Track a scene with ``tracker`` and write its outputs under ``out_dir``.
 
     Files: ``<prefix>results.csv`` (BOP results: the tracked, non-lost poses; time = per-frame
     time, s), ``<prefix>errors.csv`` (IoU %, ADD / ADD-S mm over the box corners per frame
     and object), ``<prefix>video.mp4`` (annotated) and ``<prefix>strip.png`` (8 frames, 2 x 4:
-    an estimator frame and the 7 propagated frames after it).
+    an estimator frame and the 7 propagated frames after it), as ``outputs`` says.
 
     Args:
-        strip_start: first strip frame; must be an estimator frame (None = the first).
-        draw_obj_ids: objects to draw (None = every tracked one).
-        propagation, anchor_every: the propagation strategy (``tracker.propagation``).
-        lost_threshold, fallback: when and how the tracker falls back on an object it
-            thinks lost (``tracker.lost_threshold``, ``tracker.fallback``).
-        others: as :class:`~swifttrack.tracking.tracker.Tracker` and
-            :func:`~swifttrack.tracking.tracker.track_video`.
+        tracker: SwiftTrack with its network, crop settings and strategy
+            (:class:`~swifttrack.tracking.tracker.Tracker`).
+        period, max_frames: as :func:`~swifttrack.tracking.tracker.track_video`.
+        outputs: the video, the strip and their options.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    tracker = Tracker(
-        predict, input_size, enlarge, min_box_px, "swifttrack", propagation, anchor_every,
-        lost_threshold, fallback,
-    )  # fmt: skip
-    s0 = 0 if strip_start is None else int(strip_start)
+    o, name = outputs, tracker.name
+    s0 = 0 if o.strip_start is None else int(o.strip_start)
     if s0 % period:
         raise ValueError(
             f"strip_start must be an estimator frame (a multiple of {period=}), got {s0}."
         )
     tiles: list[np.ndarray] = []
-    writer = VideoWriter(out_dir / f"{prefix}video.mp4", fps) if video else None
+    writer = VideoWriter(out_dir / f"{o.prefix}video.mp4", o.fps) if o.video else None
 
     def on_frame(f: int, rgb: np.ndarray, states: dict[str, TrackState]) -> None:
-        want_strip = strip and s0 <= f < s0 + STRIP_FRAMES
+        want_strip = o.strip and s0 <= f < s0 + STRIP_FRAMES
         if writer is None and not want_strip:
             return
-        img = draw_frame(rgb, scene, f, states["swifttrack"], models, draw_obj_ids)
+        img = draw_frame(rgb, scene, f, states[name], models, o.draw_obj_ids)
         if writer is not None:
             writer.write(img)
         if want_strip:
             tiles.append(img)
 
     try:
-        track = track_video(scene, estimator, [tracker], period, max_frames, 0, on_frame)[
-            "swifttrack"
-        ]
+        track = track_video(scene, estimator, [tracker], period, max_frames, 0, on_frame)[name]
     finally:
         if writer is not None:
             writer.close()
     errors = track_errors(scene, track, models)
     paths = _write_outputs(
-        out_dir, prefix, scene, track, errors, writer, tiles if strip else [], s0
+        out_dir, o.prefix, scene, track, errors, writer, tiles if o.strip else [], s0
     )
     return TrackOutputs(track, errors, _summary(track, errors), paths)
 
@@ -256,28 +261,15 @@ def run_tracking(cfg: Any, out_dir: Path | None = None, follow: bool = False) ->
     predict = with_lost(predict, meta.get("lost_detector"))
     if out_dir is None:
         out_dir = Path(cfg.get("output_dir") or os.getcwd())
-    o = cfg.outputs
+    tracker = Tracker(
+        predict, meta["input_size"], meta["enlarge"], float(cfg.tracker.min_box_px),
+        "swifttrack", propagation, anchor_every, lost_threshold, fallback,
+    )  # fmt: skip
+    max_frames = None if v.get("max_frames") is None else int(v.max_frames)
     res = track_and_write(
-        scene,
-        ds.models,
-        estimator,
-        predict,
-        meta["input_size"],
-        out_dir,
-        enlarge=meta["enlarge"],
-        period=int(cfg.period),
-        max_frames=None if v.get("max_frames") is None else int(v.max_frames),
-        min_box_px=float(cfg.tracker.min_box_px),
-        video=bool(o.video),
-        strip=bool(o.strip),
-        strip_start=o.get("strip_start"),
-        fps=float(o.fps),
-        draw_obj_ids=None if obj_ids is None else set(obj_ids),
-        propagation=propagation,
-        anchor_every=anchor_every,
-        lost_threshold=lost_threshold,
-        fallback=fallback,
-    )
+        scene, ds.models, estimator, tracker, out_dir, int(cfg.period), max_frames,
+        WrittenOutputs.from_config(cfg.outputs, obj_ids),
+    )  # fmt: skip
     log.info(
         "tracked scene %d (%d frames, %s propagation) -> %s: %s",
         scene.scene_id,
