@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 from swifttrack.config import group_options
-from swifttrack.training.record import StopRequested
+from swifttrack.training.mlflow_store import StopRequested
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLES = ("table_4_3", "table_4_5", "table_4_7", "table_4_10")

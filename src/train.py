@@ -14,7 +14,7 @@ import hydra
 from omegaconf import DictConfig
 
 import swifttrack.config  # noqa: F401  (registers the ${swifttrack_*:} resolvers)
-from swifttrack.training.record import RunKilled, StopRequested
+from swifttrack.training.mlflow_store import RunKilled, StopRequested
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")

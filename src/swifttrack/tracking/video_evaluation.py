@@ -257,6 +257,17 @@ def _trackers(
     return trackers
 
 
+def _predicts(
+    cfg: Any, model: torch.nn.Module, root: Path, objects: Any, lost_detector: Any
+) -> tuple[Any, Any]:  # fmt: skip
+    """SwiftTrack's predict function (with the lost detector's output) and, with
+    ``evaluation.thesis_regime``, the thesis regime's one-pass one (else None)."""
+    raw = _video_predict(cfg, model, root, objects)
+    thesis = cfg.evaluation.get("thesis_regime", False)
+    one_pass = _one_pass_predict(cfg, model, root, objects, raw) if thesis else None
+    return with_lost(raw, lost_detector), one_pass
+
+
 def _one_pass_predict(cfg: Any, model: torch.nn.Module, root: Path, objects: Any, predict: Any):
     """The thesis regime's predict function: ``predict`` itself where the network runs one
     pass, else the same inference settings built with the mirror off."""
@@ -329,10 +340,8 @@ def evaluate_videos(
     ``evaluation.tracker.propagation`` / ``anchor_every`` (default ``chained``; SwiftTrack
     and the identity tracker both run it), tagged on the run as ``propagation``.
 
-    With ``evaluation.thesis_regime``, SwiftTrack also runs in the thesis's regime (chained,
-    one pass, no fallback) on the same frames: ``video<k>/thesis_{iou,add,adds}``, their
-    means and ``video/thesis_{iou,add}_over_hold``.
-
+    ``evaluation.thesis_regime`` adds SwiftTrack in the thesis's regime (chained, one pass,
+    no fallback) on the same frames: ``[video<k>|video]/thesis_*``.
     Logs ``video<k>/{iou,add,adds,lost}``, ``video<k>/{estimator,identity}_{iou,add,adds}``,
     the means over videos ``video/...``, ``video/{iou,add}_over_hold`` (:func:`over_hold`),
     ``latency/batch1_*`` (if ``evaluation.latency``: the predict function timed first) and
@@ -372,14 +381,8 @@ def evaluate_videos(
     scenes = _select_scenes(ds, ev.get("videos"))
     followed = followed_objects(Path(dataset_root), str(cfg.data.test_split), scenes)
     S, enlarge = int(cfg.input_size), float(cfg.data.enlarge)
-    raw = _video_predict(cfg, model, Path(dataset_root), objects)
-    predict = with_lost(raw, lost_detector)
+    predict, one_pass = _predicts(cfg, model, Path(dataset_root), objects, lost_detector)
     res: dict[str, float] = _latency(cfg, predict, S)
-    one_pass = (
-        _one_pass_predict(cfg, model, Path(dataset_root), objects, raw)
-        if ev.get("thesis_regime", False)
-        else None
-    )
     folder = Path(out_dir) / "propagation"
     all_rows: list[dict] = []
     n_frames = 0

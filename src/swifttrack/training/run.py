@@ -1,5 +1,5 @@
 """One training run from a composed Hydra config: inputs prepared first (network, loss,
-balancer, trunk, dataset, caches), then the MLflow run (:mod:`swifttrack.training.record`)
+balancer, trunk, dataset, caches), then the MLflow run (:mod:`swifttrack.training.mlflow_store`)
 holding the Lightning fit, the final evaluation and the saved network. :func:`train` is
 what ``src/train.py`` calls.
 """
@@ -31,7 +31,7 @@ from swifttrack.training.data import (  # noqa: F401
     loaders,
     train_gaps,
 )
-from swifttrack.training.record import RunKilled, _on_sigterm, recorded_run  # noqa: F401
+from swifttrack.training.mlflow_store import RunKilled, _on_sigterm, recorded_run  # noqa: F401
 from swifttrack.training.speed import train_threads
 
 log = logging.getLogger(__name__)
@@ -179,7 +179,7 @@ def train(cfg: DictConfig) -> float | list[float]:
     The config is checked, then every input is prepared (:func:`prepare`: the dataset is
     generated or found in its cache, its caches built, a motion-pretrained trunk built on
     first use) before the MLflow run starts and before the run's SIGTERM handler is
-    installed. The run's record is :func:`~swifttrack.training.record.recorded_run`:
+    installed. The run's record is :func:`~swifttrack.training.mlflow_store.recorded_run`:
     FINISHED on success, KILLED when pruned or terminated, FAILED with a
     ``failure_reason`` tag when anything raises (a NaN loss included).
 
