@@ -125,7 +125,10 @@ def load(path: Path) -> tuple[pd.DataFrame, dict]:
     if missing:
         raise ValueError(f"bundle {path / RUNS}: missing column(s) {missing}")
     for col in [c for c in runs.columns if c.startswith("metrics.")]:
-        runs[col] = pd.to_numeric(runs[col].replace("", "nan"), errors="raise")
+        try:
+            runs[col] = runs[col].replace("", "nan").astype(float)
+        except ValueError as err:
+            raise ValueError(f"bundle {path / RUNS}: column {col} is not numbers ({err})") from err
     return runs, json.loads((path / META).read_text())
 
 
