@@ -105,6 +105,25 @@ class SwiftTrackModule(pl.LightningModule):
         self._val: dict[str, dict[str, list]] = {}
         self.epoch_metrics: dict[str, float] = {}
 
+    @classmethod
+    def from_config(
+        cls, cfg, model: torch.nn.Module, loss: torch.nn.Module, balancer: torch.nn.Module,
+        val_names: Sequence[str], *, channels_last: bool = False, compile: bool = False,
+    ) -> SwiftTrackModule:  # fmt: skip
+        """The module a training config asks for: the optimiser's settings from
+        ``cfg.trainer``, the training flips from ``cfg.augmentation.flip``; ``channels_last``
+        and ``compile`` are what ``trainer.precision`` and ``trainer.compile`` resolved to
+        on this machine."""
+        t = cfg.trainer
+        return cls(
+            model, loss, balancer, val_names,
+            lr=float(t.lr), weight_decay=float(t.weight_decay),
+            head_lr_scale=float(t.head_lr_scale), lr_schedule=str(t.lr_schedule),
+            max_steps=int(t.max_steps), lr_min_scale=float(t.lr_min_scale),
+            grad_clip_norm=None if t.grad_clip_norm is None else float(t.grad_clip_norm),
+            channels_last=channels_last, compile=compile, flip=bool(cfg.augmentation.flip),
+        )  # fmt: skip
+
     def configure_optimizers(self):
         heads = {id(p) for p in self.model.heads.parameters()}
         trunk = [p for p in self.model.parameters() if id(p) not in heads]

@@ -312,52 +312,26 @@ def log_setup(run: Any, cfg: DictConfig, setup: Prepared, out_dir: Path) -> None
     run.set_tags({"model_parameters_M": f"{summary['params'] / 1e6:.3f}"})
 
 
-def fit(
-    cfg: DictConfig,
-    setup: Prepared,
-    run: Any,
-    reporter: Any,
-    objectives: list[str],
+def build_trainer(
+    cfg: DictConfig, setup: Prepared, run: Any, reporter: Any, objectives: list[str],
     out_dir: Path,
-) -> tuple[Any, int, str]:
-    """The Lightning fit within the step budget, early stopping on the S-10F loss.
+) -> tuple[Any, Any, Any]:  # fmt: skip
+    """Lightning's ``Trainer`` for a run: the step budget (and the wall-clock cap), early
+    stopping on ``val_loss`` after ``trainer.patience`` validations, the best and last
+    checkpoints, the MLflow logger of each validation, the step progress bar.
 
     Returns:
-        ``(module, optimizer steps run, path of the best checkpoint or "")``.
-
-    Raises:
-        RunKilled: training was interrupted.
+        ``(trainer, its checkpoint callback, the wall-clock timer or None)``.
     """
     import lightning.pytorch as pl
     from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
 
     from swifttrack.training.callbacks import MlflowEpochLogger, StepProgress
-    from swifttrack.training.module import SwiftTrackModule
 
-    module = SwiftTrackModule(
-        setup.model,
-        setup.loss,
-        setup.balancer,
-        list(setup.data.val),
-        lr=float(cfg.trainer.lr),
-        weight_decay=float(cfg.trainer.weight_decay),
-        head_lr_scale=float(cfg.trainer.head_lr_scale),
-        lr_schedule=str(cfg.trainer.lr_schedule),
-        max_steps=int(cfg.trainer.max_steps),
-        lr_min_scale=float(cfg.trainer.lr_min_scale),
-        channels_last=setup.precision == "bf16",
-        grad_clip_norm=cfg.trainer.grad_clip_norm,
-        compile=setup.compiled,
-        flip=bool(cfg.augmentation.flip),
-    )
     ckpt = ModelCheckpoint(
-        dirpath=out_dir / "checkpoints",
-        filename="best",
-        monitor="val_loss",
-        mode="min",
-        save_top_k=1,
-        save_last=True,
-    )
+        dirpath=out_dir / "checkpoints", filename="best", monitor="val_loss", mode="min",
+        save_top_k=1, save_last=True,
+    )  # fmt: skip
     timer = time_cap(cfg)
     callbacks = [
         *weight_average(cfg),
@@ -379,6 +353,32 @@ def fit(
         num_sanity_val_steps=0,
         default_root_dir=str(out_dir),
     )
+    return trainer, ckpt, timer
+
+
+def fit(
+    cfg: DictConfig,
+    setup: Prepared,
+    run: Any,
+    reporter: Any,
+    objectives: list[str],
+    out_dir: Path,
+) -> tuple[Any, int, str]:
+    """The Lightning fit within the step budget, early stopping on the S-10F loss.
+
+    Returns:
+        ``(module, optimizer steps run, path of the best checkpoint or "")``.
+
+    Raises:
+        RunKilled: training was interrupted.
+    """
+    from swifttrack.training.module import SwiftTrackModule
+
+    module = SwiftTrackModule.from_config(
+        cfg, setup.model, setup.loss, setup.balancer, list(setup.data.val),
+        channels_last=setup.precision == "bf16", compile=setup.compiled,
+    )  # fmt: skip
+    trainer, ckpt, timer = build_trainer(cfg, setup, run, reporter, objectives, out_dir)
     loads = loaders(cfg, setup.data)
     trainer.fit(module, train_dataloaders=loads["train"], val_dataloaders=loads["val"])
     if trainer.interrupted:
