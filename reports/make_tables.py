@@ -190,14 +190,22 @@ def shipped_bundle(choice: str) -> Path | None:
 
 
 def bundle_label(path: Path, meta: dict, runs: pd.DataFrame) -> str:
-    """How the report names a bundle, saying where its dataset is not the user's runs'."""
+    """How the report names a bundle, saying where its dataset is not the user's runs'.
+
+    Same dataset: a shared fingerprint, or the same dataset folder name (a synthetic
+    dataset's folder is its preset and config hash; the fingerprint also hashes the folder's
+    path, so the same dataset generated in another checkout has another fingerprint)."""
     label = f"the shipped reproduction ({path.name})"
-    mine = sorted({str(v) for v in runs.get("tags.dataset_fingerprint", pd.Series()).dropna()})
-    theirs = meta.get("dataset_fingerprint") or []
-    if mine and theirs and not set(mine) & set(theirs):
+
+    def distinct(col: str, f=str) -> set[str]:
+        return {f(v) for v in runs[col].dropna() if v} if col in runs else set()
+
+    mine, theirs = distinct("tags.dataset_fingerprint"), set(meta.get("dataset_fingerprint") or [])
+    folders = distinct("tags.dataset_root", lambda p: Path(str(p)).name)
+    if mine and theirs and not mine & theirs and not folders & set(meta.get("dataset") or []):
         label += (
-            f", on another dataset than your runs (its {', '.join(theirs)}; yours "
-            f"{', '.join(mine)}): compare with care"
+            f", on another dataset than your runs (its {', '.join(sorted(theirs))}; yours "
+            f"{', '.join(sorted(mine))}): compare with care"
         )
     return label
 

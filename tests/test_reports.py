@@ -597,7 +597,7 @@ def test_a_bundle_ships_a_stores_runs_and_renders_beside_the_users_labelled(tmp_
         client = MlflowClient(tracking_uri=uri)
         exp = client.create_experiment("swifttrack", artifact_location=str(tmp_path / name[:-3]))
         tags = {"dataset_fingerprint": fingerprint, "budget_steps": "300",
-                "dataset_root": f"/somewhere/{name}/synthetic_handheld_x"}  # fmt: skip
+                "dataset_root": f"/somewhere/{name}/synthetic_handheld_{fingerprint}"}  # fmt: skip
         for seed in range(3):
             for row, add in zip(("aug_no", "aug_yes"), adds, strict=True):
                 m = {"d10f/add": add + 0.125 * seed, "d10f/iou": 70.0, "ssf/add": 2.0}
@@ -608,7 +608,7 @@ def test_a_bundle_ships_a_stores_runs_and_renders_beside_the_users_labelled(tmp_
     shipped_uri = store("full.db", "fp_a", (7.5, 6.25))
     runs = bundle.table_runs(shipped_uri)
     assert len(runs) == 6 and set(runs["status"]) == {"FINISHED"}
-    assert set(runs["tags.dataset_root"]) == {"synthetic_handheld_x"}  # no machine's paths
+    assert set(runs["tags.dataset_root"]) == {"synthetic_handheld_fp_a"}  # no machine's paths
     path = bundle.write(runs, tmp_path / "bundles" / "2026-12-21_300steps", note="test")
     back, meta = bundle.load(path)
     assert meta["seeds_per_row"] == {"4.5 aug_no": 3, "4.5 aug_yes": 3}
@@ -626,6 +626,16 @@ def test_a_bundle_ships_a_stores_runs_and_renders_beside_the_users_labelled(tmp_
     assert shipped.startswith("[the shipped reproduction (2026-12-21_300steps)")
     assert "**6.38 ± 0.12**" in shipped  # aug_yes: 6.25, 6.375, 6.5; the best row
     assert "8.12 ± 0.12" in (out / "table_4_5.md").read_text()  # the user's aug_no
+    # The same dataset folder in another checkout (another path, so another fingerprint).
+    same = bundle.write(runs, tmp_path / "bundles" / "2026-12-22_300steps")
+    again = store("again.db", "fp_c", (8.0, 9.0))
+    client = MlflowClient(tracking_uri=again)
+    for r in client.search_runs([client.get_experiment_by_name("swifttrack").experiment_id]):
+        client.set_tag(r.info.run_id, "dataset_root", "/elsewhere/synthetic_handheld_fp_a")
+    label = make_tables.bundle_label(
+        same, bundle.load(same)[1], _tables.load_runs(again, "swifttrack")
+    )
+    assert label == "the shipped reproduction (2026-12-22_300steps)"
     (path / "meta.json").unlink()
     with pytest.raises(FileNotFoundError, match="meta.json is missing"):
         bundle.load(path)
