@@ -8,7 +8,11 @@ the estimate, with the ratio ADD / hold ADD and the per-video figures. Prints fi
 asserts nothing.
 
     python benchmarks/bench_strategies.py CHECKPOINT [--strategies chained anchored anchored/10]
-        [--period 30] [--max-frames N]
+        [--period 30] [--max-frames N] [--no-mirror]
+
+``--no-mirror`` runs the network one pass a pair where the checkpoint's ``model.mirror`` says
+two (so the strategy and the mirror can be measured apart). Each line also gives the
+thesis's regime (chained, one pass) of the same evaluation where the config runs it.
 
 CHECKPOINT is a ``model.pt`` path or an MLflow run id; the dataset is the run's own (the
 ``dataset_root`` of the config saved beside its ``model.pt``, else the synthetic default).
@@ -58,10 +62,13 @@ def main() -> None:
     p.add_argument("--period", type=int, default=30)
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--dataset-root", default=None, help="default: the run's dataset")
+    p.add_argument("--no-mirror", action="store_true", help="one network pass a pair")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
 
     model, meta = load_checkpoint(args.checkpoint)
+    if args.no_mirror:
+        model.mirror = False
     cfg = _config(meta, args)
     root = args.dataset_root
     if root is None:
@@ -77,7 +84,9 @@ def main() -> None:
     vids = sorted(
         {k.split("/")[0] for k in rows[0][1] if k.startswith("video") and k[5:6].isdigit()}
     )
-    print(f"\n{meta['path']}: {len(vids)} videos, estimator every {args.period} frames")
+    mirror = "mirror-averaged" if getattr(model, "mirror", False) else "one pass"
+    print(f"\n{meta['path']}: {len(vids)} videos, estimator every {args.period} frames, "
+          f"network {mirror}")  # fmt: skip
     print(
         f"{'strategy':>14} {'IoU':>6} {'hold':>6} {'ADD':>6} {'hold':>6} {'ADD/hold':>8}"
         "  per video IoU / ADD"
@@ -89,6 +98,9 @@ def main() -> None:
             f"{r['video/add']:6.2f} {r['video/estimator_add']:6.2f} "
             f"{r['video/add'] / r['video/estimator_add']:8.2f}  {per}"
         )
+        if "video/thesis_iou" in r:
+            print(f"{'(thesis regime)':>14} {r['video/thesis_iou']:6.2f} {'':6} "
+                  f"{r['video/thesis_add']:6.2f}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -348,7 +348,8 @@ def test_smoke_training_logs_everything(tiny_dataset, out_dir, tmp_path, monkeyp
         run.info.run_id, "propagation/error_vs_frames.csv", str(tmp_path)
     )
     curve = pd.read_csv(csv)
-    assert curve.frames_since_update.tolist() == [0, 1, 2, 3] * 3  # three trackers
+    # four trackers: SwiftTrack, the thesis's regime, hold and identity
+    assert curve.frames_since_update.tolist() == [0, 1, 2, 3] * 4
     assert m["video/add_at_1"] == pytest.approx(curve["add"].iloc[1], abs=1e-5)
     assert not list(cwd.iterdir())  # no ./mlruns
     exp = client.get_experiment(run.info.experiment_id)
@@ -491,7 +492,9 @@ def test_a_smoke_run_ends_with_its_closing_block_and_prints_little_else(tiny_dat
         f"then open http://127.0.0.1:5000/#/experiments/{run.info.experiment_id}/runs/"
         f"{run.info.run_id}?workflowType=machine_learning"
     )
-    assert [b.split()[0] for b in block[4:]] == ["SSF", "DSF", "S-10F", "D-10F", "videos"]
+    assert [b.split()[0] for b in block[4:]] == [
+        "SSF", "DSF", "S-10F", "D-10F", "videos", "thesis's",
+    ]  # fmt: skip
     # Besides the block, the results (video, latency) and progress: at most 5 lines.
     results = ("video1 (", "batch-1 latency", "pretrain flownets: step")  # and progress
     other = [line for line in lines[:start] if not any(r in line for r in results)]
