@@ -14,11 +14,10 @@ says where its dataset differs from the user's. A bundle is data: nothing in it 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
+import os
 import platform
 import re
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -40,18 +39,12 @@ PATH_TAGS = ("tags.dataset_root", "tags.output_dir")
 
 
 def _cpu() -> dict[str, str]:
-    """The CPU's model name and its SIMD flags (``lscpu``; empty where it is absent)."""
-    text = ""
-    with contextlib.suppress(OSError, subprocess.SubprocessError):
-        text = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
-    fields = dict(re.findall(r"^([^:\n]+):\s*(.*)$", text, flags=re.M))
-    flags = fields.get("Flags", "").split()
-    keep = sorted(f for f in flags if re.match(r"(avx|amx|fma|f16c|sse4)", f))
-    return {
-        "model": fields.get("Model name", platform.processor()),
-        "cores": fields.get("CPU(s)", ""),
-        "flags": " ".join(keep),
-    }
+    """The CPU's model name, core count and SIMD flags (what decides its speed)."""
+    from swifttrack.inference.cpu import cpu_info
+
+    info = cpu_info()
+    keep = sorted(f for f in info.flags if re.match(r"(avx|amx|fma|f16c|sse4)", f))
+    return {"model": info.model, "cores": str(os.cpu_count() or ""), "flags": " ".join(keep)}
 
 
 def table_runs(tracking_uri: str, experiment: str = "swifttrack") -> pd.DataFrame:
