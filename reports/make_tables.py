@@ -231,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
         b_required = {t: required_seeds(SWEEP_FILES[SPECS[t].source], None) for t in SPECS}
         rep.para(f"Beside your runs: {b_label}, {_bundle.describe(meta)}. Its tables are "
                  f"files under `{out.name}/shipped/`.")  # fmt: skip
-    if shipped is not None:  # the reproduction at 3 seeds first: the verdicts it can give
+        # The reproduction at 3 seeds first: the verdicts it can give.
         verdict_section(rep, b_runs, list(ACCURACY_TABLES), b_required, b_label)
     verdict_section(rep, runs, list(ACCURACY_TABLES), required, "your runs")
     dataset_section(rep, out, args.data_root or runs_dataset_root(runs), args.split)
