@@ -40,6 +40,7 @@ def metric_table(
     reference: dict[str, tuple[float, str]] | None = None,
     thesis_regime: bool = False,
     label: str = "",
+    borrowed: dict[str, tuple[float, str]] | None = None,
 ) -> dict:
     """Accuracy table ``table`` (IoU in %, ADD in mm) over ``n_seeds`` seeds per row: its
     files, its section and the seed-noise sentence; returns the row results by row id.
@@ -49,13 +50,15 @@ def metric_table(
 
     ``reference`` (column -> (seed sd, table)) fills in the seed sd of columns where this
     table has no row with two or more seeds; :func:`seed_sds` gives one, and gains this
-    table's own sds."""
+    table's own sds. ``borrowed`` (the same, of another store: :func:`seed_references`)
+    fills in what neither has."""
     spec = SPECS[table]
     thesis = TV.TABLES[table]
     ours, ident = _tables.aggregate(runs, spec, n_seeds)
     name = "table_" + table.replace(".", "_") + ("_thesis_regime" if thesis_regime else "")
     summ = _tables.noise_summary(spec, ours, thesis)
-    sd = {c: v for c, (v, _) in {**(reference or {}), **seed_sds(spec, summ)}.items()}
+    reference_or_borrowed = {**(borrowed or {}), **(reference or {})}
+    sd = {c: v for c, (v, _) in {**reference_or_borrowed, **seed_sds(spec, summ)}.items()}
     header, body = _writers.table_body(
         spec, ours, ident, thesis, _writers.noise_marks(spec, ours, sd)
     )
@@ -77,7 +80,7 @@ def metric_table(
     rep.heading(caption, 3)
     rep.table(header, body)
     rep.para("Bold: the best of our rows in a column; (≈): within two seed sd of it.")
-    rep.para(noise_text(spec, ours, thesis, ident, reference, summ))
+    rep.para(noise_text(spec, ours, thesis, ident, reference_or_borrowed, summ))
     if table in DEVIATIONS:
         rep.para(DEVIATIONS[table])
     if reference is not None:
@@ -90,10 +93,32 @@ def seed_sds(spec, summ: list[dict]) -> dict[str, tuple[float, str]]:
     """Column -> (pooled seed sd, ``Table <id>``) of the columns of a table's noise summary
     (:func:`_tables.noise_summary`) where a row has >= 2 seeds."""
     return {
-        s["column"]: (s["pooled_sd"], f"Table {spec.table}")
+        s["column"]: (s["pooled_sd"], f"the repeated row of Table {spec.table}")
         for s in summ
         if math.isfinite(s["pooled_sd"])
     }
+
+
+def seed_references(
+    runs: pd.DataFrame, tables, name: str
+) -> tuple[dict[str, tuple[float, str]], dict[str, tuple[float, str]]]:  # fmt: skip
+    """The seed sd per column of another store's runs (a shipped bundle, ``name``) for
+    :func:`metric_table`'s ``borrowed``: of our default regime, and of the thesis's regime
+    (its video tables on :func:`_tables.thesis_regime_runs`). A column's sd is the pooled
+    one of the first table (in ``tables``' order) whose rows have two or more seeds."""
+    views = [(runs, False)]
+    if _tables.has_thesis_regime(runs):
+        views.append((_tables.thesis_regime_runs(runs), True))
+    found: list[dict[str, tuple[float, str]]] = [{}, {}]
+    for k, (view, thesis_regime) in enumerate(views):
+        for table in tables:
+            spec = SPECS[table]
+            if thesis_regime and not _tables.is_video_table(spec):
+                continue
+            ours, _ = _tables.aggregate(view, spec, 1, identity=False)
+            for col, (sd, _) in seed_sds(spec, _tables.noise_summary(spec, ours, {})).items():
+                found[k].setdefault(col, (sd, f"the rows of Table {table} in {name}"))
+    return found[0], found[1]
 
 
 def lead_text(spec, ours, ident, sds: dict[str, float]) -> str:
@@ -147,9 +172,7 @@ def noise_text(spec, ours, thesis, ident=(), reference=None, summ=None) -> str:
         return "Seed noise vs row differences: one seed per row, no spread to compare with." + lead
     sources = sorted({s["source"] for s in have if "source" in s})
     borrowed_from = (
-        f" One seed per row here: the seed sd is that of the repeated row of {', '.join(sources)}."
-        if sources
-        else ""
+        f" One seed per row here: the seed sd is that of {', '.join(sources)}." if sources else ""
     )
     within = [s["column"] for s in have if s["ratio"] < 2]
     th_small = [

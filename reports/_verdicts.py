@@ -76,10 +76,13 @@ def paired(a: dict[str, float], b: dict[str, float]) -> tuple[float, float, floa
     return float(d.mean()), float(d.mean() - half), float(d.mean() + half), len(d)
 
 
-def _seeds_needed(a: dict[str, float], b: dict[str, float], seed_sd: float = math.nan) -> str:
+def _seeds_needed(
+    a: dict[str, float], b: dict[str, float], seed_sd: float = math.nan,
+    where: str = "the repeated row's",
+) -> str:  # fmt: skip
     """About how many seeds would resolve the difference ``b - a`` at its mean: from its own
-    sd, or at one seed from ``seed_sd`` (a row's seed sd elsewhere, the difference of two
-    rows then having sqrt(2) times it)."""
+    sd, or at one seed from ``seed_sd`` (a row's seed sd elsewhere, named by ``where``, the
+    difference of two rows then having sqrt(2) times it)."""
     seeds = sorted(set(a) & set(b))
     d = np.array([b[s] - a[s] for s in seeds])
     if len(d) == 0 or not d.mean():
@@ -87,7 +90,7 @@ def _seeds_needed(a: dict[str, float], b: dict[str, float], seed_sd: float = mat
     if len(d) < 2:
         if not math.isfinite(seed_sd):
             return "more than 1 seed"
-        sd, how = math.sqrt(2.0) * seed_sd, " at the repeated row's seed sd"
+        sd, how = math.sqrt(2.0) * seed_sd, f" at {where} seed sd"
     else:
         sd, how = float(np.std(d, ddof=1)), ""
     need = math.ceil((2.0 * sd / abs(float(d.mean()))) ** 2 - 1e-9)
@@ -112,10 +115,12 @@ def seed_sd(runs: pd.DataFrame, measure: tuple[str, ...], tables: list[str]) -> 
 
 
 def table_verdict(
-    runs: pd.DataFrame, table: str, n_seeds: int, noise: float = math.nan
-) -> Verdict | None:
+    runs: pd.DataFrame, table: str, n_seeds: int, noise: float = math.nan,
+    where: str = "the repeated row's",
+) -> Verdict | None:  # fmt: skip
     """The verdict of one accuracy table (None for a table without rows to compare);
-    ``noise``: a seed sd of the table's measure for the seeds-needed estimate at 1 seed."""
+    ``noise``: a seed sd of the table's measure for the seeds-needed estimate at 1 seed,
+    ``where`` says whose."""
     spec = _tables.SPECS[table]
     thesis = TV.TABLES[table]
     measure = _measure(spec)
@@ -150,7 +155,7 @@ def table_verdict(
         verdict, deciding = "holds", min(comps, key=lambda c: c[2])
     else:
         o, m, lo, hi, n = min(comps, key=lambda c: abs(c[1]))
-        need = _seeds_needed(vals[best], vals[o], noise)
+        need = _seeds_needed(vals[best], vals[o], noise, where)
         verdict = f"not resolved at {n} seed(s) (vs {names[o]}: {need})"
         deciding = (o, m, lo, hi, n)
     o, m, lo, hi, n = deciding
@@ -160,15 +165,37 @@ def table_verdict(
     return Verdict(table, claim, ours_text, verdict, interval, n)
 
 
+def noise_of(runs: pd.DataFrame, tables: list[str]) -> dict:
+    """The seed sd :func:`table_verdict` falls back on at one seed: of the pair measure, the
+    video measure and (key ``"thesis"``) the video measure in the thesis's regime; NaN where
+    no row of ``runs`` has two seeds."""
+    video = [t for t in tables if _tables.is_video_table(_tables.SPECS[t])]
+    noise = {m: seed_sd(runs, m, tables) for m in (PAIR_MEASURE, VIDEO_MEASURE)}
+    noise["thesis"] = (
+        seed_sd(_tables.thesis_regime_runs(runs), VIDEO_MEASURE, video)
+        if _tables.has_thesis_regime(runs) else math.nan
+    )  # fmt: skip
+    return noise
+
+
 def verdict_section(
-    rep, runs: pd.DataFrame, tables: list[str], seeds: dict[str, int], label: str = ""
+    rep, runs: pd.DataFrame, tables: list[str], seeds: dict[str, int], label: str = "",
+    borrowed: tuple[dict, str] | None = None,
 ) -> list:  # fmt: skip
     """The report's opening table of verdicts (``seeds``: each table's required seeds, for
-    the caption; ``label``: the runs' source, in the heading)."""
-    noise = {m: seed_sd(runs, m, tables) for m in (PAIR_MEASURE, VIDEO_MEASURE)}
+    the caption; ``label``: the runs' source, in the heading). ``borrowed``: another
+    store's :func:`noise_of` and its name (the shipped reproduction's, at 3 seeds a row),
+    used where no row of ``runs`` has two seeds (the quick reproduction's one seed a row)."""
+    own = noise_of(runs, tables)
+    where = {k: "the repeated row's" for k in own}
+    if borrowed is not None:
+        for k, v in borrowed[0].items():
+            if not math.isfinite(own[k]) and math.isfinite(v):
+                own[k], where[k] = v, f"{borrowed[1]}'s"
     found = []
     for t in tables:
-        if v := table_verdict(runs, t, seeds.get(t, 1), noise[_measure(_tables.SPECS[t])]):
+        m = _measure(_tables.SPECS[t])
+        if v := table_verdict(runs, t, seeds.get(t, 1), own[m], where[m]):
             found.append(v)
             if _tables.is_video_table(_tables.SPECS[t]):
                 v.table += " (ours)"
@@ -176,9 +203,8 @@ def verdict_section(
         # The video tables again, on the tracker the thesis ran (where its drift was seen).
         view = _tables.thesis_regime_runs(runs)
         video = [t for t in tables if _tables.is_video_table(_tables.SPECS[t])]
-        sd = seed_sd(view, VIDEO_MEASURE, video)
         for t in video:
-            if (v := table_verdict(view, t, seeds.get(t, 1), sd)) is not None:
+            if v := table_verdict(view, t, seeds.get(t, 1), own["thesis"], where["thesis"]):
                 v.table += " (thesis's regime)"
                 found.append(v)
     rep.heading("Does each finding of the thesis hold? (Tables 4.3-4.11)"

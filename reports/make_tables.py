@@ -46,10 +46,10 @@ from _dataset import dataset_section  # noqa: E402
 from _front import STUDY, front_section  # noqa: E402
 from _report import REPORT_CSS, Report, markdown_to_html, write_simple  # noqa: E402
 from _run_figures import CURVE_TABLES, LOSS_FIGS, STRIP_FIGS, curve_figures, run_figures  # noqa: E402
-from _run_tables import metric_table, noise_text, table_4_9  # noqa: E402
+from _run_tables import metric_table, noise_text, seed_references, table_4_9  # noqa: E402
 from _speed import SPEED_ROWS, bench_sd_s, speed_tables, thesis_speed_rows  # noqa: E402
 from _tables import SPECS, SWEEP_FILES  # noqa: E402
-from _verdicts import verdict_section  # noqa: E402
+from _verdicts import noise_of, verdict_section  # noqa: E402
 
 __all__ = [
     "CURVE_TABLES",
@@ -162,20 +162,25 @@ def _intro(rep: Report, uri: str, experiment: str, runs: pd.DataFrame) -> None:
 
 
 def accuracy_section(
-    rep: Report, out: Path, runs: pd.DataFrame, seeds: int | None, label: str = ""
+    rep: Report, out: Path, runs: pd.DataFrame, seeds: int | None, label: str = "",
+    borrowed: tuple[dict, dict] = ({}, {}),
 ) -> None:  # fmt: skip
     """Tables 4.3-4.11, each with the seeds its sweep file requires (or ``seeds``);
-    ``label`` names the runs' source in the headings and captions."""
+    ``label`` names the runs' source in the headings and captions; ``borrowed``: the seed
+    sd per column of another store (:func:`_run_tables.seed_references`), where no row of
+    ``runs`` has two seeds (the quick reproduction runs one seed a row)."""
     rep.heading("Accuracy tables (Tables 4.3-4.11)" + (f": {label}" if label else ""))
     reference: dict = {}  # column -> (seed sd, table): for tables run with one seed per row
     thesis_runs = _tables.thesis_regime_runs(runs) if _tables.has_thesis_regime(runs) else None
     thesis_reference: dict = {}
     for table in ACCURACY_TABLES:
         n = required_seeds(SWEEP_FILES[SPECS[table].source], seeds)
-        metric_table(rep, out, runs, table, n, reference, label=label)
+        metric_table(rep, out, runs, table, n, reference, label=label, borrowed=borrowed[0])
         if thesis_runs is not None and _tables.is_video_table(SPECS[table]):
             # The same runs, the tracker the thesis ran (chained, one pass, no fallback).
-            metric_table(rep, out, thesis_runs, table, n, thesis_reference, True, label)
+            metric_table(
+                rep, out, thesis_runs, table, n, thesis_reference, True, label, borrowed[1]
+            )
         if table == "4.8":
             table_4_9(rep, out, runs, required_seeds("table_4_10", seeds))
 
@@ -233,9 +238,16 @@ def main(argv: list[str] | None = None) -> int:
                  f"files under `{out.name}/shipped/`.")  # fmt: skip
         # The reproduction at 3 seeds first: the verdicts it can give.
         verdict_section(rep, b_runs, list(ACCURACY_TABLES), b_required, b_label)
-    verdict_section(rep, runs, list(ACCURACY_TABLES), required, "your runs")
+        # Its seed sd stands in where the user's runs have one seed a row (make run).
+        name = f"the shipped reproduction ({shipped.name})"
+        b_noise = (noise_of(b_runs, list(ACCURACY_TABLES)), name)
+        b_refs = seed_references(b_runs, ACCURACY_TABLES, name)
+    else:
+        b_noise, b_refs = None, ({}, {})
+    verdict_section(rep, runs, list(ACCURACY_TABLES), required, "your runs", b_noise)
     dataset_section(rep, out, args.data_root or runs_dataset_root(runs), args.split)
-    accuracy_section(rep, out, runs, args.seeds, "your runs" if shipped is not None else "")
+    label = "your runs" if shipped is not None else ""
+    accuracy_section(rep, out, runs, args.seeds, label, b_refs)
     if shipped is not None:
         (out / "shipped").mkdir(exist_ok=True)
         accuracy_section(rep, out / "shipped", b_runs, None, b_label)

@@ -2,8 +2,8 @@
 
 ``python src/reproduce.py`` runs, on the embedded synthetic dataset (generated on first
 use): the table sweeps 4.3, 4.5, 4.7 and 4.10 (one seed, a short training budget of
-optimizer steps per run, each with the video propagation evaluation; one row of Table 4.3
-with two more seeds, for the report's seed-noise sentences), a short Optuna study,
+optimizer steps per run, each with the video propagation evaluation; the report borrows
+its seed noise from the shipped full reproduction at 3 seeds a row), a short Optuna study,
 the inference-speed benchmark, and finally ``reports/make_tables.py``. It prints where
 ``REPORT.md`` is and how to open optuna-dashboard and the MLflow UI on the same stores.
 
@@ -34,9 +34,6 @@ from swifttrack.training.mlflow_store import StopRequested
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLES = ("table_4_3", "table_4_5", "table_4_7", "table_4_10")
-#: The quick reproduction runs one seed a row; this row of this table also runs these
-#: extra seeds, so that the report can say how row differences compare with seed noise.
-NOISE_ROW = ("table_4_3", "ess_0.17", "1,2")
 
 
 #: Expected minutes of each stage of the quick reproduction (``make run``, 200 steps a run)
@@ -47,7 +44,6 @@ NOISE_ROW = ("table_4_3", "ess_0.17", "1,2")
 #: A stage's last measured time (``<outputs>/reproduce_stages.json``) replaces its estimate.
 STAGE_MIN = {
     "table_4_3": 6.1,
-    "table_4_3 row ess_0.17, seeds 1,2 (seed noise)": 2.3,
     "table_4_5": 1.8,
     "table_4_7": 2.6,
     "table_4_10": 2.6,
@@ -174,8 +170,8 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 
 
 def _stages(args: argparse.Namespace, outputs: Path) -> list[tuple[str, list[str]]]:
-    """``(name, command)`` of each stage: the table sweeps (and the seed-noise row), the
-    study, the inference benchmark, the report."""
+    """``(name, command)`` of each stage: the table sweeps, the study, the inference
+    benchmark, the report."""
     py = sys.executable
     # The tables compare accuracy: their video evaluations run the float32 network in ONNX
     # Runtime (outputs within 1e-6 of eager, 3-4x faster; no int8, no measuring
@@ -195,12 +191,9 @@ def _stages(args: argparse.Namespace, outputs: Path) -> list[tuple[str, list[str
             common.append(f"trainer.max_steps={args.steps_per_run}")
         stages += _resumed_rows(args, outputs, common)
     for table in [t for t in args.tables.split(",") if t and not args.full]:
+        # One seed a row: the report compares row differences with the seed sd of the
+        # shipped full reproduction (reports/bundles/), which it shows beside these runs.
         stages.append((table, [py, "src/train.py", "-m", f"sweeps={table}", *common, *seed]))
-        if not args.full and table == NOISE_ROW[0]:
-            _, row, seeds = NOISE_ROW
-            extra = [f"+sweeps/rows={row}", f"seed={seeds}"]
-            cmd = [py, "src/train.py", "-m", f"sweeps={table}", *common, *extra]
-            stages.append((f"{table} row {row}, seeds {seeds} (seed noise)", cmd))
     study = [] if args.full else [
         "hydra.sweeper.study_name=essential_theta_quick",
         f"hydra.sweeper.n_trials={args.study_trials}",

@@ -639,3 +639,37 @@ def test_a_bundle_ships_a_stores_runs_and_renders_beside_the_users_labelled(tmp_
     (path / "meta.json").unlink()
     with pytest.raises(FileNotFoundError, match="meta.json is missing"):
         bundle.load(path)
+
+
+def test_one_seed_runs_borrow_the_shipped_reproductions_seed_sd(tmp_path):
+    """make run trains one seed a row: its tables and verdicts use the bundle's seed sd."""
+    import bundle
+    from mlflow.tracking import MlflowClient
+
+    def store(name: str, seeds: int, adds: tuple[float, float]) -> str:
+        uri = f"sqlite:///{tmp_path / name}"
+        client = MlflowClient(tracking_uri=uri)
+        exp = client.create_experiment("swifttrack", artifact_location=str(tmp_path / name[:-3]))
+        tags = {"dataset_root": "/x/synthetic_handheld_fp", "budget_steps": "300"}
+        for seed in range(seeds):
+            for row, add in zip(("aug_no", "aug_yes"), adds, strict=True):
+                m = {"d10f/add": add + 0.125 * seed, "d10f/iou": 70.0 + seed}
+                _log_fake(client, exp, row, seed, "FINISHED", m, tags=tags)
+        return uri
+
+    path = bundle.write(bundle.table_runs(store("full.db", 3, (7.5, 6.25))),
+                        tmp_path / "bundles" / "2026-12-21_300steps")  # fmt: skip
+    out = tmp_path / "report"
+    mine = store("mine.db", 1, (8.0, 9.0))
+    make_tables.main(["--out", str(out), "--tracking-uri", mine, "--seeds", "1", "--bench-csv",
+                      str(tmp_path / "none.csv"), "--bundle", str(path)])  # fmt: skip
+    report = (out / "REPORT.md").read_text()
+    name = "the shipped reproduction (2026-12-21_300steps)"
+    mine = report[report.index("Accuracy tables (Tables 4.3-4.11): your runs") :]
+    mine = mine[: mine.index(f"Accuracy tables (Tables 4.3-4.11): {name}")]
+    # d10f/add: range 1.00 against the bundle's pooled sd 0.125 (seeds +0, +0.125, +0.25).
+    assert "d10f/add: range 1.00 vs sd 0.12" in mine
+    assert f"the seed sd is that of the rows of Table 4.5 in {name}" in mine
+    verdicts = report[report.index("hold? (Tables 4.3-4.11): your runs") :]
+    # sqrt(2) * 0.125 per difference of two rows, a mean difference of 1 mm: 2 seeds.
+    assert f"about 2 seeds at {name}'s seed sd" in verdicts.split("\n#")[0]
