@@ -47,10 +47,15 @@ def _cpu() -> dict[str, str]:
     return {"model": info.model, "cores": str(os.cpu_count() or ""), "flags": " ".join(keep)}
 
 
-def table_runs(tracking_uri: str, experiment: str = "swifttrack") -> pd.DataFrame:
-    """The FINISHED table runs of a store with the columns a bundle keeps."""
+def table_runs(
+    tracking_uri: str, experiment: str = "swifttrack", steps: int | None = None
+) -> pd.DataFrame:  # fmt: skip
+    """The FINISHED table runs of a store with the columns a bundle keeps (only those at
+    ``steps`` optimizer steps, ``tags.budget_steps``, if given)."""
     runs = _tables.load_runs(tracking_uri, experiment)
     runs = runs[runs["status"] == "FINISHED"].copy()
+    if steps is not None:
+        runs = runs[runs.get("tags.budget_steps", pd.Series(dtype=str)).astype(str) == str(steps)]
     keep = ["run_id", "status", "start_time", "end_time"]
     keep += sorted(c for c in runs.columns if c.startswith(("tags.", "metrics.")))
     keep += [c for c in PARAMS if c in runs]
@@ -153,8 +158,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--experiment", default="swifttrack")
     p.add_argument("--out", type=Path, required=True, help="the bundle's folder")
     p.add_argument("--note", default="", help="a sentence kept in meta.json")
+    p.add_argument("--steps", type=int, default=None, help="only the runs at this budget")
     args = p.parse_args(argv)
-    out = write(table_runs(args.tracking_uri, args.experiment), args.out, args.note)
+    runs = table_runs(args.tracking_uri, args.experiment, args.steps)
+    out = write(runs, args.out, args.note)
     print(f"wrote {out / RUNS} and {out / META}: {describe(load(out)[1])}")
     return 0
 
