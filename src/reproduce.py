@@ -128,11 +128,17 @@ def _run(name: str, cmd: list[str], log: list[tuple[str, float, int]], plan: Pla
     return rc
 
 
+def _tracking_uri(outputs: Path) -> str:
+    """The store the runs write to: ``MLFLOW_TRACKING_URI`` (as in conf/logger/mlflow.yaml),
+    else ``<outputs>/mlflow.db``."""
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{outputs / 'mlflow.db'}"
+
+
 def _mlflow_url(outputs: Path) -> str:
     """The runs table of the project's experiment in the MLflow UI (Model-training view)."""
     from swifttrack.training.mlflow_store import ui_url
 
-    return ui_url(f"sqlite:///{outputs / 'mlflow.db'}", "swifttrack")
+    return ui_url(_tracking_uri(outputs), "swifttrack")
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
@@ -227,13 +233,14 @@ def _sweep_rows(table: str) -> tuple[str, list[str]]:
 
 
 def _finished_seeds(outputs: Path, tag: str, row: str, steps: int, dataset: str) -> set[str]:
-    """Seeds of a table row that FINISHED in ``outputs``' MLflow store at ``steps`` optimizer
-    steps on the dataset folder named ``dataset``."""
+    """Seeds of a table row that FINISHED in the runs' MLflow store (:func:`_tracking_uri`)
+    at ``steps`` optimizer steps on the dataset folder named ``dataset``."""
     from mlflow.tracking import MlflowClient
 
-    if not (outputs / "mlflow.db").is_file():
+    uri = _tracking_uri(outputs)
+    if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).is_file():
         return set()
-    client = MlflowClient(tracking_uri=f"sqlite:///{outputs / 'mlflow.db'}")
+    client = MlflowClient(tracking_uri=uri)
     exp = client.get_experiment_by_name("swifttrack")
     if exp is None:
         return set()
@@ -287,8 +294,7 @@ def _summary(log: list[tuple[str, float, int]], outputs: Path, minutes: float) -
     print(f"\nReport:          {outputs / 'reports' / 'REPORT.md'}")
     print(f"Optuna studies:  optuna-dashboard sqlite:///{outputs / 'optuna.db'}")
     print(
-        f"MLflow runs:     mlflow ui --backend-store-uri sqlite:///{outputs / 'mlflow.db'}"
-        " --host 127.0.0.1"
+        f"MLflow runs:     mlflow ui --backend-store-uri {_tracking_uri(outputs)} --host 127.0.0.1"
     )
     print(f"                 then open {_mlflow_url(outputs)}")
 

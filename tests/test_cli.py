@@ -145,6 +145,9 @@ def test_the_full_reproduction_resumes_with_the_seeds_not_yet_finished(tmp_path,
         2 * (rep.FULL_RUN_MIN + 300 * rep.FULL_STEP_S / 60)
     )
     assert stages["report"][-2:] == ["--seeds", "3"]
+    # The runs write to MLFLOW_TRACKING_URI where it is set: the resume reads the same store.
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    assert list(dict(rep._stages(args, tmp_path / "elsewhere"))) == list(stages)
 
 
 def test_train_help_lists_each_group_once_without_walking_the_checkout(tmp_path):
