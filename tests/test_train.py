@@ -379,6 +379,7 @@ def test_same_seed_same_step_budget_same_metrics(tiny_dataset, out_dir):
                 "trainer.max_steps=4",
                 "trainer.val_every_steps=2",
                 f"logger.run_name={n}",
+                "trainer.reuse=false",  # train twice: the second would copy the first's record
             )
         )
         for n in names
@@ -643,3 +644,32 @@ def test_the_pruner_sees_the_objective_of_the_checkpoint_the_run_would_keep():
         module = SimpleNamespace(epoch_metrics={"val_loss": loss, "epoch/d10f/add": add})
         cb.on_validation_end(trainer, module)
     assert reported == [(5.0, 100), (6.0, 200), (6.0, 300), (4.5, 400)]
+
+
+@pytest.mark.slow
+def test_a_run_that_repeats_a_finished_one_copies_its_record(tiny_dataset, out_dir):
+    """Tables share rows: the same config under other tags is not trained twice."""
+    from swifttrack.training.run import train
+
+    def run(name: str, *extra: str) -> float:
+        return train(_cfg(tiny_dataset, "trainer.max_steps=4", "trainer.val_every_steps=2",
+                          f"logger.run_name={name}", *extra))  # fmt: skip
+
+    first = run("t45_yes", "+tags.table=4.5", "+tags.row=aug_yes")
+    again = run("t47_fixed", "+tags.table=4.7", "+tags.row=bal_fixed")
+    other = run("t47_lr", "+tags.table=4.7", "+tags.row=lr", "trainer.lr=2e-3")
+    client, runs = _runs(out_dir)
+    by = {r.info.run_name: r for r in runs}
+    orig, copy, new = by["t45_yes"], by["t47_fixed"], by["t47_lr"]
+    assert copy.data.tags["reused_from"] == orig.info.run_id and copy.info.status == "FINISHED"
+    assert copy.data.tags["row"] == "bal_fixed" and copy.data.tags["table"] == "4.7"
+    assert copy.data.tags["config_key"] == orig.data.tags["config_key"] != ""
+    assert again == first and copy.data.metrics == orig.data.metrics
+    for key in orig.data.metrics:  # every history, step by step
+        hist = [(m.step, m.value) for m in client.get_metric_history(orig.info.run_id, key)]
+        assert hist == [(m.step, m.value) for m in client.get_metric_history(copy.info.run_id, key)]
+    assert (Path(copy.data.tags["output_dir"]) / "model.pt").is_file()
+    assert {a.path for a in client.list_artifacts(copy.info.run_id)} >= {"model"}
+    # Another learning rate is another network: trained, not copied.
+    assert "reused_from" not in new.data.tags and other != first
+    assert new.data.tags["config_key"] != orig.data.tags["config_key"]

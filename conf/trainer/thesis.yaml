@@ -22,3 +22,6 @@ limit_train_batches: null
 num_threads: null
 accelerator: auto
 progress: true
+reuse: true              # a run whose config (but its tags), seed, dataset, code, torch and CPU equal a
+                         # FINISHED run's in the store copies that run's record (tag reused_from)
+                         # instead of training again: tables share rows (swifttrack.training.reuse)

@@ -347,6 +347,8 @@ def _validate_trainer(tr: Any) -> None:
     ls = tr.get("lost_steps", 0)
     ok = isinstance(ls, int) and not isinstance(ls, bool) and ls >= 0
     _check(ok, "trainer.lost_steps", "an int >= 0 (optimizer steps)", ls)
+    reuse = tr.get("reuse", False)
+    _check(isinstance(reuse, bool), "trainer.reuse", "true or false", reuse)
     scale = tr.head_lr_scale
     _check(_number(scale) and 0 < scale <= 1, "trainer.head_lr_scale", "a number in (0, 1]", scale)
     _check(tr.get("lr_schedule") in LR_SCHEDULES, "trainer.lr_schedule",

@@ -20,6 +20,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from swifttrack.config import flatten, mask_secrets, objective_names, project_root
+from swifttrack.training import reuse
 from swifttrack.training.budget import budget_tags, time_cap, trainer_budget, weight_average
 from swifttrack.training.build import build_balancer, build_loss, build_model, validate
 
@@ -199,8 +200,22 @@ def train(cfg: DictConfig) -> float | list[float]:
     out_dir = _output_dir(cfg)
     reporter = TrialReporter.from_config(cfg)
     tags = run_tags(cfg, setup, out_dir, reporter)
+    tags["config_key"] = reuse.config_key(cfg, setup.data.fingerprint, project_root())
+    same = None
+    if cfg.trainer.get("reuse") and reporter is None:  # a study's trials always train
+        same = reuse.find_identical(cfg.logger.tracking_uri, cfg.logger.experiment,
+                                    tags["config_key"])  # fmt: skip
     with recorded_run(cfg, run_name(cfg, reporter), tags, reporter) as run:
         log_setup(run, cfg, setup, out_dir)
+        if same is not None:  # the same network was trained: its record, not a new training
+            final = reuse.copy_record(same, run, out_dir, tags)
+            steps = int(same.data.tags.get("train_steps") or cfg.trainer.max_steps)
+            values = [final.get(n, same.data.metrics.get(n, float("nan"))) for n in objectives]
+            log.info("%s\n  reused   the record of run %s (%s): the same config (all but its tags),"
+                     " seed, dataset, code, torch and CPU (trainer.reuse=false trains again)",
+                     closing_block(cfg, run.run_id, out_dir, steps, final),
+                     same.info.run_name, same.info.run_id)  # fmt: skip
+            return values[0] if len(values) == 1 else values
         module, steps, best = fit(cfg, setup, run, reporter, objectives, out_dir)
         final = finish(cfg, module.model, setup.data, run, out_dir, steps, best)
         values = [final.get(n, module.epoch_metrics.get(n, float("nan"))) for n in objectives]
