@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from swifttrack.training.mlflow_store import quiet_downloads
+
 log = logging.getLogger(__name__)
 
 
@@ -129,7 +131,7 @@ def download_strip(client, run_id: str, video: int, dst: Path) -> tuple[Path | N
     if pick is None:
         return None, None
     dst.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
+    with quiet_downloads(), tempfile.TemporaryDirectory() as tmp:
         shutil.copyfile(client.download_artifacts(run_id, pick, tmp), dst)
     used = int(Path(pick).stem.removeprefix("video").removesuffix("_strip"))
     return dst, used
@@ -146,7 +148,7 @@ def load_curve(client, run_id: str) -> pd.DataFrame | None:
     names = {a.path for a in client.list_artifacts(run_id, "propagation")}
     if CURVE_ARTIFACT not in names:
         return None
-    with tempfile.TemporaryDirectory() as tmp:
+    with quiet_downloads(), tempfile.TemporaryDirectory() as tmp:
         return pd.read_csv(client.download_artifacts(run_id, CURVE_ARTIFACT, tmp))
 
 

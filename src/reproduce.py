@@ -39,19 +39,20 @@ TABLES = ("table_4_3", "table_4_5", "table_4_7", "table_4_10")
 #: Expected minutes of each stage of the quick reproduction (``make run``, 200 steps a run)
 #: with the data folder's dataset and caches in place, from a first ``make run`` on the
 #: default ``handheld`` preset (README, "A first run": 2 cores of an AMD EPYC with
-#: AVX512-BF16, 2026-12-21, both video regimes) less what only a first run does; a first run
-#: on an empty data folder adds the dataset's generation and first crops (:data:`FIRST_RUN_MIN`).
-#: A stage's last measured time (``<outputs>/reproduce_stages.json``) replaces its estimate.
+#: AVX512-BF16, 2026-12-21, runs that repeat a finished one reused) less what only a first
+#: run does; a first run on an empty data folder adds the dataset's generation and first
+#: crops (:data:`FIRST_RUN_MIN`). A stage's last measured time
+#: (``<outputs>/reproduce_stages.json``) replaces its estimate.
 STAGE_MIN = {
-    "table_4_3": 6.1,
-    "table_4_5": 1.8,
-    "table_4_7": 2.6,
+    "table_4_3": 4.2,
+    "table_4_5": 0.8,
+    "table_4_7": 2.2,
     "table_4_10": 2.6,
-    "optuna study essential_theta": 1.8,
+    "optuna study essential_theta": 2.0,
     "inference benchmark": 0.3,
-    "report": 0.3,
+    "report": 0.4,
 }
-FIRST_RUN_MIN = {"table_4_3": 4.0}
+FIRST_RUN_MIN = {"table_4_3": 3.3}
 #: The full reproduction's estimate of one run, minutes: start-up, evaluation and whole
 #: videos in both regimes (about 1.1 min on 2 cores), plus about 0.2 s an optimizer step
 #: (measured at 300 steps, 2026-12-21, AMD EPYC with AVX512). A stage's measured time replaces it.

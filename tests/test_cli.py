@@ -117,6 +117,7 @@ def test_the_full_reproduction_resumes_with_the_seeds_not_yet_finished(tmp_path,
     from swifttrack.data.root import planned_root
 
     monkeypatch.setenv("SWIFTTRACK_DATA", str(tmp_path / "data"))
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)  # the store under tmp_path
     spec = importlib.util.spec_from_file_location("reproduce", ROOT / "src" / "reproduce.py")
     rep = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(rep)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 from pathlib import Path
 
@@ -254,10 +255,13 @@ def test_run_names_tell_runs_apart(tiny_dataset):
     assert run_name(_cfg(tiny_dataset, "logger.run_name=mine"), trial) == "mine"
 
 
-def test_repeated_run_name_gets_a_suffix(tmp_path):
+def test_repeated_run_name_gets_a_suffix(tmp_path, monkeypatch):
     from swifttrack.training.mlflow_store import init_store, unique_run_name
 
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     client, exp_id = init_store(f"sqlite:///{tmp_path}/mlflow.db", "e", tmp_path / "outputs")
+    # mlflow.set_tracking_uri exports the URI; the next run in this process must not inherit it.
+    assert "MLFLOW_TRACKING_URI" not in os.environ
     assert unique_run_name(client, exp_id, "vgg16-s0") == "vgg16-s0"
     client.create_run(exp_id, run_name="vgg16-s0")
     client.create_run(exp_id, run_name="vgg16-s0-2")

@@ -21,6 +21,7 @@ import contextlib
 import fcntl
 import logging
 import math
+import os
 import signal
 import time
 import traceback
@@ -150,6 +151,23 @@ def _check_experiment(client, exp_id: str, location: str | None) -> None:
         )
 
 
+@contextmanager
+def quiet_downloads() -> Iterator[None]:
+    """MLflow's artifact progress bar off for the block (one bar a file floods a report's
+    log: local copies need none); the setting as it was afterwards."""
+    from mlflow.environment_variables import MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR as BAR
+
+    previous = os.environ.get(BAR.name)
+    os.environ[BAR.name] = "false"
+    try:
+        yield
+    finally:
+        if previous is None:
+            os.environ.pop(BAR.name, None)
+        else:
+            os.environ[BAR.name] = previous
+
+
 def init_store(tracking_uri: str, experiment: str, output_dir: Path | None = None):
     """Create the store (once) and the experiment; return ``(client, experiment_id)``.
 
@@ -167,7 +185,14 @@ def init_store(tracking_uri: str, experiment: str, output_dir: Path | None = Non
 
     location = artifact_location(tracking_uri, experiment, output_dir)
     with _store_lock(tracking_uri):
+        # set_tracking_uri also exports MLFLOW_TRACKING_URI; a later run in this process
+        # (a multirun, a test) would then resolve its logger.tracking_uri to this store.
+        previous = os.environ.get("MLFLOW_TRACKING_URI")
         mlflow.set_tracking_uri(tracking_uri)
+        if previous is None:
+            os.environ.pop("MLFLOW_TRACKING_URI", None)
+        else:
+            os.environ["MLFLOW_TRACKING_URI"] = previous
         client = MlflowClient(tracking_uri=tracking_uri)
         exp_id = _get_or_create_experiment(client, experiment, location)
         _check_experiment(client, exp_id, location)

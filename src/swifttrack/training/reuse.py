@@ -19,7 +19,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import shutil
 import subprocess
 import tempfile
@@ -27,6 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
+
+from swifttrack.training.mlflow_store import quiet_downloads
 
 log = logging.getLogger(__name__)
 
@@ -104,7 +105,6 @@ def copy_record(original: Any, run: Any, out_dir: Path, start_tags: dict[str, st
     the started run ``run`` (a ``RunLogger``) and ``out_dir``; returns its final metrics
     (its ``metrics.json``, else its latest metric values)."""
     from mlflow.entities import Metric
-    from mlflow.environment_variables import MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR
 
     client, src = run.client, original.info.run_id
     logged = set(client.get_run(run.run_id).data.metrics)  # the model's size: logged already
@@ -120,15 +120,8 @@ def copy_record(original: Any, run: Any, out_dir: Path, start_tags: dict[str, st
     }  # fmt: skip
     run.set_tags({**later, "reused_from": src})
 
-    previous = os.environ.get(MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR.name)
-    os.environ[MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR.name] = "false"  # a local copy: no bar
-    try:
+    with quiet_downloads():
         _copy_artifacts(client, src, run)
-    finally:
-        if previous is None:
-            os.environ.pop(MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR.name, None)
-        else:
-            os.environ[MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR.name] = previous
     src_dir = Path(original.data.tags["output_dir"])
     out_dir.mkdir(parents=True, exist_ok=True)
     for name in FOLDER_FILES if src_dir.resolve() != out_dir.resolve() else ():
