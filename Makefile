@@ -9,9 +9,13 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 
-install: $(BIN)/python
+# Installed again only when pyproject.toml changes (the stamp is newer otherwise).
+$(VENV)/.installed: pyproject.toml | $(BIN)/python
 	# torch is pinned below 2.14 so pip takes the CPU wheel (see README for CUDA builds).
 	$(BIN)/pip install -q -e ".[dev,cluster]"
+	touch $@
+
+install: $(VENV)/.installed
 
 run: install
 	$(BIN)/python src/reproduce.py

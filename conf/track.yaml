@@ -23,7 +23,8 @@ video:
 period: 30                 # estimator every N frames (thesis: 30)
 tracker:
   min_box_px: 4            # a box leaving the image / narrower than this is lost
-  propagation: anchored   # anchored (k -> t, k = last anchor; measured best) | chained (t-1 -> t, the thesis)
+  propagation: anchored   # anchored (k -> t, k = last anchor; best IoU) | chained (t-1 -> t, the thesis;
+                          # with the mirror the best ADD on handheld: docs/RESULTS.md, 2026-12-21)
   anchor_every: 10         # anchored: re-anchor on its own output every N propagated frames; null = at estimator frames only
   lost_threshold: null     # fall back where the network's lost probability exceeds this; null = never
   fallback: hold           # hold (keep the previous pose this frame) | estimator (ask it for this frame)

@@ -6,7 +6,8 @@ val_seed: 1234           # fixed jitter of DSF / D-10F
 propagation: true        # run the video protocol; its tracker's strategy is tracker.propagation
 period: 30
 tracker:                 # as track.yaml's tracker block (README "Propagation strategies")
-  propagation: anchored  # anchored (k -> t, k = last anchor; measured best) | chained (t-1 -> t, the thesis)
+  propagation: anchored  # anchored (k -> t, k = last anchor; best IoU) | chained (t-1 -> t, the thesis;
+                         # with the mirror the best ADD on handheld: docs/RESULTS.md, 2026-12-21)
   anchor_every: 10       # anchored: re-anchor on its own output every N propagated frames; null = at estimator frames only
   lost_threshold: null   # fall back where the network's lost probability exceeds this; null = never
   fallback: hold         # hold (keep the previous pose this frame) | estimator (ask it for this frame)
