@@ -184,8 +184,8 @@ def test_aggregation_excludes_failed_runs_and_flags_missing_seeds(tmp_path):
 def test_one_seed_tables_borrow_the_repeated_rows_seed_sd_and_state_the_lead_over_identity(
     tmp_path,
 ):
-    """make run repeats one row of Table 4.3 (seeds 0-2); Table 4.5, one seed a row, compares
-    its row range with that seed sd and says each row's smallest lead over identity."""
+    """A store with one row of Table 4.3 repeated (seeds 0-2): Table 4.5, one seed a row,
+    compares its row range with that seed sd and says each row's smallest lead over identity."""
     from mlflow.tracking import MlflowClient
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
