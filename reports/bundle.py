@@ -1,14 +1,17 @@
 """A reproduction's runs as a dated bundle that ships with the project, and reading one back.
 
     python reports/bundle.py --tracking-uri sqlite:///outputs/full/mlflow.db \\
-        --out reports/bundles/<date>_<steps>steps [--note "..."]
+        --out reports/bundles/<date>_<steps>steps [--note "..."] [--steps N] [--add BUNDLE ...]
 
 writes ``runs.csv`` (every FINISHED table run: its tags, the params the report reads and
 every metric, one line per run) and ``meta.json`` (when, the commits, the dataset's
 folder and fingerprint, the budgets, seeds per row, the CPU with its ``lscpu`` flags,
 torch's and Python's versions, the command). ``reports/make_tables.py`` renders the newest
 bundle under ``reports/bundles/`` beside the user's own runs (``--bundle``), labelled, and
-says where its dataset differs from the user's. A bundle is data: nothing in it is typed in.
+says where its dataset differs from the user's. A reproduction made in parts (on several
+machines: ``reproduce.py --full --parts``) is joined with ``--add``: the earlier parts'
+runs beside the store's, each part's date and CPU in ``meta.json``. A bundle is data:
+nothing in it is typed in.
 """
 
 from __future__ import annotations
@@ -95,13 +98,28 @@ def meta_of(runs: pd.DataFrame, note: str = "") -> dict:
     }
 
 
-def write(runs: pd.DataFrame, out: Path, note: str = "") -> Path:
-    """Write ``runs`` and their meta into the folder ``out`` (created); returns it."""
+def joined(runs: pd.DataFrame, parts: list[pd.DataFrame], steps: int | None) -> pd.DataFrame:
+    """``runs`` and the runs of earlier bundles ``parts`` (only those at ``steps``, if given),
+    one line per run id, sorted as :func:`table_runs` sorts."""
+    if not parts:
+        return runs
+    frames = [runs.assign(start_time=runs["start_time"].astype(str))] if len(runs) else []
+    for part in parts:
+        if steps is not None and "tags.budget_steps" in part:
+            part = part[part["tags.budget_steps"].astype(str) == str(steps)]
+        frames.append(part[part["status"] == "FINISHED"])
+    both = pd.concat(frames, ignore_index=True).drop_duplicates("run_id", keep="first")
+    return both.sort_values(["tags.table", "tags.row", "tags.seed", "start_time"])
+
+
+def write(runs: pd.DataFrame, out: Path, note: str = "", extra: dict | None = None) -> Path:
+    """Write ``runs`` and their meta (with ``extra`` entries) into the folder ``out``
+    (created); returns it."""
     if runs.empty:
         raise ValueError("no FINISHED table run to bundle (is the tracking URI the right one?)")
     out.mkdir(parents=True, exist_ok=True)
     runs.to_csv(out / RUNS, index=False, float_format="%.6g")
-    (out / META).write_text(json.dumps(meta_of(runs, note), indent=1) + "\n")
+    (out / META).write_text(json.dumps({**meta_of(runs, note), **(extra or {})}, indent=1) + "\n")
     return out
 
 
@@ -159,9 +177,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True, help="the bundle's folder")
     p.add_argument("--note", default="", help="a sentence kept in meta.json")
     p.add_argument("--steps", type=int, default=None, help="only the runs at this budget")
+    p.add_argument(
+        "--add",
+        nargs="+",
+        type=Path,
+        default=[],
+        metavar="BUNDLE",
+        help="earlier bundles (parts made elsewhere: reproduce.py --full --parts) whose runs"
+        " join the store's (the same --steps kept)",
+    )
     args = p.parse_args(argv)
     runs = table_runs(args.tracking_uri, args.experiment, args.steps)
-    out = write(runs, args.out, args.note)
+    parts = [load(d) for d in args.add]
+    runs = joined(runs, [r for r, _ in parts], args.steps)
+    meta = {"parts": [{"folder": d.name, "created": m.get("created"), "cpu": m.get("cpu")}
+                      for d, (_, m) in zip(args.add, parts)]} if parts else {}  # fmt: skip
+    out = write(runs, args.out, args.note, meta)
     print(f"wrote {out / RUNS} and {out / META}: {describe(load(out)[1])}")
     return 0
 

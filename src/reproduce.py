@@ -161,7 +161,20 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--tables", default=",".join(TABLES), help="comma list of table sweeps")
     p.add_argument("--study-trials", type=int, default=3, help="trials of the quick study")
     p.add_argument("--skip-bench", action="store_true")
+    p.add_argument(
+        "--parts",
+        nargs="+",
+        type=Path,
+        default=[],
+        metavar="BUNDLE",
+        help="with --full: bundle folders of runs made elsewhere (reports/bundle.py); their"
+        " FINISHED seeds at this budget on this dataset count as done (a reproduction in parts,"
+        " across machines; bundle.py --add joins them into one bundle)",
+    )
     args = p.parse_args(argv)
+    for part in args.parts:
+        if not (part / "runs.csv").is_file():
+            p.error(f"--parts {part}: no runs.csv there (a folder that reports/bundle.py wrote)")
     if args.minutes_per_run is not None:
         p.error(
             "--minutes-per-run is gone: a run's budget is optimizer steps, so its result does not"
@@ -258,6 +271,27 @@ def _finished_seeds(outputs: Path, tag: str, row: str, steps: int, dataset: str)
     }
 
 
+def _part_seeds(parts: list[Path], tag: str, row: str, steps: int, dataset: str) -> set[str]:
+    """Seeds of a table row that FINISHED in the bundles ``parts`` (runs made elsewhere) at
+    ``steps`` optimizer steps on the dataset folder named ``dataset``."""
+    import pandas as pd
+
+    seeds: set[str] = set()
+    for part in parts:
+        runs = pd.read_csv(part / "runs.csv", dtype=str, keep_default_na=False)
+        cols = ("status", "tags.table", "tags.row", "tags.seed", "tags.budget_steps",
+                "tags.dataset_root")  # fmt: skip
+        missing = [c for c in cols if c not in runs]
+        if missing:
+            raise ValueError(f"{part / 'runs.csv'}: missing column(s) {missing}")
+        folder = runs["tags.dataset_root"].map(lambda p: Path(p).name)
+        hit = runs[(runs["status"] == "FINISHED") & (runs["tags.table"] == tag)
+                   & (runs["tags.row"] == row) & (runs["tags.budget_steps"] == str(steps))
+                   & (folder == dataset)]  # fmt: skip
+        seeds |= set(hit["tags.seed"])
+    return seeds
+
+
 def _resumed_rows(
     args: argparse.Namespace, outputs: Path, common: list[str]
 ) -> list[tuple[str, list[str]]]:  # fmt: skip
@@ -275,9 +309,11 @@ def _resumed_rows(
         tag, rows = _sweep_rows(table)
         for row in rows:
             done = _finished_seeds(outputs, tag, row, steps, dataset)
-            todo = [str(s) for s in range(args.seeds) if str(s) not in done]
+            elsewhere = _part_seeds(args.parts, tag, row, steps, dataset) - done
+            todo = [str(s) for s in range(args.seeds) if str(s) not in done | elsewhere]
+            in_parts = f" ({len(elsewhere)} in --parts)" if elsewhere else ""
             print(f"{table} row {row}: {args.seeds - len(todo)} of {args.seeds} seeds finished"
-                  f" at {steps} steps on {dataset}", flush=True)  # fmt: skip
+                  f"{in_parts} at {steps} steps on {dataset}", flush=True)  # fmt: skip
             if todo:
                 cmd = [sys.executable, "src/train.py", "-m", f"sweeps={table}",
                        f"+sweeps/rows={row}", f"seed={','.join(todo)}", *common]  # fmt: skip

@@ -146,6 +146,21 @@ def test_the_full_reproduction_resumes_with_the_seeds_not_yet_finished(tmp_path,
         2 * (rep.FULL_RUN_MIN + 300 * rep.FULL_STEP_S / 60)
     )
     assert stages["report"][-2:] == ["--seeds", "3"]
+    # Seeds finished elsewhere, shipped as a bundle (a reproduction in parts), count as done.
+    part = tmp_path / "part"
+    part.mkdir()
+    (part / "runs.csv").write_text(
+        "run_id,status,tags.table,tags.row,tags.seed,tags.budget_steps,tags.dataset_root\n"
+        f"a,FINISHED,4.5,aug_yes,0,300,{folder}\nb,FINISHED,4.5,aug_yes,1,200,{folder}\n"
+        f"c,FAILED,4.5,aug_yes,2,300,{folder}\nd,FINISHED,4.5,aug_no,1,300,{folder}\n"
+    )
+    parted = rep._parse(["--full", "--steps-per-run", "300", "--tables", "table_4_5",
+                         "--skip-bench", "--study-trials", "0", "--parts", str(part)])  # fmt: skip
+    assert list(dict(rep._stages(parted, tmp_path))) == [
+        "table_4_5 row aug_no, seeds 2", "table_4_5 row aug_yes, seeds 1,2", "report"
+    ]  # fmt: skip
+    with pytest.raises(SystemExit):
+        rep._parse(["--full", "--parts", str(tmp_path / "nowhere")])
     # The runs write to MLFLOW_TRACKING_URI where it is set: the resume reads the same store.
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
     assert list(dict(rep._stages(args, tmp_path / "elsewhere"))) == list(stages)

@@ -641,6 +641,37 @@ def test_a_bundle_ships_a_stores_runs_and_renders_beside_the_users_labelled(tmp_
         bundle.load(path)
 
 
+def test_a_reproduction_in_parts_joins_into_one_bundle(tmp_path):
+    """A part bundled on one machine and the store of another join with ``--add``: one line a
+    run id, only the budget kept, each part's date and CPU in the meta."""
+    import bundle
+    from mlflow.tracking import MlflowClient
+
+    def store(name: str, seeds: range, steps: str) -> str:
+        uri = f"sqlite:///{tmp_path / name}"
+        client = MlflowClient(tracking_uri=uri)
+        exp = client.create_experiment("swifttrack", artifact_location=str(tmp_path / name[:-3]))
+        tags = {"budget_steps": steps, "dataset_root": "/x/synthetic_handheld_fp"}
+        for seed in seeds:
+            _log_fake(client, exp, "aug_no", seed, "FINISHED", {"d10f/add": 6.0 + seed}, tags=tags)
+        return uri
+
+    part = tmp_path / "part1"
+    assert bundle.main(["--tracking-uri", store("a.db", range(2), "4000"), "--out", str(part),
+                        "--steps", "4000"]) == 0  # fmt: skip
+    second = store("b.db", range(2, 3), "4000")
+    store_300 = store("c.db", range(3, 4), "300")
+    bundle.write(bundle.table_runs(store_300), tmp_path / "part300")
+    whole = tmp_path / "whole"
+    assert bundle.main(["--tracking-uri", second, "--out", str(whole), "--steps", "4000",
+                        "--add", str(part), str(part), str(tmp_path / "part300")]) == 0  # fmt: skip
+    runs, meta = bundle.load(whole)
+    assert sorted(runs["tags.seed"]) == ["0", "1", "2"] and meta["runs"] == 3
+    assert meta["seeds_per_row"] == {"4.5 aug_no": 3} and meta["budget_steps"] == ["4000"]
+    assert [p["folder"] for p in meta["parts"]] == ["part1", "part1", "part300"]
+    assert meta["parts"][0]["cpu"]["model"]
+
+
 def test_one_seed_runs_borrow_the_shipped_reproductions_seed_sd(tmp_path):
     """make run trains one seed a row: its tables and verdicts use the bundle's seed sd."""
     import bundle
