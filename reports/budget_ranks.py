@@ -44,9 +44,7 @@ def load(source: str, steps: int | None = None) -> pd.DataFrame:
     """FINISHED table runs of a bundle folder or a ``sqlite:///`` store (at ``steps``
     optimizer steps only, if given)."""
     runs = _bundle.table_runs(source) if "://" in source else _bundle.load(Path(source))[0]
-    if steps is not None:
-        runs = runs[runs["tags.budget_steps"].astype(str) == str(steps)]
-    return runs
+    return _bundle.at_steps(runs, steps)
 
 
 def budget_of(runs: pd.DataFrame) -> str:

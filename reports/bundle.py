@@ -50,15 +50,23 @@ def _cpu() -> dict[str, str]:
     return {"model": info.model, "cores": str(os.cpu_count() or ""), "flags": " ".join(keep)}
 
 
+def at_steps(runs: pd.DataFrame, steps: int | None) -> pd.DataFrame:
+    """The runs at ``steps`` optimizer steps (``tags.budget_steps``; a run without the tag is
+    at no budget); all when None."""
+    if steps is None:
+        return runs
+    if "tags.budget_steps" not in runs:
+        return runs.iloc[0:0]
+    return runs[runs["tags.budget_steps"].astype(str) == str(steps)]
+
+
 def table_runs(
     tracking_uri: str, experiment: str = "swifttrack", steps: int | None = None
 ) -> pd.DataFrame:  # fmt: skip
     """The FINISHED table runs of a store with the columns a bundle keeps (only those at
     ``steps`` optimizer steps, ``tags.budget_steps``, if given)."""
     runs = _tables.load_runs(tracking_uri, experiment)
-    runs = runs[runs["status"] == "FINISHED"].copy()
-    if steps is not None:
-        runs = runs[runs.get("tags.budget_steps", pd.Series(dtype=str)).astype(str) == str(steps)]
+    runs = at_steps(runs[runs["status"] == "FINISHED"], steps).copy()
     keep = ["run_id", "status", "start_time", "end_time"]
     keep += sorted(c for c in runs.columns if c.startswith(("tags.", "metrics.")))
     keep += [c for c in PARAMS if c in runs]
@@ -105,9 +113,7 @@ def joined(runs: pd.DataFrame, parts: list[pd.DataFrame], steps: int | None) -> 
         return runs
     frames = [runs.assign(start_time=runs["start_time"].astype(str))] if len(runs) else []
     for part in parts:
-        if steps is not None and "tags.budget_steps" in part:
-            part = part[part["tags.budget_steps"].astype(str) == str(steps)]
-        frames.append(part[part["status"] == "FINISHED"])
+        frames.append(at_steps(part[part["status"] == "FINISHED"], steps))
     both = pd.concat(frames, ignore_index=True).drop_duplicates("run_id", keep="first")
     return both.sort_values(["tags.table", "tags.row", "tags.seed", "start_time"])
 

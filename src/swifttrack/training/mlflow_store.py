@@ -152,20 +152,27 @@ def _check_experiment(client, exp_id: str, location: str | None) -> None:
 
 
 @contextmanager
+def _env_kept(name: str) -> Iterator[None]:
+    """The environment variable ``name`` as it was before the block (set or unset) after it."""
+    previous = os.environ.get(name)
+    try:
+        yield
+    finally:
+        if previous is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = previous
+
+
+@contextmanager
 def quiet_downloads() -> Iterator[None]:
     """MLflow's artifact progress bar off for the block (one bar a file floods a report's
     log: local copies need none); the setting as it was afterwards."""
     from mlflow.environment_variables import MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR as BAR
 
-    previous = os.environ.get(BAR.name)
-    os.environ[BAR.name] = "false"
-    try:
+    with _env_kept(BAR.name):
+        os.environ[BAR.name] = "false"
         yield
-    finally:
-        if previous is None:
-            os.environ.pop(BAR.name, None)
-        else:
-            os.environ[BAR.name] = previous
 
 
 def init_store(tracking_uri: str, experiment: str, output_dir: Path | None = None):
@@ -187,12 +194,8 @@ def init_store(tracking_uri: str, experiment: str, output_dir: Path | None = Non
     with _store_lock(tracking_uri):
         # set_tracking_uri also exports MLFLOW_TRACKING_URI; a later run in this process
         # (a multirun, a test) would then resolve its logger.tracking_uri to this store.
-        previous = os.environ.get("MLFLOW_TRACKING_URI")
-        mlflow.set_tracking_uri(tracking_uri)
-        if previous is None:
-            os.environ.pop("MLFLOW_TRACKING_URI", None)
-        else:
-            os.environ["MLFLOW_TRACKING_URI"] = previous
+        with _env_kept("MLFLOW_TRACKING_URI"):
+            mlflow.set_tracking_uri(tracking_uri)
         client = MlflowClient(tracking_uri=tracking_uri)
         exp_id = _get_or_create_experiment(client, experiment, location)
         _check_experiment(client, exp_id, location)
