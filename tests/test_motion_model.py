@@ -20,7 +20,12 @@ from swifttrack.data.synthetic import (
     plan_scene,
     split_sizes,
 )
-from swifttrack.data.synthetic._fit import plan_boxes, simulated_crop_stats, stats_error
+from swifttrack.data.synthetic._fit import (
+    HELD_OUT_SEED,
+    plan_boxes,
+    simulated_crop_stats,
+    stats_error,
+)
 from swifttrack.data.synthetic._motion import blur_kernel, handheld_camera
 from swifttrack.data.ycbv import YCBV_CROP_STATS
 
@@ -55,7 +60,7 @@ def test_a_camera_that_holds_still_keeps_every_object_in_its_crop():
 
 
 def test_faster_drifts_lose_more_objects_and_the_tail_grows_with_the_gap():
-    calm = dict(jerk_rate=0.0, p_still=0.3)
+    calm = dict(jerk_rate=0.0, p_still=0.3, speed_sigma=1.5, sweep_rad=0.2, segment_frames=30)
     slow = simulated_crop_stats(HandheldMotion(speed_rad=0.002, **calm), videos=3, frames=200)
     fast = simulated_crop_stats(HandheldMotion(speed_rad=0.02, **calm), videos=3, frames=200)
     assert fast[(10, 10)]["missed"] > slow[(10, 10)]["missed"] + 2
@@ -67,16 +72,18 @@ def test_faster_drifts_lose_more_objects_and_the_tail_grows_with_the_gap():
 
 def test_the_fitted_defaults_are_far_nearer_the_thesis_than_smooth_motion_and_have_its_tail():
     """The defaults are the fit's result. Measured (not the issue's 3-point target): the
-    largest cell error is 8.9 points on 24 held-out videos; here, on 6, the handheld motion's
-    squared error to the 15 cells is under a third of smooth motion's, and it loses objects
-    where smooth motion never does (20 frames at +10 %, 10 frames at +50 %)."""
-    hand = simulated_crop_stats(HandheldMotion(), videos=6, frames=1000)
+    largest cell error is 5.3 points on 48 held-out videos; here, on 6 held-out videos (9.5
+    points, 1000-frame videos vary), the handheld motion's squared error to the 15 cells is
+    under an eighth of smooth motion's, and it loses objects where smooth motion never does
+    (20 frames at +10 %, 10 frames at +50 %)."""
+    hand = simulated_crop_stats(HandheldMotion(), videos=6, frames=1000, seed=HELD_OUT_SEED)
     smooth = simulated_crop_stats(
-        HandheldMotion(), videos=6, frames=1000, base=SyntheticConfig.smooth()
+        HandheldMotion(), videos=6, frames=1000, seed=HELD_OUT_SEED, base=SyntheticConfig.smooth()
     )
-    assert stats_error(hand)[0] < stats_error(smooth)[0] / 3
+    assert stats_error(hand)[0] < stats_error(smooth)[0] / 8
     assert smooth[(10, 50)]["missed"] == 0.0 < hand[(10, 50)]["missed"]
-    assert hand[(20, 10)]["missed"] > 4.0 > smooth[(20, 10)]["missed"]
+    assert hand[(20, 10)]["missed"] > 10.0 > smooth[(20, 10)]["missed"]
+    assert hand[(1, 10)]["found"] > 94.0  # the first fit's defaults: 88.5
     assert stats_error(hand)[1] < 12.0
 
 

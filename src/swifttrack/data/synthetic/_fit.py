@@ -41,6 +41,7 @@ SEARCH: dict[str, tuple[float, float, bool]] = {
     "depth_mm": (10.0, 300.0, True),
     "shake_rad": (0.0002, 0.004, True),
     "shake_rho": (0.0, 0.95, False),
+    "ease": (0.0, 0.9, False),
     "jerk_rate": (0.0005, 0.03, True),
     "jerk_rad": (0.03, 0.5, True),
     "jerk_sigma": (0.05, 1.2, False),
@@ -56,6 +57,10 @@ WORST_WEIGHT = 10.0
 #: this share of the time pays for it (without it the fit sends the camera away to make
 #: "missed" pairs).
 MIN_SEEN = 0.85
+#: The simulated videos' seeds: the fit's own, and the ones it never sees, on which
+#: ``--show`` and the fit's result are reported (1000-frame videos vary a lot: a motion
+#: tuned to 12 videos can be 4 points worse on 24 others).
+FIT_SEED, HELD_OUT_SEED = 1000, 5000
 
 
 def plan_boxes(plan: ScenePlan, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -86,7 +91,7 @@ def simulated_crop_stats(
     motion: HandheldMotion,
     videos: int = 16,
     frames: int = 1000,
-    seed: int = 1000,
+    seed: int = FIT_SEED,
     cells: Sequence[tuple[int, int]] = tuple(YCBV_CROP_STATS),
     base: SyntheticConfig | None = None,
     info: dict | None = None,
@@ -137,7 +142,8 @@ def fit(
     thesis's (TPE, ``trials`` trials, resumed when the stored study exists).
 
     Returns:
-        ``(the best motion, its stats)``.
+        ``(the best motion, its stats on as many videos the fit did not see)``
+        (:data:`HELD_OUT_SEED`).
     """
     import optuna
 
@@ -164,8 +170,8 @@ def fit(
     if not study.trials:  # start from today's defaults
         study.enqueue_trial({k: getattr(HandheldMotion(), k) for k in SEARCH})
     study.optimize(objective, n_trials=trials, show_progress_bar=True)
-    best = HandheldMotion(**study.best_params)
-    return best, simulated_crop_stats(best, videos, frames)
+    best = dataclasses.replace(HandheldMotion(), **study.best_params)
+    return best, simulated_crop_stats(best, videos, frames, seed=HELD_OUT_SEED)
 
 
 def format_stats(stats: dict) -> str:
@@ -190,7 +196,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--storage", default=None, help="Optuna storage URL (default: in memory)")
     ap.add_argument("--seed", type=int, default=0, help="the sampler's seed")
     ap.add_argument("--study", default="handheld_motion_fit", help="study name")
-    ap.add_argument("--show", action="store_true", help="only print the current defaults' stats")
+    ap.add_argument(
+        "--show",
+        action="store_true",
+        help="only print the current defaults' stats on videos the fit did not see",
+    )
     args = ap.parse_args(argv)
     for name in ("trials", "videos", "frames"):
         if getattr(args, name) < 1:
@@ -199,7 +209,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.show:
         motion, stats = (
             HandheldMotion(),
-            simulated_crop_stats(HandheldMotion(), args.videos, args.frames),
+            simulated_crop_stats(HandheldMotion(), args.videos, args.frames, seed=HELD_OUT_SEED),
         )
     else:
         motion, stats = fit(
@@ -207,7 +217,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     sse, worst = stats_error(stats)
     print(format_stats(stats))
-    print(f"squared error {sse:.1f}, largest cell error {worst:.2f} points")
+    print(
+        f"{args.videos} videos the fit did not see (seed {HELD_OUT_SEED}): "
+        f"squared error {sse:.1f}, largest cell error {worst:.2f} points"
+    )
     print("HandheldMotion(" + ", ".join(
         f"{k}={getattr(motion, k):.4g}" for k in SEARCH) + ")")  # fmt: skip
     return 0

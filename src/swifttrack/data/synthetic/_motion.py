@@ -35,13 +35,21 @@ BURN_IN_FRAMES = 150
 class HandheldMotion:
     """Parameters of the hand-held camera process (see the module docstring).
 
-    The defaults are the fit's best of 525 trials (``python -m
-    swifttrack.data.synthetic.fit_motion --trials 150 --videos 12`` in four workers on one
-    stored study, 2026-12-20): on its 12 simulated 1000-frame videos its largest cell error
-    is 7.8 points, with 92 % of object-frames in view (the fit's ``MIN_SEEN``); on 24 other
-    videos (``--show --videos 24``) 8.9 points, the 1-frame "found" cell (88.5 % against
-    97.3 %), and the tail the ``smooth`` preset lacks (20 frames, +10 %: 8.9 % missed
-    against the thesis's 15.8 % and ``smooth``'s 0; 10 frames, +50 %: 2.7 % against 0.9 %).
+    The defaults are the fit's best of 540 trials in three rounds, 2026-12-21 (``python -m
+    swifttrack.data.synthetic.fit_motion`` in two workers on one stored study, 12 then 40
+    simulated 1000-frame videos a trial, each round started from the last one's best; the
+    first round from hand-set frequent short jerks: about one every 70 frames, each moving
+    the view by about a box within two frames, with slow sweeps between). On 48 videos the
+    fit did not see (``--show --videos 48``) the largest cell error is 5.3 points (8.9 for
+    the first fit's defaults, 33 for ``smooth``), with 95 % of object-frames in view. The
+    cells more than 3 points off: 10 frames, +30 %, partial 24.0 % against 29.3 % and found
+    70.0 against 66.4; 20 frames, +10 %, found 36.4 against 32.0; 10 frames, +50 %, missed
+    5.1 against 0.9 and found 80.8 against 83.9. YCB-Video's "missed" falls from 7.5 % to
+    0.9 % between a crop enlarged by 10 % and one by 50 %: most objects that leave the first
+    still touch the second, a displacement within 1.05-1.25 boxes. A camera's motion moves
+    every object by about as many pixels, and the objects' boxes differ fourfold (69 to 273
+    px, 5th to 95th percentile), so a jerk that just clears a small object's box is well
+    inside a large one's.
 
     Attributes:
         segment_frames: Mean length of a segment (hold or sweep), frames (geometric).
@@ -65,20 +73,20 @@ class HandheldMotion:
             speed, px.
     """
 
-    segment_frames: float = 34.13
-    p_still: float = 0.2355
-    sweep_rad: float = 0.2107
+    segment_frames: float = 62.17
+    p_still: float = 0.36
+    sweep_rad: float = 0.08324
     roll_ratio: float = 0.3
-    speed_rad: float = 0.005362
-    speed_sigma: float = 1.499
-    depth_mm: float = 12.22
+    speed_rad: float = 0.002166
+    speed_sigma: float = 0.5907
+    depth_mm: float = 11.04
     mm_per_rad: float = 1000.0
-    shake_rad: float = 0.0005328
-    shake_rho: float = 0.7124
-    ease: float = 0.6
-    jerk_rate: float = 0.0005239
-    jerk_rad: float = 0.09618
-    jerk_sigma: float = 0.8791
+    shake_rad: float = 0.0002557
+    shake_rho: float = 0.8056
+    ease: float = 0.5627
+    jerk_rate: float = 0.01401
+    jerk_rad: float = 0.1712
+    jerk_sigma: float = 0.1326
     jerk_frames: int = 2
     object_scale: float = 0.25
     blur: float = 0.5
