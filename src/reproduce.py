@@ -171,7 +171,19 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         " FINISHED seeds at this budget on this dataset count as done (a reproduction in parts,"
         " across machines; bundle.py --add joins them into one bundle)",
     )
+    p.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="KEY=VALUE",
+        help="Hydra overrides for every training run of the reproduction (e.g."
+        " trainer.max_time_min=null, for rows slower than the safety cap on this CPU; after"
+        " --parts, put them after --)",
+    )
     args = p.parse_args(argv)
+    for o in args.overrides:
+        if "=" not in o or o.startswith("="):
+            p.error(f"override {o!r}: expected KEY=VALUE (a Hydra override, e.g. "
+                    "trainer.max_time_min=null)")  # fmt: skip
     for part in args.parts:
         if not (part / "runs.csv").is_file():
             p.error(f"--parts {part}: no runs.csv there (a folder that reports/bundle.py wrote)")
@@ -197,6 +209,7 @@ def _stages(args: argparse.Namespace, outputs: Path) -> list[tuple[str, list[str
     # Runtime (outputs within 1e-6 of eager, 3-4x faster; no int8, no measuring
     # inference.backend/weights=auto for every checkpoint).
     common = ["trainer.progress=false", "inference.backend=onnx", "inference.weights=fp32"]
+    common += args.overrides
     if not args.full:
         # The quick runs follow each object over the first QUICK_VIDEO_FRAMES frames of each
         # (1000-frame) test video: the whole videos would add ~0.5 min a run.
@@ -248,7 +261,9 @@ def _sweep_rows(table: str) -> tuple[str, list[str]]:
 
 def _finished_seeds(outputs: Path, tag: str, row: str, steps: int, dataset: str) -> set[str]:
     """Seeds of a table row that FINISHED in the runs' MLflow store (:func:`_tracking_uri`)
-    at ``steps`` optimizer steps on the dataset folder named ``dataset``."""
+    at ``steps`` optimizer steps on the dataset folder named ``dataset``; a run that the
+    safety cap stopped (``tags.budget_exhausted = time``) did not spend its budget and is
+    not done."""
     from mlflow.tracking import MlflowClient
 
     uri = _tracking_uri(outputs)
@@ -268,12 +283,14 @@ def _finished_seeds(outputs: Path, tag: str, row: str, steps: int, dataset: str)
         r.data.tags.get("seed", "")
         for r in found
         if Path(r.data.tags.get("dataset_root", "")).name == dataset
+        and r.data.tags.get("budget_exhausted") != "time"
     }
 
 
 def _part_seeds(parts: list[Path], tag: str, row: str, steps: int, dataset: str) -> set[str]:
     """Seeds of a table row that FINISHED in the bundles ``parts`` (runs made elsewhere) at
-    ``steps`` optimizer steps on the dataset folder named ``dataset``."""
+    ``steps`` optimizer steps on the dataset folder named ``dataset``, not stopped by the
+    time cap (as :func:`_finished_seeds`)."""
     import pandas as pd
 
     seeds: set[str] = set()
@@ -285,9 +302,10 @@ def _part_seeds(parts: list[Path], tag: str, row: str, steps: int, dataset: str)
         if missing:
             raise ValueError(f"{part / 'runs.csv'}: missing column(s) {missing}")
         folder = runs["tags.dataset_root"].map(lambda p: Path(p).name)
+        capped = runs.get("tags.budget_exhausted", pd.Series("", index=runs.index)) == "time"
         hit = runs[(runs["status"] == "FINISHED") & (runs["tags.table"] == tag)
                    & (runs["tags.row"] == row) & (runs["tags.budget_steps"] == str(steps))
-                   & (folder == dataset)]  # fmt: skip
+                   & (folder == dataset) & ~capped]  # fmt: skip
         seeds |= set(hit["tags.seed"])
     return seeds
 

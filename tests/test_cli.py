@@ -108,7 +108,7 @@ def test_reproduce_plan_gives_each_stage_its_expected_time_and_learns_the_measur
 
 def test_the_full_reproduction_resumes_with_the_seeds_not_yet_finished(tmp_path, monkeypatch):
     """A seed that FINISHED at this budget on this dataset is not run again; one that
-    failed, ran another budget or another dataset is."""
+    failed, ran another budget or another dataset, or that the time cap stopped, is."""
     import importlib.util
 
     from hydra import compose, initialize_config_dir
@@ -126,22 +126,24 @@ def test_the_full_reproduction_resumes_with_the_seeds_not_yet_finished(tmp_path,
     assert folder.startswith("synthetic_") and not (tmp_path / "data").exists()  # not made
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     exp = client.create_experiment("swifttrack", artifact_location=str(tmp_path / "art"))
-    for seed, status, steps, data in (
-        (0, "FINISHED", "300", folder),
-        (1, "FAILED", "300", folder),
-        (2, "FINISHED", "200", folder),
-        (1, "FINISHED", "300", "other"),
+    for row, seed, status, steps, data, ended in (
+        ("aug_no", 0, "FINISHED", "300", folder, "steps"),
+        ("aug_no", 1, "FAILED", "300", folder, "steps"),
+        ("aug_no", 2, "FINISHED", "200", folder, "steps"),
+        ("aug_no", 1, "FINISHED", "300", "other", "steps"),
+        ("aug_yes", 0, "FINISHED", "300", folder, "time"),  # the safety cap stopped it
     ):
-        tags = {"table": "4.5", "row": "aug_no", "seed": str(seed), "budget_steps": steps,
-                "dataset_root": f"/x/{data}"}  # fmt: skip
+        tags = {"table": "4.5", "row": row, "seed": str(seed), "budget_steps": steps,
+                "dataset_root": f"/x/{data}", "budget_exhausted": ended}  # fmt: skip
         client.set_terminated(client.create_run(exp, tags=tags).info.run_id, status)
-    args = rep._parse(["--full", "--steps-per-run", "300", "--tables", "table_4_5",
-                       "--skip-bench", "--study-trials", "0"])  # fmt: skip
+    args = rep._parse(["--full", "--steps-per-run", "300", "--tables", "table_4_5", "--skip-bench",
+                       "--study-trials", "0", "trainer.max_time_min=null"])  # fmt: skip
     stages = dict(rep._stages(args, tmp_path))
     assert list(stages) == ["table_4_5 row aug_no, seeds 1,2", "table_4_5 row aug_yes, seeds 0,1,2",
                             "report"]  # fmt: skip
     cmd = stages["table_4_5 row aug_no, seeds 1,2"]
     assert "+sweeps/rows=aug_no" in cmd and "seed=1,2" in cmd and "trainer.max_steps=300" in cmd
+    assert "trainer.max_time_min=null" in cmd  # the overrides reach every run
     assert rep.STAGE_MIN["table_4_5 row aug_no, seeds 1,2"] == pytest.approx(
         2 * (rep.FULL_RUN_MIN + 300 * rep.FULL_STEP_S / 60)
     )
@@ -150,9 +152,11 @@ def test_the_full_reproduction_resumes_with_the_seeds_not_yet_finished(tmp_path,
     part = tmp_path / "part"
     part.mkdir()
     (part / "runs.csv").write_text(
-        "run_id,status,tags.table,tags.row,tags.seed,tags.budget_steps,tags.dataset_root\n"
-        f"a,FINISHED,4.5,aug_yes,0,300,{folder}\nb,FINISHED,4.5,aug_yes,1,200,{folder}\n"
-        f"c,FAILED,4.5,aug_yes,2,300,{folder}\nd,FINISHED,4.5,aug_no,1,300,{folder}\n"
+        "run_id,status,tags.table,tags.row,tags.seed,tags.budget_steps,tags.dataset_root,"
+        "tags.budget_exhausted\n"
+        f"a,FINISHED,4.5,aug_yes,0,300,{folder},steps\nb,FINISHED,4.5,aug_yes,1,200,{folder},\n"
+        f"c,FAILED,4.5,aug_yes,2,300,{folder},\nd,FINISHED,4.5,aug_no,1,300,{folder},steps\n"
+        f"e,FINISHED,4.5,aug_no,2,300,{folder},time\n"
     )
     parted = rep._parse(["--full", "--steps-per-run", "300", "--tables", "table_4_5",
                          "--skip-bench", "--study-trials", "0", "--parts", str(part)])  # fmt: skip
@@ -161,6 +165,8 @@ def test_the_full_reproduction_resumes_with_the_seeds_not_yet_finished(tmp_path,
     ]  # fmt: skip
     with pytest.raises(SystemExit):
         rep._parse(["--full", "--parts", str(tmp_path / "nowhere")])
+    with pytest.raises(SystemExit):
+        rep._parse(["--full", "trainer.max_time_min"])  # not KEY=VALUE
     # The runs write to MLFLOW_TRACKING_URI where it is set: the resume reads the same store.
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
     assert list(dict(rep._stages(args, tmp_path / "elsewhere"))) == list(stages)
