@@ -23,9 +23,10 @@ video:
 period: 30                 # estimator every N frames (thesis: 30)
 tracker:
   min_box_px: 4            # a box leaving the image / narrower than this is lost
-  propagation: anchored   # anchored (k -> t, k = last anchor; best IoU) | chained (t-1 -> t, the thesis;
-                          # with the mirror the best ADD on handheld: docs/RESULTS.md, 2026-12-21)
-  anchor_every: 10         # anchored: re-anchor on its own output every N propagated frames; null = at estimator frames only
+  propagation: chained    # chained (t-1 -> t, the thesis's; with the mirror the best ADD on handheld:
+                          # 2.7-5.8 mm under anchored/10 at 300 and 4000 steps, docs/RESULTS.md 2026-12-21)
+                          # | anchored (k -> t, k = last anchor; 0.5-1.5 IoU points more)
+  anchor_every: 10         # anchored only: re-anchor on its own output every N propagated frames; null = at estimator frames only
   lost_threshold: null     # fall back where the network's lost probability exceeds this; null = never
   fallback: hold           # hold (keep the previous pose this frame) | estimator (ask it for this frame)
 outputs:

@@ -435,9 +435,9 @@ def test_smoke_table_sweep_then_report(tiny_dataset, tmp_path):
     exp = client.get_experiment_by_name("swifttrack")
     runs = client.search_runs([exp.experiment_id], "tags.table = '4.5'")
     assert sorted(r.data.tags["row"] for r in runs) == ["aug_no", "aug_yes"]
-    assert {r.data.tags["propagation"] for r in runs} == {"anchored/10"}  # the default's
-    assert {r.data.params["evaluation.tracker.propagation"] for r in runs} == {"anchored"}
-    assert "propagation: anchored/10;" in (out / "table_4_6.md").read_text().splitlines()[0]
+    assert {r.data.tags["propagation"] for r in runs} == {"chained"}  # the default's
+    assert {r.data.params["evaluation.tracker.propagation"] for r in runs} == {"chained"}
+    assert "propagation: chained;" in (out / "table_4_6.md").read_text().splitlines()[0]
     for table in ("4.5", "4.6"):
         spec = _tables.SPECS[table]
         df = pd.read_csv(out / f"table_{table.replace('.', '_')}.csv")

@@ -6,9 +6,10 @@ val_seed: 1234           # fixed jitter of DSF / D-10F
 propagation: true        # run the video protocol; its tracker's strategy is tracker.propagation
 period: 30
 tracker:                 # as track.yaml's tracker block (README "Propagation strategies")
-  propagation: anchored  # anchored (k -> t, k = last anchor; best IoU) | chained (t-1 -> t, the thesis;
-                         # with the mirror the best ADD on handheld: docs/RESULTS.md, 2026-12-21)
-  anchor_every: 10       # anchored: re-anchor on its own output every N propagated frames; null = at estimator frames only
+  propagation: chained   # chained (t-1 -> t, the thesis's; with the mirror the best ADD on handheld:
+                         # 2.7-5.8 mm under anchored/10 at 300 and 4000 steps, docs/RESULTS.md 2026-12-21)
+                         # | anchored (k -> t, k = last anchor; 0.5-1.5 IoU points more)
+  anchor_every: 10       # anchored only: re-anchor on its own output every N propagated frames; null = at estimator frames only
   lost_threshold: null   # fall back where the network's lost probability exceeds this; null = never
   fallback: hold         # hold (keep the previous pose this frame) | estimator (ask it for this frame)
 thesis_regime: true      # also run SwiftTrack in the thesis's regime on the same frames (chained,
