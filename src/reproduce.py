@@ -44,15 +44,15 @@ TABLES = ("table_4_3", "table_4_5", "table_4_7", "table_4_10")
 #: crops (:data:`FIRST_RUN_MIN`). A stage's last measured time
 #: (``<outputs>/reproduce_stages.json``) replaces its estimate.
 STAGE_MIN = {
-    "table_4_3": 4.2,
-    "table_4_5": 0.8,
-    "table_4_7": 2.2,
-    "table_4_10": 2.6,
-    "optuna study essential_theta": 2.0,
+    "table_4_3": 3.8,
+    "table_4_5": 0.7,
+    "table_4_7": 1.7,
+    "table_4_10": 1.8,
+    "optuna study essential_theta": 1.6,
     "inference benchmark": 0.3,
-    "report": 0.4,
+    "report": 0.3,
 }
-FIRST_RUN_MIN = {"table_4_3": 3.3}
+FIRST_RUN_MIN = {"table_4_3": 2.3}
 #: The full reproduction's estimate of one run, minutes: start-up, evaluation and whole
 #: videos in both regimes (about 1.1 min on 2 cores), plus about 0.2 s an optimizer step
 #: (measured at 300 steps, 2026-12-21, AMD EPYC with AVX512). A stage's measured time replaces it.
