@@ -28,6 +28,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from swifttrack.config import group_options
 from swifttrack.training.mlflow_store import StopRequested
@@ -259,11 +260,29 @@ def _sweep_rows(table: str) -> tuple[str, list[str]]:
     return str(cfg.tags.table), [r.strip() for r in str(rows).split(",") if r.strip()]
 
 
+#: The columns :func:`_done_seeds` matches on (a bundle's ``runs.csv`` has them all).
+MATCH_COLUMNS = ("status", "tags.table", "tags.row", "tags.seed", "tags.budget_steps",
+                 "tags.dataset_root")  # fmt: skip
+
+
+def _done_seeds(runs: Any, tag: str, row: str, steps: int, dataset: str) -> set[str]:
+    """Seeds of a table row, among ``runs`` (a DataFrame with :data:`MATCH_COLUMNS`, strings),
+    that FINISHED at ``steps`` optimizer steps on the dataset folder named ``dataset``; a run
+    that the safety cap stopped (``tags.budget_exhausted = time``) did not spend its budget
+    and is not done."""
+    import pandas as pd
+
+    folder = runs["tags.dataset_root"].map(lambda p: Path(p).name)
+    capped = runs.get("tags.budget_exhausted", pd.Series("", index=runs.index)) == "time"
+    hit = runs[(runs["status"] == "FINISHED") & (runs["tags.table"] == tag)
+               & (runs["tags.row"] == row) & (runs["tags.budget_steps"] == str(steps))
+               & (folder == dataset) & ~capped]  # fmt: skip
+    return set(hit["tags.seed"])
+
+
 def _finished_seeds(outputs: Path, tag: str, row: str, steps: int, dataset: str) -> set[str]:
-    """Seeds of a table row that FINISHED in the runs' MLflow store (:func:`_tracking_uri`)
-    at ``steps`` optimizer steps on the dataset folder named ``dataset``; a run that the
-    safety cap stopped (``tags.budget_exhausted = time``) did not spend its budget and is
-    not done."""
+    """:func:`_done_seeds` of the runs' MLflow store (:func:`_tracking_uri`)."""
+    import pandas as pd
     from mlflow.tracking import MlflowClient
 
     uri = _tracking_uri(outputs)
@@ -273,40 +292,26 @@ def _finished_seeds(outputs: Path, tag: str, row: str, steps: int, dataset: str)
     exp = client.get_experiment_by_name("swifttrack")
     if exp is None:
         return set()
-    found = client.search_runs(
-        [exp.experiment_id],
-        f"tags.table = '{tag}' and tags.row = '{row}' and tags.budget_steps = '{steps}' "
-        "and attributes.status = 'FINISHED'",
-        max_results=1000,
+    found = client.search_runs([exp.experiment_id], f"tags.table = '{tag}'", max_results=1000)
+    tags = [c.removeprefix("tags.") for c in MATCH_COLUMNS[1:]] + ["budget_exhausted"]
+    runs = pd.DataFrame(
+        [[r.info.status] + [r.data.tags.get(t, "") for t in tags] for r in found],
+        columns=[MATCH_COLUMNS[0]] + [f"tags.{t}" for t in tags],
     )
-    return {
-        r.data.tags.get("seed", "")
-        for r in found
-        if Path(r.data.tags.get("dataset_root", "")).name == dataset
-        and r.data.tags.get("budget_exhausted") != "time"
-    }
+    return _done_seeds(runs, tag, row, steps, dataset)
 
 
 def _part_seeds(parts: list[Path], tag: str, row: str, steps: int, dataset: str) -> set[str]:
-    """Seeds of a table row that FINISHED in the bundles ``parts`` (runs made elsewhere) at
-    ``steps`` optimizer steps on the dataset folder named ``dataset``, not stopped by the
-    time cap (as :func:`_finished_seeds`)."""
+    """:func:`_done_seeds` of the bundles ``parts`` (runs made elsewhere)."""
     import pandas as pd
 
     seeds: set[str] = set()
     for part in parts:
         runs = pd.read_csv(part / "runs.csv", dtype=str, keep_default_na=False)
-        cols = ("status", "tags.table", "tags.row", "tags.seed", "tags.budget_steps",
-                "tags.dataset_root")  # fmt: skip
-        missing = [c for c in cols if c not in runs]
+        missing = [c for c in MATCH_COLUMNS if c not in runs]
         if missing:
             raise ValueError(f"{part / 'runs.csv'}: missing column(s) {missing}")
-        folder = runs["tags.dataset_root"].map(lambda p: Path(p).name)
-        capped = runs.get("tags.budget_exhausted", pd.Series("", index=runs.index)) == "time"
-        hit = runs[(runs["status"] == "FINISHED") & (runs["tags.table"] == tag)
-                   & (runs["tags.row"] == row) & (runs["tags.budget_steps"] == str(steps))
-                   & (folder == dataset) & ~capped]  # fmt: skip
-        seeds |= set(hit["tags.seed"])
+        seeds |= _done_seeds(runs, tag, row, steps, dataset)
     return seeds
 
 

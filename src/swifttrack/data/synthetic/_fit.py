@@ -170,7 +170,7 @@ def fit(
     if not study.trials:  # start from today's defaults
         study.enqueue_trial({k: getattr(HandheldMotion(), k) for k in SEARCH})
     study.optimize(objective, n_trials=trials, show_progress_bar=True)
-    best = dataclasses.replace(HandheldMotion(), **study.best_params)
+    best = HandheldMotion(**study.best_params)
     return best, simulated_crop_stats(best, videos, frames, seed=HELD_OUT_SEED)
 
 
