@@ -325,7 +325,10 @@ def _resumed_rows(
     from swifttrack.data.root import planned_root
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[o for o in common if o.startswith("trainer.")])
+        # The budget and the dataset folder as the runs will have them: the trainer keys and
+        # the user's overrides (a data.preset= names another folder).
+        keys = [o for o in common if o.startswith("trainer.") or o in args.overrides]
+        cfg = compose("train", overrides=keys)
     steps, dataset = int(cfg.trainer.max_steps), planned_root(cfg).name
     stages = []
     for table in [t for t in args.tables.split(",") if t]:

@@ -167,6 +167,12 @@ def test_the_full_reproduction_resumes_with_the_seeds_not_yet_finished(tmp_path,
         rep._parse(["--full", "--parts", str(tmp_path / "nowhere")])
     with pytest.raises(SystemExit):
         rep._parse(["--full", "trainer.max_time_min"])  # not KEY=VALUE
+    # An override that names another dataset folder: none of its seeds is done.
+    smooth = rep._parse(["--full", "--steps-per-run", "300", "--tables", "table_4_5",
+                         "--skip-bench", "--study-trials", "0", "data.preset=smooth"])  # fmt: skip
+    assert list(dict(rep._stages(smooth, tmp_path))) == [
+        "table_4_5 row aug_no, seeds 0,1,2", "table_4_5 row aug_yes, seeds 0,1,2", "report"
+    ]  # fmt: skip
     # The runs write to MLFLOW_TRACKING_URI where it is set: the resume reads the same store.
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
     assert list(dict(rep._stages(args, tmp_path / "elsewhere"))) == list(stages)
