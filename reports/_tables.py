@@ -3,7 +3,9 @@
 A table row is the set of MLflow runs tagged ``table=<sweep table>`` and ``row=<row id>``
 (the sweep files in ``sweeps/`` set both). Per row:
 
-- only FINISHED runs count; FAILED / KILLED runs are counted and named in the notes;
+- only FINISHED runs that spent their step budget count; FAILED / KILLED runs, and runs the
+  safety cap stopped early (tag ``budget_exhausted=time``, :func:`time_capped`), are counted
+  and named in the notes;
 - one run per seed: when a seed finished more than once, the latest finished run is kept;
 - a row with fewer distinct finished seeds than expected is MISSING (its cells are empty,
   never filled in from elsewhere) and the reason says how many seeds finished / failed;
@@ -178,6 +180,7 @@ class RowResult:
     label: str
     n: int = 0  # finished runs used (one per seed)
     n_failed: int = 0  # FAILED or KILLED runs
+    n_capped: int = 0  # FINISHED runs the safety cap stopped before their step budget
     n_running: int = 0
     seeds: list[str] = field(default_factory=list)
     run_ids: list[str] = field(default_factory=list)
@@ -198,9 +201,20 @@ class RowResult:
             parts.append(f"missing: {self.missing}")
         elif self.n_failed:
             parts.append(f"{self.n_failed} failed run(s) excluded")
+        if self.n_capped and not self.missing:
+            parts.append(f"{self.n_capped} time-capped run(s) excluded")
         if self.n_running and not self.missing:
             parts.append(f"{self.n_running} still running")
         return "; ".join(parts)
+
+
+def time_capped(runs: pd.DataFrame) -> pd.Series:
+    """Which of ``runs`` the safety cap (``trainer.max_time_min``) stopped before their step
+    budget (tag ``budget_exhausted=time``): their figures are of a shorter training than
+    their budget says, so no table counts them."""
+    if "tags.budget_exhausted" not in runs:
+        return pd.Series(False, index=runs.index)
+    return runs["tags.budget_exhausted"].astype(str) == "time"
 
 
 def aggregate_row(
@@ -222,7 +236,9 @@ def aggregate_row(
         return res
     res.n_failed = int(mine["status"].isin(["FAILED", "KILLED"]).sum())
     res.n_running = int((mine["status"] == "RUNNING").sum())
-    done = mine[mine["status"] == "FINISHED"].sort_values("start_time")
+    capped = time_capped(mine)
+    res.n_capped = int((capped & (mine["status"] == "FINISHED")).sum())
+    done = mine[(mine["status"] == "FINISHED") & ~capped].sort_values("start_time")
     done = done.drop_duplicates(subset="tags.seed", keep="last")  # latest run per seed
     res.seeds = sorted(str(s) for s in done["tags.seed"])
     res.run_ids = list(done["run_id"])
@@ -238,6 +254,8 @@ def aggregate_row(
         why = f"{len(done)} of {n_seeds} seeds finished"
         if res.n_failed:
             why += f", {res.n_failed} run(s) failed"
+        if res.n_capped:
+            why += f", {res.n_capped} stopped by the time cap"
         if res.n_running:
             why += f", {res.n_running} running"
         res.missing = why

@@ -64,9 +64,15 @@ def table_runs(
     tracking_uri: str, experiment: str = "swifttrack", steps: int | None = None
 ) -> pd.DataFrame:  # fmt: skip
     """The FINISHED table runs of a store with the columns a bundle keeps (only those at
-    ``steps`` optimizer steps, ``tags.budget_steps``, if given)."""
+    ``steps`` optimizer steps, ``tags.budget_steps``, if given), less those the safety cap
+    stopped before their budget (:func:`_tables.time_capped`; counted on stderr)."""
     runs = _tables.load_runs(tracking_uri, experiment)
-    runs = at_steps(runs[runs["status"] == "FINISHED"], steps).copy()
+    runs = runs[runs["status"] == "FINISHED"]
+    capped = _tables.time_capped(runs)
+    if capped.any():
+        print(f"bundle: {int(capped.sum())} run(s) stopped by the time cap left out "
+              "(tags.budget_exhausted=time)", file=sys.stderr)  # fmt: skip
+    runs = at_steps(runs[~capped], steps).copy()
     keep = ["run_id", "status", "start_time", "end_time"]
     keep += sorted(c for c in runs.columns if c.startswith(("tags.", "metrics.")))
     keep += [c for c in PARAMS if c in runs]
@@ -113,7 +119,8 @@ def joined(runs: pd.DataFrame, parts: list[pd.DataFrame], steps: int | None) -> 
         return runs
     frames = [runs.assign(start_time=runs["start_time"].astype(str))] if len(runs) else []
     for part in parts:
-        frames.append(at_steps(part[part["status"] == "FINISHED"], steps))
+        done = part[(part["status"] == "FINISHED") & ~_tables.time_capped(part)]
+        frames.append(at_steps(done, steps))
     both = pd.concat(frames, ignore_index=True).drop_duplicates("run_id", keep="first")
     return both.sort_values(["tags.table", "tags.row", "tags.seed", "start_time"])
 

@@ -130,6 +130,9 @@ def test_aggregation_excludes_failed_runs_and_flags_missing_seeds(tmp_path):
     for seed, v in vals.items():
         _log_fake(client, exp, "aug_no", seed, "FINISHED", {"ssf/iou": v, "ssf/add": v / 10})
     _log_fake(client, exp, "aug_no", 1, "FAILED", {"ssf/iou": 0.0})  # a failed retry of seed 1
+    # A later run of seed 0 that the safety cap stopped: the latest, but not its budget's.
+    capped = {"budget_exhausted": "time"}
+    _log_fake(client, exp, "aug_no", 0, "FINISHED", {"ssf/iou": 10.0}, tags=capped)
     _log_fake(client, exp, "aug_yes", 0, "FINISHED", {"ssf/iou": 80.0})
     _log_fake(client, exp, "aug_yes", 1, "FINISHED", {"ssf/iou": 81.0})
     _log_fake(client, exp, "aug_yes", 2, "FAILED", {"ssf/iou": 1.0})
@@ -138,13 +141,17 @@ def test_aggregation_excludes_failed_runs_and_flags_missing_seeds(tmp_path):
     client.set_terminated(untagged.info.run_id, "FINISHED")
 
     runs = _tables.load_runs(uri, "swifttrack")
-    assert len(runs) == 8
+    assert len(runs) == 9
     ours, ident = _tables.aggregate(runs, _tables.SPECS["4.5"], n_seeds=3)
     no, yes = ours
-    assert (no.n, no.n_failed, no.missing) == (3, 1, None)
+    assert (no.n, no.n_failed, no.n_capped, no.missing) == (3, 1, 1, None)
     assert no.mean["ssf/iou"] == pytest.approx(np.mean(list(vals.values())))
     assert no.sd["ssf/iou"] == pytest.approx(np.std(list(vals.values()), ddof=1))
-    assert "1 failed" in no.note
+    assert "1 failed" in no.note and "1 time-capped run(s) excluded" in no.note
+    import bundle
+
+    assert "time" not in set(bundle.table_runs(uri).get("tags.budget_exhausted", []))
+    assert len(bundle.table_runs(uri)) == 6  # the FINISHED table runs but the capped one
     assert yes.missing == "2 of 3 seeds finished, 1 run(s) failed"
     assert yes.mean == {} and yes.n == 0
     # Identity metrics were not logged by these fake runs: "not logged", never filled in.
