@@ -11,10 +11,15 @@ truth at t:
 - ``z``: the estimated depth, true rotation, x and y.
 
 A part whose network ADD is close to the identity tracker's is one the network does not
-correct. Every training run logs the same parts of its final evaluation as metrics
-(``<set>/add_{rot,xy,z}`` and ``<set>/identity_add_{rot,xy,z}``). The overrides select the
-dataset (the checkpoint's own run config is not read, so pass the same ``data.*``
-overrides the run had; the input size and the crop enlargement come from the checkpoint).
+correct. ``--by-crop`` also splits each set by how much of the object's true t box lies
+inside the crop the network saw (``found``: all of it; ``partial``: at least
+:data:`~swifttrack.data.pairs.LOST_INSIDE`; ``lost``: less), with each group's share of the
+pairs and of the network's mean error: what a better network could gain on the pairs it
+can see, and what only a wider crop or a fallback can. Every training run logs the same
+parts of its final evaluation as metrics (``<set>/add_{rot,xy,z}`` and
+``<set>/identity_add_{rot,xy,z}``). The overrides select the dataset (the checkpoint's own
+run config is not read, so pass the same ``data.*`` overrides the run had; the input size
+and the crop enlargement come from the checkpoint).
 Measured figures only; nothing is asserted.
 """
 
@@ -34,6 +39,17 @@ sys.path.insert(0, str(ROOT / "src"))
 SETS = ("ssf", "dsf", "s10f", "d10f")
 #: The parts of an estimate, in print order.
 PARTS = ("full", "rot", "xy", "z")
+#: The crop groups of ``--by-crop``: the share of the true t box inside the crop.
+CROP_GROUPS = ("found", "partial", "lost")
+
+
+def crop_group(inside: np.ndarray) -> np.ndarray:
+    """Each pair's :data:`CROP_GROUPS` entry from the share of its true t box inside the
+    crop, (N,) in [0, 1] -> (N,) str."""
+    from swifttrack.data.pairs import LOST_INSIDE
+
+    partial = np.where(inside >= LOST_INSIDE, "partial", "lost")
+    return np.where(inside >= 1.0 - 1e-6, "found", partial)
 
 
 def error_parts(
@@ -47,17 +63,23 @@ def error_parts(
     return {"full": add(R, t, R_gt, t_gt, corners), **add_parts(R, t, R_gt, t_gt, corners)}
 
 
-def set_error_parts(model: torch.nn.Module, sampler, batch_size: int = 256) -> dict[str, dict]:
+def set_error_parts(
+    model: torch.nn.Module, sampler, batch_size: int = 256, by_crop: bool = False
+) -> dict[str, dict]:
     """Mean :func:`error_parts` of the network and of the identity tracker on one set.
 
     Returns:
-        ``{"model": {part: mm}, "identity": {part: mm}}``.
+        ``{"model": {part: mm}, "identity": {part: mm}}``; with ``by_crop`` also
+        ``"groups": {group: {"share": pairs' share, "model": {part: mm}, "identity": ...}}``
+        per :data:`CROP_GROUPS` entry with pairs.
     """
     from swifttrack.models.mirror import predictor
     from swifttrack.training.evaluate import decoded_batches
 
     sums: dict[str, dict[str, list[np.ndarray]]] = {"model": {}, "identity": {}}
+    inside: list[np.ndarray] = []
     for b, dec in decoded_batches(predictor(model), sampler, batch_size):
+        inside.append(np.asarray(b["inside"], dtype=float))
         R_gt, t_gt, corners = b["R_cur"].double(), b["t_cur"].double(), b["corners"].double()
         for who, (R, t) in (
             ("model", (dec["R"], dec["t"])),
@@ -66,16 +88,32 @@ def set_error_parts(model: torch.nn.Module, sampler, batch_size: int = 256) -> d
             parts = error_parts(R.double(), t.double(), R_gt, t_gt, corners)
             for k, v in parts.items():
                 sums[who].setdefault(k, []).append(v.numpy())
-    return {
-        who: {k: float(np.concatenate(v).mean()) for k, v in parts.items()}
-        for who, parts in sums.items()
+    per_pair = {who: {k: np.concatenate(v) for k, v in p.items()} for who, p in sums.items()}
+    out: dict[str, dict] = {
+        who: {k: float(v.mean()) for k, v in p.items()} for who, p in per_pair.items()
     }
+    if by_crop:
+        group = crop_group(np.concatenate(inside))
+        out["groups"] = {
+            g: {
+                "share": float((group == g).mean()),
+                **{
+                    who: {k: float(v[group == g].mean()) for k, v in p.items()}
+                    for who, p in per_pair.items()
+                },
+            }  # fmt: skip
+            for g in CROP_GROUPS
+            if (group == g).any()
+        }
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoint", help="a model.pt path or an MLflow run id")
     p.add_argument("overrides", nargs="*", help="hydra overrides of conf/train.yaml (data.*)")
+    p.add_argument("--by-crop", action="store_true",
+                   help="split each set by how much of the object is inside the crop")  # fmt: skip
     args = p.parse_args(argv)
     from hydra import compose, initialize_config_dir
 
@@ -93,9 +131,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{meta['path']}: ADD over the 8 box corners, mm (network / identity)")
     print("set    " + "  ".join(f"{k:>13}" for k in PARTS))
     for name in SETS:
-        e = set_error_parts(model, data.val[name])
+        e = set_error_parts(model, data.val[name], by_crop=args.by_crop)
         cells = [f"{e['model'][k]:6.2f}/{e['identity'][k]:<6.2f}" for k in PARTS]
         print(f"{name:<6} " + "  ".join(cells))
+        for g, ge in e.get("groups", {}).items():
+            # The group's share of the pairs and of the network's mean full and x/y error.
+            cells = [f"{ge['model'][k]:6.2f}/{ge['identity'][k]:<6.2f}" for k in PARTS]
+            owed = {k: ge["share"] * ge["model"][k] / e["model"][k] for k in ("full", "xy")}
+            print(f"  {g:<8} " + "  ".join(cells) + f"   {100 * ge['share']:5.1f} % of pairs, "
+                  f"{100 * owed['full']:5.1f} % of full, "
+                  f"{100 * owed['xy']:5.1f} % of x/y")  # fmt: skip
     return 0
 
 

@@ -7,6 +7,7 @@ import math
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from _helpers import ROOT, SUBPROCESS_TIMEOUT_S, isolated_env
@@ -249,6 +250,16 @@ def test_error_parts_attribute_an_error_to_the_part_that_made_it():
     rot = error_parts(R, t_gt, R_gt, t_gt, corners)
     assert torch.allclose(rot["full"], rot["rot"]) and float(rot["rot"].min()) > 0
     assert float(rot["z"].abs().max()) == 0 and float(rot["xy"].abs().max()) == 0
+
+
+def test_crop_groups_split_at_the_whole_box_and_the_lost_threshold():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_error_parts import crop_group
+
+    from swifttrack.data.pairs import LOST_INSIDE
+
+    inside = np.array([1.0, 0.999, LOST_INSIDE, LOST_INSIDE - 0.01, 0.0])
+    assert list(crop_group(inside)) == ["found", "partial", "partial", "lost", "lost"]
 
 
 @pytest.mark.slow
