@@ -13,5 +13,5 @@ min_box_px: 12
 box: obj
 max_pairs_per_scene: 200
 val_max_pairs_per_scene: 200
-enlarge: 0.5
+enlarge: 0.5             # the thesis's 50 %; the synthetic default is 1.0 (measured there only)
 context_scale: 1.9

@@ -17,5 +17,7 @@ min_box_px: 12
 box: obj                 # obj (bbox_obj, projection of the model) | visib
 max_pairs_per_scene: null
 val_max_pairs_per_scene: 400
-enlarge: 0.5             # crop = t-1 box enlarged by 50% (thesis 2.2.1)
-context_scale: 1.9       # cached context around the box (> 1 + enlarge, leaves room for jitter)
+enlarge: 1.0             # crop = t-1 box enlarged by 100%; the thesis's 50 % (2.2.1): 0.5 (with
+                         # context_scale 1.9). On handheld 1.0 measured better at 3 seeds: videos
+                         # -2.9 mm ADD, +2.0 IoU points, D-10F -0.48 mm (docs/RESULTS.md, 2026-12-21)
+context_scale: 2.4       # cached context around the box (> 1 + enlarge, leaves room for jitter)
