@@ -36,7 +36,8 @@ import _tables  # noqa: E402
 BUNDLES = HERE / "bundles"
 RUNS, META = "runs.csv", "meta.json"
 #: Params the report reads (the rest are in each run's config, not needed to render).
-PARAMS = ("params.evaluation.max_frames", "params.trainer.max_steps", "params.input_size")
+PARAMS = ("params.evaluation.max_frames", "params.trainer.max_steps", "params.input_size",
+          "params.data.enlarge")  # fmt: skip
 #: Tags that would name the machine's folders: kept as the folder name only.
 PATH_TAGS = ("tags.dataset_root", "tags.output_dir")
 
@@ -100,6 +101,7 @@ def meta_of(runs: pd.DataFrame, note: str = "") -> dict:
         "seeds_per_row": {f"{t} {r}": int(n) for (t, r), n in per_row.items()},
         "budget_steps": distinct("tags.budget_steps"),
         "video_frames": distinct("params.evaluation.max_frames"),
+        "enlarge": distinct("params.data.enlarge"),
         "dataset": distinct("tags.dataset_root"),
         "dataset_fingerprint": distinct("tags.dataset_fingerprint"),
         "git_commit": distinct("tags.git_commit"),

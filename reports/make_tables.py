@@ -195,7 +195,8 @@ def shipped_bundle(choice: str) -> Path | None:
 
 
 def bundle_label(path: Path, meta: dict, runs: pd.DataFrame) -> str:
-    """How the report names a bundle, saying where its dataset is not the user's runs'.
+    """How the report names a bundle, saying where its dataset or its crop (``data.enlarge``)
+    is not the user's runs'.
 
     Same dataset: a shared fingerprint, or the same dataset folder name (a synthetic
     dataset's folder is its preset and config hash; the fingerprint also hashes the folder's
@@ -211,6 +212,14 @@ def bundle_label(path: Path, meta: dict, runs: pd.DataFrame) -> str:
         label += (
             f", on another dataset than your runs (its {', '.join(sorted(theirs))}; yours "
             f"{', '.join(sorted(mine))}): compare with care"
+        )
+    crop = {f"{float(v):g}" for v in distinct("params.data.enlarge")}
+    crop_there = {f"{float(v):g}" for v in meta.get("enlarge") or []}
+    if crop and crop != crop_there:
+        there = ", ".join(sorted(crop_there)) or "not recorded"
+        label += (
+            f", with another crop than your runs (data.enlarge {there}; yours "
+            f"{', '.join(sorted(crop))}): compare with care"
         )
     return label
 

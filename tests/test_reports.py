@@ -643,6 +643,15 @@ def test_a_bundle_ships_a_stores_runs_and_renders_beside_the_users_labelled(tmp_
         same, bundle.load(same)[1], _tables.load_runs(again, "swifttrack")
     )
     assert label == "the shipped reproduction (2026-12-22_300steps)"
+    # Runs with another crop than the bundle's (or a bundle that does not record it).
+    wide = _tables.load_runs(again, "swifttrack").assign(**{"params.data.enlarge": "1.0"})
+    for crop, says in (
+        (["0.5"], "data.enlarge 0.5; yours 1"),
+        ([], "data.enlarge not recorded; yours 1"),
+    ):
+        label = make_tables.bundle_label(same, {**bundle.load(same)[1], "enlarge": crop}, wide)
+        assert f"with another crop than your runs ({says}): compare with care" in label
+    assert make_tables.bundle_label(same, {"enlarge": ["1.0"]}, wide).endswith("300steps)")
     (path / "meta.json").unlink()
     with pytest.raises(FileNotFoundError, match="meta.json is missing"):
         bundle.load(path)
