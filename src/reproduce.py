@@ -53,7 +53,7 @@ STAGE_MIN = {
     "inference benchmark": 0.3,
     "report": 0.3,
 }
-FIRST_RUN_MIN = {"table_4_3": 2.3}
+FIRST_RUN_MIN = {"table_4_3": 3.4}
 #: The full reproduction's estimate of one run, minutes: start-up, evaluation and whole
 #: videos in both regimes (about 1.1 min on 2 cores), plus about 0.2 s an optimizer step
 #: (measured at 300 steps, 2026-12-21, AMD EPYC with AVX512). A stage's measured time replaces it.
