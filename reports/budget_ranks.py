@@ -102,13 +102,20 @@ def compare(small: pd.DataFrame, large: pd.DataFrame) -> list[dict]:
                     "tau": float(tau),
                     "separated": separated,
                     "kept": kept,
-                    "seeds": (
-                        max(len(v) for (t, _), v in a.items() if t == table),
-                        max(len(v) for (t, _), v in b.items() if t == table),
+                    # (fewest, most) seeds of a row, at each budget
+                    "seeds": tuple(
+                        (min(n), max(n))
+                        for n in ([len(x[(table, r)]) for r in rows] for x in (a, b))
                     ),
                 }
             )
     return sorted(found, key=lambda f: tuple(int(x) for x in f["table"].split(".")))
+
+
+def _n(seeds: tuple[int, int]) -> str:
+    """``n=3``, or ``n=1-2`` where the rows have different numbers of seeds."""
+    lo, hi = seeds
+    return f"n={lo}" if lo == hi else f"n={lo}-{hi}"
 
 
 def markdown(found: list[dict], small: str, large: str) -> str:
@@ -117,8 +124,8 @@ def markdown(found: list[dict], small: str, large: str) -> str:
         "same best | Kendall tau | separated pairs kept |\n|---|---|---|---|---|---|---|\n"
     )
     body = "".join(
-        f"| {f['table']} | {f['measure']} | {f['small']} (n={f['seeds'][0]}) | "
-        f"{f['large']} (n={f['seeds'][1]}) | {'yes' if f['same_best'] else 'no'} | "
+        f"| {f['table']} | {f['measure']} | {f['small']} ({_n(f['seeds'][0])}) | "
+        f"{f['large']} ({_n(f['seeds'][1])}) | {'yes' if f['same_best'] else 'no'} | "
         f"{f['tau']:+.2f} | {f['kept']} of {f['separated']} |\n"
         for f in found
     )

@@ -736,13 +736,14 @@ def test_budget_ranks_says_whether_a_larger_budget_keeps_the_ranking():
 
     # 300 steps: a < b < c on ADD, every pair separated; 4000 steps (one seed): b < a < c.
     small = runs({"a": [10.0, 10.1, 10.2], "b": [11.0, 11.2, 11.1], "c": [13, 13.1, 12.9]}, "300")
-    large = runs({"a": [9.0], "b": [8.5], "c": [12.0]}, "4000")
+    large = runs({"a": [9.0], "b": [8.5, 8.4], "c": [12.0]}, "4000")
     found = {f["measure"]: f for f in budget_ranks.compare(small, large)}
     add = found["D-10F ADD mm"]
     assert add["same_best"] is False and add["separated"] == 3 and add["kept"] == 2
-    assert add["tau"] == pytest.approx(1 / 3)
-    assert add["small"].startswith("a 10.10") and add["large"].startswith("b 8.50")
+    assert add["tau"] == pytest.approx(1 / 3) and add["seeds"] == ((3, 3), (1, 2))
+    assert add["small"].startswith("a 10.10") and add["large"].startswith("b 8.45")
     iou = found["S-10F IoU %"]  # higher is better: the same order reversed
     assert iou["small"].startswith("a ") and iou["large"].startswith("b ")
     text = budget_ranks.markdown(list(found.values()), "300", "4000")
     assert "Same best row in 0 of 2" in text and "order 4 of 6 the same way" in text
+    assert "(n=3) | b 8.45" in text and "(n=1-2) |" in text  # rows' seeds differ at 4000
