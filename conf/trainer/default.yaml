@@ -12,8 +12,9 @@ lr: 1.0e-3
 head_lr_scale: 0.01       # the heads learn at lr * this (SwiftTrackModule: Adam and tiny targets)
 lost_pairs: 0            # > 0: after training, a lost-object detector is trained on this many training
                          # pairs, half with the t-k box moved off the object (swifttrack.training.lost),
-                         # for evaluation.tracker.lost_threshold. Off: at 4000 it found the videos' lost
-                         # frames at precision 0.07-0.13 (docs/RESULTS.md), and costs ~80 s a run
+                         # for evaluation.tracker.lost_threshold. Off: on the default crop the test
+                         # videos have 1 lost frame in 2898, and at +50 % it ranked the videos' lost
+                         # frames worse than chance (docs/RESULTS.md, 2026-12-21); ~2 min a run
 lost_steps: 1500         # its optimizer steps (batches of 128)
 lr_schedule: cosine      # constant | cosine: lr falls to lr * lr_min_scale over max_steps (half cosine).
                          # Measured, default run otherwise, same seed, 4000 steps: cosine D-10F ADD
