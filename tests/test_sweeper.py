@@ -741,3 +741,26 @@ def test_plugin_and_app_depend_one_way_through_the_sweeps_api():
         if any(n.startswith("hydra_plugins") for n in _imported_modules(path))
     }
     assert into_plugin == set()
+
+
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage")  # ask/tell, as the sweeper does
+def test_a_trial_killed_before_its_first_heartbeat_is_stale(tmp_path: Path) -> None:
+    """A sweep killed between ``study.ask`` and the trial's first heartbeat leaves a RUNNING
+    trial with no heartbeat row, which Optuna's own stale check skips: it must still go
+    stale after the grace period (or a resumed sweep waits on it for ever)."""
+    from hydra_plugins.swifttrack_sweeper import lifecycle
+
+    storage = optuna.storages.RDBStorage(
+        f"sqlite:///{tmp_path}/optuna.db", heartbeat_interval=60, grace_period=120
+    )
+    study = optuna.create_study(storage=storage, study_name="race")
+    orphan = study.ask()  # RUNNING, never beaten: the kill came before HeartbeatThread.add
+    beaten = study.ask()
+    storage.record_heartbeat(beaten._trial_id)
+    assert lifecycle._stale_trial_ids(study, 3600.0) == []  # within the grace period
+    time.sleep(0.05)
+    # Past the grace period: the never-beaten trial is stale, the beaten one is not (its
+    # heartbeat is fresh by the storage's own 120 s).
+    assert lifecycle._stale_trial_ids(study, 0.01) == [orphan._trial_id]
+    assert lifecycle.fail_and_requeue_stale(study, 0.01, lambda *a: None) == 1
+    assert study.get_trials()[0].state == optuna.trial.TrialState.FAIL

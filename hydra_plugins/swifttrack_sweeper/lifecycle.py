@@ -150,7 +150,8 @@ def _stale_trial_ids(study: optuna.Study, grace_period_s: float) -> list[int]:
     """Ids of the study's RUNNING trials whose last heartbeat is older than the grace period."""
     storage = study._storage
     if is_heartbeat_enabled(storage):
-        return storage._get_stale_trial_ids(study._study_id)  # type: ignore[attr-defined]
+        stale = storage._get_stale_trial_ids(study._study_id)  # type: ignore[attr-defined]
+        return stale + _never_beaten_ids(study, grace_period_s, set(stale))
     if isinstance(storage, optuna.storages.InMemoryStorage):
         return []
     now = time.time()
@@ -162,6 +163,31 @@ def _stale_trial_ids(study: optuna.Study, grace_period_s: float) -> list[int]:
         if beat is not None and now - float(beat) > grace_period_s:
             stale_ids.append(t._trial_id)
     return stale_ids
+
+
+def _never_beaten_ids(study: optuna.Study, grace_period_s: float, known: set[int]) -> list[int]:
+    """Ids of RUNNING trials with no heartbeat row that started more than the grace period
+    ago: a sweep killed between ``study.ask`` and the trial's first heartbeat leaves one,
+    and Optuna's own stale check skips trials without a heartbeat, so a resumed sweep would
+    wait on it for ever. (A live sweep beats right after ``ask``.)"""
+    from optuna.storages._rdb import models
+    from optuna.storages._rdb.storage import _create_scoped_session
+
+    running = [
+        t for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+        if t._trial_id not in known and t.datetime_start is not None
+        and time.time() - t.datetime_start.timestamp() > grace_period_s
+    ]  # fmt: skip
+    if not running:
+        return []
+    rdb = getattr(study._storage, "_backend", study._storage)  # under optuna's _CachedStorage
+    with _create_scoped_session(rdb.scoped_session) as session:
+        beaten = {
+            tid for (tid,) in session.query(models.TrialHeartbeatModel.trial_id).filter(
+                models.TrialHeartbeatModel.trial_id.in_([t._trial_id for t in running])
+            )
+        }  # fmt: skip
+    return [t._trial_id for t in running if t._trial_id not in beaten]
 
 
 def _fail_stale(
