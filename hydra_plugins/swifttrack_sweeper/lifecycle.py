@@ -173,10 +173,11 @@ def _never_beaten_ids(study: optuna.Study, grace_period_s: float, known: set[int
     from optuna.storages._rdb import models
     from optuna.storages._rdb.storage import _create_scoped_session
 
+    now = time.time()
     running = [
         t for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
         if t._trial_id not in known and t.datetime_start is not None
-        and time.time() - t.datetime_start.timestamp() > grace_period_s
+        and now - t.datetime_start.timestamp() > grace_period_s
     ]  # fmt: skip
     if not running:
         return []
