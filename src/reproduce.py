@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TABLES = ("table_4_3", "table_4_5", "table_4_7", "table_4_10")
 
 
-#: Expected minutes of each stage of the quick reproduction (``make run``, 200 steps a run)
+#: Expected minutes of each stage of the quick reproduction (``make run``, 300 steps a run)
 #: with the data folder's dataset and caches in place, from a first ``make run`` on the
 #: default ``handheld`` preset (README, "A first run": 2 cores of an AMD EPYC with
 #: AVX512-BF16, 2026-12-21, runs that repeat a finished one reused) less what only a first
@@ -61,6 +61,12 @@ FULL_RUN_MIN, FULL_STEP_S = 1.1, 0.2
 STAGES_FILE = "reproduce_stages.json"
 #: Frames of each test video the quick reproduction's runs track (``evaluation.max_frames``).
 QUICK_VIDEO_FRAMES = 300
+#: Optimizer steps of each quick run: the shipped reproduction's budget (reports/bundles/),
+#: so a quick row trains as the bundle's seed-0 run of that row does (its videos cut to
+#: :data:`QUICK_VIDEO_FRAMES` frames). At 200 steps 5 of a first
+#: ``make run``'s 18 runs fell below hold's IoU on video 2 (2026-12-21); at 300 all 45 runs
+#: of the bundle beat hold on every video, IoU by 2.0 points or more.
+QUICK_STEPS = 300
 
 
 class Plan:
@@ -153,9 +159,9 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         "--steps-per-run",
         type=int,
         default=None,
-        help="training budget of each table run, in optimizer steps (default: 200 in the quick"
-        " reproduction, where from the motion-pretrained trunk the compact flownets is 3.7 S-10F"
-        " IoU points over identity at step 200; the config's trainer.max_steps with --full)",
+        help=f"training budget of each table run, in optimizer steps (default: {QUICK_STEPS} in the"
+        " quick reproduction, the shipped bundle's budget; the config's trainer.max_steps with"
+        " --full)",
     )
     p.add_argument("--seeds", type=int, default=3, help="seeds per row with --full (default 3)")
     p.add_argument("--minutes-per-run", type=float, default=None, help=argparse.SUPPRESS)
@@ -191,14 +197,14 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     if args.minutes_per_run is not None:
         p.error(
             "--minutes-per-run is gone: a run's budget is optimizer steps, so its result does not"
-            " depend on the machine's load; use --steps-per-run (default 200)"
+            f" depend on the machine's load; use --steps-per-run (default {QUICK_STEPS})"
         )
     if args.steps_per_run is not None and args.steps_per_run <= 0:
         p.error(f"--steps-per-run must be > 0, got {args.steps_per_run}")
     if args.seeds < 1:
         p.error(f"--seeds must be >= 1, got {args.seeds}")
     if not args.full and args.steps_per_run is None:
-        args.steps_per_run = 200
+        args.steps_per_run = QUICK_STEPS
     return args
 
 
