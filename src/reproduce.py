@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TABLES = ("table_4_3", "table_4_5", "table_4_7", "table_4_10")
 
 
-#: Expected minutes of each stage of the quick reproduction (``make run``, 300 steps a run)
+#: Expected minutes of each stage of the quick reproduction (``make run``, 200 steps a run)
 #: with the data folder's dataset and caches in place, from a first ``make run`` on the
 #: default ``handheld`` preset (README, "A first run": 2 cores of an AMD EPYC with
 #: AVX512-BF16, 2026-12-21, runs that repeat a finished one reused) less what only a first
@@ -61,12 +61,15 @@ FULL_RUN_MIN, FULL_STEP_S = 1.1, 0.2
 STAGES_FILE = "reproduce_stages.json"
 #: Frames of each test video the quick reproduction's runs track (``evaluation.max_frames``).
 QUICK_VIDEO_FRAMES = 300
-#: Optimizer steps of each quick run: the shipped reproduction's budget (reports/bundles/),
-#: so a quick row trains as the bundle's seed-0 run of that row does (its videos cut to
-#: :data:`QUICK_VIDEO_FRAMES` frames). At 200 steps 5 of a first
-#: ``make run``'s 18 runs fell below hold's IoU on video 2 (2026-12-21); at 300 all 45 runs
-#: of the bundle beat hold on every video, IoU by 2.0 points or more.
-QUICK_STEPS = 300
+#: Optimizer steps of each quick run. Not the shipped bundle's 300: a fresh-clone
+#: ``make run`` at 300 steps (2026-12-22, 6319039) took 24.0 min after the install (13.5 at
+#: 200 the day before, on a machine of the same kind that generated the dataset in 2.5 min
+#: against 3.4), its validation metrics equal the bundle's seed 0 to the
+#: digit, and it does not lift video 2 over hold: 7 of 18 runs fall below hold's IoU there
+#: (5 of 18 at 200). Over the first 300 frames video 2 holds a still stretch at the image's
+#: bottom edge after a jump, where the 300-step network drifts ~5 mm a frame upward
+#: (docs/RESULTS.md, 2026-12-22); over whole videos every bundle run beats hold.
+QUICK_STEPS = 200
 
 
 class Plan:
@@ -160,8 +163,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         type=int,
         default=None,
         help=f"training budget of each table run, in optimizer steps (default: {QUICK_STEPS} in the"
-        " quick reproduction, the shipped bundle's budget; the config's trainer.max_steps with"
-        " --full)",
+        " quick reproduction; the config's trainer.max_steps with --full)",
     )
     p.add_argument("--seeds", type=int, default=3, help="seeds per row with --full (default 3)")
     p.add_argument("--minutes-per-run", type=float, default=None, help=argparse.SUPPRESS)

@@ -106,23 +106,6 @@ def test_reproduce_plan_gives_each_stage_its_expected_time_and_learns_the_measur
     assert later.expected["table_4_3"] == 1.25
 
 
-def test_the_quick_budget_is_the_shipped_bundles_so_its_rows_compare_like_with_like():
-    """make run's rows train at the newest shipped bundle's budget: a rebuilt bundle at
-    another budget must move QUICK_STEPS (and the README) with it."""
-    import importlib.util
-    import json
-
-    spec = importlib.util.spec_from_file_location("reproduce", ROOT / "src" / "reproduce.py")
-    rep = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(rep)
-    shipped = (ROOT / "reports" / "bundles").glob("*")
-    bundles = sorted(p for p in shipped if (p / "meta.json").is_file())
-    assert bundles, "no shipped bundle under reports/bundles/"
-    meta = json.loads((bundles[-1] / "meta.json").read_text())
-    assert meta["budget_steps"] == [str(rep.QUICK_STEPS)], bundles[-1]
-    assert rep._parse([]).steps_per_run == rep.QUICK_STEPS
-
-
 def test_the_full_reproduction_resumes_with_the_seeds_not_yet_finished(tmp_path, monkeypatch):
     """A seed that FINISHED at this budget on this dataset is not run again; one that
     failed, ran another budget or another dataset, or that the time cap stopped, is."""
