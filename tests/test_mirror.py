@@ -143,3 +143,66 @@ def test_stacked_mirror_runs_both_passes_in_one_call_with_the_same_outputs():
     assert calls == [2 * image.shape[0]]
     for k in ("centre", "size", "trans", "rot_raw", "R_delta"):
         torch.testing.assert_close(one[k], two[k], atol=1e-6, rtol=0)
+
+
+def _reversible_net(mirror: bool):
+    from swifttrack.models import SwiftTrack
+
+    torch.manual_seed(0)
+    net = SwiftTrack("lightflow", 64, width=0.125, fc_dim=32, mirror=mirror, reverse=True).eval()
+    for head in net.heads.values():  # visible outputs, so the passes differ
+        torch.nn.init.normal_(head.weight, std=0.5)
+    return net
+
+
+def test_time_reversal_is_antisymmetric_and_holds_a_still_pair_exactly():
+    """model.reverse: the pair with its crops swapped predicts the inverse motion (every raw
+    output negated, R_delta transposed), and a pair of identical crops predicts no motion at
+    all, whatever bias the network has; with the mirror too it runs four passes."""
+    from swifttrack.models.mirror import predictor, view_passes, views
+
+    for mirror, passes in ((False, 2), (True, 4)):
+        net = _reversible_net(mirror)
+        assert len(view_passes(views(net))) == passes
+        x = torch.rand(3, 6, 64, 64)
+        with torch.no_grad():
+            fwd = predictor(net)(x)
+            back = predictor(net)(torch.cat([x[:, 3:], x[:, :3]], 1))
+            plain = net(x)
+            still = predictor(net)(torch.cat([x[:, :3], x[:, :3]], 1))
+        assert (fwd["trans"] - plain["trans"]).abs().max() > 1e-3  # it does average
+        for k in ("centre", "size", "trans", "rot_raw"):
+            torch.testing.assert_close(back[k], -fwd[k])
+            assert still[k].abs().max() < 1e-6, k
+        torch.testing.assert_close(back["R_delta"], fwd["R_delta"].transpose(-1, -2))
+        torch.testing.assert_close(still["R_delta"], torch.eye(3).expand(3, 3, 3))
+
+
+def test_the_reversal_travels_with_the_checkpoint_into_every_backend(tmp_path):
+    """A checkpoint saved with reverse=True predicts reversal-averaged through the compiled
+    graph and ONNX Runtime as through eager; a checkpoint saved before the key existed
+    loads with it off."""
+    from swifttrack.inference import EAGER, Combination, build
+    from swifttrack.inference.graph import _Graph, outputs
+    from swifttrack.inference.specialise import specialise
+    from swifttrack.models.mirror import predictor, views
+    from swifttrack.tracking.io import load_checkpoint
+
+    net = _reversible_net(True)
+    path = tmp_path / "model.pt"
+    torch.save({"config": net.config, "state_dict": net.state_dict()}, path)
+    model, _ = load_checkpoint(path)
+    assert views(model) == ("mirror", "reverse")
+    x = torch.rand(2, 6, 64, 64)
+    with torch.no_grad():
+        ref = predictor(model)(x)
+        graph = outputs(*_Graph(specialise(model), torch.float32, views(model)).eval()(x))
+        eager = build(model, EAGER, mirror=views(model))(x)
+        onnx = build(model, Combination("onnx", "fp32"), tmp_path, mirror=views(model))(x)
+    for out in (graph, eager, onnx):
+        for k in ("centre", "size", "trans", "R_delta"):
+            torch.testing.assert_close(out[k], ref[k], atol=1e-5, rtol=1e-4)
+    old = dict(net.config)
+    old.pop("reverse")
+    torch.save({"config": old, "state_dict": net.state_dict()}, path)
+    assert views(load_checkpoint(path)[0]) == ("mirror",)

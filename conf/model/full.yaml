@@ -4,3 +4,4 @@ width: 1.0
 fc_dim: 512
 dropout: 0.0
 mirror: false            # see compact.yaml (measured there, not at the thesis's widths)
+reverse: false           # see compact.yaml

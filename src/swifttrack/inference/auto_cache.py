@@ -58,6 +58,7 @@ def cache_key(
         "batch_sizes": sorted(set(int(b) for b in batch_sizes)),
         "request": list(request),
         "mirror": bool(getattr(model, "mirror", False)),
+        **({"reverse": True} if getattr(model, "reverse", False) else {}),  # old keys unchanged
         "code": CODE_HASH,
     }
 

@@ -44,6 +44,7 @@ from swifttrack.inference.quantise import _int8_small_gemms, _w8a8
 from swifttrack.inference.settings import BACKENDS, WEIGHTS
 from swifttrack.inference.specialise import specialise
 from swifttrack.models import SwiftTrack
+from swifttrack.models.mirror import as_views, view_passes
 
 log = logging.getLogger(__name__)
 
@@ -117,9 +118,10 @@ class FastInference:
         calibration: ``(N, C, S, S)`` float32 crop pairs in [0, 1] like those the network
             will see (``weights="w8a8"`` only, where it is required): the activation ranges
             are observed on them. Part of the package's cache key.
-        mirror: compile the mirror-averaged step (``model.mirror``): a call of batch B runs
-            the pairs and their mirror images as one batch of 2B in one graph
-            (:class:`~swifttrack.inference.graph._Graph`).
+        mirror: compile the averaged step: ``True`` the left-right mirror
+            (``model.mirror``), or views (:func:`~swifttrack.models.mirror.views`, with
+            ``model.reverse`` the time reversal too); a call of batch B runs every pass as
+            one batch of P * B in one graph (:class:`~swifttrack.inference.graph._Graph`).
 
     Call:
         ``fn(x)`` with ``x: (B, 6, S, S)`` float32 crop pairs in [0, 1] returns the dict of
@@ -142,7 +144,7 @@ class FastInference:
         warmup_batch: int = 1,
         weights: str = "bf16",
         calibration: torch.Tensor | None = None,
-        mirror: bool = False,
+        mirror: bool | tuple[str, ...] = False,
     ) -> None:
         if backend not in COMPILED_BACKENDS:
             raise ValueError(
@@ -158,7 +160,7 @@ class FastInference:
         self.name = f"{model.backbone_name!r}@{model.input_size}"
         self.in_chs, self.input_size = model.in_chs, model.input_size
         self.weights = weights
-        self.mirror = bool(mirror)
+        self.mirror = as_views(mirror)
         self._calibration = self._check_calibration(calibration)
         self._spec = specialise(model).cpu()  # float32, exact; the model stays where it is
         # fp32 / bf16: one graph for every bucket, built now; w8a8: one for every bucket,
@@ -201,7 +203,7 @@ class FastInference:
             return self.net
         if bucket not in self._nets:
             spec = copy.deepcopy(self._spec)
-            rows = bucket * (2 if self.mirror else 1)  # the mirror doubles the GEMMs' rows
+            rows = bucket * len(view_passes(self.mirror))  # each view pass adds the GEMMs' rows
             n = _int8_small_gemms(spec, rows)
             log.info("compiled inference: %d int8 layers in %s at batch %d", n, self.name, rows)
             self._nets[bucket] = _Graph(spec, self.dtype, self.mirror).eval()
@@ -233,7 +235,7 @@ class FastInference:
 
         assert self.cache_dir is not None
         tag = f"{self._key}_{str(self.dtype).removeprefix('torch.')}_{self.weights}_b{bucket}"
-        tag += "_mirror" if self.mirror else ""
+        tag += "".join(f"_{v}" for v in self.mirror)
         path = self.cache_dir / f"{tag}_torch{torch.__version__.replace('+', '_')}.pt2"
         if not path.is_file():
             self.cache_dir.mkdir(parents=True, exist_ok=True)

@@ -32,7 +32,8 @@ class CudaGraphInference:
     Args:
         model: the trained network; not modified.
         device: a CUDA device (``cuda``, ``cuda:1``).
-        mirror: the mirror-averaged step in the one graph (``model.mirror``).
+        mirror: the averaged step in the one graph (``True``: ``model.mirror``; or views,
+            :func:`~swifttrack.models.mirror.views`).
         dtype: the weights' and activations' dtype (float32; bfloat16 on GPUs that have it).
         max_bucket: the largest captured batch; larger batches run in chunks of it.
         warmup_batch: captured at construction (failures surface here).
@@ -46,7 +47,7 @@ class CudaGraphInference:
     """
 
     def __init__(
-        self, model: SwiftTrack, device: str = "cuda", mirror: bool = False,
+        self, model: SwiftTrack, device: str = "cuda", mirror: bool | tuple[str, ...] = False,
         dtype: torch.dtype = torch.float32, max_bucket: int = 64, warmup_batch: int = 1,
     ) -> None:  # fmt: skip
         if not torch.cuda.is_available():

@@ -6,10 +6,11 @@ last layers and the caller hands over float32 crops and gets float32 outputs. Th
 head outputs are cast back to float32 before the closed-form Cayley map, so ``R_delta`` is
 an exact float32 rotation whatever the weights.
 
-With ``mirror`` (``model.mirror``) the graph is the whole mirror-averaged step of
-:func:`~swifttrack.models.mirror.mirror_averaged`: each pair and its left-right mirror
-image run as one batch of 2B, and the mirrored outputs are mirrored back (a sign per raw
-output) and averaged before the decode, in one call.
+With ``mirror`` (``model.mirror``; or views, :func:`~swifttrack.models.mirror.as_views`,
+adding ``model.reverse``) the graph is the whole averaged step of
+:func:`~swifttrack.models.mirror.averaged`: each pair and its left-right mirror image (and
+time reversal) run as one batch of P * B, and each pass's outputs are brought back (a sign
+per raw output) and averaged before the decode, in one call.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from torch import nn
 
 from swifttrack.geometry import rotation_from_raw
 from swifttrack.models import HEAD_SLICES, HEADS
-from swifttrack.models.mirror import raw_mirror_signs
+from swifttrack.models.mirror import as_views, raw_view_signs, view_inputs
 
 
 class _Normalised(nn.Module):
@@ -44,27 +45,33 @@ class _Graph(nn.Module):
 
     Shapes: ``(B, C, S, S)`` float32 in [0, 1] -> ``raw (B, 16)`` float32 and
     ``R_delta (B, 3, 3)`` float32, the rotation head through the closed-form Cayley map;
-    with ``mirror``, ``raw`` is the mean of the pair's and its mirror's (mirrored back).
+    with views, ``raw`` is the mean of the passes' (each brought back to the pair's motion).
     """
 
-    def __init__(self, spec: nn.Module, dtype: torch.dtype, mirror: bool = False) -> None:
+    def __init__(
+        self, spec: nn.Module, dtype: torch.dtype, mirror: bool | tuple[str, ...] = False
+    ) -> None:
         super().__init__()
+        self.views = as_views(mirror)
         self.register_buffer("mean", spec.input_mean.float().clone(), persistent=False)
-        self.register_buffer("signs", raw_mirror_signs(), persistent=False)
+        self.register_buffer("signs", raw_view_signs(self.views), persistent=False)  # (P, 16)
         self.net = _Normalised(spec.to(dtype=dtype, memory_format=torch.channels_last))
         self.dtype = dtype
-        self.mirror = bool(mirror)
+        self.passes = int(self.signs.shape[0])
         self.rot = HEAD_SLICES["rot_raw"]
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, C, S, S) float32 -> (B, 16) raw, (B, 3, 3) R_delta."""
         B = x.shape[0]
-        if self.mirror:
-            x = torch.cat([x, x.flip(-1)])  # (2B, C, S, S): both passes in one batch
+        if self.passes > 1:
+            x = view_inputs(x, self.views)  # (P * B, C, S, S): every pass in one batch
         xb = (x - self.mean).to(self.dtype).contiguous(memory_format=torch.channels_last)
-        raw = self.net(xb).float()  # (B or 2B, 16)
-        if self.mirror:
-            raw = 0.5 * (raw[:B] + raw[B:] * self.signs)
+        raw = self.net(xb).float()  # (P * B, 16)
+        if self.passes == 2:  # the same arithmetic as the two-pass graph always had
+            raw = 0.5 * (raw[:B] * self.signs[0] + raw[B:] * self.signs[1])
+        elif self.passes > 2:
+            parts = [raw[i * B : (i + 1) * B] * self.signs[i] for i in range(self.passes)]
+            raw = sum(parts[1:], parts[0]) / self.passes
         return raw, rotation_from_raw(raw[:, self.rot])
 
 

@@ -43,6 +43,7 @@ from swifttrack.inference.calibration import CALIBRATION_BATCH, check_calibratio
 from swifttrack.inference.graph import _Graph, check_input, outputs
 from swifttrack.inference.specialise import specialise
 from swifttrack.models import SwiftTrack
+from swifttrack.models.mirror import as_views
 
 log = logging.getLogger(__name__)
 
@@ -211,7 +212,9 @@ class OnnxInference:
             with this object).
         calibration: ``(N, C, S, S)`` float32 crop pairs in [0, 1] (``w8a8`` only, where it
             is required); part of the file's cache key.
-        mirror: the mirror-averaged step in the one graph (``model.mirror``).
+        mirror: the averaged step in the one graph: ``True`` the left-right mirror
+            (``model.mirror``), or views (:func:`~swifttrack.models.mirror.views`: with
+            ``model.reverse``, the time reversal too).
         threads: ORT's intra-op threads (None = ``torch.get_num_threads()``).
 
     Call:
@@ -227,7 +230,7 @@ class OnnxInference:
     def __init__(
         self, model: SwiftTrack, weights: str = "fp32",
         cache_dir: str | os.PathLike[str] | None = None,
-        calibration: torch.Tensor | None = None, mirror: bool = False,
+        calibration: torch.Tensor | None = None, mirror: bool | tuple[str, ...] = False,
         threads: int | None = None,
     ) -> None:  # fmt: skip
         if weights not in ONNX_WEIGHTS:
@@ -240,7 +243,7 @@ class OnnxInference:
 
         self.name = f"{model.backbone_name!r}@{model.input_size}"
         self.in_chs, self.input_size = model.in_chs, model.input_size
-        self.weights, self.mirror = weights, bool(mirror)
+        self.weights, self.mirror = weights, as_views(mirror)
         if weights == "w8a8":
             calibration = check_calibration(calibration, self.in_chs, self.input_size, self.name)
         elif calibration is not None:
@@ -254,7 +257,7 @@ class OnnxInference:
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         from swifttrack.inference.auto_cache import architecture_hash
 
-        tail = f"{_code_hash()}" + ("_mirror" if self.mirror else "")
+        tail = f"{_code_hash()}" + "".join(f"_{v}" for v in self.mirror)
         key = f"{_weights_hash(spec)}_{tail}"
         versions = f"torch{torch.__version__}_ort{ort.__version__}".replace("+", "_")
         fp32 = self.cache_dir / f"{key}_fp32_{versions}.onnx"

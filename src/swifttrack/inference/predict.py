@@ -22,13 +22,15 @@ from swifttrack.inference.settings import (
     node_request,
     requested,
 )
+from swifttrack.models.mirror import views
 
 log = logging.getLogger(__name__)
 
 
 def build(
     model: torch.nn.Module, pair: Combination, cache_dir: str | os.PathLike[str] | None = None,
-    warmup_batch: int = 1, calibration: torch.Tensor | None = None, mirror: bool = False,
+    warmup_batch: int = 1, calibration: torch.Tensor | None = None,
+    mirror: bool | tuple[str, ...] = False,
 ) -> PredictFn:  # fmt: skip
     """The predict function of one pair, offered or dropped (the benchmark times those).
 
@@ -38,10 +40,11 @@ def build(
         cache_dir: where ``aoti`` and ``onnx`` keep their files (None = a temporary folder).
         warmup_batch: the batch a compiled pair compiles first.
         calibration: ``(N, C, S, S)`` crops; used by w8a8 only.
-        mirror: the mirror-averaged step (``model.mirror``) in one call: the pairs and
-            their mirror images as one batch of 2B (``aoti`` and ``onnx``: in the one
-            graph; eager and ``compile``: :func:`~swifttrack.models.mirror.mirror_averaged`
-            stacked).
+        mirror: the averaged step in one call, ``True`` (the left-right mirror,
+            ``model.mirror``) or views (:func:`~swifttrack.models.mirror.views`, with
+            ``model.reverse`` the time reversal too): every pass as one batch of P * B
+            (``aoti`` and ``onnx``: in the one graph; eager and ``compile``:
+            :func:`~swifttrack.models.mirror.averaged`).
 
     Raises:
         ValueError: a pair nothing builds, or w8a8 without calibration crops.
@@ -54,9 +57,9 @@ def build(
     if pair in EXPORTED:
         fn = EXPORTED[pair](model)
         if mirror:
-            from swifttrack.models.mirror import mirror_averaged
+            from swifttrack.models.mirror import as_views, averaged
 
-            fn = mirror_averaged(fn, stacked=True)
+            fn = averaged(fn, as_views(mirror))
         return fn
     if pair.backend == "eager":
         raise ValueError(f"no eager path stores {pair.weights} weights ({pair.label}).")
@@ -121,7 +124,7 @@ def make_predict(
             f"{key}.backend={backend} ({backend}_{weights}) is the CPU path, but got {device=}."
         )
     model = model.to(device).eval()
-    mirror = bool(getattr(model, "mirror", False))  # model.mirror: both passes in one call
+    mirror = views(model)  # model.mirror / model.reverse: every pass in one call
     if AUTO in (backend, weights):
         fn = _auto(model, backend, weights, device, cache_dir, warmup_batch, calibration,
                    batch_sizes, auto_dir, mirror)  # fmt: skip
@@ -135,7 +138,7 @@ def _auto(
     model: torch.nn.Module, backend: str, weights: str, device: str,
     cache_dir: str | os.PathLike[str] | None, warmup_batch: int,
     calibration: CalibrationSource | None, batch_sizes: Sequence[int] | None,
-    auto_dir: str | os.PathLike[str] | None, mirror: bool = False,
+    auto_dir: str | os.PathLike[str] | None, mirror: tuple[str, ...] = (),
 ) -> PredictFn:  # fmt: skip
     """``auto`` on the CPU; CUDA graphs on a GPU (eager where they fail or differ); eager
     elsewhere (the compiled pairs are CPU only)."""
@@ -164,7 +167,9 @@ def _auto(
     return auto_inference(model, backend, weights, sizes, make, source, auto_dir)
 
 
-def _cuda_graphs(model: torch.nn.Module, device: str, mirror: bool, batch: int) -> PredictFn:
+def _cuda_graphs(
+    model: torch.nn.Module, device: str, mirror: tuple[str, ...], batch: int
+) -> PredictFn:
     """CUDA graphs of the step, checked against eager on random crops; eager (with a
     warning saying why) where the capture fails or the outputs differ."""
     from swifttrack.inference.auto import rel_diff

@@ -23,6 +23,7 @@ from torch import nn
 from swifttrack.inference.calibration import CALIBRATION_BATCH
 from swifttrack.inference.graph import _Graph
 from swifttrack.inference.specialise import FlattenLinear
+from swifttrack.models.mirror import view_inputs
 
 log = logging.getLogger(__name__)
 
@@ -136,7 +137,9 @@ def _quiet_torchao():
             lg.setLevel(level)
 
 
-def _w8a8(spec: nn.Module, calibration: torch.Tensor, mirror: bool = False) -> nn.Module:
+def _w8a8(
+    spec: nn.Module, calibration: torch.Tensor, mirror: bool | tuple[str, ...] = False
+) -> nn.Module:
     """The :class:`_Graph` of ``spec`` with its network quantised by PT2E: int8 weights
     (symmetric, per output channel) and uint8 activations (per tensor, ranges observed on
     ``calibration`` by the X86 quantizer's histogram observers) around every convolution and
@@ -147,7 +150,7 @@ def _w8a8(spec: nn.Module, calibration: torch.Tensor, mirror: bool = False) -> n
     ``CALIBRATION_BATCH`` rows, so every batch bucket compiled from it has the same scales.
 
     Shapes: ``calibration`` ``(N, C, S, S)`` float32 crop pairs in [0, 1]. With ``mirror``
-    the graph is the mirror-averaged step (the mirror images calibrate too).
+    (``True`` or views) the graph is the averaged step (every pass's input calibrates too).
     """
     with _quiet_torchao():
         from torchao.quantization.pt2e.quantize_pt2e import convert_pt2e, prepare_pt2e
@@ -168,8 +171,8 @@ def _w8a8(spec: nn.Module, calibration: torch.Tensor, mirror: bool = False) -> n
             lin.load_state_dict(m.state_dict())
             spec.layers[i] = nn.Sequential(nn.Flatten(1), lin)
     graph = _Graph(spec, torch.float32, mirror).eval()
-    if mirror:
-        calibration = torch.cat([calibration, calibration.flip(-1)])
+    if graph.passes > 1:
+        calibration = view_inputs(calibration, graph.views)
     crops = (calibration - graph.mean).contiguous(memory_format=torch.channels_last)
     example = crops[torch.arange(2) % len(crops)]  # batch 2: 1 would specialise the batch
     batch = {0: torch.export.Dim("batch", min=1, max=1 << 16)}

@@ -13,6 +13,15 @@ approximation at a crop's field of view). Top-bottom works alike on y.
 
 :func:`mirror_averaged` predicts a pair as the mean of the network's outputs on the pair
 and, mirrored back, on its left-right mirror image: two passes whose errors partly cancel.
+
+Time reversal (``model.reverse``) is the other view: the pair with its crops swapped
+(t, t-1) shows the inverse motion in the same crop window, and every one of the 16 raw
+outputs of the inverse motion is the negative of the forward one (the box centre shift and
+log size ratio, ``vx``, ``vy``, ``vz = log(z_prev / z_cur)``, and the rotation head, whose
+Cayley map of ``-raw`` is ``R_delta^T``). Averaging a pair with its reversal cancels any
+bias that does not depend on the frames' order, such as a drift the network reads into a
+still object cut by the image's edge. :func:`averaged` runs every combination of the views
+a model has (:func:`views`): 1, 2 or 4 passes.
 """
 
 from __future__ import annotations
@@ -125,7 +134,101 @@ def raw_mirror_signs() -> torch.Tensor:
     return torch.cat([back[k] for k in HEADS], dim=1)[0]
 
 
+#: The views a prediction can average over: the left-right mirror image and the time reversal.
+VIEWS = ("mirror", "reverse")
+
+
+def views(model: torch.nn.Module) -> tuple[str, ...]:
+    """The views ``model`` is evaluated with: ``"mirror"`` where ``model.mirror`` is set,
+    ``"reverse"`` where ``model.reverse`` is (a model saved before it existed: off)."""
+    return tuple(v for v in VIEWS if getattr(model, v, False))
+
+
+def as_views(spec: bool | tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """A backend's ``mirror`` argument as views: ``True`` is the left-right mirror alone (what
+    it meant before time reversal), ``False`` none, a sequence its views in :data:`VIEWS` order.
+
+    Raises:
+        ValueError: a view that is not in :data:`VIEWS`.
+    """
+    if isinstance(spec, bool):
+        return ("mirror",) if spec else ()
+    bad = [v for v in spec if v not in VIEWS]
+    if bad:
+        raise ValueError(f"unknown prediction view(s) {bad}: expected some of {list(VIEWS)}")
+    return tuple(v for v in VIEWS if v in spec)
+
+
+def view_passes(spec: tuple[str, ...]) -> list[tuple[bool, bool]]:
+    """``(mirrored, reversed)`` of each pass the views need, the plain pass first: 1, 2 or 4."""
+    flips = (False, True) if "mirror" in spec else (False,)
+    swaps = (False, True) if "reverse" in spec else (False,)
+    return [(f, r) for r in swaps for f in flips]
+
+
+def view_inputs(image: torch.Tensor, spec: tuple[str, ...]) -> torch.Tensor:
+    """Every pass's input as one batch, pass-major.
+
+    Args:
+        image: (B, C, S, S) crop pairs, the previous crop's channels first (C even).
+        spec: views (:func:`as_views`).
+
+    Returns:
+        (P * B, C, S, S), P = ``len(view_passes(spec))``; the first B rows are ``image``.
+    """
+    half = image.shape[1] // 2
+    parts = []
+    for flip, rev in view_passes(spec):
+        x = torch.cat([image[:, half:], image[:, :half]], dim=1) if rev else image
+        parts.append(x.flip(-1) if flip else x)
+    return torch.cat(parts) if len(parts) > 1 else image
+
+
+def raw_view_signs(spec: tuple[str, ...]) -> torch.Tensor:
+    """What brings each pass's 16 raw outputs back to the pair's own motion.
+
+    Returns:
+        (P, 16) float32 of +-1, rows in :func:`view_passes` order: the mirror's
+        :func:`raw_mirror_signs`, the reversal's ``-1`` everywhere, both their product.
+    """
+    lr = raw_mirror_signs()
+    rows = [(lr if flip else torch.ones_like(lr)) * (-1.0 if rev else 1.0)
+            for flip, rev in view_passes(spec)]  # fmt: skip
+    return torch.stack(rows)
+
+
+def averaged(predict: PredictFn, spec: tuple[str, ...]) -> PredictFn:
+    """``predict`` averaged over the views ``spec``, every pass in one call of batch P * B
+    (``predict`` must take any batch: eager or a compiled ``dynamic`` backend); no views:
+    ``predict`` itself.
+
+    Returns:
+        a predict function of the same contract: ``centre``, ``size``, ``trans`` and
+        ``rot_raw`` are the means of the passes (each brought back by
+        :func:`raw_view_signs`) and ``R_delta`` the rotation of the mean ``rot_raw``.
+    """
+    spec = as_views(spec)
+    if not spec:
+        return predict
+    from swifttrack.models import HEAD_SLICES
+
+    signs = raw_view_signs(spec)  # (P, 16)
+    P = signs.shape[0]
+
+    def run(image: torch.Tensor) -> dict[str, torch.Tensor]:
+        B = image.shape[0]
+        out = predict(view_inputs(image, spec))
+        res = {}
+        for k in ("centre", "size", "trans", "rot_raw"):
+            s = signs[:, HEAD_SLICES[k]].to(out[k].device, out[k].dtype)  # (P, n)
+            res[k] = (out[k].reshape(P, B, -1) * s[:, None, :]).mean(0)
+        res["R_delta"] = rotation_from_raw(res["rot_raw"].float()).to(out["R_delta"].dtype)
+        return res
+
+    return run
+
+
 def predictor(model: torch.nn.Module) -> PredictFn:
-    """How ``model`` predicts: :func:`mirror_averaged` (both passes in one call) where its
-    ``mirror`` is set (``model.mirror``), else the network itself."""
-    return mirror_averaged(model, stacked=True) if getattr(model, "mirror", False) else model
+    """How ``model`` predicts: :func:`averaged` over its views (``model.mirror``,
+    ``model.reverse``; every pass in one call), else the network itself."""
+    return averaged(model, views(model))

@@ -87,6 +87,9 @@ class SwiftTrack(nn.Module):
             (:func:`swifttrack.models.mirror.mirror_averaged`, two passes) wherever the
             trained network is evaluated: validation, the video evaluation, tracking.
             ``forward`` itself is always the single pass that training runs.
+        reverse: average each pair with its time reversal as well (the crops swapped, the
+            outputs negated: :func:`swifttrack.models.mirror.averaged`), wherever ``mirror``
+            applies; with ``mirror`` four passes.
         **backbone_kw: extra backbone options (e.g. ``batchnorm=True``).
 
     Raises:
@@ -103,10 +106,12 @@ class SwiftTrack(nn.Module):
         in_chs: int = 6,
         dropout: float = 0.0,
         mirror: bool = False,
+        reverse: bool = False,
         **backbone_kw: Any,
     ) -> None:
         super().__init__()
         self.mirror = bool(mirror)
+        self.reverse = bool(reverse)
         self.config = {
             "backbone": backbone,
             "input_size": input_size,
@@ -115,6 +120,7 @@ class SwiftTrack(nn.Module):
             "in_chs": in_chs,
             "dropout": dropout,
             "mirror": bool(mirror),
+            "reverse": bool(reverse),
             **backbone_kw,
         }
         self.backbone_name = backbone

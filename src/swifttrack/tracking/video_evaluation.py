@@ -57,6 +57,7 @@ from swifttrack.inference.settings import node_request
 from swifttrack.inference.timing import batch1_latency
 from swifttrack.metrics import lost_detection
 from swifttrack.models.lost import with_lost
+from swifttrack.models.mirror import views
 from swifttrack.tracking.calibration_crops import split_calibration
 from swifttrack.tracking.curve import at_frames, write_error_curve
 from swifttrack.tracking.errors import track_errors
@@ -270,14 +271,17 @@ def _predicts(
 
 def _one_pass_predict(cfg: Any, model: torch.nn.Module, root: Path, objects: Any, predict: Any):
     """The thesis regime's predict function: ``predict`` itself where the network runs one
-    pass, else the same inference settings built with the mirror off."""
-    if not getattr(model, "mirror", False):
+    pass, else the same inference settings built with the mirror and the reversal off."""
+    on = views(model)
+    if not on:
         return predict
-    model.mirror = False
+    for v in on:
+        setattr(model, v, False)
     try:
         return _video_predict(cfg, model, root, objects)
     finally:
-        model.mirror = True
+        for v in on:
+            setattr(model, v, True)
 
 
 def _one_video(

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from swifttrack.losses import decode_prediction
-from swifttrack.models.mirror import flip_images, mirror_averaged, random_flips, unflip_outputs
+from swifttrack.models.mirror import averaged, flip_images, random_flips, unflip_outputs, views
 from swifttrack.training.evaluate import pose_box_errors
 
 
@@ -153,8 +153,8 @@ class SwiftTrackModule(pl.LightningModule):
                 x = x.contiguous(memory_format=torch.channels_last)
             return self.model(x)
 
-        if self.model.mirror and not self.training:
-            return mirror_averaged(net, stacked=True)(image)
+        if not self.training:
+            return averaged(net, views(self.model))(image)
         return net(image)
 
     def training_step(self, batch, batch_idx):
