@@ -21,6 +21,8 @@ video:
   obj_ids: null            # null = every object the estimator reports
   max_frames: null         # null = the whole video
 period: 30                 # estimator every N frames (thesis: 30)
+mirror: null               # null = the checkpoint's model.mirror; true / false overrides it
+reverse: null              # null = the checkpoint's model.reverse (time-reversal averaging)
 tracker:
   min_box_px: 4            # a box leaving the image / narrower than this is lost
   propagation: chained    # chained (t-1 -> t, the thesis's; with the mirror the best ADD on handheld:

@@ -227,6 +227,17 @@ def test_track_cli_names_a_bad_propagation_strategy(model_pt, tmp_path):
     )
 
 
+def test_track_cli_names_a_bad_view_override(model_pt, tmp_path):
+    """track's reverse= / mirror= override the checkpoint's views: true, false or null."""
+    cmd = [
+        sys.executable, str(ROOT / "src" / "track.py"), f"checkpoint={model_pt}",
+        "reverse=3", f"hydra.run.dir={tmp_path / 'hydra'}",
+    ]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert res.returncode == 1
+    assert "Error: config key 'reverse' must be true, false or null, got 3" in res.stderr
+
+
 @pytest.mark.slow
 def test_track_cli_fast_modes_match_eager(tiny_dataset, model_pt, tmp_path):
     poses = {}

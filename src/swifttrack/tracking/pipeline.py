@@ -240,6 +240,11 @@ def run_tracking(cfg: Any, out_dir: Path | None = None, follow: bool = False) ->
     if cfg.inference.get("num_threads"):
         torch.set_num_threads(int(cfg.inference.num_threads))
     model, meta = load_checkpoint(cfg.checkpoint, cfg.get("tracking_uri"))
+    for view in ("mirror", "reverse"):  # how the checkpoint predicts, unless told
+        if (told := cfg.get(view)) is not None:
+            if not isinstance(told, bool):
+                raise ValueError(f"config key '{view}' must be true, false or null, got {told!r}")
+            setattr(model, view, told)
     if follow:
         cfg = checkpoint_data(cfg, meta)
     root = dataset_root(cfg, progress=False)
