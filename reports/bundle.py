@@ -37,7 +37,7 @@ BUNDLES = HERE / "bundles"
 RUNS, META = "runs.csv", "meta.json"
 #: Params the report reads (the rest are in each run's config, not needed to render).
 PARAMS = ("params.evaluation.max_frames", "params.trainer.max_steps", "params.input_size",
-          "params.data.enlarge")  # fmt: skip
+          "params.data.enlarge", "params.model.reverse")  # fmt: skip
 #: Tags that would name the machine's folders: kept as the folder name only.
 PATH_TAGS = ("tags.dataset_root", "tags.output_dir")
 
@@ -102,6 +102,7 @@ def meta_of(runs: pd.DataFrame, note: str = "") -> dict:
         "budget_steps": distinct("tags.budget_steps"),
         "video_frames": distinct("params.evaluation.max_frames"),
         "enlarge": distinct("params.data.enlarge"),
+        "reverse": distinct("params.model.reverse"),
         "dataset": distinct("tags.dataset_root"),
         "dataset_fingerprint": distinct("tags.dataset_fingerprint"),
         "git_commit": distinct("tags.git_commit"),

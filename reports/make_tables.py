@@ -221,6 +221,17 @@ def bundle_label(path: Path, meta: dict, runs: pd.DataFrame) -> str:
             f", with another crop than your runs (data.enlarge {there}; yours "
             f"{', '.join(sorted(crop))}): compare with care"
         )
+    # model.reverse (time-reversal averaging): a run or bundle from before the key had it off.
+    views = {str(v) == "True" for v in runs["params.model.reverse"]} if (
+        "params.model.reverse" in runs) else {False}  # fmt: skip
+    views_there = {str(v) == "True" for v in meta.get("reverse") or ["False"]}
+    if len(runs) and views != views_there:
+        said = {True: "with", False: "without"}
+        label += (
+            f", its videos tracked {' and '.join(said[v] for v in sorted(views_there))} the "
+            f"time-reversal averaging, yours {' and '.join(said[v] for v in sorted(views))} "
+            "(model.reverse): compare the video columns with care"
+        )
     return label
 
 

@@ -70,6 +70,13 @@ QUICK_VIDEO_FRAMES = 300
 #: bottom edge after a jump, where the 300-step network drifts ~5 mm a frame upward
 #: (docs/RESULTS.md, 2026-12-22); over whole videos every bundle run beats hold.
 QUICK_STEPS = 200
+#: How the quick runs' networks predict: the mirror (the default) and the time reversal
+#: (``model.reverse``). At 200 steps, without it 5 of a first ``make run``'s 18 runs fell
+#: below hold's IoU on video 2; with it all 9 runs of Tables 4.3 and 4.10 beat hold on every
+#: video, IoU by 5.1 points or more (docs/RESULTS.md, 2026-12-22). The shipped bundle (300
+#: steps) tracked without it; the report says so beside it. Not the config's default: at
+#: 4000 steps it measured even (4 checkpoints, mean video IoU +0.3 points, ADD +0.02 mm).
+QUICK_VIEWS = ("model.reverse=true",)
 
 
 class Plan:
@@ -225,6 +232,7 @@ def _stages(args: argparse.Namespace, outputs: Path) -> list[tuple[str, list[str
         common += [
             f"trainer.max_steps={args.steps_per_run}",
             f"evaluation.max_frames={QUICK_VIDEO_FRAMES}",
+            *QUICK_VIEWS,
         ]
     seed = [] if args.full else ["seed=0"]
     stages: list[tuple[str, list[str]]] = []

@@ -652,6 +652,15 @@ def test_a_bundle_ships_a_stores_runs_and_renders_beside_the_users_labelled(tmp_
         label = make_tables.bundle_label(same, {**bundle.load(same)[1], "enlarge": crop}, wide)
         assert f"with another crop than your runs ({says}): compare with care" in label
     assert make_tables.bundle_label(same, {"enlarge": ["1.0"]}, wide).endswith("300steps)")
+    # Runs whose videos were tracked with model.reverse beside a bundle tracked without it
+    # (a bundle from before the key has no "reverse": without).
+    rev = wide.assign(**{"params.model.reverse": "True"})
+    for meta in ({"enlarge": ["1.0"]}, {"enlarge": ["1.0"], "reverse": ["False"]}):
+        label = make_tables.bundle_label(same, meta, rev)
+        assert "its videos tracked without the time-reversal averaging, yours with" in label
+    assert make_tables.bundle_label(same, {"enlarge": ["1.0"], "reverse": ["True"]}, rev).endswith(
+        "300steps)"
+    )
     (path / "meta.json").unlink()
     with pytest.raises(FileNotFoundError, match="meta.json is missing"):
         bundle.load(path)
