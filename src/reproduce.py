@@ -37,21 +37,21 @@ ROOT = Path(__file__).resolve().parents[1]
 TABLES = ("table_4_3", "table_4_5", "table_4_7", "table_4_10")
 
 
-#: Expected minutes of each stage of the quick reproduction (``make run``, 200 steps a run)
-#: with the data folder's dataset and caches in place, from a first ``make run`` on the
-#: default ``handheld`` preset (README, "A first run": 2 cores of an AMD EPYC with
-#: AVX512-BF16, 2026-12-21, runs that repeat a finished one reused) less what only a first
-#: run does; a first run on an empty data folder adds the dataset's generation and first
-#: crops (:data:`FIRST_RUN_MIN`). A stage's last measured time
+#: Expected minutes of each stage of the quick reproduction (``make run``, 200 steps a run,
+#: ``model.reverse``) with the data folder's dataset and caches in place, from a first
+#: ``make run`` on the default ``handheld`` preset (README, "A first run": 2 cores of an AMD
+#: EPYC with AVX512-BF16, 2026-12-22, runs that repeat a finished one reused) less what only
+#: a first run does; a first run on an empty data folder adds the dataset's generation and
+#: first crops (:data:`FIRST_RUN_MIN`). A stage's last measured time
 #: (``<outputs>/reproduce_stages.json``) replaces its estimate.
 STAGE_MIN = {
-    "table_4_3": 3.8,
-    "table_4_5": 0.7,
-    "table_4_7": 1.7,
-    "table_4_10": 1.8,
-    "optuna study essential_theta": 1.6,
-    "inference benchmark": 0.3,
-    "report": 0.3,
+    "table_4_3": 7.4,
+    "table_4_5": 1.7,
+    "table_4_7": 3.1,
+    "table_4_10": 3.3,
+    "optuna study essential_theta": 2.6,
+    "inference benchmark": 0.5,
+    "report": 0.5,
 }
 FIRST_RUN_MIN = {"table_4_3": 3.4}
 #: The full reproduction's estimate of one run, minutes: start-up, evaluation and whole
