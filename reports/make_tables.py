@@ -256,10 +256,11 @@ def main(argv: list[str] | None = None) -> int:
         b_required = {t: required_seeds(SWEEP_FILES[SPECS[t].source], None) for t in SPECS}
         rep.para(f"Beside your runs: {b_label}, {_bundle.describe(meta)}. Its tables are "
                  f"files under `{out.name}/shipped/`.")  # fmt: skip
-        # The reproduction at 3 seeds first: the verdicts it can give.
-        verdict_section(rep, b_runs, list(ACCURACY_TABLES), b_required, b_label)
-        # Its seed sd stands in where the user's runs have one seed a row (make run).
+        # The reproduction at 3 seeds first: the verdicts it can give (headings name it
+        # short; what differs from the user's runs is said once, above).
         name = f"the shipped reproduction ({shipped.name})"
+        verdict_section(rep, b_runs, list(ACCURACY_TABLES), b_required, name)
+        # Its seed sd stands in where the user's runs have one seed a row (make run).
         b_noise = (noise_of(b_runs, list(ACCURACY_TABLES)), name)
         b_refs = seed_references(b_runs, ACCURACY_TABLES, name)
     else:
@@ -270,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     accuracy_section(rep, out, runs, args.seeds, label, b_refs)
     if shipped is not None:
         (out / "shipped").mkdir(exist_ok=True)
-        accuracy_section(rep, out / "shipped", b_runs, None, b_label)
+        accuracy_section(rep, out / "shipped", b_runs, None, name)
     rep.heading("Speed (Tables 4.12, 4.13)")
     speed_tables(rep, out, args.bench_csv or _outputs() / "bench_inference.csv")
     front_section(rep, out, args.optuna_storage or default_optuna_storage(), args.front_study)
