@@ -477,7 +477,9 @@ def test_resume_after_sigkill_requeues_stale_trial(tmp_path: Path, launch: tuple
                 running = _load(tmp_path).get_trials(states=(TrialState.RUNNING,))
             except (KeyError, Exception):
                 continue
-            if [t for t in running if t.number == 1]:
+            # Started: asked (RUNNING) and its parameters suggested, two writes apart; a
+            # kill between them leaves a trial with no params, requeued as a fresh sample.
+            if [t for t in running if t.number == 1 and t.params]:
                 break
         else:
             raise AssertionError("trial 1 never started")
