@@ -67,9 +67,7 @@ class _Graph(nn.Module):
             x = view_inputs(x, self.views)  # (P * B, C, S, S): every pass in one batch
         xb = (x - self.mean).to(self.dtype).contiguous(memory_format=torch.channels_last)
         raw = self.net(xb).float()  # (P * B, 16)
-        if self.passes == 2:  # the same arithmetic as the two-pass graph always had
-            raw = 0.5 * (raw[:B] * self.signs[0] + raw[B:] * self.signs[1])
-        elif self.passes > 2:
+        if self.passes > 1:
             parts = [raw[i * B : (i + 1) * B] * self.signs[i] for i in range(self.passes)]
             raw = sum(parts[1:], parts[0]) / self.passes
         return raw, rotation_from_raw(raw[:, self.rot])

@@ -100,22 +100,7 @@ def mirror_averaged(predict: PredictFn, stacked: bool = False) -> PredictFn:
         ``rot_raw`` are the means of the two passes (the mirrored one mirrored back) and
         ``R_delta`` the rotation of the mean ``rot_raw``.
     """
-
-    def averaged(image: torch.Tensor) -> dict[str, torch.Tensor]:
-        B = image.shape[0]
-        if stacked:
-            both = predict(torch.cat([image, image.flip(-1)]))
-            out = {k: v[:B] for k, v in both.items()}
-            mirrored = {k: v[B:] for k, v in both.items()}
-        else:
-            out, mirrored = predict(image), predict(image.flip(-1))
-        signs = torch.tensor([[-1.0, 1.0]], device=image.device).expand(B, 2)
-        back = unflip_outputs(mirrored, signs)
-        res = {k: 0.5 * (out[k] + back[k]) for k in ("centre", "size", "trans", "rot_raw")}
-        res["R_delta"] = rotation_from_raw(res["rot_raw"].float()).to(out["R_delta"].dtype)
-        return res
-
-    return averaged
+    return averaged(predict, ("mirror",), stacked)
 
 
 def raw_mirror_signs() -> torch.Tensor:
@@ -136,6 +121,8 @@ def raw_mirror_signs() -> torch.Tensor:
 
 #: The views a prediction can average over: the left-right mirror image and the time reversal.
 VIEWS = ("mirror", "reverse")
+#: The outputs a view brings back and averages (``R_delta`` follows from ``rot_raw``).
+KEYS = ("centre", "size", "trans", "rot_raw")
 
 
 def views(model: torch.nn.Module) -> tuple[str, ...]:
@@ -197,10 +184,10 @@ def raw_view_signs(spec: tuple[str, ...]) -> torch.Tensor:
     return torch.stack(rows)
 
 
-def averaged(predict: PredictFn, spec: tuple[str, ...]) -> PredictFn:
-    """``predict`` averaged over the views ``spec``, every pass in one call of batch P * B
-    (``predict`` must take any batch: eager or a compiled ``dynamic`` backend); no views:
-    ``predict`` itself.
+def averaged(predict: PredictFn, spec: tuple[str, ...], stacked: bool = True) -> PredictFn:
+    """``predict`` averaged over the views ``spec``: with ``stacked`` every pass in one call
+    of batch P * B (``predict`` must take any batch: eager or a compiled ``dynamic``
+    backend), else one call a pass at the caller's batch; no views: ``predict`` itself.
 
     Returns:
         a predict function of the same contract: ``centre``, ``size``, ``trans`` and
@@ -217,9 +204,14 @@ def averaged(predict: PredictFn, spec: tuple[str, ...]) -> PredictFn:
 
     def run(image: torch.Tensor) -> dict[str, torch.Tensor]:
         B = image.shape[0]
-        out = predict(view_inputs(image, spec))
+        x = view_inputs(image, spec)
+        if stacked:
+            out = predict(x)
+        else:
+            calls = [predict(part) for part in x.split(B)]
+            out = {k: torch.cat([c[k] for c in calls]) for k in (*KEYS, "R_delta")}
         res = {}
-        for k in ("centre", "size", "trans", "rot_raw"):
+        for k in KEYS:
             s = signs[:, HEAD_SLICES[k]].to(out[k].device, out[k].dtype)  # (P, n)
             res[k] = (out[k].reshape(P, B, -1) * s[:, None, :]).mean(0)
         res["R_delta"] = rotation_from_raw(res["rot_raw"].float()).to(out["R_delta"].dtype)

@@ -84,7 +84,7 @@ class SwiftTrack(nn.Module):
         in_chs: input channels (6: two RGB crops).
         dropout: dropout probability after each fully connected layer (0 = none).
         mirror: predict as the mean over each pair and its left-right mirror image
-            (:func:`swifttrack.models.mirror.mirror_averaged`, two passes) wherever the
+            (:func:`swifttrack.models.mirror.averaged`, two passes) wherever the
             trained network is evaluated: validation, the video evaluation, tracking.
             ``forward`` itself is always the single pass that training runs.
         reverse: average each pair with its time reversal as well (the crops swapped, the
