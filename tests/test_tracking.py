@@ -215,27 +215,24 @@ def test_track_cli_follows_the_dataset_its_checkpoint_was_trained_on(tiny_datase
     assert [p.name.split("_")[1] for p in data_dir.glob("synthetic_*")] == ["tiny"]
 
 
-def test_track_cli_names_a_bad_propagation_strategy(model_pt, tmp_path):
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("tracker.propagation=hold",
+         "Error: config key 'tracker.propagation' must be one of ('chained', 'anchored')"),
+        # reverse= / mirror= override the checkpoint's views: true, false or null
+        ("reverse=3", "Error: config key 'reverse' must be true, false or null, got 3"),
+    ],
+    ids=["propagation", "view"],
+)  # fmt: skip
+def test_track_cli_names_a_bad_value(model_pt, tmp_path, override, message):
     cmd = [
         sys.executable, str(ROOT / "src" / "track.py"), f"checkpoint={model_pt}",
-        "tracker.propagation=hold", f"hydra.run.dir={tmp_path / 'hydra'}",
+        override, f"hydra.run.dir={tmp_path / 'hydra'}",
     ]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert res.returncode == 1
-    assert "Error: config key 'tracker.propagation' must be one of ('chained', 'anchored')" in (
-        res.stderr
-    )
-
-
-def test_track_cli_names_a_bad_view_override(model_pt, tmp_path):
-    """track's reverse= / mirror= override the checkpoint's views: true, false or null."""
-    cmd = [
-        sys.executable, str(ROOT / "src" / "track.py"), f"checkpoint={model_pt}",
-        "reverse=3", f"hydra.run.dir={tmp_path / 'hydra'}",
-    ]  # fmt: skip
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
-    assert res.returncode == 1
-    assert "Error: config key 'reverse' must be true, false or null, got 3" in res.stderr
+    assert message in res.stderr
 
 
 @pytest.mark.slow
