@@ -206,3 +206,15 @@ def test_the_reversal_travels_with_the_checkpoint_into_every_backend(tmp_path):
     old.pop("reverse")
     torch.save({"config": old, "state_dict": net.state_dict()}, path)
     assert views(load_checkpoint(path)[0]) == ("mirror",)
+
+
+def test_a_view_that_is_not_a_bool_fails_naming_its_key():
+    """model.reverse=3 (or model.mirror) is an impossible value, not a truthy one."""
+    import pytest
+
+    from swifttrack.models import MODELS
+
+    for key in ("mirror", "reverse"):
+        node = {"name": "compact", "width": 0.125, "fc_dim": 32, key: 3}
+        with pytest.raises(ValueError, match=f"config key 'model.{key}' must be true or false"):
+            MODELS.from_config(node, "lightflow", 64)

@@ -17,7 +17,7 @@ from torch import nn
 from swifttrack.config import group_options
 from swifttrack.geometry import rotation_from_raw
 from swifttrack.models._registry import create_backbone
-from swifttrack.registry import Registry
+from swifttrack.registry import Registry, SettingError
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +94,8 @@ class SwiftTrack(nn.Module):
 
     Raises:
         ValueError: the input size does not suit the backbone (the message names the
-            backbone and the accepted sizes), or ``width`` is not > 0 (``model.width``).
+            backbone and the accepted sizes), ``width`` is not > 0 (``model.width``), or
+            ``mirror`` / ``reverse`` is not a bool (``model.mirror``, ``model.reverse``).
     """
 
     def __init__(
@@ -110,6 +111,9 @@ class SwiftTrack(nn.Module):
         **backbone_kw: Any,
     ) -> None:
         super().__init__()
+        for key, value in (("mirror", mirror), ("reverse", reverse)):
+            if not isinstance(value, bool):
+                raise SettingError(f"model.{key}", "true or false", value, kind="")
         self.mirror = bool(mirror)
         self.reverse = bool(reverse)
         self.config = {
