@@ -108,23 +108,29 @@ EIGHT_OVER_ONE = 2.0
 
 def print_default_step(rows: list[dict]) -> None:
     """The headline: the default configuration's tracking step (``default``: its mirror and
-    inference keys) end to end at 1 and 8 objects, beside one pass of ``auto`` (no mirror)
-    and the framework without a network (``identity``: the crops and decode), medians."""
+    inference keys; ``default_reverse``: with the time reversal too) end to end at 1 and 8
+    objects, beside one pass of ``auto`` (no views) and the framework without a network
+    (``identity``: the crops and decode), medians."""
     e2e = [r for r in rows if r["kind"] == "model" and math.isfinite(r.get("e2e_1obj_s", math.nan))]
-    for r in [r for r in e2e if r["mode"] == "default"]:
+    for r in [r for r in e2e if r["mode"] in ("default", "default_reverse")]:
         same = {
             o["mode"]: o for o in e2e if (o["device"], o["preset"]) == (r["device"], r["preset"])
         }
         single, crops = same.get("auto"), same.get("identity")
-        line = (f"  {r['preset']:7s} (model.mirror={str(r['mirror']).lower()}, {r['pair']}): "
+        passes = 2 ** (bool(r["mirror"]) + bool(r.get("reverse", False)))
+        line = (f"  {r['preset']:7s} (model.mirror={str(r['mirror']).lower()}, "
+                f"model.reverse={str(bool(r.get('reverse', False))).lower()}: "
+                f"{passes} pass{'es' if passes > 1 else ''}, "
+                f"{r['pair']}): "
                 f"step 1 obj {r['e2e_1obj_s'] * 1e3:.3f} ms, 8 obj {r['e2e_8obj_s'] * 1e3:.3f} ms "
                 f"(x{r['e2e_ratio']:.2f}, target <= {EIGHT_OVER_ONE:g}: "
                 f"{'met' if r['e2e_ratio'] <= EIGHT_OVER_ONE else 'MISSED'})")  # fmt: skip
         if single is not None:
             k = r["e2e_1obj_s"] / single["e2e_1obj_s"]
-            line += (f"; one pass + crops (auto) 1 obj {single['e2e_1obj_s'] * 1e3:.3f} ms: "
-                     f"x{k:.2f} (target <= {STEP_OVER_SINGLE:g}: "
-                     f"{'met' if k <= STEP_OVER_SINGLE else 'MISSED'})")  # fmt: skip
+            line += f"; one pass + crops (auto) 1 obj {single['e2e_1obj_s'] * 1e3:.3f} ms: x{k:.2f}"
+            if r["mirror"] and not r.get("reverse", False):  # the target: the mirrored step
+                line += (f" (target <= {STEP_OVER_SINGLE:g}: "
+                         f"{'met' if k <= STEP_OVER_SINGLE else 'MISSED'})")  # fmt: skip
         if crops is not None:
             line += f"; crops and decode alone {crops['e2e_1obj_s'] * 1e3:.3f} ms"
         print(line)

@@ -12,7 +12,8 @@ cost (the decoded frame's copy into the tracker's buffer + the crops' window to 
 one batched crop + forward + decode) for 1 and 8 objects. CPU always; a CUDA GPU when
 present (then also ``cudagraphs``, :mod:`swifttrack.inference.cuda`; ``gpu_check.sh``
 runs the GPU rows alone). The ``default`` mode is the default configuration's tracking step
-(its ``model.mirror`` and inference keys), the headline. A model's
+(its ``model.mirror`` and inference keys), the headline; ``default_reverse`` the same with
+``model.reverse=true`` (the time reversal too: the step of ``make run``'s quick runs). A model's
 modes are timed in alternating rounds (batch 1), as are the 1- and 8-object frames, so
 the machine's drift (+-20 % here) reaches the figures that are compared alike.
 
@@ -70,9 +71,11 @@ from swifttrack.inference import (
     cpu_info,
     make_predict,
 )
+from swifttrack.inference.auto import OUTPUT_FLOOR
 from swifttrack.inference.cpu import unsupported
 from swifttrack.inference.timing import interleaved, time_calls
 from swifttrack.models import SwiftTrack, model_preset, model_summary
+from swifttrack.models.mirror import VIEWS
 from swifttrack.tracking.estimators import Estimate
 from swifttrack.tracking.tracker import Tracker, no_motion
 
@@ -83,10 +86,12 @@ AOTI_CACHE = Path(os.environ.get("SWIFTTRACK_DATA", ROOT / "data")) / "cache" / 
 CALIBRATION_PAIRS = 64
 MAX_OBJECTS = 36  # end-to-end boxes of 60 x 80 px: 4 rows of 9 fit a 640 x 480 frame
 # Besides the pairs (by label or old mode name): auto, the default configuration's step
-# (conf/model/<preset>.yaml's mirror, conf/inference's keys), the no-network framework, CUDA
+# (conf/model/<preset>.yaml's mirror, conf/inference's keys), the same with the time reversal
+# (model.reverse=true, make run's quick runs), the no-network framework, CUDA
 # graphs.
-SPECIAL = ("auto", "default", "identity", "cudagraphs", "openvino_fp32")
-DEFAULT_MODES = ",".join([c.label for c in COMBINATIONS] + ["auto", "default", "identity"])
+SPECIAL = ("auto", "default", "default_reverse", "identity", "cudagraphs", "openvino_fp32")
+STEPS = ("default", "default_reverse")  # the configurations' steps, through make_predict
+DEFAULT_MODES = ",".join([c.label for c in COMBINATIONS] + ["auto", *STEPS, "identity"])
 
 
 def openvino_fn(onnx_fn):
@@ -124,6 +129,15 @@ def default_setting(preset: str) -> tuple[bool, str, str]:
     return bool(model.get("mirror", False)), str(inference.backend), str(inference.weights)
 
 
+def step_views(mode: str, preset: str) -> tuple[str, ...]:
+    """The prediction views (:data:`swifttrack.models.mirror.VIEWS`) ``mode`` runs with: a
+    configuration's step (:data:`STEPS`) its model's, every other mode none (one pass)."""
+    if mode not in STEPS:
+        return ()
+    mirror = default_setting(preset)[0]
+    return (("mirror",) if mirror else ()) + (("reverse",) if mode == "default_reverse" else ())
+
+
 def pair_of(mode: str) -> Combination | None:
     """The (backend, weights) pair a ``--modes`` name stands for (None: auto or special)."""
     if mode in ALIASES:
@@ -143,8 +157,9 @@ def make_fn(model: SwiftTrack, mode: str, device: str, batch: int = 64, preset: 
     """The inference callable of ``mode``: a pair (``build``, dropped ones included),
     ``auto`` (``make_predict``, choosing for batch 1, 8 and ``batch``), ``default`` (the
     default configuration of ``preset``: its ``model.mirror`` and ``conf/inference`` keys,
-    through ``make_predict``), ``cudagraphs`` on a GPU and ``identity`` (the identity
-    tracker's no-op network: the framework's cost without a network)."""
+    through ``make_predict``), ``default_reverse`` (that with ``model.reverse``),
+    ``cudagraphs`` on a GPU and ``identity`` (the identity tracker's no-op network: the
+    framework's cost without a network)."""
     if mode == "identity":
         return no_motion
     if mode == "cudagraphs":  # the project's GPU path (what auto runs on a GPU), one pass
@@ -156,12 +171,12 @@ def make_fn(model: SwiftTrack, mode: str, device: str, batch: int = 64, preset: 
     def calibration() -> torch.Tensor:  # fast_w8a8: crops like the benchmark's inputs
         return torch.rand(CALIBRATION_PAIRS, 6, S, S, generator=torch.Generator().manual_seed(0))
 
-    if mode in ("auto", "default"):
+    if mode == "auto" or mode in STEPS:
         backend = weights = "auto"
-        if mode == "default":
-            mirror, backend, weights = default_setting(preset)
+        if mode in STEPS:
+            _, backend, weights = default_setting(preset)
             model = copy.deepcopy(model)
-            model.mirror = mirror
+            model.mirror, model.reverse = (v in step_views(mode, preset) for v in VIEWS)
         return make_predict(model, backend, weights, device, AOTI_CACHE, calibration=calibration,
                             batch_sizes=(1, 8, batch))  # fmt: skip
     if mode.startswith("openvino_"):
@@ -176,13 +191,14 @@ def make_fn(model: SwiftTrack, mode: str, device: str, batch: int = 64, preset: 
 
 
 def max_diff(fn, ref, x) -> tuple[float, float]:
-    """(max abs difference of the 16 head outputs to the fp32 reference, that relative)."""
+    """(max abs difference of the 16 head outputs to the fp32 reference, that relative to
+    their magnitude or :data:`~swifttrack.inference.auto.OUTPUT_FLOOR`, as ``auto`` checks)."""
     keys = ("centre", "size", "trans", "rot_raw")
     with torch.no_grad():
         a = torch.cat([fn(x)[k].float() for k in keys], 1)
         b = torch.cat([ref(x)[k].float() for k in keys], 1)
     d = float((a - b).abs().max())
-    return d, d / max(float(b.abs().max()), 1e-12)
+    return d, d / max(float(b.abs().max()), OUTPUT_FLOOR)  # auto's measure (rel_diff)
 
 
 def end_to_end(
@@ -319,11 +335,11 @@ def bench_model(model, preset: str, modes, device: str, args) -> list[dict]:
     s, ref, x1 = model_summary(model), build(model, EAGER), torch.rand(1, 6, S, S, device=device)
     fns, builds = build_fns(model, modes, device, args, name, preset)
     batch1 = interleaved({m: (lambda fn=fn: fn(x1)) for m, fn in fns.items()}, args.iters, device)
-    mirror = default_setting(preset)[0]
     rows = []
     for mode, fn in fns.items():
-        # the default step is checked against the eager step of its own config (mirror)
-        r = build(model, EAGER, mirror=mirror) if mode == "default" else ref
+        # a configuration's step is checked against the eager step of its own views
+        vw = step_views(mode, preset)
+        r = build(model, EAGER, mirror=vw) if vw else ref
         d_abs, d_rel = (math.nan, math.nan) if mode == "identity" else max_diff(fn, r, x1)
         ts, xb = batch1[mode], torch.rand(args.batch, 6, S, S, device=device)
         tb = time_calls(lambda fn=fn, xb=xb: fn(xb), 1, 3 if args.quick else 10, device, 5.0)
@@ -339,7 +355,7 @@ def bench_model(model, preset: str, modes, device: str, args) -> list[dict]:
             "max_abs_diff": d_abs, "rel_diff": d_rel, "tolerance": tolerance(mode),
             "within_tol": d_rel <= tolerance(mode),
             "pair": fn.choice.summary() if hasattr(fn, "choice") else mode,
-            "mirror": mirror if mode == "default" else False,
+            "mirror": "mirror" in vw, "reverse": "reverse" in vw,
             "build_s": builds[mode], "threads": torch.get_num_threads(),
         }  # fmt: skip
         if (model.backbone_name, S) == HEADLINE:  # on a GPU too: crops on the CPU
@@ -422,7 +438,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"skipping {m}: {why} (name it in --modes to time it anyway)")
     rows = bench(args)
     print_tables(rows)
-    if any(r["mode"] == "default" for r in rows):
+    if any(r["mode"] in STEPS for r in rows):
         print(
             "\nThe default configuration's tracking step, end to end (medians; what "
             "`python src/train.py` / track.py run):"

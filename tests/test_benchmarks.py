@@ -55,6 +55,21 @@ def test_bench_inference_writes_rows_for_every_mode_with_end_to_end_figures(tmp_
     assert "8 objects / 1 object >=" in proc.stdout
 
 
+def test_bench_inference_times_each_configuration_step_with_its_own_views():
+    import bench_inference as bench
+    from omegaconf import OmegaConf
+
+    for preset in ("compact", "full"):
+        mirror = bool(OmegaConf.load(ROOT / "conf" / "model" / f"{preset}.yaml").mirror)
+        assert bench.step_views("default", preset) == (("mirror",) if mirror else ())
+        # make run's quick runs: the default's views and the time reversal
+        assert bench.step_views("default_reverse", preset)[-1] == "reverse"
+        assert bench.step_views("default_reverse", preset)[:-1] == bench.step_views(
+            "default", preset
+        )
+        assert bench.step_views("auto", preset) == bench.step_views("eager_fp32", preset) == ()
+
+
 @pytest.mark.slow
 def test_bench_inference_rejects_bad_modes_and_object_counts_before_any_work():
     script = str(ROOT / "benchmarks" / "bench_inference.py")

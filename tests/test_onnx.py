@@ -132,3 +132,21 @@ def test_auto_measures_onnx_and_leaves_the_slow_builds_to_a_named_backend(tmp_pa
     with torch.no_grad():
         ref = mirror_averaged(model, stacked=True)(x)
     assert rel_diff(fn, ref, x) <= TOLERANCE["w8a8"]
+
+
+def test_an_untrained_network_averaged_with_its_reversal_keeps_its_fast_pairs(tmp_path):
+    # Its pair and reversal predict almost the same raw outputs, so the averaged step's are
+    # ~1e-8: relative to that, onnx_fp32's 1e-10 agreement with eager looked like 3 % (the
+    # benchmark's default_reverse rows fell back to eager). OUTPUT_FLOOR measures it in crop units.
+    from swifttrack.inference.auto import OUTPUT_FLOOR
+
+    torch.manual_seed(0)
+    model = SwiftTrack("flownets", 64, **model_preset("compact")).eval()  # the random init
+    views = ("mirror", "reverse")
+    x = torch.rand(2, 6, 64, 64)
+    with torch.no_grad():
+        ref = build(model, EAGER, mirror=views)(x)
+        fn = build(model, ONNX_FP32, tmp_path, mirror=views)
+        assert max(float(ref[k].abs().max()) for k in KEYS[:4]) < OUTPUT_FLOOR  # near-cancelling
+        assert torch.allclose(fn(x)["trans"], ref["trans"], atol=1e-8)
+        assert rel_diff(fn, ref, x) <= TOLERANCE["fp32"]

@@ -178,16 +178,25 @@ def _heads(fn: PredictFn, x: torch.Tensor, batch: int) -> dict[str, torch.Tensor
     return {k: torch.cat([o[k] for o in outs]) for k in HEAD_KEYS}
 
 
+# The smallest output magnitude a difference is taken relative to: the head outputs are crop
+# widths, log ratios and the rotation head's raw values, so a thousandth is 0.06 px at 64 px.
+# Without it a network whose averaged outputs nearly cancel (an untrained one with
+# model.reverse: its pair and reversal predict almost the same raw outputs, ~1e-8) would fail
+# fp32 pairs whose outputs agree with eager's to 1e-10.
+OUTPUT_FLOOR = 1e-3
+
+
 def rel_diff(
     fn: PredictFn, ref: dict[str, torch.Tensor], x: torch.Tensor, batch: int | None = None
 ) -> float:
     """Max abs difference of ``fn(x)``'s head outputs (in chunks of ``batch`` rows; None =
-    one call) to ``ref``'s, over their max magnitude (NaN-safe: a NaN output gives inf)."""
+    one call) to ``ref``'s, over their max magnitude or :data:`OUTPUT_FLOOR` if that is
+    larger (NaN-safe: a NaN output gives inf)."""
     out = _heads(fn, x, batch or max(len(x), 1))
     a = torch.cat([out[k].float() for k in HEAD_KEYS], 1)
     b = torch.cat([ref[k].float() for k in HEAD_KEYS], 1)
     d = float((a - b).abs().max()) if len(a) else 0.0
-    return d / max(float(b.abs().max()), 1e-12) if math.isfinite(d) else math.inf
+    return d / max(float(b.abs().max()), OUTPUT_FLOOR) if math.isfinite(d) else math.inf
 
 
 def time_call(fn: PredictFn, x: torch.Tensor, budget_s: float) -> list[float]:
