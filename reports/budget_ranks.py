@@ -12,6 +12,11 @@ its seed sd of a difference), whether the larger budget orders them the same way
 SMALL and LARGE are bundle folders (``reports/bundles/<date>_<steps>steps``, or a budget
 check's folder) or ``sqlite:///...`` stores (their FINISHED table runs). Prints Markdown;
 asserts nothing.
+
+The report (``make_tables.py``) runs the same comparison between the shipped reproduction
+and every budget check under ``reports/budget_checks/`` made on its dataset and crop
+(:func:`report_section`), so that its small budget is shown, by measurement, to rank the
+rows as the default budget does, or not.
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ import pandas as pd
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
+#: Where budget checks are kept: bundle folders of table runs at a larger budget.
+CHECKS = HERE / "budget_checks"
 
 import bundle as _bundle  # noqa: E402
 
@@ -136,6 +143,54 @@ def markdown(found: list[dict], small: str, large: str) -> str:
         f"pairs the {small}-step runs separate (|mean difference| > 2 standard errors of the "
         f"seed-paired differences), the {large}-step runs order {kept} of {sep} the same way.\n"
     )
+
+
+def matching_checks(meta: dict, folder: Path = CHECKS) -> list[tuple[Path, pd.DataFrame, dict]]:
+    """The budget checks (bundle folders under ``folder``) made on the dataset and crop of a
+    bundle whose ``meta.json`` is ``meta``, at another budget: ``(folder, runs, meta)``, oldest
+    first. A check whose dataset folder name or ``data.enlarge`` differs is left out."""
+    found = []
+    for path in sorted(folder.glob("*/meta.json")) if folder.is_dir() else []:
+        runs, m = _bundle.load(path.parent)
+        same_data = set(m.get("dataset") or []) == set(meta.get("dataset") or [])
+        same_crop = set(m.get("enlarge") or []) == set(meta.get("enlarge") or [])
+        other_budget = set(m.get("budget_steps") or []) != set(meta.get("budget_steps") or [])
+        if same_data and same_crop and other_budget:
+            found.append((path.parent, runs, m))
+    return found
+
+
+def report_section(rep, b_runs: pd.DataFrame, meta: dict, name: str,
+                   folder: Path = CHECKS) -> None:  # fmt: skip
+    """The report's answer to "does the shipped reproduction's budget rank the rows as the
+    default budget does?": :func:`compare` of ``b_runs`` with every matching budget check, one
+    table, and the tables no check covers named."""
+    checks = matching_checks(meta, folder)
+    small = "/".join(meta.get("budget_steps") or ["?"])
+    rep.heading(f"Does {name}'s budget ({small} steps) rank the rows as a larger one does?", 3)
+    if not checks:
+        where = folder.relative_to(HERE.parent) if folder.is_relative_to(HERE.parent) else folder
+        rep.para(f"No budget check under `{where}` was made on its dataset and crop: its "
+                 "budget's rankings are not checked.")  # fmt: skip
+        return
+    large = pd.concat([runs for _, runs, _ in checks], ignore_index=True)
+    large = large.drop_duplicates(subset=["tags.table", "tags.row", "tags.seed"], keep="last")
+    found = compare(b_runs, large)
+    commits = sorted({c[:8] for _, _, m in checks for c in m.get("git_commit") or []})
+    rep.para(
+        f"Against {', '.join(f'`{p.name}`' for p, _, _ in checks)} ({budget_of(large)} steps, "
+        f"the config's default; commit {', '.join(commits)}). Kendall tau compares the row "
+        "means' orders; a pair of rows is separated when the small budget's seed-paired "
+        "difference is larger than 2 standard errors."
+    )
+    if not found:
+        rep.para("No table has two or more rows at both budgets.")
+        return
+    rep.md.append(markdown(found, small, budget_of(large)))
+    missing = sorted(set(meta.get("tables") or []) - {f["table"] for f in found},
+                     key=lambda t: tuple(int(x) for x in t.split(".")))  # fmt: skip
+    if missing:
+        rep.para(f"Not checked at the larger budget: Table(s) {', '.join(missing)}.")
 
 
 def main(argv: list[str] | None = None) -> int:

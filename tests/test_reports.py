@@ -756,3 +756,36 @@ def test_budget_ranks_says_whether_a_larger_budget_keeps_the_ranking():
     text = budget_ranks.markdown(list(found.values()), "300", "4000")
     assert "Same best row in 0 of 2" in text and "order 4 of 6 the same way" in text
     assert "(n=3) | b 8.45" in text and "(n=1-2) |" in text  # rows' seeds differ at 4000
+
+
+def test_the_report_checks_the_shipped_budget_against_the_budget_checks_of_its_data(tmp_path):
+    import budget_ranks
+    import bundle
+    from _report import Report
+
+    def runs(values: dict[str, list[float]], steps: str, table: str = "4.10") -> pd.DataFrame:
+        return pd.DataFrame([
+            {"tags.table": table, "tags.row": row, "tags.seed": str(s), "tags.budget_steps": steps,
+             "tags.dataset_root": "synthetic_handheld_fp", "params.data.enlarge": "1.0",
+             "metrics.d10f/add": v, "status": "FINISHED", "run_id": f"{table}{row}{s}{steps}",
+             "start_time": "2026-12-25 09:00"}
+            for row, vs in values.items() for s, v in enumerate(vs)
+        ])  # fmt: skip
+
+    small = runs({"a": [10.0, 10.1, 10.2], "b": [11.0, 11.2, 11.1]}, "300")
+    small = pd.concat([small, runs({"x": [1.0, 1.1], "y": [2.0, 2.1]}, "300", "4.5")])
+    meta = bundle.meta_of(small)
+    checks = tmp_path / "budget_checks"
+    bundle.write(runs({"a": [9.0, 9.1], "b": [8.5, 8.4]}, "4000"), checks / "2026-12-25_4_10")
+    wide = runs({"a": [1.0], "b": [2.0]}, "4000").assign(**{"params.data.enlarge": "0.5"})
+    bundle.write(wide, checks / "2026-12-20_other_crop")  # another crop: not a check of it
+    assert [p.name for p, _, _ in budget_ranks.matching_checks(meta, checks)] == ["2026-12-25_4_10"]
+    rep = Report(tmp_path)
+    budget_ranks.report_section(rep, small, meta, "the shipped reproduction", checks)
+    text = "\n".join(rep.md)
+    assert "rank the rows as a larger one does?" in text and "`2026-12-25_4_10` (4000 steps" in text
+    assert "| 4.10 | D-10F ADD mm | a 10.10, b 11.10 (n=3) | b 8.45, a 9.05 (n=2) | no |" in text
+    assert "Not checked at the larger budget: Table(s) 4.5." in text
+    rep = Report(tmp_path)
+    budget_ranks.report_section(rep, small, meta, "it", tmp_path / "none")
+    assert "its budget's rankings are not checked" in "\n".join(rep.md)
