@@ -19,7 +19,9 @@ can see, and what only a wider crop or a fallback can. Every training run logs t
 parts of its final evaluation as metrics (``<set>/add_{rot,xy,z}`` and
 ``<set>/identity_add_{rot,xy,z}``). The overrides select the dataset (the checkpoint's own
 run config is not read, so pass the same ``data.*`` overrides the run had; the input size
-and the crop enlargement come from the checkpoint).
+and the crop enlargement come from the checkpoint). ``--mirror`` / ``--reverse`` set the
+prediction's views (``model.mirror``, ``model.reverse``; default the checkpoint's), so one
+checkpoint can be measured with and without each.
 Measured figures only; nothing is asserted.
 """
 
@@ -114,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("overrides", nargs="*", help="hydra overrides of conf/train.yaml (data.*)")
     p.add_argument("--by-crop", action="store_true",
                    help="split each set by how much of the object is inside the crop")  # fmt: skip
+    for view in ("mirror", "reverse"):
+        p.add_argument(f"--{view}", choices=("true", "false"), default=None,
+                       help=f"model.{view} for this measurement (default: the checkpoint's)")  # fmt: skip
     args = p.parse_args(argv)
     from hydra import compose, initialize_config_dir
 
@@ -124,11 +129,16 @@ def main(argv: list[str] | None = None) -> int:
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
         cfg = compose("train", overrides=args.overrides)
     model, meta = load_checkpoint(args.checkpoint, str(cfg.logger.tracking_uri))
+    for view in ("mirror", "reverse"):
+        if getattr(args, view) is not None:
+            setattr(model, view, getattr(args, view) == "true")
     # The crops as the network was trained on them: its input size and crop enlargement.
     cfg.input_size = int(meta["input_size"])
     cfg.data.enlarge = float(meta["enlarge"])
     data = build_data(cfg, progress=True)
-    print(f"{meta['path']}: ADD over the 8 box corners, mm (network / identity)")
+    print(f"{meta['path']} (model.mirror={str(model.mirror).lower()}, model.reverse="
+          f"{str(getattr(model, 'reverse', False)).lower()}): ADD over the 8 box corners, mm "
+          "(network / identity)")  # fmt: skip
     print("set    " + "  ".join(f"{k:>13}" for k in PARTS))
     for name in SETS:
         e = set_error_parts(model, data.val[name], by_crop=args.by_crop)

@@ -277,6 +277,34 @@ def test_crop_groups_split_at_the_whole_box_and_the_lost_threshold():
     assert list(crop_group(inside)) == ["found", "partial", "partial", "lost", "lost"]
 
 
+def test_bench_error_parts_measures_a_checkpoint_with_the_views_it_is_told(
+    tiny_dataset, tmp_path, capsys, monkeypatch
+):
+    import torch
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import bench_error_parts
+
+    from swifttrack.models import SwiftTrack
+
+    monkeypatch.setenv("SWIFTTRACK_OUTPUTS", str(tmp_path / "outputs"))
+    torch.manual_seed(0)
+    model = SwiftTrack("flownets", 64, width=0.125, fc_dim=64).eval()  # mirror, reverse off
+    path = tmp_path / "model.pt"
+    torch.save({"config": model.config, "state_dict": model.state_dict(), "input_size": 64,
+                "enlarge": 0.5}, path)  # fmt: skip
+    found = {}
+    for reverse in ("false", "true"):
+        args = [str(path), f"data.root={tiny_dataset}", "--mirror", "true", "--reverse", reverse]
+        assert bench_error_parts.main(args) == 0
+        out = capsys.readouterr().out
+        assert f"(model.mirror=true, model.reverse={reverse})" in out
+        rows = {ln.split()[0]: ln.split()[1] for ln in out.splitlines()[2:] if ln.strip()}
+        assert set(rows) == set(bench_error_parts.SETS)
+        found[reverse] = rows
+    assert found["false"] != found["true"]  # the reversal changes the prediction
+
+
 @pytest.mark.slow
 def test_bench_pretrain_prints_the_generator_and_step_times(tmp_path):
     proc = subprocess.run(
