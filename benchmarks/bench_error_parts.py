@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="split each set by how much of the object is inside the crop")  # fmt: skip
     for view in ("mirror", "reverse"):
         p.add_argument(f"--{view}", choices=("true", "false"), default=None,
-                       help=f"model.{view} for this measurement (default: the checkpoint's)")  # fmt: skip
+                       help=f"model.{view} here (default: the checkpoint's)")  # fmt: skip
     args = p.parse_args(argv)
     from hydra import compose, initialize_config_dir
 

@@ -26,8 +26,8 @@ targets run from the estimate, whose box places the crop window): in the reverse
 t-1 object sits in the current crop, so that correction is not reversed. Measured on
 4000-step checkpoints (docs/RESULTS.md, 2026-12-25): the negated reversed pass's x/y is
 0.71-0.77 of the forward one's on the validation pairs inside the crop, and the average
-lowers the S-10F and D-10F ADD by 0.2-0.5 mm all the same. :func:`averaged` runs every combination of the views
-a model has (:func:`views`): 1, 2 or 4 passes.
+lowers the S-10F and D-10F ADD by 0.2-0.5 mm all the same. :func:`averaged` runs every
+combination of the views a model has (:func:`views`): 1, 2 or 4 passes.
 """
 
 from __future__ import annotations
