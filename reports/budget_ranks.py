@@ -73,6 +73,11 @@ def row_values(runs: pd.DataFrame, metric: str) -> dict[tuple[str, str], dict[st
     return out
 
 
+def table_order(table: str) -> tuple[int, ...]:
+    """A table number's sort key: "4.5" before "4.10"."""
+    return tuple(int(x) for x in table.split("."))
+
+
 def compare(small: pd.DataFrame, large: pd.DataFrame) -> list[dict]:
     """Per (table, measure): the ranking at each budget and how far they agree."""
     from scipy import stats
@@ -116,7 +121,7 @@ def compare(small: pd.DataFrame, large: pd.DataFrame) -> list[dict]:
                     ),
                 }
             )
-    return sorted(found, key=lambda f: tuple(int(x) for x in f["table"].split(".")))
+    return sorted(found, key=lambda f: table_order(f["table"]))
 
 
 def _n(seeds: tuple[int, int]) -> str:
@@ -167,7 +172,7 @@ def report_section(rep, b_runs: pd.DataFrame, meta: dict, name: str,
     table, and the tables no check covers named."""
     checks = matching_checks(meta, folder)
     small = "/".join(meta.get("budget_steps") or ["?"])
-    rep.heading(f"Does {name}'s budget ({small} steps) rank the rows as a larger one does?", 3)
+    rep.heading(f"Does its budget rank the rows as a larger one does? ({small} steps): {name}", 3)
     if not checks:
         where = folder.relative_to(HERE.parent) if folder.is_relative_to(HERE.parent) else folder
         rep.para(f"No budget check under `{where}` was made on its dataset and crop: its "
@@ -187,8 +192,16 @@ def report_section(rep, b_runs: pd.DataFrame, meta: dict, name: str,
         rep.para("No table has two or more rows at both budgets.")
         return
     rep.md.append(markdown(found, small, budget_of(large)))
-    missing = sorted(set(meta.get("tables") or []) - {f["table"] for f in found},
-                     key=lambda t: tuple(int(x) for x in t.split(".")))  # fmt: skip
+    turned = sorted({f["table"] for f in found if not f["same_best"]}, key=table_order)
+    kept = sorted({f["table"] for f in found} - set(turned), key=table_order)
+    if turned:
+        rep.para(
+            f"**Table(s) {', '.join(turned)}: the best row changes with the budget on some "
+            f"measure**, so the verdicts above on them are findings at {small} steps, not at "
+            f"{budget_of(large)}." + (f" Table(s) {', '.join(kept)}: the same best row on every "
+                                       "measure." if kept else "")
+        )  # fmt: skip
+    missing = sorted(set(meta.get("tables") or []) - {f["table"] for f in found}, key=table_order)
     if missing:
         rep.para(f"Not checked at the larger budget: Table(s) {', '.join(missing)}.")
 

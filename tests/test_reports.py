@@ -783,9 +783,11 @@ def test_the_report_checks_the_shipped_budget_against_the_budget_checks_of_its_d
     rep = Report(tmp_path)
     budget_ranks.report_section(rep, small, meta, "the shipped reproduction", checks)
     text = "\n".join(rep.md)
-    assert "rank the rows as a larger one does?" in text and "`2026-12-25_4_10` (4000 steps" in text
+    assert "rank the rows as a larger one does? (300 steps): the shipped reproduction" in text
+    assert "`2026-12-25_4_10` (4000 steps" in text
     assert "| 4.10 | D-10F ADD mm | a 10.10, b 11.10 (n=3) | b 8.45, a 9.05 (n=2) | no |" in text
     assert "Not checked at the larger budget: Table(s) 4.5." in text
+    assert "**Table(s) 4.10: the best row changes with the budget on some measure**" in text
     rep = Report(tmp_path)
     budget_ranks.report_section(rep, small, meta, "it", tmp_path / "none")
     assert "its budget's rankings are not checked" in "\n".join(rep.md)
