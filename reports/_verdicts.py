@@ -178,6 +178,13 @@ def noise_of(runs: pd.DataFrame, tables: list[str]) -> dict:
     return noise
 
 
+def _span(tables: list[str]) -> str:
+    """The tables a verdict section covers, for its heading: "4.3-4.11" (the accuracy
+    tables' span, their video tables included: 4.4 is 4.3's, 4.11 is 4.10's)."""
+    last = {"4.3": "4.4", "4.5": "4.6", "4.7": "4.8", "4.10": "4.11"}
+    return f"{tables[0]}-{last.get(tables[-1], tables[-1])}" if tables else "none"
+
+
 def verdict_section(
     rep, runs: pd.DataFrame, tables: list[str], seeds: dict[str, int], label: str = "",
     borrowed: tuple[dict, str] | None = None,
@@ -207,7 +214,7 @@ def verdict_section(
             if v := table_verdict(view, t, seeds.get(t, 1), own["thesis"], where["thesis"]):
                 v.table += " (thesis's regime)"
                 found.append(v)
-    rep.heading("Does each finding of the thesis hold? (Tables 4.3-4.11)"
+    rep.heading(f"Does each finding of the thesis hold? (Tables {_span(tables)})"
                 + (f": {label}" if label else ""))  # fmt: skip
     rep.para(
         "The thesis's finding per table is its lowest-ADD row on the table's headline measure "
