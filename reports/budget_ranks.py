@@ -182,9 +182,13 @@ def report_section(rep, b_runs: pd.DataFrame, meta: dict, name: str,
     large = large.drop_duplicates(subset=["tags.table", "tags.row", "tags.seed"], keep="last")
     found = compare(b_runs, large)
     commits = sorted({c[:8] for _, _, m in checks for c in m.get("git_commit") or []})
+    from omegaconf import OmegaConf
+
+    default = str(OmegaConf.load(HERE.parent / "conf" / "trainer" / "default.yaml").max_steps)
+    said = ", the config's default" if budget_of(large) == default else ""
     rep.para(
-        f"Against {', '.join(f'`{p.name}`' for p, _, _ in checks)} ({budget_of(large)} steps, "
-        f"the config's default; commit {', '.join(commits)}). Kendall tau compares the row "
+        f"Against {', '.join(f'`{p.name}`' for p, _, _ in checks)} ({budget_of(large)} steps"
+        f"{said}; commit {', '.join(commits)}). Kendall tau compares the row "
         "means' orders; a pair of rows is separated when the small budget's seed-paired "
         "difference is larger than 2 standard errors."
     )
