@@ -158,6 +158,15 @@ def test_auto_cache_is_reused_and_keyed_by_the_checkpoint(tmp_path, caplog, monk
     assert cache_key(model, [1, 8], ("aoti", "auto"), fake) != cache_key(
         model, [1, 3], ("aoti", "auto"), fake
     )
+    # Another rule (auto.py changed, e.g. its tolerance check): the choice is made again,
+    # from the cached timings (they do not depend on the rule).
+    import swifttrack.inference.auto_cache as auto_cache
+
+    monkeypatch.setattr(auto_cache, "RULE_HASH", "another")
+    assert cache_key(model, [1, 3], ("aoti", "auto"), fake)["rule"] == "another"
+    run(model)
+    assert len(calls) == 1 and len(list(tmp_path.glob("auto_*.json"))) == 3
+    assert len(list(tmp_path.glob("timings_*.json"))) == 1
 
 
 def test_old_modes_are_aliases_with_a_deprecation_line_or_name_the_new_keys(caplog):

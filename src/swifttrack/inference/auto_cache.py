@@ -1,7 +1,8 @@
 """What ``auto``'s caches are keyed by and its timings cache: the checkpoint's and the
 architecture's hashes, the choice's key (CPU model and flags, torch and threads, checkpoint,
-batch sizes, request, mirror, compiled code), and ``{pair: {batch: ms}}`` timings kept by
-architecture; every file written atomically. The choice itself: :mod:`.auto`."""
+batch sizes, request, mirror, compiled code, and the rule ``auto`` chooses by), and
+``{pair: {batch: ms}}`` timings kept by architecture; every file written atomically. The
+choice itself: :mod:`.auto`."""
 
 from __future__ import annotations
 
@@ -17,6 +18,11 @@ import torch
 from swifttrack.inference.cpu import CpuInfo
 
 log = logging.getLogger(__name__)
+
+#: sha256 of ``auto.py``, which decides what a choice is (its tolerance check, its target):
+#: a choice cached under another rule is measured again (a timing is not: timings do not
+#: depend on the rule).
+RULE_HASH = hashlib.sha256(Path(__file__).with_name("auto.py").read_bytes()).hexdigest()[:8]
 
 
 def checkpoint_hash(model: torch.nn.Module) -> str:
@@ -38,7 +44,7 @@ def architecture_hash(model: torch.nn.Module) -> str:
 def timing_key(key: dict, model: torch.nn.Module) -> dict:
     """A choice's ``cache_key`` with the architecture in place of the checkpoint: what the
     cached timings depend on."""
-    return {**{k: v for k, v in key.items() if k != "checkpoint"},
+    return {**{k: v for k, v in key.items() if k not in ("checkpoint", "rule")},
             "architecture": architecture_hash(model)}  # fmt: skip
 
 
@@ -60,6 +66,7 @@ def cache_key(
         "mirror": bool(getattr(model, "mirror", False)),
         **({"reverse": True} if getattr(model, "reverse", False) else {}),  # old keys unchanged
         "code": CODE_HASH,
+        "rule": RULE_HASH,
     }
 
 
