@@ -117,9 +117,10 @@ def print_default_step(rows: list[dict]) -> None:
             o["mode"]: o for o in e2e if (o["device"], o["preset"]) == (r["device"], r["preset"])
         }
         single, crops = same.get("auto"), same.get("identity")
-        passes = 2 ** (bool(r["mirror"]) + bool(r.get("reverse", False)))
-        line = (f"  {r['preset']:7s} (model.mirror={str(r['mirror']).lower()}, "
-                f"model.reverse={str(bool(r.get('reverse', False))).lower()}: "
+        mirror, reverse = bool(r["mirror"]), bool(r.get("reverse", False))
+        passes = 2 ** (mirror + reverse)
+        line = (f"  {r['preset']:7s} (model.mirror={str(mirror).lower()}, "
+                f"model.reverse={str(reverse).lower()}: "
                 f"{passes} pass{'es' if passes > 1 else ''}, "
                 f"{r['pair']}): "
                 f"step 1 obj {r['e2e_1obj_s'] * 1e3:.3f} ms, 8 obj {r['e2e_8obj_s'] * 1e3:.3f} ms "
@@ -128,7 +129,7 @@ def print_default_step(rows: list[dict]) -> None:
         if single is not None:
             k = r["e2e_1obj_s"] / single["e2e_1obj_s"]
             line += f"; one pass + crops (auto) 1 obj {single['e2e_1obj_s'] * 1e3:.3f} ms: x{k:.2f}"
-            if r["mirror"] and not r.get("reverse", False):  # the target: the mirrored step
+            if mirror and not reverse:  # the target: the mirrored step
                 line += (f" (target <= {STEP_OVER_SINGLE:g}: "
                          f"{'met' if k <= STEP_OVER_SINGLE else 'MISSED'})")  # fmt: skip
         if crops is not None:

@@ -179,10 +179,9 @@ def noise_of(runs: pd.DataFrame, tables: list[str]) -> dict:
 
 
 def _span(tables: list[str]) -> str:
-    """The tables a verdict section covers, for its heading: "4.3-4.11" (the accuracy
-    tables' span, their video tables included: 4.4 is 4.3's, 4.11 is 4.10's)."""
-    last = {"4.3": "4.4", "4.5": "4.6", "4.7": "4.8", "4.10": "4.11"}
-    return f"{tables[0]}-{last.get(tables[-1], tables[-1])}" if tables else "none"
+    """The tables a verdict section covers, for its heading: "4.3-4.11" (``tables`` in
+    order, each pair table's video table with it)."""
+    return f"{tables[0]}-{tables[-1]}" if tables else "none"
 
 
 def verdict_section(

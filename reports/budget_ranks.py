@@ -166,10 +166,13 @@ def matching_checks(meta: dict, folder: Path = CHECKS) -> list[tuple[Path, pd.Da
 
 
 def report_section(rep, b_runs: pd.DataFrame, meta: dict, name: str,
-                   folder: Path = CHECKS) -> None:  # fmt: skip
+                   folder: Path = CHECKS) -> list[tuple[Path, pd.DataFrame, dict]]:  # fmt: skip
     """The report's answer to "does the shipped reproduction's budget rank the rows as the
     default budget does?": :func:`compare` of ``b_runs`` with every matching budget check, one
-    table, and the tables no check covers named."""
+    table, and the tables no check covers named.
+
+    Returns:
+        the checks compared (:func:`matching_checks`), for their own verdicts."""
     checks = matching_checks(meta, folder)
     small = "/".join(meta.get("budget_steps") or ["?"])
     rep.heading(f"Does its budget rank the rows as a larger one does? ({small} steps): {name}", 3)
@@ -177,7 +180,7 @@ def report_section(rep, b_runs: pd.DataFrame, meta: dict, name: str,
         where = folder.relative_to(HERE.parent) if folder.is_relative_to(HERE.parent) else folder
         rep.para(f"No budget check under `{where}` was made on its dataset and crop: its "
                  "budget's rankings are not checked.")  # fmt: skip
-        return
+        return checks
     large = pd.concat([runs for _, runs, _ in checks], ignore_index=True)
     large = large.drop_duplicates(subset=["tags.table", "tags.row", "tags.seed"], keep="last")
     found = compare(b_runs, large)
@@ -194,7 +197,7 @@ def report_section(rep, b_runs: pd.DataFrame, meta: dict, name: str,
     )
     if not found:
         rep.para("No table has two or more rows at both budgets.")
-        return
+        return checks
     rep.md.append(markdown(found, small, budget_of(large)))
     turned = sorted({f["table"] for f in found if not f["same_best"]}, key=table_order)
     kept = sorted({f["table"] for f in found} - set(turned), key=table_order)
@@ -208,6 +211,7 @@ def report_section(rep, b_runs: pd.DataFrame, meta: dict, name: str,
     missing = sorted(set(meta.get("tables") or []) - {f["table"] for f in found}, key=table_order)
     if missing:
         rep.para(f"Not checked at the larger budget: Table(s) {', '.join(missing)}.")
+    return checks
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -50,7 +50,6 @@ from _run_tables import metric_table, noise_text, seed_references, table_4_9  # 
 from _speed import SPEED_ROWS, bench_sd_s, speed_tables, thesis_speed_rows  # noqa: E402
 from _tables import SPECS, SWEEP_FILES  # noqa: E402
 from _verdicts import noise_of, verdict_section  # noqa: E402
-from budget_ranks import matching_checks  # noqa: E402
 from budget_ranks import report_section as budget_section  # noqa: E402
 
 __all__ = [
@@ -262,8 +261,7 @@ def main(argv: list[str] | None = None) -> int:
         # short; what differs from the user's runs is said once, above).
         name = f"the shipped reproduction ({shipped.name})"
         verdict_section(rep, b_runs, list(ACCURACY_TABLES), b_required, name)
-        budget_section(rep, b_runs, meta, name)
-        for path, c_runs, c_meta in matching_checks(meta):  # the verdicts at the larger budget
+        for path, c_runs, c_meta in budget_section(rep, b_runs, meta, name):  # their verdicts
             own = [t for t in ACCURACY_TABLES if SPECS[t].source in (c_meta.get("tables") or [])]
             verdict_section(rep, c_runs, own, b_required, f"the budget check ({path.name})")
         # Its seed sd stands in where the user's runs have one seed a row (make run).

@@ -23,10 +23,10 @@ bias that does not depend on the frames' order, such as a drift the network read
 still object cut by the image's edge. The symmetry is exact for the motion between the two
 frames, not for the part of a prediction that corrects the t-1 estimate's own error (the
 targets run from the estimate, whose box places the crop window): in the reversed pass the
-t-1 object sits in the current crop, so that correction is not reversed. Measured on ten
-4000-step checkpoints (docs/RESULTS.md, 2026-12-25): the negated reversed pass's x/y is
-0.71-0.77 of the forward one's on the validation pairs inside the crop, and the average
-lowers the ADD all the same, by 0.2 mm on S-10F and D-10F on average (on 8 and 9 of the
+t-1 object sits in the current crop, so that correction is not reversed. Measured on
+4000-step checkpoints (docs/RESULTS.md, 2026-12-25): on two, the negated reversed pass's
+x/y is 0.71-0.77 of the forward one's on the validation pairs inside the crop; on ten, the
+average lowers the ADD all the same, by 0.2 mm on S-10F and D-10F on average (on 8 and 9 of the
 10), though its depth part rises by about 0.05 mm. :func:`averaged` runs every
 combination of the views a model has (:func:`views`): 1, 2 or 4 passes.
 """
