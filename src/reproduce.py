@@ -380,7 +380,8 @@ def _summary(log: list[tuple[str, float, int]], outputs: Path, minutes: float) -
 
 def main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
-    outputs = Path(os.environ.get("SWIFTTRACK_OUTPUTS", ROOT / "outputs"))
+    # Absolute, so that the printed optuna-dashboard and mlflow commands work from any folder.
+    outputs = Path(os.environ.get("SWIFTTRACK_OUTPUTS", ROOT / "outputs")).resolve()
     stages = _stages(args, outputs)
     first_run = not any(Path(os.environ.get("SWIFTTRACK_DATA", ROOT / "data")).glob("synthetic_*"))
     plan = Plan([n for n, _ in stages], outputs, first_run and not args.full)

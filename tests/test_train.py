@@ -296,6 +296,21 @@ def test_ui_url_opens_the_runs_table_in_the_training_view(tmp_path):
     )
 
 
+def test_ui_command_names_a_relative_sqlite_store_by_its_absolute_path(tmp_path, monkeypatch):
+    from swifttrack.training.mlflow_store import absolute_sqlite, mlflow_ui_command
+
+    monkeypatch.chdir(tmp_path)
+    assert mlflow_ui_command("sqlite:///outputs/bc/mlflow.db") == (
+        f"mlflow ui --backend-store-uri sqlite:///{tmp_path}/outputs/bc/mlflow.db --host 127.0.0.1"
+    )
+    assert mlflow_ui_command("sqlite:////abs/m.db").startswith(
+        "mlflow ui --backend-store-uri sqlite:////abs/m.db "
+    )
+    assert mlflow_ui_command("http://u:secret@h:5000") == "served at http://u:***@h:5000"
+    assert absolute_sqlite("sqlite:///o/optuna.db") == f"sqlite:///{tmp_path}/o/optuna.db"
+    assert absolute_sqlite("postgresql://h/db") == "postgresql://h/db"
+
+
 @pytest.mark.slow
 def test_smoke_training_logs_everything(tiny_dataset, out_dir, tmp_path, monkeypatch):
     from swifttrack.training.mlflow_store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG

@@ -36,7 +36,13 @@ from hydra_plugins.swifttrack_sweeper.mlflow_link import MlflowLink
 from hydra_plugins.swifttrack_sweeper.search_space import SearchSpace, parse_search_space
 from omegaconf import DictConfig, OmegaConf
 
-from swifttrack.sweeps_api import PRUNER_ATTR, instantiate_pruner, mask_secrets, mlflow_ui_command
+from swifttrack.sweeps_api import (
+    PRUNER_ATTR,
+    absolute_sqlite,
+    instantiate_pruner,
+    mask_secrets,
+    mlflow_ui_command,
+)
 
 log = logging.getLogger(__name__)
 
@@ -261,7 +267,7 @@ class SwiftTrackOptunaSweeper(Sweeper):
             lines.append(f"  Pareto   {len(study.best_trials)} trial(s) on the front")
         results = "best.yaml" if len(self.directions) == 1 else "pareto_front.yaml"
         lines.append(f"  folder   {sweep_dir}  ({results})")
-        lines.append(f"  Optuna   optuna-dashboard {mask_secrets(storage_url)}")
+        lines.append(f"  Optuna   optuna-dashboard {mask_secrets(absolute_sqlite(storage_url))}")
         uri = self.mlflow.tracking_uri() if self.mlflow.enabled else self._jobs_tracking_uri()
         if uri:
             lines.append(f"  MLflow   {mlflow_ui_command(uri)}")

@@ -30,7 +30,12 @@ user attr :data:`MLFLOW_RUN_ATTR` to its MLflow run id, tagging that run ``optun
 from __future__ import annotations
 
 from swifttrack.config import mask_secrets
-from swifttrack.training.mlflow_store import init_store, mlflow_ui_command, unique_run_name
+from swifttrack.training.mlflow_store import (
+    absolute_sqlite,
+    init_store,
+    mlflow_ui_command,
+    unique_run_name,
+)
 from swifttrack.training.speed import CONCURRENT_JOBS_ENV
 from swifttrack.training.trial import (
     JOURNAL_URL_PREFIX,
@@ -49,6 +54,7 @@ __all__ = [
     "MLFLOW_RUN_ATTR",
     "PRUNER_ATTR",
     "STORAGE_ENV",
+    "absolute_sqlite",
     "init_store",
     "instantiate_pruner",
     "mask_secrets",

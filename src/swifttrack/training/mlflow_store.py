@@ -217,10 +217,19 @@ def ui_base(tracking_uri: str) -> str:
 
 def mlflow_ui_command(tracking_uri: str) -> str:
     """The command that serves the MLflow UI of ``tracking_uri`` (an ``http(s)`` store is
-    served already: its address, password masked)."""
+    served already: its address, password masked), a SQLite store named by its absolute
+    path so that the command works from any folder."""
     if tracking_uri.startswith(("http://", "https://")):
         return f"served at {mask_secrets(tracking_uri)}"
-    return f"mlflow ui --backend-store-uri {tracking_uri} --host 127.0.0.1"
+    return f"mlflow ui --backend-store-uri {absolute_sqlite(tracking_uri)} --host 127.0.0.1"
+
+
+def absolute_sqlite(uri: str) -> str:
+    """``uri`` with a relative SQLite path (``sqlite:///outputs/x.db``, relative to this
+    process's folder) made absolute, for a printed command that works from any folder;
+    any other URI as it is."""
+    db = _sqlite_path(uri)
+    return f"sqlite:///{db.resolve()}" if db is not None and not db.is_absolute() else uri
 
 
 def ui_url(tracking_uri: str, experiment: str, base: str = "http://127.0.0.1:5000") -> str:
