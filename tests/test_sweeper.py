@@ -316,12 +316,16 @@ def test_search_path_plugin_adds_a_root_holding_only_the_sweeps_folder() -> None
 @pytest.mark.slow
 def test_sweep_complete_pruned_fail_with_joblib(tmp_path: Path) -> None:
     """COMPLETE, one PRUNED (huge reports), one FAIL (NaN), one whose process died (FAIL,
-    and its worker goes on in a new process); jobs in joblib processes."""
+    and its worker goes on in a new process); jobs in joblib processes. The failure-rate
+    stop is raised out of the way: where trial 1's worker starts late, trials 2 and 3 FAIL
+    before it is PRUNED, and 2 FAIL of 3 finished would stop the sweep at the default 0.5
+    (seen once in CI; that stop has its own test below)."""
     proc = _run_sweep(
         tmp_path,
         "hydra/launcher=joblib",
         "hydra.sweeper.n_jobs=2",
         "hydra.sweeper.n_trials=6",
+        "hydra.sweeper.max_failure_rate=0.9",
         "+hydra.sweeper.pruner.upper=100.0",
         "hydra.sweeper.pruner._target_=optuna.pruners.ThresholdPruner",
         "terrible_on=1",
