@@ -380,8 +380,11 @@ def _summary(log: list[tuple[str, float, int]], outputs: Path, minutes: float) -
 
 def main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
-    # Absolute, so that the printed optuna-dashboard and mlflow commands work from any folder.
+    # Absolute, so that the printed optuna-dashboard and mlflow commands work from any folder,
+    # and handed on so that the stages (run in ROOT) write where this process reads.
     outputs = Path(os.environ.get("SWIFTTRACK_OUTPUTS", ROOT / "outputs")).resolve()
+    if "SWIFTTRACK_OUTPUTS" in os.environ:
+        os.environ["SWIFTTRACK_OUTPUTS"] = str(outputs)
     stages = _stages(args, outputs)
     first_run = not any(Path(os.environ.get("SWIFTTRACK_DATA", ROOT / "data")).glob("synthetic_*"))
     plan = Plan([n for n, _ in stages], outputs, first_run and not args.full)
